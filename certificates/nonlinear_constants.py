@@ -54,7 +54,7 @@ def _value_gradient_function(prior, Q, Q_f, N):
 def _propagate_boxes(prior, lo, hi, u_box, N, splits: int = 4):
     """Interval boxes containing ``x_i`` for ``x_0`` in ``[lo, hi]`` and inputs in ``|u| <= u_box``."""
     from .interval_arithmetic import Interval, grid_cells
-    from .nonlinear import interval_eval
+    from .symbolic_interval import interval_eval
 
     f, g, syms = prior.sympy()
     d, m = len(syms), len(g[0])

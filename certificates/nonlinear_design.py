@@ -44,7 +44,7 @@ from .terminal import TerminalIngredients, alpha_inclusion_exact, decrease_matri
 
 def _interval_matrix(exprs, env):
     """Interval evaluation of a nested list of sympy expressions: (lo, hi) arrays (n_cells, rows, cols)."""
-    from .nonlinear import interval_eval
+    from .symbolic_interval import interval_eval
 
     n = max(np.asarray(iv.lo).size for iv in env.values())
     rows, cols = len(exprs), len(exprs[0])

@@ -1,0 +1,210 @@
+"""Directed rounding: the last arithmetic of a sound bound rounds the safe way.
+
+A sound side may be reported as a float only if the float is on the safe
+side of the exact value it stands for.  The helpers here take exact
+rationals (:class:`fractions.Fraction`; every float is one, exactly) and
+return the nearest float on the requested side, checked exactly:
+
+* :func:`float_up` / :func:`float_down`: the smallest float ``>= q`` / the
+  largest float ``<= q``;
+* :func:`sqrt_up` / :func:`sqrt_down`: floats bracketing ``sqrt(q)``, each
+  checked by squaring in exact arithmetic;
+* :class:`Bracket`: closed intervals with exact rational ends, for
+  evaluating a formula of sound constants (``c1 c / (c2 c3)``, ``gamma^2``,
+  ...) so that the verdict compares exact bounds, never rounded floats.
+
+Exact arithmetic on a handful of numbers costs microseconds; it is used for
+scalars only.  Vectorised sound bounds use outward-rounded intervals
+(:mod:`certificates.interval_arithmetic`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+from numbers import Rational
+from typing import Union
+
+__all__ = ["frac", "float_up", "float_down", "sqrt_up", "sqrt_down", "Bracket", "ExactNumber"]
+
+ExactNumber = Union[int, float, Fraction]
+
+
+def frac(x: ExactNumber) -> Fraction:
+    """The exact rational value of a finite int, float or Fraction."""
+    if isinstance(x, Fraction):
+        return x
+    if isinstance(x, bool):
+        raise TypeError("booleans are not numbers here")
+    if isinstance(x, Rational):
+        return Fraction(int(x.numerator), int(x.denominator))
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"{x!r} has no exact rational value")
+    return Fraction(x)
+
+
+def _nearest(q: Fraction) -> float:
+    try:
+        return float(q)
+    except OverflowError:
+        return math.inf if q > 0 else -math.inf
+
+
+def float_up(q: ExactNumber) -> float:
+    """The smallest float ``>= q`` (``inf`` stays ``inf``)."""
+    if isinstance(q, float) and not math.isfinite(q):
+        return q
+    q = frac(q)
+    f = _nearest(q)
+    if math.isfinite(f) and Fraction(f) < q:
+        f = math.nextafter(f, math.inf)
+    return f
+
+
+def float_down(q: ExactNumber) -> float:
+    """The largest float ``<= q`` (``-inf`` stays ``-inf``)."""
+    if isinstance(q, float) and not math.isfinite(q):
+        return q
+    q = frac(q)
+    f = _nearest(q)
+    if math.isfinite(f) and Fraction(f) > q:
+        f = math.nextafter(f, -math.inf)
+    return f
+
+
+def sqrt_up(q: ExactNumber) -> float:
+    """A float ``>= sqrt(q)``, checked exactly (``q >= 0``)."""
+    if isinstance(q, float) and q == math.inf:
+        return math.inf
+    q = frac(q)
+    if q < 0:
+        raise ValueError("sqrt of a negative number")
+    f = math.sqrt(float_up(q))
+    while math.isfinite(f) and Fraction(f) ** 2 < q:
+        f = math.nextafter(f, math.inf)
+    return f
+
+
+def sqrt_down(q: ExactNumber) -> float:
+    """A float ``<= sqrt(q)``, checked exactly (``q >= 0``)."""
+    if isinstance(q, float) and q == math.inf:
+        return math.inf
+    q = frac(q)
+    if q < 0:
+        raise ValueError("sqrt of a negative number")
+    f = math.sqrt(float_down(q))
+    while f > 0 and Fraction(f) ** 2 > q:
+        f = math.nextafter(f, -math.inf)
+    return f
+
+
+def _ext(x) -> Fraction | float:
+    """An exact end: a Fraction, or +-inf."""
+    if isinstance(x, float) and math.isinf(x):
+        return x
+    return frac(x)
+
+
+
+
+@dataclass(frozen=True)
+class Bracket:
+    """A closed interval ``[lo, hi]`` with exact ends (Fractions or +-inf).
+
+    Arithmetic is exact on the ends (no rounding at all), except
+    :meth:`sqrt`, which brackets with floats checked exactly.  A bracket of
+    a formula evaluated on point brackets of sound constants contains the
+    formula's exact value; comparisons of brackets (:meth:`surely_below`)
+    are then decisions about exact numbers.
+    """
+
+    lo: Fraction | float
+    hi: Fraction | float
+
+    def __post_init__(self) -> None:
+        lo, hi = _ext(self.lo), _ext(self.hi)
+        if lo > hi:
+            raise ValueError(f"empty bracket [{lo}, {hi}]")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+
+    @classmethod
+    def of(cls, x) -> "Bracket":
+        """A point bracket of a number, or ``x`` itself if it is a bracket."""
+        if isinstance(x, Bracket):
+            return x
+        return cls(x, x)
+
+    # -- arithmetic
+    def __add__(self, o):
+        o = Bracket.of(o)
+        return Bracket(self.lo + o.lo, self.hi + o.hi)
+
+    __radd__ = __add__
+
+    def __neg__(self):
+        return Bracket(-self.hi, -self.lo)
+
+    def __sub__(self, o):
+        return self + (-Bracket.of(o))
+
+    def __rsub__(self, o):
+        return Bracket.of(o) - self
+
+    def __mul__(self, o):
+        o = Bracket.of(o)
+        prods = []
+        for a in (self.lo, self.hi):
+            for b in (o.lo, o.hi):
+                prods.append(0 if (a == 0 or b == 0) else a * b)  # 0 * inf = 0 for intervals
+        return Bracket(min(prods), max(prods))
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o):
+        o = Bracket.of(o)
+        if o.lo <= 0 <= o.hi:
+            return Bracket(-math.inf, math.inf)
+        inv = Bracket(1 / o.hi if o.hi not in (math.inf, -math.inf) else 0,
+                      1 / o.lo if o.lo not in (math.inf, -math.inf) else 0)
+        return self * inv
+
+    def __rtruediv__(self, o):
+        return Bracket.of(o) / self
+
+    def __pow__(self, n: int):
+        if not isinstance(n, int) or n < 0:
+            raise ValueError("Bracket powers take non-negative integers")
+        out = Bracket.of(1)
+        for _ in range(n):
+            out = out * self
+        if n % 2 == 0 and self.lo < 0 < self.hi:
+            out = Bracket(0, out.hi)
+        return out
+
+    def sqrt(self) -> "Bracket":
+        if self.lo < 0:
+            raise ValueError("sqrt of a bracket reaching below 0")
+        return Bracket(sqrt_down(self.lo), sqrt_up(self.hi))
+
+    # -- decisions
+    def surely_below(self, o) -> bool:
+        """Every point of ``self`` is ``< `` every point of ``o``."""
+        return bool(self.hi < Bracket.of(o).lo)
+
+    def surely_at_most(self, o) -> bool:
+        return bool(self.hi <= Bracket.of(o).lo)
+
+    def midpoint_float(self) -> float:
+        """A float inside the bracket, for display (the nearest to its midpoint)."""
+        if math.isinf(self.lo) or math.isinf(self.hi):
+            return float(self.hi if math.isinf(self.lo) else self.lo) if not (math.isinf(self.lo) and math.isinf(self.hi)) else math.nan
+        return float((self.lo + self.hi) / 2)
+
+    def upper_float(self) -> float:
+        return float_up(self.hi) if not isinstance(self.hi, float) else self.hi
+
+    def lower_float(self) -> float:
+        return float_down(self.lo) if not isinstance(self.lo, float) else self.lo
