@@ -12,12 +12,22 @@ Paper definitions, for ``m`` inputs::
 Refined, also sound: ``|u^a_i| = |K^(i)T phi| <= W_bar_i sigma`` per input,
 so ``U'_i = u_max_i - W_bar_i sigma``; and ``|g v|_2`` over the box of
 ``v = u^a + h`` by its corners instead of ``delta_g |v|_2``.
+
+Every sound number here is computed in exact rational arithmetic from the
+floats it depends on and rounded to the safe side last
+(:mod:`certificates.rounding`): upper bounds up, the half-widths of ``U'``
+down.  A bound on ``h`` given in the config (``uncertainty.bound: 0.3``) is
+an *assumption*, not a proof: it is kept as the sound side, labelled
+``assumed``, and checked against the tool's own samples of ``h`` (the
+tripwire of :mod:`certificates.certificate` then refuses to certify what
+rests on it when a sample beats it).
 """
 
 from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
@@ -25,18 +35,39 @@ from controller.network import BOUNDED_ACTIVATIONS
 from controller.uncertainty import ExpressionUncertainty, WingRockPaper
 
 from .interval_arithmetic import Interval, grid_cells
+from .rounding import float_down, float_up, frac, sqrt_up
+from .verified import norm2_upper
 
 
 @dataclass(frozen=True)
 class UncertaintyBound:
-    """Per-input bounds of ``|h_i(x)|`` over ``X``: sound and empirical sides."""
+    """Per-input bounds of ``|h_i(x)|`` over ``X``: sound and empirical sides.
+
+    ``assumed`` is True when the sound side is the config's stated bound
+    (not proven by the tool); ``witness`` gives, per input, the sampled
+    state where ``|h_i|`` is largest and that value (noise bound included).
+    """
 
     sound: np.ndarray
     empirical: np.ndarray
     method: str
+    assumed: bool = False
+    witness: tuple = ()
+
+    @property
+    def beaten(self) -> list[int]:
+        """Inputs whose sound side is below the sampled value (a broken bound)."""
+        return [i for i, (s, e) in enumerate(zip(self.sound, self.empirical)) if e > s]
 
     def to_dict(self) -> dict:
-        return {"sound": [float(v) for v in self.sound], "empirical": [float(v) for v in self.empirical], "method": self.method}
+        return {"sound": [float(v) for v in self.sound], "empirical": [float(v) for v in self.empirical],
+                "method": self.method, "assumed": bool(self.assumed), "witness": list(self.witness),
+                "beaten_by_samples": self.beaten}
+
+
+def _add_up(*terms) -> float:
+    """``sum(terms)`` rounded up (exact sum of the floats)."""
+    return float_up(sum((frac(float(t)) for t in terms), Fraction(0)))
 
 
 def _grid(x_min: np.ndarray, x_max: np.ndarray, budget: int = 40_000) -> np.ndarray:
@@ -72,28 +103,40 @@ def uncertainty_bound(
     pts = _grid(x_min, x_max)
     if isinstance(model, WingRockPaper):
         m = 1
-        emp_det = max(abs(float(model.V0 @ model.basis(x))) for x in pts[:: max(1, len(pts) // 4000)])
-        empirical = np.array([abs(model.amplitude) * emp_det + model.noise_bound])
+        sub = pts[:: max(1, len(pts) // 4000)]
+        det = np.abs(np.array([float(model.V0 @ model.basis(x)) for x in sub]))
+        k = int(np.argmax(det))
+        empirical = np.array([abs(model.amplitude) * float(det[k]) + model.noise_bound])
+        at = [sub[k]]
     else:
         m = model.m
         vals = np.column_stack([np.abs(np.broadcast_to(fn(pts), (len(pts),))) for fn in model.functions])
-        empirical = vals.max(axis=0) + model.noise_bound
+        vals = np.where(np.isfinite(vals), vals, -np.inf)
+        ks = np.argmax(vals, axis=0)
+        empirical = vals[ks, np.arange(m)] + model.noise_bound
+        at = [pts[k] for k in ks]
+    witness = tuple({"input": i, "x": [float(v) for v in at[i]], "value": float(empirical[i])} for i in range(m))
     if given is not None:
         sound = np.broadcast_to(np.asarray(given, float), (m,)).copy()
-        return UncertaintyBound(sound, np.minimum(empirical, sound) if np.all(empirical <= sound) else empirical, "given in config (uncertainty.bound)")
+        return UncertaintyBound(sound, empirical, "assumed: the bound stated in the config (uncertainty.bound), "
+                                "not proven; checked against sampled |h|", assumed=True, witness=witness)
     lo, hi = grid_cells(x_min, x_max, max(1, int(cells ** (1.0 / x_min.size))))
     if isinstance(model, WingRockPaper):
-        sound = np.array([abs(model.amplitude) * _wing_rock_sup(model, lo, hi) + model.noise_bound])
+        sound = np.array([_add_up(_mul_up(abs(model.amplitude), _wing_rock_sup(model, lo, hi)), model.noise_bound)])
         method = (
             f"interval arithmetic over {len(lo)} cells of X: |amplitude| sup |V0^T sat(varsigma'(x))| + noise_bound"
         )
-        return UncertaintyBound(sound, empirical, method)
+        return UncertaintyBound(sound, empirical, method, witness=witness)
     sound = np.empty(m)
     for i, fn in enumerate(model.functions):
         iv = fn.interval(lo, hi)
-        sound[i] = float(np.max(np.maximum(np.abs(iv.lo), np.abs(iv.hi)))) + model.noise_bound
+        sound[i] = _add_up(float(np.max(np.maximum(np.abs(iv.lo), np.abs(iv.hi)))), model.noise_bound)
     method = f"interval arithmetic over {len(lo)} cells of X + noise_bound"
-    return UncertaintyBound(sound, empirical, method)
+    return UncertaintyBound(sound, empirical, method, witness=witness)
+
+
+def _mul_up(a: float, b: float) -> float:
+    return float_up(frac(float(a)) * frac(float(b)))
 
 
 def _wing_rock_sup(model: WingRockPaper, lo: np.ndarray, hi: np.ndarray) -> float:
@@ -123,18 +166,33 @@ def sigma_bound(activations: tuple[str, ...] | list[str], n_last: int) -> float:
             f"the last hidden activation {activations[-1]!r} is unbounded: |phi| has no bound valid for "
             f"every retrained network (Assumption 2); use tanh or sigmoid"
         )
-    return float(np.sqrt(1.0 + n_last))
+    return sqrt_up(1 + int(n_last))
 
 
 def _max_norm_box(B: np.ndarray, radius: np.ndarray) -> float:
-    """``max |B v|_2`` over ``|v_i| <= radius_i`` (a convex maximum: at a corner)."""
+    """``max |B v|_2`` over ``|v_i| <= radius_i`` (a convex maximum: at a corner), rounded up.
+
+    Exact: ``|B v|^2`` at each corner in rational arithmetic, then a checked
+    square root.  Beyond 16 inputs, ``|B|_2 |radius|_2`` (both proven).
+    """
+    B = np.asarray(B, float)
+    radius = np.asarray(radius, float)
     m = radius.size
     if m > 16:
-        return float(np.linalg.norm(B, 2) * np.linalg.norm(radius))
-    best = 0.0
-    for signs in itertools.product((-1.0, 1.0), repeat=m):
-        best = max(best, float(np.linalg.norm(B @ (np.asarray(signs) * radius))))
-    return best
+        return _mul_up(norm2_upper(B), sqrt_up(sum(frac(float(r)) ** 2 for r in radius)))
+    Bq = [[frac(float(v)) for v in row] for row in B]
+    rq = [frac(float(r)) for r in radius]
+    best = Fraction(0)
+    for signs in itertools.product((-1, 1), repeat=m):
+        v = [s * r for s, r in zip(signs, rq)]
+        sq = sum((sum((row[j] * v[j] for j in range(m)), Fraction(0)) ** 2 for row in Bq), Fraction(0))
+        best = max(best, sq)
+    return sqrt_up(best)
+
+
+def _norm_up(v) -> float:
+    """``|v|_2`` rounded up."""
+    return sqrt_up(sum((frac(float(x)) ** 2 for x in np.atleast_1d(v)), Fraction(0)))
 
 
 @dataclass(frozen=True)
@@ -203,28 +261,35 @@ def disturbance_bounds(
     m = u_max.size
     if B is not None:
         B = np.asarray(B, float)
-        delta_g = float(np.linalg.norm(B, 2))
+        delta_g = norm2_upper(B)
     delta_g = float(delta_g)
     if W_bar_i is None:
         W_bar, sig, ua, ua_i = 0.0, 0.0, 0.0, np.zeros(m)
     else:
         W_bar_i = np.broadcast_to(np.asarray(W_bar_i, float), (m,))
-        W_bar = float(np.sum(W_bar_i**2))
+        W_bar_q = sum((frac(float(w)) ** 2 for w in W_bar_i), Fraction(0))
+        W_bar = float_up(W_bar_q)
         sig = float(sigma)
-        ua = float(np.sqrt(W_bar) * sig)
-        ua_i = W_bar_i * sig
-    w_max = delta_g * float(np.linalg.norm(h_bound))
+        ua = _mul_up(sqrt_up(W_bar_q), sig)
+        ua_i = np.array([_mul_up(w, sig) for w in W_bar_i])
+    w_max = _mul_up(delta_g, _norm_up(h_bound))
+    if B is not None:
+        w_max_ref = _max_norm_box(B, h_bound)
+        w_prime_ref = _max_norm_box(B, np.array([_add_up(a, h) for a, h in zip(ua_i, h_bound)]))
+    else:
+        w_max_ref = w_max
+        w_prime_ref = _mul_up(delta_g, _norm_up([_add_up(a, h) for a, h in zip(ua_i, h_bound)]))
     return DisturbanceBounds(
         sigma=sig,
         W_bar=W_bar,
         ua_max=ua,
         delta_g=delta_g,
         w_max=w_max,
-        w_prime_max=delta_g * ua + w_max,
-        u_prime_max=u_max - ua,
+        w_prime_max=float_up(frac(delta_g) * frac(ua) + frac(w_max)),
+        u_prime_max=np.array([float_down(frac(float(u)) - frac(ua)) for u in u_max]),
         h_bound=h_bound,
         ua_max_i=ua_i,
-        u_prime=u_max - ua_i,
-        w_max_refined=_max_norm_box(B, h_bound) if B is not None else delta_g * float(np.linalg.norm(h_bound)),
-        w_prime_max_refined=_max_norm_box(B, ua_i + h_bound) if B is not None else delta_g * float(np.linalg.norm(ua_i + h_bound)),
+        u_prime=np.array([float_down(frac(float(u)) - frac(float(a))) for u, a in zip(u_max, ua_i)]),
+        w_max_refined=w_max_ref,
+        w_prime_max_refined=w_prime_ref,
     )

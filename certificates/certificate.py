@@ -19,8 +19,12 @@ from .bounds import UncertaintyBound
 from .conditions import CERTIFIED, INCONCLUSIVE, REFUTED, Condition, combine, judge
 from .constants import Constant, value_constants
 from .design import Ingredients
+from .rounding import Bracket
 from .terminal import assumption1_verdict
 from .tightening import verify_rpi
+from .tripwire import RTOL as TRIPWIRE_RTOL
+from .tripwire import bound_breaches, breaches
+from .verified import norm2_upper
 
 SCHEMA = "deepmpc-verify/certificate/v1"
 
@@ -136,17 +140,21 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
         consts["delta_g_hat"] = Constant(lip["delta_g"]["sound"], lip["delta_g"]["empirical"], None,
                                          "|g(x)| on X_c_hat(0): bounded by delta_g over X")
     else:
-        L_f = float(np.linalg.norm(inp.A, 2))
-        delta_g = float(np.linalg.norm(inp.B, 2))
-        consts["L_f"] = Constant(L_f, L_f, L_f, "closed form |A|_2 (linear prior f(x) = A x)")
+        L_f, L_f_emp = norm2_upper(inp.A), _attained_norm(inp.A)
+        delta_g, delta_g_emp = norm2_upper(inp.B), _attained_norm(inp.B)
+        proof = "sound: a float candidate s proven by s^2 I - M^T M >= 0 in exact rational arithmetic; " \
+                "empirical: |M v| at the computed top right singular vector v"
+        consts["L_f"] = Constant(L_f, L_f_emp, L_f_emp, f"|A|_2 (linear prior f(x) = A x); {proof}")
         consts["L_g"] = Constant(0.0, 0.0, 0.0, "closed form: g(x) = B is constant")
-        consts["delta_g"] = Constant(delta_g, delta_g, delta_g, "closed form |B|_2 (g(x) = B)")
-        consts["delta_g_hat"] = Constant(delta_g, delta_g, delta_g, "|g(x)| on X_c_hat(0): |B|_2 (g constant)")
+        consts["delta_g"] = Constant(delta_g, delta_g_emp, delta_g_emp, f"|B|_2 (g(x) = B); {proof}")
+        consts["delta_g_hat"] = Constant(delta_g, delta_g_emp, delta_g_emp, "|g(x)| on X_c_hat(0): |B|_2 (g constant)")
     consts["sigma"] = Constant(b.sigma, None, b.sigma, "sqrt(1 + n_L): a bounded last activation bounds |phi| for every retrained network")
     consts["w_prime_max"] = Constant(
         sound=b.w_prime_max_refined, empirical=w_emp, paper=b.w_prime_max,
-        method="delta_g u^a_max + w_max; sound: max |B v| over |v_i| <= W_bar_i sigma + sup|h_i| (refined); "
-               "empirical: the same with the sampled sup|h_i|",
+        method="delta_g u^a_max + w_max; sound: max |B v| over |v_i| <= W_bar_i sigma + sup|h_i| (refined, exact "
+               "at the corners, rounded up); empirical: the same with the sampled sup|h_i|"
+               + ("; ASSUMED: sup|h_i| is the bound stated in the config (uncertainty.bound), not proven" if hb.assumed else ""),
+        details={"assumes": ["uncertainty.bound"]} if hb.assumed else {},
     )
     consts["theta"] = Constant(inp.theta, inp.theta, inp.theta, "config (adaptive.theta)")
     t1 = time.perf_counter()
@@ -192,11 +200,28 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
         details={} if beta is None else {k: v for k, v in beta.items() if k not in ("value", "method")},
     )
 
+    # ---- the tripwire: no sound side may be beaten by its own witness.
+    trip = breaches(consts)
+    trip.update(bound_breaches("h_bound", hb.sound, hb.empirical, hb.witness))
+    breached = _propagate(set(trip), DEPENDS)
+    for name in breached & set(consts):
+        consts[name].details = {**consts[name].details, "tripwire": trip.get(name, {"inherited_from": sorted(
+            dep for dep in DEPENDS.get(name, ()) if dep in breached)})}
+    assumptions = []
+    if hb.assumed:
+        assumptions.append({
+            "name": "uncertainty.bound",
+            "statement": f"|h_i(x)| <= {', '.join(f'{v:g}' for v in hb.sound)} on X (stated in the config, not proven)",
+            "used_by": ["w_prime_max", "c3", "c3_hat", "c_bar", "proposition1", "theorem1", "the tube (sets.tightening)",
+                        "the disturbance_bound claim"],
+            "contradicted_by_samples": bool(hb.beaten),
+        })
+
     # ---- conditions.
     conditions = {}
     a1 = assumption1_verdict(ing.terminal)
     conditions["assumption1"] = {**a1, "condition": "c_f(f_bar(x, Kx)) - c_f(x) <= -c_s(x, Kx) on X_f, K x in U'"}
-    conditions["assumption2"] = _assumption2(consts, hb, inp.W_bar, b)
+    conditions["assumption2"] = _assumption2(consts, hb, inp.W_bar, b, breached)
     conditions["assumption3"] = _assumption3(inp.assumption3_evidence, consts["beta"])
     prop = Condition(
         "proposition1", "delta_g u^a_max + w_max < c1 c / (c2 c3)",
@@ -204,7 +229,7 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
         rhs=lambda v: v["c1"] * v["c"] / (v["c2"] * v["c3"]),
         uses=("w_prime_max", "c1", "c", "c2", "c3"),
     )
-    p1 = judge(prop, consts)
+    p1 = judge(prop, consts, breached)
     if conditions["assumption1"]["verdict"] != CERTIFIED and p1["verdict"] == CERTIFIED:
         p1 = {**p1, "verdict": INCONCLUSIVE, "decided_by": ["assumption1"]}
     p1["requires"] = ["assumption1"]
@@ -212,10 +237,11 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
     gamma_c = Condition("gamma_squared", "gamma^2 < 1/2", lhs=lambda v: v["gamma"] ** 2, rhs=lambda v: 0.5, uses=("gamma",))
 
     def beta_rhs(v):
-        g2 = 1.0 - 2.0 * v["gamma"] ** 2
-        if g2 <= 0:
+        g2 = 1 - 2 * v["gamma"] ** 2
+        if g2.hi <= 0:
             return -math.inf  # sqrt of a negative number: no beta > 0 can satisfy it
-        return v["c1"] * v["m"] / (math.sqrt(2.0) * v["sigma"] * v["c3_hat"] * v["delta_g_hat"]) * math.sqrt(g2 * (1.0 - v["theta"]))
+        g2 = Bracket(max(g2.lo, 0), g2.hi)
+        return v["c1"] * v["m"] / (Bracket.of(2).sqrt() * v["sigma"] * v["c3_hat"] * v["delta_g_hat"]) * (g2 * (1 - v["theta"])).sqrt()
 
     beta_c = Condition(
         "beta", "beta < c1 m / (sqrt(2) sigma c3_hat delta_g_hat) sqrt((1 - 2 gamma^2)(1 - theta))",
@@ -224,17 +250,23 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
     )
     parts = {
         "proposition1_condition": {k: v for k, v in p1.items() if k != "requires"},
-        "gamma_squared": judge(gamma_c, consts),
-        "beta": judge(beta_c, consts),
+        "gamma_squared": judge(gamma_c, consts, breached),
+        "beta": judge(beta_c, consts, breached),
         "assumption1": conditions["assumption1"],
         "assumption2": conditions["assumption2"],
         "assumption3": conditions["assumption3"],
     }
     conditions["theorem1"] = combine(
         "theorem1", "w'_max < c1 c/(c2 c3), gamma^2 < 1/2, beta < ..., with assumptions 1-3", parts)
+    if hb.assumed:
+        for key in ("proposition1", "theorem1"):
+            conditions[key]["assumes"] = ["uncertainty.bound"]
 
     # ---- sets.
     sets = _sets(inp, ing)
+    if "h_bound" in breached:
+        sets["tightening"]["proven"] = False
+        sets["tightening"]["not_proven_because"] = "the bound on h it is built from is beaten by samples (tripwire)"
     sets["X"] = {"lo": _lst(inp.x_min), "hi": _lst(inp.x_max)}
     sets["X_f"] = {"Q_f": _lst(ing.terminal.Q_f), "alpha": float(ing.terminal.alpha)}
     for key, level in (("X_c", consts["c"].sound), ("X_c_bar", consts["c_bar"].sound)):
@@ -257,11 +289,52 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
         "conditions": conditions,
         "verdicts": verdicts,
         "all_certified": all(v == CERTIFIED for v in verdicts.values()),
+        "assumptions": assumptions,
+        "tripwire": {
+            "rule": "upper bounds: sound >= empirical; lower bounds: sound <= empirical; stated bounds hold on samples",
+            "relative_tolerance": TRIPWIRE_RTOL,
+            "breaches": trip,
+            "not_certifiable": sorted(breached),
+        },
         "network": net_info,
         "controllers": {name: _controller_summary(i) for name, i in inp.ingredients.items()},
         "notes": list(dict.fromkeys(inp.notes + ing.notes)),
     }
     return cert, timings
+
+
+#: What each sound side rests on: a breach of any of them makes it unusable too.
+DEPENDS: dict[str, tuple[str, ...]] = {
+    "w_prime_max": ("h_bound", "delta_g", "sigma"),
+    "c3": ("h_bound", "w_prime_max", "c"),
+    "c3_hat": ("c3", "c_bar", "c"),
+    "c_bar": ("c1", "c2", "c3", "w_prime_max"),
+    "gamma": ("c1", "c2"),
+    "c2": ("c",),
+    "delta_g_hat": ("delta_g",),
+}
+
+
+def _propagate(breached: set[str], depends: dict[str, tuple[str, ...]]) -> set[str]:
+    """Close ``breached`` under ``depends`` (a constant resting on a breached one is breached)."""
+    out = {b.split("[")[0] for b in breached}
+    changed = True
+    while changed:
+        changed = False
+        for name, deps in depends.items():
+            if name not in out and any(dep in out for dep in deps):
+                out.add(name)
+                changed = True
+    return out
+
+
+def _attained_norm(M: np.ndarray) -> float:
+    """``|M v|_2`` at the float top right singular vector ``v`` (a witness of ``|M|_2``)."""
+    M = np.atleast_2d(np.asarray(M, float))
+    if M.size == 0:
+        return 0.0
+    v = np.linalg.svd(M)[2][0]
+    return float(np.linalg.norm(M @ v) / np.linalg.norm(v))
 
 
 def _sampled_g_norm(prior, x_min, x_max, radius) -> float:
@@ -281,7 +354,7 @@ def _matched_norm(B: np.ndarray, radius: np.ndarray) -> float:
     return _max_norm_box(np.asarray(B, float), np.asarray(radius, float))
 
 
-def _assumption2(consts: dict[str, Constant], hb: UncertaintyBound, W_bar: np.ndarray, b) -> dict:
+def _assumption2(consts: dict[str, Constant], hb: UncertaintyBound, W_bar: np.ndarray, b, breached=frozenset()) -> dict:
     """Assumption ``as:bounds_uncertainty``: W* bounded, |phi_j| <= sigma, |eps_j| <= eps_bar.
 
     The ideal weights are not identifiable, but the assumption only asks
@@ -292,8 +365,11 @@ def _assumption2(consts: dict[str, Constant], hb: UncertaintyBound, W_bar: np.nd
     sigma = consts["sigma"].sound
     hs = float(np.linalg.norm(hb.sound))
     ok = sigma is not None and math.isfinite(sigma) and math.isfinite(hs)
+    defect = sorted({"sigma", "h_bound"} & set(breached))
+    out_defect = {"defect": defect, "reason": "the sound side of " + ", ".join(defect) + " is beaten by samples"} if defect else {}
     return {
-        "verdict": CERTIFIED if ok else INCONCLUSIVE,
+        **out_defect,
+        "verdict": CERTIFIED if (ok and not defect) else INCONCLUSIVE,
         "condition": "exist W* with |W*^(i)| <= W_bar_i, |phi_j| <= sigma, |eps_j| <= eps_bar",
         "lhs": 0.0,
         "rhs": float(np.min(W_bar)),

@@ -9,6 +9,17 @@ an empirical side. It is
 - ``inconclusive`` otherwise, and the verdict names the constant(s) whose
   gap decides it: those that, moved alone to their empirical side, would
   certify it.
+
+Both sides are decided in exact arithmetic: the constants are floats (exact
+rationals), the formula is evaluated on :class:`~certificates.rounding.Bracket`
+point intervals (exact except square roots, which are bracketed), and a
+condition holds on a side only if the whole bracket of ``lhs`` lies below
+the whole bracket of ``rhs``.  No rounding of the formula can turn a
+failing condition into a certified one.
+
+A constant whose sound side is beaten by its own empirical side (the
+tripwire of :mod:`certificates.certificate`) is *breached*: nothing that
+uses it is certified (``judge(..., breached=...)``).
 """
 
 from __future__ import annotations
@@ -18,6 +29,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from .constants import Constant
+from .rounding import Bracket, float_down
 
 CERTIFIED, INCONCLUSIVE, REFUTED = "certified", "inconclusive", "refuted"
 
@@ -33,41 +45,75 @@ class Condition:
     uses: tuple[str, ...]
     strict: bool = True
 
-    def holds(self, lhs: float | None, rhs: float | None) -> bool | None:
-        if rhs is not None and rhs == -math.inf:
+    def holds(self, lhs: Bracket | None, rhs: Bracket | None) -> bool | None:
+        """True if ``lhs < rhs`` surely, False if it surely fails, None if undecided."""
+        if rhs is not None and rhs.hi == -math.inf:
             return False  # nothing lies below -inf
-        if lhs is None or rhs is None or (isinstance(lhs, float) and math.isnan(lhs)) or (isinstance(rhs, float) and math.isnan(rhs)):
+        if lhs is None or rhs is None:
             return None
-        return lhs < rhs if self.strict else lhs <= rhs
+        if (lhs.surely_below(rhs) if self.strict else lhs.surely_at_most(rhs)):
+            return True
+        if (rhs.surely_at_most(lhs) if self.strict else rhs.surely_below(lhs)):
+            return False
+        return None
 
 
-def _values(constants: dict[str, Constant], side: str, override: dict[str, str] | None = None) -> dict[str, float | None]:
+def _bracket(v) -> Bracket | None:
+    if v is None:
+        return None
+    if isinstance(v, Bracket):
+        return v
+    v = float(v)
+    return None if math.isnan(v) else Bracket.of(v)
+
+
+def _values(constants: dict[str, Constant], side: str, override: dict[str, str] | None = None) -> dict[str, Bracket | None]:
     out = {}
     for k, c in constants.items():
         s = (override or {}).get(k, side)
-        out[k] = c.side(s)
+        out[k] = _bracket(c.side(s))
     return out
 
 
-def _safe(fn, vals):
+def _safe(fn, vals) -> Bracket | None:
     try:
         v = fn(vals)
-    except (TypeError, ValueError, ZeroDivisionError):
+    except (TypeError, ValueError, ZeroDivisionError, ArithmeticError):
         return None
-    if v is None:
-        return None
-    return float(v)
+    return _bracket(v)
 
 
-def judge(cond: Condition, constants: dict[str, Constant]) -> dict:
-    """The verdict of one condition with both evaluations and, if inconclusive, what decides it."""
+def _display(b: Bracket | None, how: str) -> float | None:
+    """A float for the table: the safe end on the sound side, the middle on the empirical side."""
+    if b is None:
+        return None
+    if how == "upper":
+        return b.upper_float()
+    if how == "lower":
+        return b.lower_float()
+    return b.midpoint_float()
+
+
+def judge(cond: Condition, constants: dict[str, Constant], breached: frozenset[str] | set[str] = frozenset()) -> dict:
+    """The verdict of one condition with both evaluations and, if inconclusive, what decides it.
+
+    ``breached`` names constants whose sound side failed the tripwire: a
+    condition that uses one cannot be certified.
+    """
     ev = {}
     for side in ("sound", "empirical"):
         vals = _values(constants, side)
         lhs, rhs = _safe(cond.lhs, vals), _safe(cond.rhs, vals)
-        ev[side] = {"lhs": lhs, "rhs": rhs, "margin": None if (lhs is None or rhs is None) else rhs - lhs,
-                    "holds": cond.holds(lhs, rhs)}
-    if ev["sound"]["holds"]:
+        if side == "sound":
+            shown_lhs, shown_rhs = _display(lhs, "upper"), _display(rhs, "lower")
+            margin = None if (lhs is None or rhs is None) else float_down(rhs.lo - lhs.hi) if (
+                math.isfinite(rhs.lo) and math.isfinite(lhs.hi)) else float(rhs.lo - lhs.hi)
+        else:
+            shown_lhs, shown_rhs = _display(lhs, "mid"), _display(rhs, "mid")
+            margin = None if (shown_lhs is None or shown_rhs is None) else shown_rhs - shown_lhs
+        ev[side] = {"lhs": shown_lhs, "rhs": shown_rhs, "margin": margin, "holds": cond.holds(lhs, rhs)}
+    defect = sorted(k for k in cond.uses if k in breached)
+    if ev["sound"]["holds"] and not defect:
         verdict, shown = CERTIFIED, ev["sound"]
     elif ev["empirical"]["holds"] is False:
         verdict, shown = REFUTED, ev["empirical"]
@@ -84,8 +130,12 @@ def judge(cond: Condition, constants: dict[str, Constant]) -> dict:
         "empirical": ev["empirical"],
         "uses": list(cond.uses),
     }
+    if defect:
+        out["defect"] = defect
+        out["reason"] = ("the sound side of " + ", ".join(defect) + " is beaten by a witness, or rests on one "
+                         "that is (tripwire): nothing that uses it is certified")
     if verdict == INCONCLUSIVE:
-        out["decided_by"] = deciding_constants(cond, constants)
+        out["decided_by"] = defect or deciding_constants(cond, constants)
     return out
 
 

@@ -182,6 +182,7 @@ def run_certify(cfg: Config, text: str, out: Path, runs=None, workers=None, sche
     if arr is not None:
         ub = ultimate_bounds(plan, ctrl, arr, cert)
     bad = defects(claims)
+    breached = cert.get("tripwire", {}).get("breaches", {})
     diverged = {n: c["diverged_runs"] for n, c in sim.summary["controllers"].items() if c["diverged_runs"]}
     cert["simulation"] = {
         "runs": n_runs,
@@ -217,24 +218,30 @@ def run_certify(cfg: Config, text: str, out: Path, runs=None, workers=None, sche
 
     if as_json:
         sys.stdout.write(dumps(cert))
-    if not quiet or bad or diverged:
+    if not quiet or bad or diverged or breached:
         lines = []
+        if breached:
+            lines.append("DEFECT: sound sides beaten by their own witnesses (tripwire; nothing that uses them is "
+                         "certified): " + "; ".join(
+                             f"{n} sound {b['sound']:.6g} {'<' if b['role'] == 'upper' else '>'} empirical {b['empirical']:.6g}"
+                             + (f" at x = {b['witness']['x']}" if "witness" in b else "") for n, b in breached.items()))
         if diverged:
             lines.append("DIVERGED: the closed loop left every bound in " + "; ".join(
                 f"{n} runs {runs_}" for n, runs_ in diverged.items()) + " (those runs stop there)")
         if bad:
             lines.append("DEFECT: certified claims violated in simulation: " + ", ".join(
-                f"{n} ({claims[n].violated}/{claims[n].checked}, worst slack {claims[n].min_slack:.3g} at {claims[n].worst})" for n in bad))
+                f"{n} ({claims[n].certified_violated} of {claims[n].certified_steps} certified steps, worst slack "
+                f"{claims[n].min_slack:.3g} at {claims[n].worst})" for n in bad))
         if not quiet:
             lines.append(verdict_table(cert))
             if not cert["sets"]["tightening"]["feasible"]:
                 lines.append(f"tightening: infeasible: {cert['sets']['tightening']['reason']}")
-            unc = [n for n, c in claims.items() if not c.certified and c.violated]
+            unc = [n for n, c in claims.items() if c.violated > c.certified_violated]
             lines.append(f"claims: {sum(c.checked for c in claims.values())} checks of {len(claims)} claims; "
                          f"defects: {len(bad)}; uncertified claims violated: {', '.join(unc) or 'none'}")
             lines.append(f"results and report in {out}/ (report.html)")
         sys.stderr.write("\n".join(lines) + "\n")
-    return 0 if (cert["all_certified"] and not bad and not diverged) else 1
+    return 0 if (cert["all_certified"] and not bad and not diverged and not breached) else 1
 
 
 def _dask_executor(address: str):

@@ -1,19 +1,26 @@
-"""Every certified claim, checked along every simulated trajectory.
+"""Every claim of the analysis, checked along every simulated trajectory.
 
-A claim is an inequality the analysis promises at certain steps. Each has a
-``basis``: what makes it certified (a verdict of the certificate, or the
-construction of the controller). A claim is *certified* when its basis is;
-a certified claim that is violated along a trajectory is a defect (a bug or
-a broken assumption) and makes ``certify`` exit 1. Uncertified claims are
-checked too: their violations say how far the theory is from the run.
+A claim is an inequality the analysis promises at certain steps. It carries
+its **premises**, of two kinds:
 
-Each claim records ``checked`` (number of steps where it applies),
-``violated``, ``min_slack`` (smallest ``rhs - lhs``; negative when
-violated) and where the worst case happened.
+- *certificate premises*: verdicts and sound constants it rests on
+  (``proposition1`` certified, ``c3`` not breached by the tripwire, ...), the
+  same for every step; and
+- *step premises*: facts of the trajectory at that step (``t >= N_g``,
+  ``x_t in X``, ``V_m(x_s) <= c`` at some ``N_g <= s <= t``, the controller
+  is the certified one), checked from the simulated data.
 
-The lemma and proposition claims concern the certified controller in the
-regulation phase (``t >= N_g``, the reference at 0) inside the invariant
-tube ``X_c(0) = {V_m <= c}``, where the certificate's constants hold.
+A step is checked *as certified* only where every premise holds: all the
+certificate premises, and the step premises at that step. A violation at a
+certified step is a **defect** (a bug or a broken assumption) and makes
+``certify`` exit 1. Every other step where the claim applies is checked
+too, as an uncertified claim: its violations say how far the theory is from
+the run.
+
+Each claim records ``checked`` (steps where it applies), ``certified_steps``
+(of those, the steps checked as certified), ``violated``,
+``certified_violated``, ``min_slack`` (smallest ``rhs - lhs``; negative
+when violated) and where the worst case happened.
 """
 
 from __future__ import annotations
@@ -26,50 +33,78 @@ from .build import Plan, make_mpc
 
 CERTIFIED = "certified"
 
+#: Relative tolerance of a claim's inequality (solver and float rounding along the loop).
+CLAIM_RTOL = 1e-7
+
 
 @dataclass
 class Claim:
     name: str
     statement: str
-    basis: str
-    certified: bool
+    #: Certificate premises: ``(text, holds)``.
+    premises: list[tuple[str, bool]]
+    #: Step premises, described (checked per step from the trajectory).
+    step_premises: list[str] = field(default_factory=list)
     checked: int = 0
+    certified_steps: int = 0
     violated: int = 0
+    certified_violated: int = 0
     min_slack: float | None = None
     worst: dict | None = None
     per_controller: dict = field(default_factory=dict)
 
-    def add(self, controller: str, run: int, steps: np.ndarray, slack: np.ndarray, tol: np.ndarray | float) -> None:
+    @property
+    def certified(self) -> bool:
+        """Every certificate premise holds (the step premises are checked per step)."""
+        return all(ok for _, ok in self.premises)
+
+    @property
+    def basis(self) -> str:
+        return "; ".join(text for text, _ in self.premises) or "none"
+
+    def add(self, controller: str, run: int, steps, slack, tol, certified_at=True) -> None:
+        """Record the slacks of one run: ``certified_at`` (bool or per-step mask) says where the step premises hold."""
         slack = np.asarray(slack, float).reshape(-1)
         steps = np.asarray(steps).reshape(-1)
         tol = np.broadcast_to(np.asarray(tol, float), slack.shape)
+        cert = np.broadcast_to(np.asarray(certified_at, bool), slack.shape) & self.certified
         keep = np.isfinite(slack)  # steps after a divergence are not checked
         if not keep.all():
-            slack, steps, tol = slack[keep], steps[keep], tol[keep]
+            slack, steps, tol, cert = slack[keep], steps[keep], tol[keep], cert[keep]
         if slack.size == 0:
             return
-        bad = int(np.sum(slack < -tol))
+        bad = slack < -tol
         self.checked += int(slack.size)
-        self.violated += bad
+        self.certified_steps += int(np.sum(cert))
+        self.violated += int(np.sum(bad))
+        self.certified_violated += int(np.sum(bad & cert))
         k = int(np.argmin(slack))
-        pc = self.per_controller.setdefault(controller, {"checked": 0, "violated": 0, "min_slack": None})
+        pc = self.per_controller.setdefault(
+            controller, {"checked": 0, "certified_steps": 0, "violated": 0, "certified_violated": 0, "min_slack": None})
         pc["checked"] += int(slack.size)
-        pc["violated"] += bad
+        pc["certified_steps"] += int(np.sum(cert))
+        pc["violated"] += int(np.sum(bad))
+        pc["certified_violated"] += int(np.sum(bad & cert))
         if pc["min_slack"] is None or slack[k] < pc["min_slack"]:
             pc["min_slack"] = float(slack[k])
         if self.min_slack is None or slack[k] < self.min_slack:
             self.min_slack = float(slack[k])
-            self.worst = {"controller": controller, "run": int(run), "t": int(steps[k])}
+            self.worst = {"controller": controller, "run": int(run), "t": int(steps[k]), "certified_step": bool(cert[k])}
 
     @property
     def defect(self) -> bool:
-        return self.certified and self.violated > 0
+        return self.certified_violated > 0
 
     def to_dict(self) -> dict:
         return {
             "statement": self.statement, "basis": self.basis, "certified": self.certified,
-            "checked": self.checked, "violated": self.violated, "min_slack": self.min_slack,
-            "worst": self.worst, "defect": self.defect, "per_controller": self.per_controller,
+            "premises": [{"premise": text, "holds": bool(ok)} for text, ok in self.premises],
+            "step_premises": list(self.step_premises),
+            "checked": self.checked, "certified_steps": self.certified_steps,
+            "violated": self.violated, "certified_violated": self.certified_violated,
+            "min_slack": self.min_slack, "worst": self.worst, "defect": self.defect,
+            "tolerance": f"{CLAIM_RTOL:g} relative (max(1, |scale|))",
+            "per_controller": self.per_controller,
         }
 
 
@@ -88,41 +123,72 @@ def disturbance_norms(dz, x: np.ndarray, ua: np.ndarray, h: np.ndarray) -> np.nd
 
 
 def _tol(scale) -> np.ndarray:
-    return 1e-7 * np.maximum(1.0, np.abs(np.asarray(scale, float)))
+    return CLAIM_RTOL * np.maximum(1.0, np.abs(np.asarray(scale, float)))
+
+
+def _usable(cert: dict, *names: str) -> tuple[str, bool]:
+    """The premise "these sound constants exist and no tripwire breach touches them"."""
+    consts = cert["constants"]
+    bad = set(cert.get("tripwire", {}).get("not_certifiable", []))
+    ok = all(consts.get(n, {}).get("sound") is not None and n not in bad for n in names)
+    return f"sound {', '.join(names)} (not breached)", ok
+
+
+def _verdict(cert: dict, name: str, label: str | None = None) -> tuple[str, bool]:
+    return f"{label or name} certified", cert["conditions"].get(name, {}).get("verdict") == CERTIFIED
+
+
+def _h_bound_premise(cert: dict) -> tuple[str, bool]:
+    hb = cert["bounds"]["h_bound"]
+    bad = "h_bound" in set(cert.get("tripwire", {}).get("not_certifiable", []))
+    text = ("sup |h| over X as stated in the config (ASSUMED, not proven), not beaten by samples" if hb.get("assumed")
+            else "sup |h| over X proven (interval arithmetic), not beaten by samples")
+    return text, not bad
 
 
 def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]]) -> dict[str, Claim]:
     """All claims over all runs of all controllers in ``arrays`` (stacked trajectories)."""
     dz = plan.dz
-    verdicts = {k: v["verdict"] for k, v in cert["conditions"].items()}
-    a1 = verdicts.get("assumption1") == CERTIFIED
-    p1 = verdicts.get("proposition1") == CERTIFIED
-    by_construction = "construction of the controller"
-    claims = {
-        "x_in_X": Claim("x_in_X", "x_t in X", "proposition1 (iii): X_c inside X, invariant", p1),
-        "u_in_U": Claim("u_in_U", "u_t in U", by_construction + " (first-input constraint)", True),
-        "ua_bound": Claim("ua_bound", "|u^a_t,i| <= W_bar_i sigma (<= u^a_max)", by_construction + " (projection, bounded features)", True),
-        "disturbance_bound": Claim("disturbance_bound", "|g(x_t)(u^a_t + h(x_t))| <= w'_max", "bounds (sound sup|h|, projection)", True),
-        "K_column_norms": Claim("K_column_norms", "|K_t^(i)| <= W_bar_i", by_construction + " (projection e:projection)", True),
-        "reference_in_X_r": Claim("reference_in_X_r", "x^r_t in X_r (t >= 1), the governor's state set", by_construction + " (governor constraints)", True),
-        "reference_in_U_r": Claim("reference_in_U_r", "u^r_t in U_r, the governor's input set", by_construction + " (governor constraints)", True),
-        "first_input": Claim("first_input", "|u_{t|t} + u^a_t|_inf <= u_max (e:constraint_first_control)", by_construction, True),
-        "later_inputs": Claim("later_inputs", "u_{t+i|t} in U' for i >= 1 (e:constraint_remaining_control)", by_construction, True),
-        "lemma_value_i": Claim("lemma_value_i", "c_f(x_{t+N|t} - x^r_{t+N}) <= alpha whenever V_m(x_t) <= c (lem:value_mpc i)", "c <= alpha", True),
-        "lemma_stability_i": Claim("lemma_stability_i", "V_hat(x_{t+1|t}) - V_m(x_t) <= -c_s(x_t, u*_t) on X_c(0), t >= N_g (lem:stability i)", "assumption1", a1),
-        "lemma_stability_iv": Claim("lemma_stability_iv", "V_m(x_{t+1}) <= gamma V_m(x_t) + c3 |g u_tilde_t| on X_c(0), t >= N_g (lem:stability iv)", "assumption1", a1),
-        "proposition1_i": Claim("proposition1_i", "V_m(x_{t+1}) - V_m(x_t) <= (c1/c2)(c_bar - V_m(x_t)) on X_c(0), t >= N_g: decrease outside X_c_bar (prop:main_tube i)", "assumption1 and the disturbance bound", a1),
-        "proposition1_ii": Claim("proposition1_ii", "V_m(x_t) <= c_bar implies V_m(x_{t+1}) <= c_bar, t >= N_g (prop:main_tube ii)", "proposition1 (c_bar <= c)", p1),
-    }
     certified_name = cert["controller"]
     consts = cert["constants"]
     c_lvl = consts["c"]["sound"]
     gamma, c3 = consts["gamma"]["sound"], consts["c3"]["sound"]
     c1, c2, cbar = consts["c1"]["sound"], consts["c2"]["sound"], consts["c_bar"]["sound"]
+    a1 = _verdict(cert, "assumption1", "Assumption 1 (terminal ingredients)")
+    p1 = _verdict(cert, "proposition1", "Proposition 1 (its condition w' < c1 c/(c2 c3))")
+    construction = ("construction of the controller", True)
+    in_X = "x_t in X (observed), where sup |h| and the bounds of g hold"
+    reg = "t >= N_g (the reference has reached 0) and the controller is the certified one"
+    claims = {
+        "x_in_X": Claim("x_in_X", "x_t in X", [p1, ("X_c(0) inside X: E(c) inside X, proven exactly", c_lvl is not None)],
+                        [reg, "V_m(x_s) <= c at some N_g <= s <= t (then x_t stays in X_c(0), inside X)"]),
+        "u_in_U": Claim("u_in_U", "u_t in U", [("construction of the controller (first-input constraint)", True)]),
+        "ua_bound": Claim("ua_bound", "|u^a_t,i| <= W_bar_i sigma (<= u^a_max)",
+                          [("construction of the controller (projection, bounded last activation)", True)]),
+        "disturbance_bound": Claim("disturbance_bound", "|g(x_t)(u^a_t + h(x_t))| <= w'_max",
+                                   [_h_bound_premise(cert), ("construction (projection, bounded features)", True)], [in_X]),
+        "K_column_norms": Claim("K_column_norms", "|K_t^(i)| <= W_bar_i", [("construction of the controller (projection e:projection)", True)]),
+        "reference_in_X_r": Claim("reference_in_X_r", "x^r_t in X_r (t >= 1), the governor's state set", [("construction of the governor (its constraints)", True)]),
+        "reference_in_U_r": Claim("reference_in_U_r", "u^r_t in U_r, the governor's input set", [("construction of the governor (its constraints)", True)]),
+        "first_input": Claim("first_input", "|u_{t|t} + u^a_t|_inf <= u_max (the first-input constraint of e:MPC)", [construction]),
+        "later_inputs": Claim("later_inputs", "u_{t+i|t} in U' for i >= 1 (the later-input constraint of e:MPC)", [construction]),
+        "lemma_value_i": Claim("lemma_value_i", "c_f(x_{t+N|t} - x^r_{t+N}) <= alpha whenever V_m(x_t) <= c (Lemma 2 (i))",
+                               [("c <= alpha, proven exactly", c_lvl is not None)],
+                               ["c <= alpha of this controller's own terminal set"]),
+        "lemma_stability_i": Claim("lemma_stability_i", "V_hat(x_{t+1|t}) - V_m(x_t) <= -c_s(x_t, u*_t) on X_c(0), t >= N_g (Lemma 3 (i))",
+                                   [a1], [reg]),
+        "lemma_stability_iv": Claim("lemma_stability_iv", "V_m(x_{t+1}) <= gamma V_m(x_t) + c3 |g u_tilde_t| on X_c(0), t >= N_g (Lemma 3 (iv))",
+                                    [a1, _usable(cert, "gamma", "c3")], [reg, in_X]),
+        "proposition1_i": Claim("proposition1_i", "V_m(x_{t+1}) - V_m(x_t) <= (c1/c2)(c_bar - V_m(x_t)) on X_c(0), t >= N_g: decrease outside X_c_bar (Proposition 1 (i))",
+                                [a1, _usable(cert, "c1", "c2", "c3", "c_bar"), _h_bound_premise(cert)], [reg, in_X]),
+        "proposition1_ii": Claim("proposition1_ii", "V_m(x_t) <= c_bar implies V_m(x_{t+1}) <= c_bar, t >= N_g (Proposition 1 (ii))",
+                                 [p1, _usable(cert, "c_bar")], [reg, in_X]),
+    }
     for name, arr in arrays.items():
         ing = plan.ingredients[name]
         alpha = float(ing.terminal.alpha)
         Q_f = ing.terminal.Q_f
+        is_cert = name == certified_name
         for run in range(arr["x"].shape[0]):
             ref = plan.reference(name, run)
             N, Ng = dz.N, ref.horizon
@@ -134,7 +200,14 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
             ts = np.arange(T)
             tsx = np.arange(T + 1)
             slack_x = np.minimum(x - dz.x_min, dz.x_max - x).min(axis=1)
-            claims["x_in_X"].add(name, run, tsx, slack_x, _tol(dz.x_max.max()))
+            inside_X = slack_x >= 0  # an observed step premise: exact comparison, no tolerance
+            # x_in_X, certified from the first s >= N_g with V_m(x_s) <= c on (Proposition 1: invariance).
+            entered = np.zeros(T + 1, bool)
+            if is_cert and c_lvl is not None:
+                hit = np.nonzero((np.arange(T) >= Ng) & (V <= c_lvl))[0]
+                if hit.size:
+                    entered[hit[0]:] = True
+            claims["x_in_X"].add(name, run, tsx, slack_x, _tol(dz.x_max.max()), entered)
             claims["u_in_U"].add(name, run, ts, (dz.u_max - np.abs(u)).min(axis=1), _tol(dz.u_max.max()))
             claims["first_input"].add(name, run, ts, (dz.u_max - np.abs(um + ua)).min(axis=1), _tol(dz.u_max.max()))
             if N > 1:
@@ -143,7 +216,7 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
                 claims["ua_bound"].add(name, run, ts, (ing.bounds.ua_max_i - np.abs(ua)).min(axis=1), _tol(1.0))
                 claims["K_column_norms"].add(name, run, ts, (dz.W_bar - arr["K_norms"][run]).min(axis=1), _tol(dz.W_bar.max()))
             wnorm = disturbance_norms(dz, x, ua, h)
-            claims["disturbance_bound"].add(name, run, ts, ing.bounds.w_prime_max_refined - wnorm, _tol(1.0))
+            claims["disturbance_bound"].add(name, run, ts, ing.bounds.w_prime_max_refined - wnorm, _tol(1.0), inside_X[:T])
             k = np.arange(1, min(Ng, T))
             if k.size:
                 xr = ref.x[k]
@@ -151,23 +224,26 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
             kr = np.arange(0, min(Ng, T))
             if kr.size:
                 claims["reference_in_U_r"].add(name, run, kr, (gov.u_r - np.abs(ref.u[kr])).min(axis=1), 1e-6)
-            # lem:value_mpc (i): at every step with V_m <= c (terminal cost about the reference).
-            xr_N = ref.states(0, T + N + 1)[N:N + T]
-            e_N = term - xr_N
-            cf = np.einsum("ti,ij,tj->t", e_N, Q_f, e_N)
-            inside = V <= c_lvl
-            claims["lemma_value_i"].add(name, run, ts[inside], (alpha - cf)[inside], _tol(alpha))
-            if name != certified_name:
-                continue
-            _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng)
+            # Lemma 2 (i): at every step with V_m <= c (terminal cost about the reference).
+            if c_lvl is not None:
+                xr_N = ref.states(0, T + N + 1)[N:N + T]
+                e_N = term - xr_N
+                cf = np.einsum("ti,ij,tj->t", e_N, Q_f, e_N)
+                inside = V <= c_lvl
+                claims["lemma_value_i"].add(name, run, ts[inside], (alpha - cf)[inside], _tol(alpha), c_lvl <= alpha)
+            if is_cert:
+                _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X)
     return claims
 
 
-def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng) -> None:
+def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X) -> None:
+    """Lemma 3 (i), (iv) and Proposition 1 (i), (ii) of the certified controller, t >= N_g, on X_c(0)."""
     dz = plan.dz
     x, ua, um, h, V = arr["x"][run], arr["u_a"][run], arr["u_m"][run], arr["h"][run], arr["V"][run]
     pred = arr["predicted_next"][run]
     T = um.shape[0]
+    if c_lvl is None:
+        return
     t = np.arange(Ng, T - 1)
     t = t[V[t] <= c_lvl]
     if t.size == 0:
@@ -178,14 +254,15 @@ def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, 
     V_hat = np.array([mpc.solve(int(k) + 1, pred[k], ua[k + 1]).value for k in t])
     claims["lemma_stability_i"].add(name, run, t, -cs - (V_hat - V[t]), _tol(V[t]))
     g_ut = disturbance_norms(dz, x, ua, h)[t]
-    rhs_iv = gamma * V[t] + c3 * g_ut
-    claims["lemma_stability_iv"].add(name, run, t, rhs_iv - V[t + 1], _tol(rhs_iv))
-    if cbar is not None:
+    if gamma is not None and c3 is not None:
+        rhs_iv = gamma * V[t] + c3 * g_ut
+        claims["lemma_stability_iv"].add(name, run, t, rhs_iv - V[t + 1], _tol(rhs_iv), inside_X[t])
+    if None not in (cbar, c1, c2):
         rhs_p = (c1 / c2) * (cbar - V[t])
-        claims["proposition1_i"].add(name, run, t, rhs_p - (V[t + 1] - V[t]), _tol(np.maximum(V[t], cbar)))
+        claims["proposition1_i"].add(name, run, t, rhs_p - (V[t + 1] - V[t]), _tol(np.maximum(V[t], cbar)), inside_X[t])
         t2 = np.arange(Ng, T - 1)
         t2 = t2[V[t2] <= cbar]
-        claims["proposition1_ii"].add(name, run, t2, cbar - V[t2 + 1], _tol(cbar))
+        claims["proposition1_ii"].add(name, run, t2, cbar - V[t2 + 1], _tol(cbar), inside_X[t2])
 
 
 def defects(claims: dict[str, Claim]) -> list[str]:

@@ -401,8 +401,7 @@ def _check_nonlinear(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
         A, B = prior.linearize(zero)
     if not (np.all(np.isfinite(f0)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise ConfigError("system.f: f, its Jacobian or g is not finite at the origin")
-    if np.max(np.abs(f0)) > 1e-9:
-        raise ConfigError(f"system.f: the origin must be an equilibrium of the prior, but f(0) = {np.round(f0, 9).tolist()}")
+    _check_exact_equilibrium(prior)
     x_min, x_max = np.asarray(cfg.constraints.x_min, float), np.asarray(cfg.constraints.x_max, float)
     if x_min.size == d and x_max.size == d:
         n = max(2, int(round(4000 ** (1 / d))))
@@ -412,6 +411,26 @@ def _check_nonlinear(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
             if not np.all(np.isfinite(G)) or np.linalg.matrix_rank(G) < m:
                 raise ConfigError(f"system.g: rank g(x) < {m} at x = {np.round(x, 6).tolist()} in X (g must have full column rank on X)")
     return A, B
+
+
+def _check_exact_equilibrium(prior) -> None:
+    """``f(0) = 0`` in exact arithmetic: the terminal decrease proof needs it (a float residue of 1e-10 breaks it)."""
+    import sympy as sp
+
+    f_sym, _, syms = prior.sympy()
+    zero = {s: sp.Integer(0) for s in syms}
+    for i, e in enumerate(f_sym):
+        v = e.xreplace(zero)
+        if v == 0:
+            continue
+        try:
+            exact_zero = sp.simplify(v) == 0
+        except Exception:  # noqa: BLE001 - sympy may fail on odd expressions: then it is not proven
+            exact_zero = False
+        if not exact_zero:
+            raise ConfigError(
+                f"system.f[{i}]: the origin must be an equilibrium of the prior exactly (f(0) = 0 in exact "
+                f"arithmetic, which the terminal decrease proof needs), but f[{i}](0) = {sp.sstr(v)}")
 
 
 def _check_numbers(cfg: Config) -> None:

@@ -173,7 +173,10 @@ def phase_figure(arrays: dict, names: list[str], cert: dict, meta: dict, path: P
         if alpha and np.isfinite(alpha):
             e = _ellipse(Qf, alpha)
             ax.plot(e[:, 0], e[:, 1], color="goldenrod", lw=1.2, ls="--", label=f"X_f, level {alpha:.3g}")
-        for key, color, lab in (("X_c", "#17becf", "X_c(0) (invariant tube)"), ("X_c_bar", "#d62728", "X_c_bar(0) (attractive tube)")):
+        proven = cert["conditions"]["proposition1"]["verdict"] == "certified"
+        tag = "" if proven else ", not proven"
+        for key, color, lab in (("X_c", "#17becf", f"X_c(0) (invariant tube{tag})"),
+                                ("X_c_bar", "#d62728", f"X_c_bar(0) (attractive tube{tag})")):
             b = sets.get(key, {}).get("boundary")
             if b:
                 b = np.asarray(b)
@@ -211,9 +214,11 @@ def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Pa
         ax.semilogy(t, np.maximum(V[r], 1e-12), color=COLORS.get(name, "C0"), lw=0.7, alpha=0.4)
     c = cert["constants"]["c"]["sound"]
     cbar = cert["constants"]["c_bar"]["sound"]
-    ax.axhline(c, color="C2", lw=1.2, label=f"c = {c:.3g} (invariant tube)")
+    p1 = cert["conditions"]["proposition1"]["verdict"]
+    status = "proven" if p1 == "certified" else f"not proven: Proposition 1 {p1}"
+    ax.axhline(c, color="C2", lw=1.2, label=f"c = {c:.3g} (invariant tube, {status})")
     if cbar:
-        ax.axhline(cbar, color="C3", lw=1.2, ls="-.", label=f"c_bar = {cbar:.3g} (attractive tube)")
+        ax.axhline(cbar, color="C3", lw=1.2, ls="-.", label=f"c_bar = {cbar:.3g} (attractive tube, {status})")
     ng = meta["governor_horizon"]
     ax.axvline(ng * meta["dt"] if meta["dt"] else ng, color="0.4", ls=":", lw=0.9, label="reference reaches 0")
     ax.set_xlabel(tlabel)

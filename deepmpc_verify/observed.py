@@ -96,30 +96,66 @@ def witnesses(plan: Plan, name: str, arr: dict[str, np.ndarray], level: float) -
 
 
 def ultimate_bounds(plan: Plan, name: str, arr: dict[str, np.ndarray], cert: dict) -> dict:
-    """Observed ultimate bound of ``V_m(x_t)`` and ``|x_t|`` against ``c_bar`` (and ``sqrt(c_bar/c1)``)."""
+    """Observed bounds of ``V_m(x_t)`` and ``|x_t|`` late in the runs, beside what is proven about them.
+
+    Proposition 1, when certified, proves a finite-time statement: for a run
+    with ``V_m(x_{N_g}) <= c``, ``V_m(x_t) - c_bar <= gamma^(t - N_g) (c -
+    c_bar)`` for ``t >= N_g``; so over the window ``t >= t_0`` the proven bound
+    is ``c_bar + gamma^(t_0 - N_g) max(0, c - c_bar)`` (and ``|x_t|^2 <=
+    V_m(x_t) / c1``). It is computed from the sound constants in exact
+    arithmetic and rounded up. When Proposition 1 is not certified nothing is
+    proven about the window: ``certified_V`` is None and ``not_proven`` says why.
+    The observed values are over the runs where the premise ``V_m(x_{N_g}) <= c``
+    holds (all runs when nothing is proven).
+    """
+    from fractions import Fraction
+
+    from certificates.rounding import float_up, frac, sqrt_up
+
+    from .claims import disturbance_norms
+
     Ng = plan.references[name].horizon
     T = arr["V"].shape[1]
     start = max(Ng, T // 2)
     if start >= T:
         start = T // 2
-    V_ult = float(np.max(arr["V"][:, start:])) if start < T else None
-    x_ult = float(np.max(np.linalg.norm(arr["x"][:, start:], axis=2)))
     c = cert["constants"]
-    cbar = c["c_bar"]["sound"]
-    c1 = c["c1"]["sound"]
-    x_bound = float(np.sqrt(cbar / c1)) if (cbar is not None and c1) else None
-    from .claims import disturbance_norms
-
+    verdict = cert["conditions"]["proposition1"]["verdict"]
+    vals = {k: c[k]["sound"] for k in ("c", "c_bar", "gamma", "c1")}
+    proven = verdict == "certified" and None not in vals.values() and vals["c1"] > 0 and start >= Ng
+    runs = np.arange(arr["V"].shape[0])
+    cert_V = x_bound = None
+    not_proven = None
+    if proven:
+        runs = runs[arr["V"][:, Ng] <= vals["c"]] if Ng < T else runs[:0]
+        excess = max(frac(vals["c"]) - frac(vals["c_bar"]), Fraction(0))
+        bound = frac(vals["c_bar"]) + frac(vals["gamma"]) ** (start - Ng) * excess
+        cert_V = float_up(bound)
+        x_bound = sqrt_up(Fraction(cert_V) / frac(vals["c1"]))
+    else:
+        not_proven = (f"Proposition 1 is {verdict}: nothing bounds V_m(x_t) late in the run"
+                      if verdict != "certified" else "a constant of Proposition 1 has no sound side")
+    V_win = arr["V"][runs, start:] if runs.size else np.zeros((0, 0))
+    V_ult = float(np.max(V_win)) if V_win.size else None
+    x_win = arr["x"][runs, start:] if runs.size else np.zeros((0, 0, arr["x"].shape[2]))
+    x_ult = float(np.max(np.linalg.norm(x_win, axis=2))) if x_win.size else None
     gw = disturbance_norms(plan.dz, arr["x"], arr["u_a"], arr["h"])
+    h_ok = "h_bound" not in set(cert.get("tripwire", {}).get("not_certifiable", []))
     return {
         "from_step": int(start),
+        "runs_with_premise": int(runs.size),
+        "premise": "V_m(x_{N_g}) <= c (then Proposition 1 bounds the run)" if proven else None,
+        "proven_statement": ("V_m(x_t) <= c_bar + gamma^(t - N_g) (c - c_bar) for t >= N_g" if proven else None),
+        "not_proven": not_proven,
         "observed_V": V_ult,
-        "certified_V": cbar,
-        "conservatism_V": (cbar / V_ult) if (cbar is not None and V_ult) else None,
+        "certified_V": cert_V,
+        "conservatism_V": (cert_V / V_ult) if (cert_V is not None and V_ult) else None,
         "observed_state_norm": x_ult,
         "certified_state_norm": x_bound,
         "conservatism_state_norm": (x_bound / x_ult) if (x_bound and x_ult) else None,
         "observed_w_prime": float(np.nanmax(gw)),
-        "certified_w_prime": c["w_prime_max"]["sound"],
-        "proposition1": cert["conditions"]["proposition1"]["verdict"],
+        "certified_w_prime": c["w_prime_max"]["sound"] if h_ok else None,
+        "w_prime_basis": ("assumed uncertainty.bound" if cert["bounds"]["h_bound"].get("assumed") else "proven")
+        if h_ok else "not proven: the bound on h is beaten by samples",
+        "proposition1": verdict,
     }

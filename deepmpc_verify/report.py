@@ -98,14 +98,21 @@ def _constant_rows(cert: dict) -> list[list[str]]:
     return rows
 
 
+CLAIM_HEADER = ["claim", "premises proven", "checked", "checked as certified", "violated", "min slack", "status",
+                "statement", "premises"]
+
+
 def _claim_rows(cert: dict) -> list[list[str]]:
     claims = cert.get("simulation", {}).get("claims", {})
     rows = []
     order = sorted(claims, key=lambda n: (not claims[n].get("defect"), not claims[n]["certified"], n))
     for name in order:
         c = claims[name]
-        status = "DEFECT" if c.get("defect") else ("ok" if c["violated"] == 0 else "violated (not certified)")
-        rows.append([name, "yes" if c["certified"] else "no", str(c["checked"]), str(c["violated"]), _fmt(c["min_slack"]), status, c["statement"]])
+        status = "DEFECT" if c.get("defect") else ("ok" if c["violated"] == 0 else "violated where not certified")
+        premises = "; ".join([p["premise"] + ("" if p["holds"] else " (NOT proven)") for p in c.get("premises", [])]
+                             + [f"per step: {p}" for p in c.get("step_premises", [])])
+        rows.append([name, "yes" if c["certified"] else "no", str(c["checked"]), str(c.get("certified_steps", "—")),
+                     str(c["violated"]), _fmt(c["min_slack"]), status, c["statement"], premises])
     return rows
 
 
@@ -140,10 +147,15 @@ def _observed_rows(cert: dict) -> list[list[str]]:
     ub = ob.get("ultimate_bounds")
     rows = []
     if ub:
-        rows.append(["ultimate V_m (t >= %d)" % ub["from_step"], _fmt(ub["observed_V"]), _fmt(ub["certified_V"]), _fmt(ub["conservatism_V"])])
-        rows.append(["ultimate |x|", _fmt(ub["observed_state_norm"]), _fmt(ub["certified_state_norm"]), _fmt(ub["conservatism_state_norm"])])
-        rows.append(["|g (u^a + h)|", _fmt(ub["observed_w_prime"]), _fmt(ub["certified_w_prime"]),
-                     _fmt(ub["certified_w_prime"] / ub["observed_w_prime"] if ub["observed_w_prime"] else None)])
+        why = ub.get("not_proven")
+        proven_V = _fmt(ub["certified_V"]) if ub["certified_V"] is not None else f"not proven ({why})"
+        proven_x = _fmt(ub["certified_state_norm"]) if ub["certified_state_norm"] is not None else "not proven"
+        rows.append(["max V_m(x_t), t >= %d" % ub["from_step"], _fmt(ub["observed_V"]), proven_V, _fmt(ub["conservatism_V"])])
+        rows.append(["max |x_t|, t >= %d" % ub["from_step"], _fmt(ub["observed_state_norm"]), proven_x, _fmt(ub["conservatism_state_norm"])])
+        w_cert = ub["certified_w_prime"]
+        rows.append(["|g (u^a + h)|", _fmt(ub["observed_w_prime"]),
+                     f"{_fmt(w_cert)} ({ub.get('w_prime_basis', 'proven')})" if w_cert is not None else f"not proven ({ub.get('w_prime_basis')})",
+                     _fmt(w_cert / ub["observed_w_prime"] if (w_cert is not None and ub["observed_w_prime"]) else None)])
     beta = ob.get("beta")
     if beta:
         rows.append(["beta (smallest consistent with the data)", _fmt(beta["value"]), "—", "—"])
@@ -154,12 +166,12 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
     cert, sim, run = res["cert"], res["sim"], res["run"]
     lines = [f"# Design report: {cert['name']}", ""]
     lines += _summary_lines(cert, sim)
-    defects = [n for n, c in cert.get("simulation", {}).get("claims", {}).items() if c.get("defect")]
-    if defects:
-        lines += ["", "## DEFECTS: certified claims violated in simulation", ""]
-        for n in defects:
-            c = cert["simulation"]["claims"][n]
-            lines.append(f"- **{n}**: {c['statement']}: violated {c['violated']} of {c['checked']} times, worst slack {_fmt(c['min_slack'])} at {c['worst']}")
+    items = _defect_items(cert)
+    if items:
+        lines += ["", "## DEFECTS", ""] + [f"- {i}" for i in items]
+    assumed = _assumption_items(cert)
+    if assumed:
+        lines += ["", "## Assumptions (stated in the config, not proven)", ""] + [f"- {a}" for a in assumed]
     lines += ["", "## Verdicts", "", _md_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert))]
     lines += ["", "## Constants", "", "The best possible value of each constant lies between its empirical and its sound side; `gap` is their ratio.", "",
               _md_table(["constant", "sound", "empirical", "paper", "gap", "role", "method"], _constant_rows(cert))]
@@ -168,10 +180,10 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
               + (f": {t['reason']}" if t.get("reason") else ""), f"- the governor uses {cert['sets']['governor_uses']}"]
     if cert.get("simulation", {}).get("claims"):
         lines += ["", "## Claims along the trajectories", "",
-                  _md_table(["claim", "certified", "checked", "violated", "min slack", "status", "statement"], _claim_rows(cert))]
+                  _md_table(CLAIM_HEADER, _claim_rows(cert))]
     ob = _observed_rows(cert)
     if ob:
-        lines += ["", "## Observed against certified", "", _md_table(["quantity", "observed", "certified", "conservatism"], ob)]
+        lines += ["", "## Observed against certified", "", _md_table(["quantity", "observed", "proven", "conservatism"], ob)]
     if sim:
         lines += ["", "## Closed loop", "", _md_table(["controller", "runs", "RMS |x|", "max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"], _sim_rows(sim))]
     for key, title in (("fig_states", "The paper's figure"), ("fig_phase", "Phase plane"), ("fig_value", "Value function"),
@@ -182,6 +194,31 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
     if choices:
         lines += ["", "## Choices made where the paper is silent", ""] + [f"- {c}" for c in choices]
     return "\n".join(lines) + "\n"
+
+
+def _defect_items(cert: dict) -> list[str]:
+    """Tripwire breaches (sound sides beaten by witnesses), then certified claims violated in simulation."""
+    out = []
+    for name, b in cert.get("tripwire", {}).get("breaches", {}).items():
+        rel = "below" if b["role"] == "upper" else "above"
+        where = f" (witness at x = {_fmt(b['witness']['x'])})" if "witness" in b else ""
+        out.append(f"{name}: the sound {b['role']} bound {_fmt(b['sound'], 6)} is {rel} the empirical value "
+                   f"{_fmt(b['empirical'], 6)}{where}; nothing that uses it is certified")
+    claims = cert.get("simulation", {}).get("claims", {})
+    for n, c in claims.items():
+        if c.get("defect"):
+            bad = c.get("certified_violated", c["violated"])
+            out.append(f"{n}: {c['statement']}: certified, but violated {bad} times in simulation, worst slack "
+                       f"{_fmt(c['min_slack'])} at {c['worst']}")
+    return out
+
+
+def _assumption_items(cert: dict) -> list[str]:
+    out = []
+    for a in cert.get("assumptions", []):
+        note = " CONTRADICTED by the tool's own samples (see DEFECTS)" if a.get("contradicted_by_samples") else ""
+        out.append(f"{a['name']}: {a['statement']}; used by {', '.join(a['used_by'])}.{note}")
+    return out
 
 
 def _summary_lines(cert: dict, sim: dict | None) -> list[str]:
@@ -242,12 +279,13 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
                 esc = esc.replace("`", "<code>", 1).replace("`", "</code>", 1)
             parts.append(f"<p>{esc}</p>")
     claims = cert.get("simulation", {}).get("claims", {})
-    defects = [n for n, c in claims.items() if c.get("defect")]
-    if defects:
-        items = "".join(f"<li><b>{html.escape(n)}</b>: {html.escape(claims[n]['statement'])}: violated {claims[n]['violated']} of "
-                        f"{claims[n]['checked']} times, worst slack {_fmt(claims[n]['min_slack'])} at {html.escape(str(claims[n]['worst']))}</li>"
-                        for n in defects)
-        parts.append(f"<div class='defect'><h2>DEFECTS: certified claims violated in simulation</h2><ul>{items}</ul></div>")
+    items = _defect_items(cert)
+    if items:
+        parts.append("<div class='defect'><h2>DEFECTS</h2><ul>" + "".join(f"<li>{html.escape(i)}</li>" for i in items) + "</ul></div>")
+    assumed = _assumption_items(cert)
+    if assumed:
+        parts.append("<h2>Assumptions (stated in the config, not proven)</h2><ul>"
+                     + "".join(f"<li>{html.escape(a)}</li>" for a in assumed) + "</ul>")
     parts += ["<h2>Verdicts</h2>", _html_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert), 1)]
     parts += ["<h2>Constants</h2><p>The best possible value of each constant lies between its empirical and its sound side; <code>gap</code> is their ratio.</p>",
               _html_table(["constant", "sound", "empirical", "paper", "gap", "role", "method"], _constant_rows(cert))]
@@ -256,10 +294,10 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
                  f"<b>{'feasible' if t['feasible'] else 'infeasible'}</b>{': ' + html.escape(t['reason']) if t.get('reason') else ''}. "
                  f"The governor uses {html.escape(cert['sets']['governor_uses'])}.</p>")
     if claims:
-        parts += ["<h2>Claims along the trajectories</h2>", _html_table(["claim", "certified", "checked", "violated", "min slack", "status", "statement"], _claim_rows(cert))]
+        parts += ["<h2>Claims along the trajectories</h2>", _html_table(CLAIM_HEADER, _claim_rows(cert))]
     ob = _observed_rows(cert)
     if ob:
-        parts += ["<h2>Observed against certified</h2>", _html_table(["quantity", "observed", "certified", "conservatism"], ob)]
+        parts += ["<h2>Observed against certified</h2>", _html_table(["quantity", "observed", "proven", "conservatism"], ob)]
     if sim:
         parts += ["<h2>Closed loop</h2>", _html_table(["controller", "runs", "RMS |x|", "max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"], _sim_rows(sim))]
     for key, title in (("fig_states", "The paper's figure"), ("fig_phase", "Phase plane"), ("fig_value", "Value function"),
