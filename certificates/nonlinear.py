@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 import time
+from fractions import Fraction
 from functools import lru_cache
 from typing import Callable, Sequence
 
@@ -59,7 +60,10 @@ import numpy as np
 import sympy as sp
 from scipy.optimize import minimize
 
-from .interval_arithmetic import cell_counts, grid_cells
+from . import symbolic_interval as _si
+from .interval_arithmetic import Interval, cell_counts, grid_cells
+from .matrix_bounds import interval_norm_upper
+from .rounding import sqrt_up
 from .symbolic_interval import interval_eval  # noqa: F401 (re-exported)
 from .symbolic_interval import interval_matrix as _interval_matrix
 
@@ -69,13 +73,13 @@ __all__ = [
     "jacobian_interval",
     "norm_bound",
     "lipschitz_constants",
+    "continuity_problems",
+    "exact_numbers",
     "RTOL",
 ]
 
 #: Relative gap at which the adaptive refinement stops.
 RTOL = 0.005
-#: Relative round-up of :func:`norm_bound` (covers the float SVD and sums).
-NORM_INFLATION = 1e-12
 #: Bisection rounds of the adaptive refinement, at most.
 MAX_ROUNDS = 64
 
@@ -108,16 +112,36 @@ def _check_symbols(symbols: Sequence[sp.Symbol], lo: np.ndarray, hi: np.ndarray)
             raise ValueError(f"symbol {s} carries assumptions the box [{a}, {b}] violates")
 
 
+def exact_numbers(expr) -> sp.Expr:
+    """``expr`` with every sympy ``Float`` replaced by the exact rational it stands for.
+
+    A ``Float`` is a binary number; sympy arithmetic on Floats (the
+    coefficients that differentiation multiplies, ``3 * 0.1`` for ``d/dx
+    0.1 x^3``) rounds to the Float's precision, so the derivative of an
+    expression with Floats is not exactly the derivative of the function
+    the expression denotes.  With exact rationals every symbolic operation
+    is exact, and :func:`interval_eval` encloses each rational that is not
+    a double within one ulp.
+    """
+    e = sp.sympify(expr)
+    floats = e.atoms(sp.Float)
+    if not floats:
+        return e
+    return e.xreplace({v: sp.Rational(v) for v in floats})
+
+
 @lru_cache(maxsize=128)
 def _real_jacobian(exprs: tuple, symbols: tuple) -> tuple[tuple, tuple]:
     """``(real_symbols, J)``: the expressions in real dummies and their Jacobian.
 
     Real dummies make sympy differentiate ``Abs`` as ``sign`` (instead of
-    re/im derivatives of a complex symbol).  Cached across calls.
+    re/im derivatives of a complex symbol).  Floats are made exact first
+    (:func:`exact_numbers`), so that ``J`` is exactly the Jacobian of the
+    expressions.  Cached across calls.
     """
     reals = tuple(sp.Dummy(s.name, real=True) for s in symbols)
     sub = dict(zip(symbols, reals))
-    fx = [sp.sympify(e).xreplace(sub) for e in exprs]
+    fx = [exact_numbers(e).xreplace(sub) for e in exprs]
     extra = set().union(*(e.free_symbols for e in fx)) - set(reals) if fx else set()
     if extra:
         raise ValueError(f"expressions contain symbols not in `symbols`: {sorted(map(str, extra))}")
@@ -128,11 +152,108 @@ def _real_jacobian(exprs: tuple, symbols: tuple) -> tuple[tuple, tuple]:
 def _real_exprs(mat: Sequence[Sequence], symbols: tuple) -> tuple[tuple, tuple]:
     reals = tuple(sp.Dummy(s.name, real=True) for s in symbols)
     sub = dict(zip(symbols, reals))
-    out = tuple(tuple(sp.sympify(e).xreplace(sub) for e in row) for row in mat)
+    out = tuple(tuple(exact_numbers(e).xreplace(sub) for e in row) for row in mat)
     extra = set().union(*(e.free_symbols for row in out for e in row)) - set(reals)
     if extra:
         raise ValueError(f"expressions contain symbols not in `symbols`: {sorted(map(str, extra))}")
     return reals, out
+
+
+# --------------------------------------------------------------------------- continuity
+
+#: Functions continuous on all of R (or R^2 for Min/Max, products and sums).
+_EVERYWHERE_CONTINUOUS = (sp.Add, sp.Mul, sp.sin, sp.cos, sp.exp, sp.tanh, sp.sinh, sp.cosh, sp.atan, sp.Abs,
+                          sp.Min, sp.Max)
+
+
+def _fallback_continuity_problems(exprs, symbols, lo, hi) -> list[str]:
+    """A conservative stand-in for ``symbolic_interval.discontinuity_problems`` (used until it exists).
+
+    Returns an empty list only when every sub-expression is built from
+    functions continuous everywhere (sums, products, non-negative integer
+    powers, ``sin cos exp tanh sinh cosh atan Abs Min Max``) or from
+    functions whose argument is proven (interval enclosure over a grid of
+    cells of the box) to stay where they are continuous: negative integer
+    powers (base never 0), positive real powers (base >= 0), other real
+    powers and symbolic exponents (base > 0), ``log`` (> 0), ``asin``,
+    ``acos`` (in [-1, 1]), ``tan`` (finite enclosure: no pole).  Anything
+    else (``sign``, ``Heaviside``, ``atan2``, ``floor``, ``Piecewise``, ...)
+    is reported.  Sound for continuity, possibly with false alarms.
+    """
+    symbols = tuple(symbols)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    d = len(symbols)
+    per = 8 if d <= 2 else (4 if d <= 4 else 2)
+    clo, chi = grid_cells(lo, hi, per)
+    env = {s: Interval(clo[:, k], chi[:, k]) for k, s in enumerate(symbols)}
+    problems: list[str] = []
+
+    def enclosure(arg):
+        try:
+            iv = interval_eval(arg, env)
+        except ValueError as exc:
+            return None, str(exc)
+        return (float(np.min(iv.lo)), float(np.max(iv.hi))), None
+
+    for e in exprs:
+        for sub in sp.preorder_traversal(sp.sympify(e)):
+            if sub.is_Atom or not sub.free_symbols or isinstance(sub, _EVERYWHERE_CONTINUOUS):
+                continue
+            if isinstance(sub, sp.Pow):
+                base, ex = sub.args
+                if ex.is_Integer and ex >= 0:
+                    continue
+                rng, err = enclosure(base)
+                if rng is None:
+                    problems.append(f"{sub}: {err}")
+                    continue
+                a, b = rng
+                if ex.is_Integer:
+                    ok = a > 0 or b < 0
+                elif ex.is_number and ex.is_real and ex.is_positive:
+                    ok = a >= 0
+                else:
+                    ok = a > 0
+                if not ok:
+                    problems.append(f"{sub}: the base {base} ranges over [{a:.6g}, {b:.6g}] on the box, where the power "
+                                    "is not proven continuous")
+                continue
+            name = type(sub).__name__
+            if isinstance(sub, (sp.log, sp.asin, sp.acos, sp.tan)) and len(sub.args) == 1:
+                rng, err = enclosure(sub.args[0])
+                if rng is None:
+                    problems.append(f"{sub}: {err}")
+                    continue
+                a, b = rng
+                if isinstance(sub, sp.log):
+                    ok = a > 0
+                elif isinstance(sub, sp.tan):
+                    t_rng, _ = enclosure(sub)
+                    ok = t_rng is not None and math.isfinite(t_rng[0]) and math.isfinite(t_rng[1])
+                else:
+                    ok = -1.0 <= a and b <= 1.0
+                if not ok:
+                    problems.append(f"{sub}: the argument ranges over [{a:.6g}, {b:.6g}] on the box, where {name} is "
+                                    "not proven continuous")
+                continue
+            problems.append(f"{sub}: {name} is not known to be continuous (conservative check)")
+    return problems
+
+
+def continuity_problems(exprs, symbols, lo, hi) -> list[str]:
+    """Why the expressions are not proven continuous on the box ``[lo, hi]`` (empty: proven continuous).
+
+    Uses ``certificates.symbolic_interval.discontinuity_problems(exprs,
+    symbols, lo, hi)`` when that module provides it, else the conservative
+    :func:`_fallback_continuity_problems`.
+    """
+    exprs = [sp.sympify(e) for e in exprs]
+    if not exprs:
+        return []
+    check = getattr(_si, "discontinuity_problems", None)
+    if check is None:
+        check = _fallback_continuity_problems
+    return list(check(exprs, list(symbols), np.asarray(lo, float), np.asarray(hi, float)))
 
 
 def jacobian_interval(
@@ -159,44 +280,33 @@ def jacobian_interval(
 
 
 def norm_bound(J_lo, J_hi) -> np.ndarray:
-    """Sound upper bound of ``|M|_2`` over all ``J_lo <= M <= J_hi``.
+    """Proven upper bound of ``|M|_2`` over all ``J_lo <= M <= J_hi``.
 
     The smaller of two bounds, each valid for every such ``M``:
 
-    * midpoint-radius: with ``mid = (J_lo + J_hi) / 2`` and a radius ``rad >=
-      max(J_hi - mid, mid - J_lo)`` (rounded up), ``M = mid + E`` with
-      ``|E_ij| <= rad_ij``, so ``|M|_2 <= |mid|_2 + |E|_2 <= |mid|_2 +
-      |rad|_2 <= |mid|_2 + |rad|_F``.  (``|E|_2 <= |rad|_2``: for every
-      ``x``, ``|E x| <= rad |x|`` entrywise, and ``|rad |x||_2 <= |rad|_2
-      |x|_2``.)  Tight when the radius is small (FIELD-NOTES: within 0.02%
-      where the entrywise bound stalls 3.5% high);
+    * midpoint-radius: with ``mid = (J_lo + J_hi) / 2`` (any float) and a
+      radius ``rad >= max(J_hi - mid, mid - J_lo)`` (rounded up), ``M = mid
+      + E`` with ``|E_ij| <= rad_ij``, so ``|M|_2 <= |mid|_2 + |E|_2 <=
+      |mid|_2 + |rad|_2``.  (``|E|_2 <= |rad|_2``: for every ``x``, ``|E x|
+      <= rad |x|`` entrywise, and ``|rad |x||_2 <= |rad|_2 |x|_2``.)  Tight
+      when the radius is small (FIELD-NOTES: within 0.02% where the
+      entrywise bound stalls 3.5% high);
     * entrywise absolute: ``|M|_2 <= |A|_2`` with ``A_ij = max(|J_lo_ij|,
       |J_hi_ij|)``, by the same argument (``|M x| <= A |x|`` entrywise).
       Tight when the rows or columns have disjoint supports (``diag(a, b)``
       gives ``max(|a|, |b|)`` exactly, where the radius term stays).
 
-    The result is multiplied by ``1 + 1e-12`` to cover the floating-point SVD
-    (backward stable: relative error a small multiple of ``n * eps`` for an
-    ``n x n`` matrix) and the radius arithmetic.  Accepts ``(..., r, c)``
-    arrays, returns ``(...)``; a non-finite entry gives ``inf``.
+    Every 2-norm of a float matrix here is proven, not taken from LAPACK:
+    :func:`certificates.matrix_bounds.spectral_norm_upper` (a float SVD
+    candidate ``s (1 + rho)``, ``rho`` about ``1e-14``, proven by a float
+    Cholesky factor of ``t^2 I - M^T M - delta I`` whose residual is
+    bounded with the dot-product error bound; the Frobenius norm rounded
+    up where that fails), and the sum is rounded up
+    (:func:`certificates.matrix_bounds.interval_norm_upper`).  Accepts
+    ``(..., r, c)`` arrays, returns ``(...)``; a non-finite entry gives
+    ``inf``.
     """
-    lo = np.asarray(J_lo, dtype=float)
-    hi = np.asarray(J_hi, dtype=float)
-    if lo.shape != hi.shape or lo.ndim < 2:
-        raise ValueError("J_lo and J_hi need the same shape (..., r, c)")
-    if np.any(lo > hi):
-        raise ValueError("J_lo > J_hi somewhere")
-    if lo.shape[-1] == 0 or lo.shape[-2] == 0:
-        return np.zeros(lo.shape[:-2])
-    finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-2, -1))
-    lo = np.where(np.isfinite(lo), lo, 0.0)
-    hi = np.where(np.isfinite(hi), hi, 0.0)
-    mid = 0.5 * lo + 0.5 * hi
-    rad = np.nextafter(np.maximum(hi - mid, mid - lo), np.inf)
-    midrad = np.linalg.norm(mid, ord=2, axis=(-2, -1)) + np.linalg.norm(rad, ord=2, axis=(-2, -1))
-    absolute = np.linalg.norm(np.maximum(np.abs(lo), np.abs(hi)), ord=2, axis=(-2, -1))
-    out = np.minimum(midrad, absolute) * (1.0 + NORM_INFLATION)
-    return np.where(finite, out, np.inf)
+    return interval_norm_upper(J_lo, J_hi)
 
 
 def _spectral(M: np.ndarray) -> np.ndarray:
@@ -361,7 +471,22 @@ def _adaptive_sup(
     return {"sound": sound, "empirical": emp, "cells": int(ub.size), "rounds": rounds}
 
 
-def _gap(sound: float, emp: float) -> float:
+def _proven_sup(mat, reals, value, lo, hi, emp, cells_per_dim, budget, rtol) -> dict:
+    """:func:`_adaptive_sup`, or ``sound: None`` with the reason if an enclosure cannot be formed.
+
+    ``interval_eval`` raises ``ValueError`` where a cell lies outside the
+    real domain of a sub-expression (or meets an unsupported function):
+    then the mean value argument has no enclosure to stand on.
+    """
+    try:
+        return _adaptive_sup(mat, reals, value, lo, hi, emp, cells_per_dim, budget, rtol)
+    except ValueError as exc:
+        return {"sound": None, "empirical": emp, "cells": 0, "rounds": 0, "error": str(exc)}
+
+
+def _gap(sound: float | None, emp: float) -> float | None:
+    if sound is None:
+        return None
     if sound == 0.0:
         return 0.0
     if emp <= 0.0:
@@ -410,12 +535,6 @@ def _bilinear_norm(T: np.ndarray, iters: int = 30) -> np.ndarray:
             v = np.where(np.linalg.norm(v_new, axis=1, keepdims=True) > 0, v_new, v)
         best = np.maximum(best, _spectral(np.einsum("nijk,nk->nij", T, v)))
     return best
-
-
-def _round_up(x: float, ulps: int = 4) -> float:
-    for _ in range(ulps):
-        x = math.nextafter(x, math.inf)
-    return x
 
 
 # --------------------------------------------------------------------------- constants
@@ -527,8 +646,18 @@ def lipschitz_constants(
     out: dict[str, dict] = {}
     method_cells = (
         "interval Jacobian (outward rounded), min(|mid|_2 + |rad|_2, ||M|_max|_2) per cell "
-        "(norm_bound), max over adaptive cells"
+        "(norm_bound: every 2-norm proven by a verified Cholesky with a rigorous residual bound, sums "
+        "rounded up), max over adaptive cells"
     )
+    f_problems = continuity_problems(f_exprs, symbols, lo, hi)
+    g_problems = continuity_problems([e for row in g_rows for e in row], symbols, lo, hi)
+
+    def not_proven(what: str, problems: list[str]) -> str:
+        return (f"sound: none, {what} is not proven continuous on X ({'; '.join(problems[:3])}"
+                f"{'; ...' if len(problems) > 3 else ''}): no mean value argument, no finite Lipschitz bound")
+
+    def failed(r: dict) -> str:
+        return f"sound: none, the interval enclosure failed on a cell ({r['error']})"
 
     # ---- L_f
     t0 = time.perf_counter()
@@ -539,12 +668,18 @@ def lipschitz_constants(
         return _spectral(jf_flat(X).reshape(-1, d, d))
 
     emp, _ = _empirical_sup(jf_norm, lo, hi, n_samples, rng)
-    r = _adaptive_sup(Jf, reals, jf_norm, lo, hi, emp, cells_per_dim, budget, rtol)
+    emp_text = "empirical: sampled |J_f(x)|_2 + L-BFGS-B ascent"
+    if f_problems:
+        r = {"sound": None, "empirical": emp, "cells": 0}
+        how = f"{not_proven('f', f_problems)}; {emp_text}"
+    else:
+        r = _proven_sup(Jf, reals, jf_norm, lo, hi, emp, cells_per_dim, budget, rtol)
+        how = f"{failed(r)}; {emp_text}" if r["sound"] is None else f"sup_X |J_f|_2: {method_cells}; {emp_text}"
     out["L_f"] = {
         "sound": r["sound"],
         "empirical": r["empirical"],
         "gap": _gap(r["sound"], r["empirical"]),
-        "method": f"sup_X |J_f|_2: {method_cells}; empirical: sampled |J_f(x)|_2 + L-BFGS-B ascent",
+        "method": how,
         "cells": r["cells"],
     }
     timings["L_f"] = time.perf_counter() - t0
@@ -569,8 +704,8 @@ def lipschitz_constants(
             return _bilinear_norm(tensor(X))
 
         emp_bi, _ = _empirical_sup(bilinear, lo, hi, n_samples, rng)
-        col_sound, col_emp, cells = [], [], 0
-        for j in range(m):
+        col_sound, col_emp, cells, errors = [], [], 0, []
+        for j in range(m if not g_problems else 0):
             Jj = Jv[j * d:(j + 1) * d]
 
             def col_norm(X, j=j):
@@ -580,14 +715,21 @@ def lipschitz_constants(
                 e0 = emp_bi  # the bilinear witness is |J_g1(x)|_2 itself
             else:
                 e0, _ = _empirical_sup(col_norm, lo, hi, n_samples // 4 + 1, rng, n_starts=2)
-            rj = _adaptive_sup(Jj, reals_g, col_norm, lo, hi, e0, cells_per_dim, budget, rtol)
+            rj = _proven_sup(Jj, reals_g, col_norm, lo, hi, e0, cells_per_dim, budget, rtol)
+            if rj["sound"] is None:
+                errors.append(rj["error"])
             col_sound.append(rj["sound"])
             col_emp.append(rj["empirical"])
             cells += rj["cells"]
-        if m == 1:
+        if g_problems or errors:
+            sound, which = None, None
+        elif m == 1:
             sound, which = col_sound[0], "sup|J_g1|_2 (m = 1: (a) = (b) = (c))"
         else:
-            sound = _round_up(math.sqrt(sum(s * s for s in col_sound)))
+            if all(math.isfinite(v) for v in col_sound):
+                sound = sqrt_up(sum(Fraction(v) ** 2 for v in col_sound))  # exact sum, square root rounded up
+            else:
+                sound = math.inf
             which = "(a)"
             M1 = tuple(tuple(Jv[j * d + i][k] for j in range(m) for k in range(d)) for i in range(d))
             unfoldings = (
@@ -596,21 +738,25 @@ def lipschitz_constants(
             )
             for name, mat, fn in unfoldings:
                 ev, _ = _empirical_sup(fn, lo, hi, n_samples // 4 + 1, rng, n_starts=2)
-                rv = _adaptive_sup(mat, reals_g, fn, lo, hi, ev, cells_per_dim, budget, rtol)
+                rv = _proven_sup(mat, reals_g, fn, lo, hi, ev, cells_per_dim, budget, rtol)
                 cells += rv["cells"]
-                if rv["sound"] < sound:
+                if rv["sound"] is not None and rv["sound"] < sound:
                     sound, which = rv["sound"], name
         emp = max([emp_bi] + col_emp)
+        emp_text = ("empirical: max |dg(x)[v]|_2 over sampled x, unit v (alternating singular "
+                    "vectors) + ascent")
+        if g_problems:
+            how = f"{not_proven('g', g_problems)}; {emp_text}"
+        elif errors:
+            how = f"sound: none, the interval enclosure failed on a cell ({errors[0]}); {emp_text}"
+        else:
+            how = ("min of (a) sqrt(sum_j sup|J_g_j|_2^2), (b) sup|[dg/dx_k]_(ij),k|_2 (vec g), "
+                   f"(c) sup|[dg_ij/dx_k]_i,(jk)|_2 (kept {which}), each a {method_cells}; {emp_text}")
         out["L_g"] = {
             "sound": sound,
             "empirical": emp,
             "gap": _gap(sound, emp),
-            "method": (
-                "min of (a) sqrt(sum_j sup|J_g_j|_2^2), (b) sup|[dg/dx_k]_(ij),k|_2 (vec g), "
-                f"(c) sup|[dg_ij/dx_k]_i,(jk)|_2 (kept {which}), each a {method_cells}; "
-                "empirical: max |dg(x)[v]|_2 over sampled x, unit v (alternating singular "
-                "vectors) + ascent"
-            ),
+            "method": how,
             "cells": cells,
         }
     timings["L_g"] = time.perf_counter() - t0
@@ -626,16 +772,19 @@ def lipschitz_constants(
         return _spectral(g_flat(X).reshape(-1, d, len(G[0])))
 
     emp, _ = _empirical_sup(g_norm, lo, hi, n_samples, rng)
-    r = _adaptive_sup(G, reals_d, g_norm, lo, hi, emp, cells_per_dim, budget, rtol)
+    r = _proven_sup(G, reals_d, g_norm, lo, hi, emp, cells_per_dim, budget, rtol)
+    emp_text = "empirical: sampled |g(x)|_2 + ascent"
+    if r["sound"] is None:
+        how = f"{failed(r)}; {emp_text}"
+    else:
+        how = ("sup_X |g(x)|_2: interval enclosure of g (outward rounded; pointwise, so continuity is not "
+               "needed), min(|mid|_2 + |rad|_2, ||M|_max|_2) per cell (norm_bound, proven norms), max over "
+               f"adaptive cells; {emp_text}")
     out["delta_g"] = {
         "sound": r["sound"],
         "empirical": r["empirical"],
         "gap": _gap(r["sound"], r["empirical"]),
-        "method": (
-            "sup_X |g(x)|_2: interval enclosure of g (outward rounded), "
-            "min(|mid|_2 + |rad|_2, ||M|_max|_2) per cell (norm_bound), max over adaptive cells; "
-            "empirical: sampled |g(x)|_2 + ascent"
-        ),
+        "method": how,
         "cells": r["cells"],
     }
     timings["delta_g"] = time.perf_counter() - t0
