@@ -32,16 +32,33 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
 from controller.governor import Reference
 from controller.tracking_mpc import TrackingMPC
 
-from .exact import exact_psd, rational_matmul, to_rational
-from .value_function import feedback_value, generalized_max, gradient_map, reference_input_value, riccati_value
-
-ROUND = 1e-9  # relative safety margin on floating-point sound sides
+from .exact import exact_psd, rational_symmetric_part
+from .rounding import float_up, sqrt_up
+from .value_function import (
+    exact_feedback_value,
+    exact_gradient_map,
+    exact_reference_input_value,
+    generalized_max,
+    riccati_lower_bound,
+    riccati_value,
+)
+from .verified import (
+    Dyadic,
+    ProofFailed,
+    dyadic_psd_rounded,
+    generalized_max_upper,
+    lambda_max_upper_dyadic,
+    lambda_min_lower,
+    level_in_box,
+    level_in_ellipsoid,
+)
 
 
 @dataclass
@@ -81,20 +98,17 @@ class Constant:
         return out
 
 
-def _up(v: float) -> float:
-    return float(v) * (1.0 + ROUND) + 1e-300
-
-
-def _down(v: float) -> float:
-    return float(v) * (1.0 - ROUND)
-
-
 # --------------------------------------------------------------------------- c3 by SDP
 
 
 def _input_box(u_max: np.ndarray, ua_max: np.ndarray, u_prime: np.ndarray, N: int) -> np.ndarray:
-    """Half-widths of the fixed inputs ``v``: ``|v_0 + u^a| <= u_max`` and later ``v_i in U'``."""
-    return np.concatenate([u_max + ua_max] + [u_prime] * (N - 1))
+    """Half-widths of the fixed inputs ``v``: ``|v_0 + u^a| <= u_max`` and later ``v_i in U'``.
+
+    ``|v_0| <= u_max + u^a_max``: the float sum is rounded up.
+    """
+    first = np.array([float_up(Fraction(float(a)) + Fraction(float(c)))
+                      for a, c in zip(np.ravel(u_max), np.ravel(ua_max))])
+    return np.concatenate([first] + [np.asarray(u_prime, float)] * (N - 1))
 
 
 def _w_matrix(W, d: int) -> tuple[np.ndarray, np.ndarray, str]:
@@ -108,34 +122,85 @@ def _w_matrix(W, d: int) -> tuple[np.ndarray, np.ndarray, str]:
     raise TypeError(f"unsupported disturbance set {type(W).__name__}")
 
 
-def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float, dict]:
+def _exact_L(G, H, E) -> Dyadic:
+    """``L = [G, G E, H]`` exactly (``G, H`` Dyadic or floats at their binary value, ``E`` floats)."""
+    Gd, Hd, Ed = Dyadic.of(G), Dyadic.of(H), Dyadic.of(np.asarray(E, float))
+    return Dyadic.hstack([Gd, Gd @ Ed, Hd])
+
+
+def shor_certificate_holds(L, d: int, P_ell, a0: float, diag2) -> bool:
+    """Exact proof of ``blkdiag(a0 P_ell, diag(diag2)) - L^T L >= 0`` (``L`` of shape ``(k, d + len(diag2))``).
+
+    With ``L = [L1, L2]`` (``L1`` the first ``d`` columns), ``D2 = diag(diag2) >
+    0`` and floats ``t_j >= 1/D2_j`` (rounded up):
+    ``[[a0 P_ell, L1^T], [L1, I - L2 diag(t) L2^T]] >= 0`` implies the same with
+    ``diag(t)`` replaced by ``D2^{-1}`` (it only grows), which is the Schur
+    complement of ``D2`` in ``[[D, L^T], [L, I]]``; that matrix is then PSD, and
+    so is its Schur complement ``D - L^T L``.  The test is one exact ``LDL^T``
+    of size ``k + d`` (``k = d`` here) instead of ``d + nv + N m``.
+    """
+    Ld = Dyadic.of(L)
+    k = Ld.shape[0]
+    diag2 = [float(v) for v in diag2]
+    if any(not (v > 0 and math.isfinite(v)) for v in diag2) or not (a0 >= 0 and math.isfinite(a0)):
+        return False
+    t = Dyadic.of(np.array([float_up(1 / Fraction(v)) for v in diag2], dtype=object).reshape(1, -1))
+    L1, L2 = Ld[:, :d], Ld[:, d:]
+    S = Dyadic.eye(k) - (L2 * t) @ L2.T
+    D1 = Dyadic.of(np.asarray(P_ell, float)) * Dyadic.of(float(a0))
+    M = Dyadic.block([[D1, L1.T], [L1, S]])
+    return dyadic_psd_rounded(M)
+
+
+def _norm_up(v: Dyadic) -> Fraction:
+    """An exact rational ``>= |v|_2`` (a float, from the exact sum of squares)."""
+    s = sum(int(x) * int(x) for x in v.m.reshape(-1))
+    return Fraction(sqrt_up(Fraction(s) * Fraction(2) ** (2 * v.e)))
+
+
+def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float | None, dict]:
     """Sound bound of ``max |G (y + E v) + H u|`` over ``y^T P y <= level``, ``v``, ``|u_j| <= b_j``.
 
-    The dual of the Shor relaxation: any multipliers with
+    ``G, H``: exact matrices (:class:`~certificates.verified.Dyadic`, e.g. from
+    :func:`~certificates.value_function.exact_gradient_map`) or floats, taken at
+    their exact binary value; ``P_ell``, ``level``, ``E``, ``r``, ``b``: floats,
+    exact.  ``v`` ranges over the box ``|v_j| <= r_j`` (``w_kind = "box"``) or
+    the ball ``|v| <= r[0]`` (``"ball"``).
+
+    The dual of the Shor relaxation: multipliers with
     ``D = blkdiag(l0 P, diag(lv) or lw I, diag(mu)) >= L^T L``,
-    ``L = [G, G E, H]``, give ``|L z|^2 <= z^T D z <= l0 level + ... `` on the
-    set. The multipliers are inflated until ``D - L^T L >= 0`` is proven in
-    exact rational arithmetic.
+    ``L = [G, G E, H]``, give ``|L z|^2 <= z^T D z <= l0 level + r^2 . lv + b^2 . mu``
+    on the set.  The float SDP solution is inflated until ``D - L^T L >= 0`` is
+    proven exactly (:func:`shor_certificate_holds`) for the exact ``L``; the
+    bound is ``sqrt`` of the exact value of the objective, rounded up.  If no
+    inflation is proven, the triangle inequality (each norm proven, see
+    :func:`gradient_norm_bound_triangle`) is the sound side, or None.
     """
     import cvxpy as cp
 
-    d = G.shape[0]
-    L = np.hstack([G, G @ E, H])
+    Ld = _exact_L(G, H, E)
+    Lf = Ld.to_float()
+    Pf = np.asarray(P_ell, float)
+    d = Pf.shape[0]
+    E = np.asarray(E, float)
     nv = E.shape[1]
-    nu = H.shape[1]
+    nu = Lf.shape[1] - d - nv
+    r = np.asarray(r, float).reshape(-1)
+    b = np.asarray(b, float).reshape(-1)
     l0 = cp.Variable(nonneg=True)
     lv = cp.Variable(nv if w_kind == "box" else 1, nonneg=True)
     mu = cp.Variable(nu, nonneg=True)
     Dv = cp.diag(lv) if w_kind == "box" else lv[0] * np.eye(nv)
     D = cp.bmat([
-        [l0 * P_ell, np.zeros((d, nv)), np.zeros((d, nu))],
+        [l0 * Pf, np.zeros((d, nv)), np.zeros((d, nu))],
         [np.zeros((nv, d)), Dv, np.zeros((nv, nu))],
         [np.zeros((nu, d)), np.zeros((nu, nv)), cp.diag(mu)],
     ])
     n = d + nv + nu
-    big = cp.bmat([[D, L.T], [L, np.eye(d)]])
+    k = Lf.shape[0]
+    big = cp.bmat([[D, Lf.T], [Lf, np.eye(k)]])
     rv = r**2 if w_kind == "box" else np.array([r[0] ** 2])
-    obj = l0 * level + rv @ lv + (b**2) @ mu
+    obj = l0 * float(level) + rv @ lv + (b**2) @ mu
     prob = cp.Problem(cp.Minimize(obj), [0.5 * (big + big.T) >> 0])
     try:
         prob.solve(solver=cp.CLARABEL)
@@ -143,27 +208,56 @@ def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float,
         pass
     solved = l0.value is not None and lv.value is not None and mu.value is not None
     vals = [max(float(l0.value), 0.0), np.maximum(np.asarray(lv.value, float), 0.0), np.maximum(np.asarray(mu.value, float), 0.0)] if solved else None
-    LtL = rational_matmul(to_rational(L.T), to_rational(L))
-    scale = max(1.0, float(np.abs(L).max()) ** 2)
-    for k, infl in enumerate((1e-9, 1e-7, 1e-5, 1e-3, 1e-2) if solved else ()):
-        a0 = vals[0] * (1 + infl) + infl * scale
+    scale = max(1.0, float(np.abs(Lf).max()) ** 2)
+    lq, rq, bq = Fraction(float(level)), [Fraction(float(v)) for v in r], [Fraction(float(v)) for v in b]
+    for infl in ((1e-9, 1e-7, 1e-5, 1e-3, 1e-2) if solved else ()):
+        a0 = float(vals[0] * (1 + infl) + infl * scale)
         av = vals[1] * (1 + infl) + infl * scale
         am = vals[2] * (1 + infl) + infl * scale
-        diag = np.concatenate([np.zeros(d), av if w_kind == "box" else np.full(nv, av[0]), am])
-        Dm = np.diag(diag)
-        Dm[:d, :d] = a0 * P_ell
-        check = exact_psd(to_rational(Dm) - LtL)
-        if check.holds:
-            bound2 = a0 * level + float(rv @ av) + float((b**2) @ am)
-            return _up(math.sqrt(bound2)), {
+        diag2 = np.concatenate([av if w_kind == "box" else np.full(nv, av[0]), am])
+        if shor_certificate_holds(Ld, d, Pf, a0, diag2):
+            # The objective at the proven multipliers, exactly; its square root rounded up.
+            if w_kind == "box":
+                wv = sum((Fraction(float(a)) * rj * rj for a, rj in zip(av, rq)), Fraction(0))
+            else:
+                wv = Fraction(float(av[0])) * rq[0] * rq[0]
+            bound2 = Fraction(a0) * lq + wv + sum((Fraction(float(a)) * bj * bj for a, bj in zip(am, bq)), Fraction(0))
+            return sqrt_up(bound2), {
                 "sdp_value": float(prob.value), "inflation": infl, "exact": True, "size": n,
+                "check": "exact LDL^T of the Schur-reduced certificate on the exact L = [G, G E, H]",
             }
-    # No proof: fall back to the triangle inequality (always sound).
-    y_rad = math.sqrt(level * np.linalg.eigvalsh(np.linalg.inv(P_ell)).max())
-    w_part = (np.abs(G @ E) @ r) if w_kind == "box" else np.linalg.norm(G, 2) * r[0]
-    tri = np.linalg.norm(G, 2) * y_rad + float(np.linalg.norm(w_part)) + float(np.sum(np.linalg.norm(H, axis=0) * b))
-    return _up(tri), {"sdp_value": float(prob.value) if solved else None, "exact": False,
-                      "fallback": "triangle inequality" + ("" if solved else f" (the SDP failed: {prob.status})")}
+    tri, tri_info = gradient_norm_bound_triangle(Ld, d, Pf, level, E, r, w_kind, b)
+    return tri, {"sdp_value": float(prob.value) if solved and prob.value is not None else None, "exact": False,
+                 "fallback": "triangle inequality" + ("" if solved else f" (the SDP failed: {prob.status})"), **tri_info}
+
+
+def gradient_norm_bound_triangle(L, d: int, P_ell, level, E, r, w_kind, b) -> tuple[float | None, dict]:
+    """``|G y| + |G E v| + |H u|`` bounded part by part, each proven; None if a part is not proven.
+
+    ``|G y| <= sqrt(t level)`` with ``t P_ell - G^T G >= 0`` proven exactly
+    (:func:`~certificates.verified.generalized_max_upper`); ``|G E v| <= sum_j
+    r_j |G E_j|`` (box) or ``r |G|_2`` (ball, ``|G|_2^2 <= lambda_max(G^T G)``
+    proven); ``|H u| <= sum_j b_j |H_j|``; every norm from the exact sum of
+    squares, rounded up, and the sum exact, rounded up.
+    """
+    Ld = Dyadic.of(L)
+    E = np.asarray(E, float)
+    nv = E.shape[1]
+    G, GE, H = Ld[:, :d], Ld[:, d:d + nv], Ld[:, d + nv:]
+    GtG = G.T @ G
+    try:
+        t = generalized_max_upper(GtG, np.asarray(P_ell, float))
+    except (ProofFailed, ValueError) as exc:
+        return None, {"triangle": f"not proven: {exc}"}
+    y_part = Fraction(sqrt_up(Fraction(t) * Fraction(float(level))))
+    r = np.asarray(r, float).reshape(-1)
+    if w_kind == "box":
+        w_part = sum((Fraction(float(rj)) * _norm_up(GE[:, j]) for j, rj in enumerate(r)), Fraction(0))
+    else:
+        w_part = Fraction(float(r[0])) * Fraction(sqrt_up(max(Fraction(lambda_max_upper_dyadic(GtG)), Fraction(0))))
+    b = np.asarray(b, float).reshape(-1)
+    u_part = sum((Fraction(float(bj)) * _norm_up(H[:, j]) for j, bj in enumerate(b)), Fraction(0))
+    return float_up(y_part + w_part + u_part), {"triangle": "proven part by part"}
 
 
 def _max_over_box_greedy(g: np.ndarray, H: np.ndarray, b: np.ndarray, sweeps: int = 4) -> float:
@@ -303,44 +397,64 @@ def value_constants(
     ua_max = np.asarray(ingredients.bounds.ua_max_i, float)
     n_dirs = n_dirs or (256 if d == 2 else 96 * d)
 
-    P_ric = riccati_value(A, B, Q, R, Q_f, N)
-    P_K = feedback_value(A, B, Q, R, Q_f, K, N)
-    M = reference_input_value(A, Q, Q_f, N)
-    # Shrunk slightly so that E(c) = {x^T P_ell x <= c} surely contains X_c(0).
-    P_ell = P_ric * (1.0 - 1e-9)
-    P_ell_inv = np.linalg.inv(P_ell)
+    t0 = time.perf_counter()
+    P_ric = riccati_value(A, B, Q, R, Q_f, N)  # float, for sampling and comparison only
+    # E(c) = {x^T P_ell x <= c} contains X_c(0): V_m(x) >= x^T P_ell x, proven (riccati_lower_bound).
+    try:
+        lower = riccati_lower_bound(A, B, Q, R, Q_f, N)
+        P_ell, P_ell_info = lower.P, lower.to_dict()
+        P_ell_info["relative_gap_to_float_riccati"] = float(np.max(np.abs(P_ric - P_ell)) / max(np.max(np.abs(P_ric)), 1e-300))
+    except ProofFailed as exc:
+        P_ell, P_ell_info = None, {"proven": False, "reason": str(exc)}
+    P_K_exact = exact_feedback_value(A, B, Q, R, Q_f, K, N)
+    M_exact = exact_reference_input_value(A, Q, Q_f, N)
+    P_K, M = P_K_exact.to_float(), M_exact.to_float()
+    timings["proofs_value_s"] = time.perf_counter() - t0
+    P_samp = P_ell if P_ell is not None else P_ric
     reg = _Regulator(A, B, Q, R, Q_f, N, u_max, u_prime)
     consts: dict[str, Constant] = {}
 
-    # ---- c: the invariant level.
-    rad2 = np.diag(P_ell_inv)
-    faces = []
-    for j in range(d):
-        for lim in (x_max[j], x_min[j]):
-            faces.append(lim**2 / rad2[j] if (x_min[j] < 0 < x_max[j]) else 0.0)
-    c_X = min(faces)
-    lam_gen = generalized_max(Q_f, P_ell)
-    c_K = alpha / lam_gen
-    c_sound = _down(min(c_X, c_K))
+    # ---- c: the invariant level, proven (exact Schur tests for the faces of X, exact alpha P - c Q_f >= 0).
+    t0 = time.perf_counter()
+    rad2 = np.diag(np.linalg.inv(P_samp))
+    faces = [lim**2 / rad2[j] if (x_min[j] < 0 < x_max[j]) else 0.0 for j in range(d) for lim in (x_max[j], x_min[j])]
+    c_X_float = min(faces)
+    c_K_float = alpha / generalized_max(Q_f, P_samp)
+    c_details = {"alpha": alpha, "c_X_float": float(c_X_float), "c_K_float": float(c_K_float), "P_ell": P_ell_info}
+    c_sound = None
+    if P_ell is not None:
+        try:
+            c_X = level_in_box(P_ell, x_min, x_max)
+            c_K = level_in_ellipsoid(P_ell, rational_symmetric_part(Q_f), alpha)
+            c_sound = float(min(c_X, c_K))
+            c_details.update({"c_X": float(c_X), "c_K": float(c_K)})
+        except (ProofFailed, ValueError) as exc:
+            c_details["not_proven"] = str(exc)
+    else:
+        c_details["not_proven"] = "no proven quadratic lower bound of V_m: " + P_ell_info["reason"]
+    timings["c_proof_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     first_box = u_max + ua_max
     c_face, x_face = _min_value_on_faces(A, B, Q, R, Q_f, N, x_min, x_max, first_box, u_prime)
     timings["c_faces_s"] = time.perf_counter() - t0
     c_emp = min(alpha, c_face)
+    c_details.update({"min_V_on_faces": c_face,
+                      "argmin_on_faces": None if x_face is None else [float(v) for v in x_face]})
     consts["c"] = Constant(
         sound=c_sound, empirical=c_emp, paper=None, role="lower",
         method=(
-            "sound: largest c with E(c) = {x^T P_ric x <= c} (outer bound of X_c(0), V_m >= x^T P_ric x) inside X "
-            "and inside {x^T Q_f x <= alpha} (so c <= alpha); empirical: min(alpha, min of V_m over the faces of X by QP)"
+            "sound: a level c with E(c) = {x^T P_ell x <= c} inside X (exact Schur test per face) and inside "
+            "{x^T Q_f x <= alpha} (alpha P_ell - c Q_f >= 0 exactly), where V_m >= x^T P_ell x is proven by an "
+            "exactly checked Riccati recursion (P_ell <= P_ric); empirical: min(alpha, min of V_m over the faces "
+            "of X by QP)"
         ),
-        details={"alpha": alpha, "c_X": float(c_X), "c_K": float(c_K), "min_V_on_faces": c_face,
-                 "argmin_on_faces": None if x_face is None else [float(v) for v in x_face]},
+        details=c_details,
     )
 
-    # ---- samples of X_c(0).
+    # ---- samples of X_c(0) (at the proven level, or at the float one when no level is proven).
     t0 = time.perf_counter()
-    level = c_sound
-    boundary, inner = level_set_points(reg, P_ell, level, n_dirs, rng)
+    level = c_sound if c_sound is not None else float(min(c_X_float, c_K_float))
+    boundary, inner = level_set_points(reg, P_samp, level, n_dirs, rng)
     pts = np.vstack([boundary, inner])
     sols = [reg.solve(x) for x in pts]
     timings["level_set_s"] = time.perf_counter() - t0
@@ -349,62 +463,81 @@ def value_constants(
     V = np.array([s.value for s in sols])
     stage = np.array([x @ Q @ x + s.u[0] @ R @ s.u[0] for x, s in zip(pts, sols)])
 
-    # ---- c1.
-    c1_float = float(np.linalg.eigvalsh(Q).min())
-    c1_s = c1_float
-    for _ in range(6):
-        if c1_s <= 0 or exact_psd(to_rational(Q) - to_rational(c1_s * np.eye(d))).holds:
-            break
-        c1_s = _down(c1_s) - 1e-15
+    # ---- c1 = lambda_min(Q), proven: Q - c1 I >= 0 exactly.
+    c1_float = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
+    Q_sym = rational_symmetric_part(Q)
+    c1_details: dict = {}
+    try:
+        c1_s = lambda_min_lower(Q_sym)
+        if c1_s < 0:
+            c1_s = 0.0 if exact_psd(Q_sym).holds else None
+            if c1_s is None:
+                c1_details["not_proven"] = "Q is not positive semidefinite"
+    except ProofFailed as exc:
+        c1_s, c1_details["not_proven"] = None, str(exc)
     consts["c1"] = Constant(
-        sound=max(c1_s, 0.0), empirical=float(np.min(stage[ok] / nrm2[ok])), paper=c1_float, role="lower",
+        sound=c1_s, empirical=float(np.min(stage[ok] / nrm2[ok])), paper=c1_float, role="lower",
         method="sound: lambda_min(Q), Q - c1 I >= 0 checked exactly; empirical: min over X_c(0) samples of c_s(x, u*)/|x|^2",
+        details=c1_details,
     )
 
-    # ---- c2.
+    # ---- c2 = lambda_max(P_K) of the exact P_K, rounded up.
     L_f = float(np.linalg.norm(A, 2))
     lam_Qf = float(np.linalg.eigvalsh(Q_f).max())
     lam_Q = float(np.linalg.eigvalsh(Q).max())
     c2_paper = L_f**N * lam_Qf + sum(L_f**i * lam_Q for i in range(N))
     c2_corrected = L_f ** (2 * N) * lam_Qf + sum(L_f ** (2 * i) * lam_Q for i in range(N))
-    c2_s = _up(np.linalg.eigvalsh(P_K).max())
+    c2_s = lambda_max_upper_dyadic(P_K_exact)
     consts["c2"] = Constant(
         sound=c2_s, empirical=float(np.max(V[ok] / nrm2[ok])), paper=c2_paper,
         method=(
-            "sound: lambda_max(P_K), the cost of the admissible terminal feedback u = K x on X_c(0) (feasible-input bound); "
+            "sound: lambda_max(P_K), the cost of the admissible terminal feedback u = K x on X_c(0) (feasible-input "
+            "bound), P_K exact in rationals (A_K = A + B K exact), its eigenvalue bound proven exactly; "
             "empirical: max over X_c(0) samples of V_m(x)/|x|^2; paper: L_bar^N lambda_max(Q_f) + sum L_bar^i lambda_max(Q)"
         ),
-        details={"corrected_formula": c2_corrected, "global_reference_input": _up(np.linalg.eigvalsh(M).max()),
+        details={"corrected_formula": c2_corrected, "global_reference_input": lambda_max_upper_dyadic(M_exact),
                  "L_bar": L_f,
                  "note": "the paper's formula uses L_bar^i where its proof bounds squared distances by L_bar^(2i); "
-                         "corrected_formula is the sound version of the paper's argument, global_reference_input "
-                         "(lambda_max of the zero-input cost) holds for every x"},
+                         "corrected_formula (floating point, not a proven bound) is the paper's argument with "
+                         "L_bar^(2i); global_reference_input (lambda_max of the exact zero-input cost, proven upper "
+                         "bound) holds for every x"},
     )
 
-    # ---- gamma.
+    # ---- gamma = 1 - c1/c2: exact from the sound floats, rounded up.
     def gamma_of(c1v, c2v):
         return None if (c1v is None or c2v is None or c2v <= 0) else 1.0 - c1v / c2v
 
     consts["gamma"] = Constant(
-        sound=gamma_of(consts["c1"].sound, consts["c2"].sound),
+        sound=None if (c1_s is None or c2_s <= 0) else float_up(1 - Fraction(c1_s) / Fraction(c2_s)),
         empirical=gamma_of(consts["c1"].empirical, consts["c2"].empirical),
         paper=gamma_of(c1_float, c2_paper),
-        method="gamma = 1 - c1/c2 (Lemma lem:stability, iv)",
+        method="gamma = 1 - c1/c2 (Lemma lem:stability, iv); sound side exact from the sound c1, c2, rounded up",
     )
 
-    # ---- c3 on X_c(0) + W' (sound by SDP, empirical by sampling).
-    G, H = gradient_map(A, B, Q, Q_f, N)
-    E, r, w_kind = _w_matrix(ingredients.W, d) if ingredients.W is not None else (np.eye(d), np.array([w_prime[0]]), "ball")
+    # ---- c3 on X_c(0) + W' (sound by SDP with an exact certificate for the exact G, H; empirical by sampling).
+    t0 = time.perf_counter()
+    G_exact, H_exact = exact_gradient_map(A, B, Q, Q_f, N)
+    G, H = G_exact.to_float(), H_exact.to_float()
+    timings["gradient_map_s"] = time.perf_counter() - t0
+    if ingredients.W is not None:
+        E, r, w_kind = _w_matrix(ingredients.W, d)
+    else:
+        E, r, w_kind = np.eye(d), np.array([w_prime[0] if w_prime[0] is not None else math.inf]), "ball"
     b = _input_box(u_max, ua_max, u_prime, N)
 
-    def c3_pair(level_s: float, level_e: float, pts_e: np.ndarray):
-        sound, info = gradient_norm_bound_sdp(G, H, P_ell, level_s, E, r, w_kind, b)
+    def c3_pair(level_s: float | None, pts_e: np.ndarray):
+        if level_s is None or P_ell is None:
+            sound, info = None, {"not_proven": "no proven level c (or no proven outer ellipsoid of X_c(0))"}
+        elif not np.all(np.isfinite(r)):
+            sound, info = None, {"not_proven": "no sound bound of the disturbance"}
+        else:
+            sound, info = gradient_norm_bound_sdp(G_exact, H_exact, P_ell, level_s, E, r, w_kind, b)
         if w_kind == "box":
             corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * r.size)).reshape(r.size, -1).T * r
             wpts = corners @ E.T
         else:
             wdir = _directions(d, 16, rng)
-            wpts = wdir * r[0]
+            wpts = wdir * (r[0] if np.isfinite(r[0]) else 0.0)
         emp = 0.0
         for y in pts_e:
             for w in wpts:
@@ -412,14 +545,15 @@ def value_constants(
         return sound, emp, info
 
     t0 = time.perf_counter()
-    c3_s, c3_e, c3_info = c3_pair(level, level, boundary)
+    c3_s, c3_e, c3_info = c3_pair(c_sound, boundary)
     timings["c3_s"] = time.perf_counter() - t0
     consts["c3"] = Constant(
         sound=c3_s, empirical=c3_e, paper=None,
         method=(
             "Lipschitz constant in x of V_m(x, u) for fixed inputs (proof of lem:stability, iii) on X_c(0) + W': "
-            "sound: dual of a Shor SDP over E(c) + W' and the input box, certificate checked exactly; "
-            "empirical: max |grad_x V| at boundary points of X_c(0) plus vertices of W', greedy input vertices"
+            "sound: dual of a Shor SDP over E(c) + W' and the input box, certificate checked exactly on the exact "
+            "gradient map, bound rounded up; empirical: max |grad_x V| at boundary points of X_c(0) plus vertices "
+            "of W', greedy input vertices"
         ),
         details=c3_info,
     )
@@ -430,25 +564,32 @@ def value_constants(
             return None
         return c2v * c3v * wv / c1v
 
+    def cbar_sound(c1v, c2v, c3v, wv):
+        if None in (c1v, c2v, c3v, wv) or c1v <= 0 or not all(map(math.isfinite, (c2v, c3v, wv))):
+            return None
+        return float_up(Fraction(c2v) * Fraction(c3v) * Fraction(wv) / Fraction(c1v))
+
     consts["c_bar"] = Constant(
-        sound=cbar_of(c1_s, c2_s, c3_s, w_prime[0]),
+        sound=cbar_sound(c1_s, c2_s, c3_s, w_prime[0]),
         empirical=cbar_of(consts["c1"].empirical, consts["c2"].empirical, c3_e, w_prime[1]),
         paper=cbar_of(c1_float, c2_paper, c3_s, w_prime[2]),
-        method="c_bar = c2 c3 (delta_g u^a_max + w_max) / c1 (Proposition prop:main_tube); paper side with the paper's c2",
+        method="c_bar = c2 c3 (delta_g u^a_max + w_max) / c1 (Proposition prop:main_tube), sound side exact from "
+               "the sound constants, rounded up; paper side with the paper's c2",
     )
-    chat_s = min(consts["c"].sound, consts["c_bar"].sound or math.inf)
+    cbar_s = consts["c_bar"].sound
+    # c_hat = min(c, c_bar): the sound c3_hat is taken on the level min(c_sound, c_bar_sound) >= min(c, c_bar_true).
+    chat_s = None if c_sound is None else min(c_sound, cbar_s if cbar_s is not None else math.inf)
     chat_e = min(consts["c"].empirical, consts["c_bar"].empirical or math.inf)
     t0 = time.perf_counter()
-    if chat_s < level * (1 - 1e-6):
-        b_hat, _ = level_set_points(reg, P_ell, chat_s, max(32, n_dirs // 4), rng)
-        c3h_s, c3h_e, c3h_info = c3_pair(chat_s, chat_e, b_hat)
+    if chat_s is not None and chat_s < c_sound * (1 - 1e-6):
+        b_hat, _ = level_set_points(reg, P_samp, chat_s, max(32, n_dirs // 4), rng)
+        c3h_s, c3h_e, c3h_info = c3_pair(chat_s, b_hat)
     else:
         c3h_s, c3h_e, c3h_info = c3_s, c3_e, {"same_as": "c3 (c_hat = c)"}
     timings["c3_hat_s"] = time.perf_counter() - t0
     samples = {"X_c": boundary}
-    cbar_s = consts["c_bar"].sound
     if d == 2 and cbar_s is not None and math.isfinite(cbar_s):
-        samples["X_c_bar"], _ = level_set_points(reg, P_ell, cbar_s, 96, rng)
+        samples["X_c_bar"], _ = level_set_points(reg, P_samp, cbar_s, 96, rng)
     consts["c3_hat"] = Constant(
         sound=c3h_s, empirical=c3h_e, paper=None,
         method="c3 on X_c_hat(0) + W' with c_hat = min(c, c_bar) (before Theorem th:asymptotic)",
@@ -458,7 +599,9 @@ def value_constants(
     timings["mpc_solves"] = reg.solves
     return ValueConstants(
         constants=consts,
-        matrices={"P_ric": P_ric, "P_K": P_K, "M": M, "G": G},
+        # "P_ric" is the outer ellipsoid {x^T P x <= c} of X_c(0) that the sound level c is proven for
+        # (the proven lower bound P_ell <= P_ric); the plain float recursion is "P_ric_float".
+        matrices={"P_ric": P_samp, "P_ell": P_ell, "P_ric_float": P_ric, "P_K": P_K, "M": M, "G": G},
         samples=samples,
         timings=timings,
     )

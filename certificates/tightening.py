@@ -37,6 +37,8 @@ from scipy.linalg import solve_discrete_lyapunov
 
 from .exact import exact_psd, rational_matmul, to_rational
 from .polytope import Box, HPolytope, as_directions, convex_hull_2d
+from .rounding import float_down, float_up, sqrt_up
+from .verified import Dyadic, ProofFailed, dyadic_psd_rounded, inverse_form_upper, lambda_max_upper_dyadic
 
 __all__ = [
     "DisturbanceSet",
@@ -50,14 +52,12 @@ __all__ = [
     "verify_rpi",
     "tighten_box",
     "tighten_inputs",
+    "exact_closed_loop",
 ]
 
-# Relative inflation of the recorded alpha (Rakovic) and rho (ellipsoid) so
-# that the exact re-check has room for the rounding of the floating-point
-# computation that produced them.
-_ROUND_UP = 1e-10
-# Budget (s * d^3) for the exact rational re-check of A_K^s W subset alpha W.
-_EXACT_BUDGET = 40_000
+# alpha (Rakovic), lam and rho (ellipsoid) are proven exactly when Z is built
+# (exact A_K^s by repeated squaring, exact support of W, exact LDL^T), and
+# rounded up as the last operation; verify_rpi re-checks them independently.
 _FEAS_TOL = 1e-12
 
 
@@ -76,6 +76,40 @@ class DisturbanceSet(Protocol):
     def support(self, a: np.ndarray) -> np.ndarray | float: ...
 
     def max_norm_after(self, M: np.ndarray, P: np.ndarray) -> float: ...
+
+    def max_norm_after_upper(self, M, P: np.ndarray) -> float: ...
+
+
+def exact_closed_loop(A, B, K) -> np.ndarray:
+    """The exact ``A + B K`` (object array of Fractions) of float matrices at their binary values.
+
+    Pass it as ``A_K`` to :func:`minimal_rpi_outer` and :func:`verify_rpi` so that
+    the RPI proof is about the true error dynamics, not about ``fl(A + B K)``.
+    """
+    return (Dyadic.of(np.asarray(A, float)) + Dyadic.of(np.asarray(B, float))
+            @ Dyadic.of(np.atleast_2d(np.asarray(K, float)))).to_fractions()
+
+
+def _exact_matrix(M) -> Dyadic:
+    """An exact matrix (floats at their binary value, dyadic Fractions, Dyadic) as a Dyadic."""
+    try:
+        return Dyadic.of(M)
+    except ValueError as exc:
+        raise ValueError(f"A_K must have dyadic entries (floats, or exact sums and products of floats): {exc}") from exc
+
+
+def _max_sq_P_norm_exact(V: Dyadic, M: Dyadic, P) -> Fraction:
+    """``max_k (M v_k)^T P (M v_k)`` exactly over the rows ``v_k`` of ``V``."""
+    Z = V @ M.T
+    Pd = Dyadic.of(np.asarray(P, float))
+    q = ((Z @ Pd) * Z)
+    sums = [sum((int(v) for v in row), 0) for row in q.m]
+    return Fraction(max(sums)) * Fraction(2) ** q.e
+
+
+def _polytope_norm_upper(V: Dyadic, M, P) -> float:
+    """A float ``>= max_k |P^{1/2} M v_k|`` (exact maximum, square root rounded up)."""
+    return sqrt_up(max(_max_sq_P_norm_exact(V, _exact_matrix(M), P), Fraction(0)))
 
 
 def _box_corners(radius: np.ndarray) -> np.ndarray:
@@ -167,6 +201,18 @@ class MatchedBox:
         """
         return _max_p_norm(self.vertices() @ np.asarray(M, dtype=float).T, P)
 
+    def vertices_exact(self) -> Dyadic:
+        """The ``2^m`` vertex images ``B v`` exactly (rows)."""
+        return Dyadic.of(_box_corners(self.radius)) @ Dyadic.of(self.B).T
+
+    def max_norm_after_upper(self, M, P: np.ndarray) -> float:
+        """A proven float ``>= max_{w in W} |P^{1/2} M w|_2``: the exact maximum over the exact vertices, rounded up.
+
+        ``M`` may be exact (Fractions with power-of-two denominators, a
+        :class:`~certificates.verified.Dyadic`) or floats (exact binary values).
+        """
+        return _polytope_norm_upper(self.vertices_exact(), M, P)
+
 
 @dataclass(frozen=True, eq=False)
 class Ball:
@@ -210,6 +256,13 @@ class Ball:
         lam = float(np.max(np.linalg.eigvalsh(0.5 * (G + G.T))))
         return self.radius * math.sqrt(max(lam, 0.0))
 
+    def max_norm_after_upper(self, M, P: np.ndarray) -> float:
+        """A proven float ``>= radius |P^{1/2} M|_2``: ``lambda_max(M^T P M)`` of the exact matrix bounded exactly."""
+        Md = _exact_matrix(M)
+        G = (Md.T @ Dyadic.of(np.asarray(P, float)) @ Md).sym()
+        lam = max(Fraction(lambda_max_upper_dyadic(G)), Fraction(0))
+        return float_up(Fraction(self.radius) * Fraction(sqrt_up(lam)))
+
 
 @dataclass(frozen=True, eq=False)
 class BoxSet(Box):
@@ -236,6 +289,14 @@ class BoxSet(Box):
     def max_norm_after(self, M: np.ndarray, P: np.ndarray) -> float:
         """``max_{w in W} |P^{1/2} M w|_2``, exact by the ``2^d`` corners."""
         return _max_p_norm(self.vertices() @ np.asarray(M, dtype=float).T, P)
+
+    def vertices_exact(self) -> Dyadic:
+        """The ``2^d`` corners (floats, exact)."""
+        return Dyadic.of(self.vertices())
+
+    def max_norm_after_upper(self, M, P: np.ndarray) -> float:
+        """A proven float ``>= max_{w in W} |P^{1/2} M w|_2`` (exact maximum over the corners, rounded up)."""
+        return _polytope_norm_upper(self.vertices_exact(), M, P)
 
 
 def _origin_interior(W: object) -> bool:
@@ -265,16 +326,16 @@ class RPISet:
     s : int
         Number of terms of ``F_s = sum_{i<s} A_K^i W``.
     alpha : float or None
-        Rakovic et al.'s ``alpha`` (``A_K^s W subset alpha W``), rounded up;
-        None for the ellipsoidal tail.
+        Rakovic et al.'s ``alpha`` (``A_K^s W subset alpha W``), the exact
+        value rounded up; None for the ellipsoidal tail.
     P : ndarray (d, d) or None
         Shape matrix of the tail ellipsoid ``{e : e^T P e <= rho^2}``.
     lam : float or None
-        Contraction ``A_K^T P A_K <= lam^2 P`` (rounded up; checked exactly).
+        Contraction ``A_K^T P A_K < lam^2 P`` (proven exactly).
     r_s : float or None
-        ``max_{w in W} |P^{1/2} A_K^s w|``.
+        A proven upper bound of ``max_{w in W} |P^{1/2} A_K^s w|``.
     rho : float or None
-        Tail radius ``r_s / (1 - lam)`` (rounded up).
+        Tail radius ``r_s / (1 - lam)`` (exact quotient rounded up).
     eps : float
         Requested accuracy (infinity norm, state units).
     """
@@ -291,6 +352,12 @@ class RPISet:
     eps: float
     _powers: np.ndarray = field(repr=False)
     _P_inv: np.ndarray | None = field(default=None, repr=False)
+    _A_exact: Dyadic | None = field(default=None, repr=False)
+
+    @property
+    def A_K_exact(self) -> Dyadic:
+        """The exact closed-loop matrix the proofs are about (``A_K`` at its binary value unless given exactly)."""
+        return self._A_exact if self._A_exact is not None else Dyadic.of(self.A_K)
 
     @property
     def dim(self) -> int:
@@ -325,6 +392,40 @@ class RPISet:
             assert self._P_inv is not None and self.rho is not None
             q = np.einsum("ki,ij,kj->k", dirs, self._P_inv, dirs)
             out = fs + self.rho * np.sqrt(np.maximum(q, 0.0))
+        return float(out[0]) if single else out
+
+    def support_upper(self, a: np.ndarray) -> np.ndarray | float:
+        """A proven upper bound of ``h_Z(a)`` for each row of ``a`` (the sound side of :meth:`support`).
+
+        - ``F_s`` part ``sum_{i<s} h_W((A_K^i)^T a)``: the rows ``a^T A_K^i`` in
+          outward-rounded interval arithmetic on the exact ``A_K`` (enclosed
+          in floats), the support of ``W`` bounded above on each interval, the
+          sum rounded up; if the intervals come out wide (wrapping), the same
+          sum exactly (:class:`~certificates.verified.Dyadic` rows);
+        - rakovic2005: that bound divided by ``1 - alpha``, exactly, rounded up;
+        - ellipsoidal_tail: plus ``rho sqrt(t)`` with ``t >= a^T P^{-1} a``
+          proven by the exact Schur test ``[[t, a^T], [a, P]] >= 0``; the sum
+          exact, rounded up.
+
+        Parameters
+        ----------
+        a : array_like, shape (k, d) or (d,)
+
+        Returns
+        -------
+        ndarray (k,) or float
+        """
+        dirs, single = as_directions(a, self.dim)
+        fs = _fs_support_upper(self.A_K_exact, self.W, dirs, self.s)
+        out = np.empty(len(dirs))
+        for j, a_j in enumerate(dirs):
+            if self.method == "rakovic2005":
+                assert self.alpha is not None
+                out[j] = float_up(Fraction(fs[j]) / (1 - Fraction(self.alpha)))
+            else:
+                assert self.P is not None and self.rho is not None
+                t = inverse_form_upper(self.P, a_j)
+                out[j] = float_up(Fraction(fs[j]) + Fraction(self.rho) * Fraction(sqrt_up(t)))
         return float(out[0]) if single else out
 
     def outer_polytope(self, n_directions: int | None = None) -> HPolytope:
@@ -381,6 +482,116 @@ class RPISet:
         }
 
 
+def _next_up(x: np.ndarray) -> np.ndarray:
+    return np.nextafter(x, np.inf)
+
+
+def _next_down(x: np.ndarray) -> np.ndarray:
+    return np.nextafter(x, -np.inf)
+
+
+def _interval_mul(xl, xh, yl, yh) -> tuple[np.ndarray, np.ndarray]:
+    """Enclosure of ``[xl, xh] * [yl, yh]`` (IEEE products are correctly rounded: one ulp outward covers them)."""
+    p = np.stack(np.broadcast_arrays(xl * yl, xl * yh, xh * yl, xh * yh))
+    p = np.where(np.isnan(p), np.inf, p)
+    return _next_down(p.min(axis=0)), _next_up(p.max(axis=0))
+
+
+def _rows_times(rl, rh, Al, Ah) -> tuple[np.ndarray, np.ndarray]:
+    """Enclosure of ``r A`` for rows ``r in [rl, rh]`` (k, d) and ``A in [Al, Ah]`` (d, d), term by term."""
+    k, d = rl.shape
+    lo = np.zeros((k, Al.shape[1]))
+    hi = np.zeros((k, Al.shape[1]))
+    for t in range(d):
+        pl, ph = _interval_mul(rl[:, t:t + 1], rh[:, t:t + 1], Al[t][None, :], Ah[t][None, :])
+        lo, hi = _next_down(lo + pl), _next_up(hi + ph)
+    return lo, hi
+
+
+def _hw_upper_interval(W, rl, rh) -> np.ndarray | None:
+    """Upper bounds of ``max_{c in [rl, rh]} h_W(c)`` per row; None for an unknown W."""
+    if isinstance(W, MatchedBox):
+        total = np.zeros(len(rl))
+        for j in range(W.B.shape[1]):
+            yl, yh = _rows_times(rl, rh, W.B[:, j:j + 1], W.B[:, j:j + 1])
+            mag = np.maximum(np.abs(yl[:, 0]), np.abs(yh[:, 0]))
+            total = _next_up(total + _next_up(mag * float(W.radius[j])))
+        return total
+    if isinstance(W, Ball):
+        sq = np.zeros(len(rl))
+        for t in range(rl.shape[1]):
+            m = np.maximum(np.abs(rl[:, t]), np.abs(rh[:, t]))
+            sq = _next_up(sq + _next_up(m * m))
+        return _next_up(_next_up(np.sqrt(sq)) * W.radius)
+    if isinstance(W, Box):
+        total = np.zeros(len(rl))
+        for t in range(rl.shape[1]):
+            cand = [rl[:, t] * W.hi[t], rh[:, t] * W.hi[t], rl[:, t] * W.lo[t], rh[:, t] * W.lo[t]]
+            total = _next_up(total + _next_up(np.max(np.stack(cand), axis=0)))
+        return total
+    return None
+
+
+def _hw_exact_upper(W, row: Dyadic) -> Fraction:
+    """An exact rational ``>= h_W(c)`` for an exact row ``c`` (equal to it for polytopic W)."""
+    c = row.to_fractions().reshape(-1)
+    if isinstance(W, MatchedBox):
+        Bq = Dyadic.of(W.B).to_fractions()
+        return sum((Fraction(float(W.radius[j])) * abs(sum((c[t] * Bq[t, j] for t in range(len(c))), Fraction(0)))
+                    for j in range(Bq.shape[1])), Fraction(0))
+    if isinstance(W, Ball):
+        return Fraction(W.radius) * Fraction(sqrt_up(sum((v * v for v in c), Fraction(0))))
+    if isinstance(W, Box):
+        return sum((max(v * Fraction(float(h)), v * Fraction(float(lo))) for v, lo, h in zip(c, W.lo, W.hi)), Fraction(0))
+    raise TypeError(f"no proven support function for a disturbance set of type {type(W).__name__}")
+
+
+def _fs_support_upper(A_exact: Dyadic, W, dirs: np.ndarray, s: int) -> np.ndarray:
+    """Proven upper bounds of ``sum_{i<s} h_W((A_K^i)^T a)`` for the rows ``a`` of ``dirs``."""
+    k = len(dirs)
+    if s == 0:
+        return np.zeros(k)
+    Al, Ah = A_exact.float_bounds()
+    rl, rh = dirs.astype(float).copy(), dirs.astype(float).copy()
+    total = np.zeros(k)
+    ok = True
+    for i in range(s):
+        h = _hw_upper_interval(W, rl, rh)
+        if h is None:
+            raise TypeError(f"no proven support function for a disturbance set of type {type(W).__name__}")
+        total = _next_up(total + h)
+        if i + 1 < s:
+            rl, rh = _rows_times(rl, rh, Al, Ah)
+            if not (np.all(np.isfinite(rl)) and np.all(np.isfinite(rh))):
+                ok = False
+                break
+    if ok and np.all(np.isfinite(total)):
+        # Tight enough? Compare with the float sum (a non-rigorous estimate, used only to choose the method).
+        est = _float_fs_support(A_exact.to_float(), W, dirs, s)
+        if np.all(total <= est + 1e-9 * np.maximum(np.abs(est), 1e-300) + 1e-300):
+            return total
+    # Wide intervals: the exact sum (exact rows a^T A_K^i, exact support of W, rounded up at the end).
+    out = np.empty(k)
+    for j, a in enumerate(dirs):
+        row = Dyadic.of(a.reshape(1, -1))
+        acc = Fraction(0)
+        for i in range(s):
+            acc += _hw_exact_upper(W, row)
+            if i + 1 < s:
+                row = row @ A_exact
+        out[j] = float_up(acc)
+    return out
+
+
+def _float_fs_support(A_K: np.ndarray, W, dirs: np.ndarray, s: int) -> np.ndarray:
+    total = np.zeros(len(dirs))
+    rows = dirs.copy()
+    for _ in range(s):
+        total += np.asarray(W.support(rows), float).reshape(-1)
+        rows = rows @ A_K
+    return total
+
+
 def _outer_directions(d: int, n_directions: int | None) -> np.ndarray:
     eye = np.eye(d)
     rows = [eye, -eye]
@@ -415,7 +626,21 @@ def _powers_upto(A: np.ndarray, s: int) -> np.ndarray:
     return out
 
 
-def _rakovic(A_K: np.ndarray, W: BoxSet, eps: float, s_max: int) -> RPISet:
+def _rakovic_alpha_exact(A_exact: Dyadic, W, s: int) -> Fraction:
+    """``max_j h_W((A_K^s)^T f_j) / g_j`` exactly (``A_K^s`` by repeated squaring, box support closed form)."""
+    F, g = W.hrep()
+    As = A_exact.power(s)
+    C = (Dyadic.of(np.atleast_2d(F)) @ As).to_fractions()  # rows f_j^T A_K^s
+    lo = [Fraction(float(v)) for v in W.lo]
+    hi = [Fraction(float(v)) for v in W.hi]
+    worst = Fraction(0)
+    for row, g_j in zip(C, g):
+        h = sum((max(c * h_i, c * l_i) for c, l_i, h_i in zip(row, lo, hi)), Fraction(0))
+        worst = max(worst, h / Fraction(float(g_j)))
+    return worst
+
+
+def _rakovic(A_K: np.ndarray, W: BoxSet, eps: float, s_max: int, A_exact: Dyadic) -> RPISet:
     d = A_K.shape[0]
     F, g = W.hrep()
     eye = np.vstack([np.eye(d), -np.eye(d)])
@@ -429,15 +654,30 @@ def _rakovic(A_K: np.ndarray, W: BoxSet, eps: float, s_max: int) -> RPISet:
         M = float(np.max(cum))
         last = (alpha, M)
         if alpha < 1.0 and alpha / (1.0 - alpha) * M <= eps:
-            alpha_rec = alpha * (1.0 + _ROUND_UP)
+            # Proven: alpha_rec >= the exact max_j h_W((A_K^s)^T f_j) / g_j (rounded up).
+            alpha_rec = float_up(_rakovic_alpha_exact(A_exact, W, s))
+            if not alpha_rec < 1.0:
+                continue
             return RPISet(A_K=_ro(A_K), W=W, method="rakovic2005", s=s, alpha=alpha_rec, P=None,
                           lam=None, r_s=None, rho=None, eps=float(eps),
-                          _powers=_ro(_powers_upto(A_K, s)))
+                          _powers=_ro(_powers_upto(A_K, s)), _A_exact=A_exact)
     alpha, M = last
     raise ValueError(
         f"rakovic2005: alpha/(1-alpha) M(s) <= eps = {eps:g} not reached within s_max = {s_max} "
         f"(at s = {s_max}: alpha = {alpha:.3g}, M(s) = {M:.3g}); raise s_max or eps"
     )
+
+
+def _is_exact(M) -> bool:
+    """An exact matrix (Dyadic or an object array of Fractions/ints), not floats."""
+    return isinstance(M, Dyadic) or (isinstance(M, np.ndarray) and M.dtype == object)
+
+
+def _as_exact(A_K) -> Dyadic:
+    """``A_K`` (floats, an exact object array, or a Dyadic) as an exact square Dyadic."""
+    if isinstance(A_K, Dyadic):
+        return A_K
+    return _exact_matrix(np.atleast_2d(np.asarray(A_K, dtype=object if _is_exact(A_K) else float)))
 
 
 def _ro(x: np.ndarray) -> np.ndarray:
@@ -454,13 +694,22 @@ def _contraction(A_K: np.ndarray, P: np.ndarray) -> float:
     return math.sqrt(max(0.0, float(np.max(np.linalg.eigvalsh(0.5 * (G + G.T))))))
 
 
-def _rounded_up_contraction(A_K: np.ndarray, P: np.ndarray) -> float | None:
-    """Smallest tried ``lam_up < 1`` with ``lam_up^2 P - A_K^T P A_K`` clearly > 0 in floats.
+def _contraction_holds(A_exact: Dyadic, P: np.ndarray, lam: float) -> bool:
+    """``lam^2 P - A_K^T P A_K > 0`` and ``P > 0``, exactly, for the exact ``A_K``."""
+    Pd = Dyadic.of(P)
+    lq = Dyadic.of(float(lam))
+    M = Pd * lq * lq - (A_exact.T @ Pd @ A_exact)
+    return dyadic_psd_rounded(Pd, strict=True) and dyadic_psd_rounded(M, strict=True)
 
-    The exact ``LDL^T`` check in :func:`verify_rpi` then confirms it in
-    rationals; rounding up by a small fraction of ``1 - lam`` leaves room
-    for the floating-point error of P.
+
+def _rounded_up_contraction(A_K: np.ndarray, P: np.ndarray, A_exact: Dyadic | None = None) -> float | None:
+    """Smallest tried ``lam_up < 1`` with ``lam_up^2 P - A_K^T P A_K > 0`` proven exactly.
+
+    Candidates: the float contraction plus ``delta = max(1e-12, 1e-6 (1 - lam))``,
+    ``10 delta``, ... (first screened in floats, then proven by an exact
+    ``LDL^T`` for the exact ``A_K``); :func:`verify_rpi` re-checks it.
     """
+    A_exact = A_exact if A_exact is not None else Dyadic.of(A_K)
     try:
         lam = _contraction(A_K, P)
         Linv = np.linalg.inv(np.linalg.cholesky(P))
@@ -471,15 +720,15 @@ def _rounded_up_contraction(A_K: np.ndarray, P: np.ndarray) -> float | None:
     AtPA = A_K.T @ P @ A_K
     delta = max(1e-12, 1e-6 * (1.0 - lam))
     while lam + delta < 1.0:
-        lam_up = lam + delta
+        lam_up = float_up(Fraction(lam) + Fraction(delta))
         G = Linv @ (lam_up**2 * P - AtPA) @ Linv.T
-        if float(np.min(np.linalg.eigvalsh(0.5 * (G + G.T)))) > 1e-12:
+        if float(np.min(np.linalg.eigvalsh(0.5 * (G + G.T)))) > 1e-12 and _contraction_holds(A_exact, P, lam_up):
             return lam_up
         delta *= 10.0
     return None
 
 
-def _lyapunov_shape(A_K: np.ndarray, W: DisturbanceSet, eps: float) -> tuple[np.ndarray, float]:
+def _lyapunov_shape(A_K: np.ndarray, W: DisturbanceSet, eps: float, A_exact: Dyadic | None = None) -> tuple[np.ndarray, float]:
     """P > 0 and a rounded-up lam < 1 with ``A_K^T P A_K <= lam^2 P``.
 
     Candidates: the plain discrete Lyapunov solution ``P - A_K^T P A_K = I``
@@ -495,7 +744,7 @@ def _lyapunov_shape(A_K: np.ndarray, W: DisturbanceSet, eps: float) -> tuple[np.
     for r in [1.0] + [sr + f * (1.0 - sr) for f in (0.5, 0.2, 0.05, 0.01)]:
         P = solve_discrete_lyapunov(A_K.T / r, np.eye(d))
         P = 0.5 * (P + P.T)
-        lam = _rounded_up_contraction(A_K, P)
+        lam = _rounded_up_contraction(A_K, P, A_exact)
         if lam is None:
             continue
         c = math.sqrt(float(np.max(np.diag(np.linalg.inv(P)))))
@@ -511,8 +760,8 @@ def _lyapunov_shape(A_K: np.ndarray, W: DisturbanceSet, eps: float) -> tuple[np.
     return best[1], best[2]
 
 
-def _ellipsoidal(A_K: np.ndarray, W: DisturbanceSet, eps: float, s_max: int) -> RPISet:
-    P, lam = _lyapunov_shape(A_K, W, eps)
+def _ellipsoidal(A_K: np.ndarray, W: DisturbanceSet, eps: float, s_max: int, A_exact: Dyadic) -> RPISet:
+    P, lam = _lyapunov_shape(A_K, W, eps, A_exact)
     P_inv = np.linalg.inv(P)
     P_inv = 0.5 * (P_inv + P_inv.T)
     # Half-width of E_1 along coordinate j: max_{e^T P e <= 1} e_j = |P^{-1/2} e_j|.
@@ -521,12 +770,17 @@ def _ellipsoidal(A_K: np.ndarray, W: DisturbanceSet, eps: float, s_max: int) -> 
     last = np.nan
     for s in range(1, s_max + 1):
         r_s = W.max_norm_after(As, P)
-        rho = r_s / (1.0 - lam) * (1.0 + _ROUND_UP)
+        rho = r_s / (1.0 - lam)
         last = rho * c
         if rho * c <= eps:
-            return RPISet(A_K=_ro(A_K), W=W, method="ellipsoidal_tail", s=s, alpha=None,
-                          P=_ro(P), lam=float(lam), r_s=float(r_s), rho=float(rho), eps=float(eps),
-                          _powers=_ro(_powers_upto(A_K, s)), _P_inv=_ro(P_inv))
+            # Proven: r_up >= max_{w in W} |P^{1/2} A_K^s w| for the exact A_K^s, and
+            # rho (1 - lam) >= r_up exactly (rho rounded up).
+            r_up = W.max_norm_after_upper(A_exact.power(s), P)
+            rho_up = float_up(Fraction(r_up) / (1 - Fraction(lam)))
+            if rho_up * c <= eps * (1.0 + 1e-9):
+                return RPISet(A_K=_ro(A_K), W=W, method="ellipsoidal_tail", s=s, alpha=None,
+                              P=_ro(P), lam=float(lam), r_s=float(r_up), rho=float(rho_up), eps=float(eps),
+                              _powers=_ro(_powers_upto(A_K, s)), _P_inv=_ro(P_inv), _A_exact=A_exact)
         As = As @ A_K
     raise ValueError(
         f"ellipsoidal_tail: tail half-width {last:.3g} > eps = {eps:g} after s_max = {s_max} "
@@ -586,7 +840,8 @@ def minimal_rpi_outer(A_K: np.ndarray, W: DisturbanceSet, eps: float = 1e-3, s_m
     Parameters
     ----------
     A_K : ndarray, shape (d, d)
-        Closed-loop matrix ``A + B K`` of the linear prior.
+        Closed-loop matrix ``A + B K`` of the linear prior (floats, or exact:
+        see Notes).
     W : MatchedBox, Ball or BoxSet
         Disturbance set (``W'`` of ``e:overall_disturbance_bound``).
     eps : float
@@ -608,11 +863,20 @@ def minimal_rpi_outer(A_K: np.ndarray, W: DisturbanceSet, eps: float = 1e-3, s_m
 
     Notes
     -----
-    ``alpha`` and ``rho`` are rounded up by a relative ``1e-10``; support
-    values of Z are then evaluated in floating point (relative rounding
-    ~1e-15), which :func:`verify_rpi` bounds by sampling.
+    ``A_K`` may be exact (an object array of Fractions with power-of-two
+    denominators, e.g. :func:`exact_closed_loop`, or a Dyadic): the proofs
+    are then about that matrix, and the floats used for the search are its
+    nearest floats.  ``alpha`` (rakovic2005) is the exact
+    ``max_j h_W((A_K^s)^T f_j)/g_j`` rounded up; ``lam`` is proven by an
+    exact ``LDL^T`` of ``lam^2 P - A_K^T P A_K``; ``r_s`` is the exact
+    maximum over the vertices of W (or an exact eigenvalue bound for a
+    ball), its square root rounded up, and ``rho = r_s/(1 - lam)`` rounded
+    up.  :meth:`RPISet.support_upper` gives proven support values;
+    :meth:`RPISet.support` is the float value (for plots).  The accuracy
+    ``eps`` is met in floating point (it is not a soundness property).
     """
-    A_K = np.atleast_2d(np.asarray(A_K, dtype=float))
+    A_exact = _as_exact(A_K)
+    A_K = A_exact.to_float()
     d = A_K.shape[0]
     if A_K.shape != (d, d):
         raise ValueError(f"A_K must be square, got shape {A_K.shape}")
@@ -630,9 +894,9 @@ def minimal_rpi_outer(A_K: np.ndarray, W: DisturbanceSet, eps: float = 1e-3, s_m
     if method == "rakovic2005":
         if not _origin_interior(W):
             raise ValueError("rakovic2005 needs W = {F w <= g} with 0 in its interior (g > 0)")
-        return _rakovic(A_K, W, eps, s_max)  # type: ignore[arg-type]
+        return _rakovic(A_K, W, eps, s_max, A_exact)  # type: ignore[arg-type]
     if method == "ellipsoidal_tail":
-        return _ellipsoidal(A_K, W, eps, s_max)
+        return _ellipsoidal(A_K, W, eps, s_max, A_exact)
     raise ValueError(f"unknown method {method!r}")
 
 
@@ -686,59 +950,58 @@ def _is_pd_exact(M) -> bool:
     return exact_psd(M, strict=True).holds
 
 
-def _check_rakovic(Z: RPISet, A_K: np.ndarray, W: object) -> tuple[bool, float, bool]:
+def _check_rakovic(Z: RPISet, A_exact: Dyadic, W: object) -> tuple[bool, float, bool]:
+    """``A_K^s W subset alpha W``: exact for a box W (exact ``A_K^s``, closed-form box support), else LPs."""
     assert Z.alpha is not None
     F, g = W.hrep()  # type: ignore[attr-defined]
-    d = A_K.shape[0]
     alpha_q = Fraction(Z.alpha)
-    if isinstance(W, Box) and Z.s * d**3 <= _EXACT_BUDGET:
-        # Exact: A_K^s in rationals from the binary floats, and the box's
-        # support function h(c) = sum_i max(c_i hi_i, c_i lo_i).
-        Aq = to_rational(A_K)
-        Pw = to_rational(np.eye(d))
-        for _ in range(Z.s):
-            Pw = rational_matmul(Pw, Aq)
-        lo, hi = [Fraction(float(v)) for v in W.lo], [Fraction(float(v)) for v in W.hi]
-        Fq, gq = to_rational(np.atleast_2d(F)), [Fraction(float(v)) for v in g]
-        PwT = Pw.T
-        worst = Fraction(0)
-        for f_row, g_j in zip(Fq, gq):
-            c = [sum((PwT[i][k] * f_row[k] for k in range(d)), Fraction(0)) for i in range(d)]
-            h = sum((max(ci * hi_i, ci * lo_i) for ci, lo_i, hi_i in zip(c, lo, hi)), Fraction(0))
-            worst = max(worst, h / g_j)
+    if isinstance(W, Box):
+        # Exact: A_K^s in rationals (repeated squaring of the exact A_K), and
+        # the box's support function h(c) = sum_i max(c_i hi_i, c_i lo_i).
+        worst = _rakovic_alpha_exact(A_exact, W, Z.s)
         return worst <= alpha_q, float(alpha_q - worst), True
-    # Floating point by LPs on the H-representation (independent of the
-    # closed-form support used to build Z).
-    As = np.linalg.matrix_power(A_K, Z.s)
+    # Floating point by LPs on the H-representation (not a proof).
+    As = np.linalg.matrix_power(A_exact.to_float(), Z.s)
     Wpoly = HPolytope(F, g)
     h = np.asarray(Wpoly.support(F @ As))
     alpha_chk = float(np.max(h / g))
     return alpha_chk <= Z.alpha, float(Z.alpha - alpha_chk), False
 
 
-def _check_ellipsoid(Z: RPISet, A_K: np.ndarray, W: object) -> tuple[bool, float, bool]:
+def _check_ellipsoid(Z: RPISet, A_exact: Dyadic, W: object) -> tuple[bool, float, bool]:
+    """``P > 0``, ``lam^2 P - A_K^T P A_K > 0`` and ``r_s(true) <= (1 - lam) rho``, each exactly when possible.
+
+    The tail margin: for a polytopic W (vertices) ``max_k |A_K^s w_k|_P^2 <=
+    ((1 - lam) rho)^2`` with exact ``A_K^s`` and exact vertices; for a ball
+    ``((1 - lam) rho)^2 I - radius^2 (A_K^s)^T P A_K^s >= 0`` exactly.  Other
+    sets: floating point (``exact`` False).  ``exact`` is True only when every
+    part was decided exactly.
+    """
     assert Z.P is not None and Z.lam is not None and Z.rho is not None
-    Pq = to_rational(Z.P)
-    Aq = to_rational(A_K)
-    lam_q = Fraction(Z.lam)
+    P = np.asarray(Z.P, float)
+    d = P.shape[0]
+    symmetric = bool(np.array_equal(P, P.T))
+    # Lyapunov part with Fractions (rational_matmul, exact_psd): independent of the Dyadic code that built Z.
+    Pq, Aq, lam_q = to_rational(P), A_exact.to_fractions(), Fraction(Z.lam)
     AtPA = rational_matmul(rational_matmul(Aq.T, Pq), Aq)
-    Mq = Pq * (lam_q * lam_q) - AtPA
-    d = Pq.shape[0]
-    symmetric = all(Pq[i, j] == Pq[j, i] for i in range(d) for j in range(d))
-    lyap_ok = symmetric and _is_pd_exact(Pq) and _is_pd_exact(Mq)
-    # r_s recomputed by another route: a Cholesky factor instead of the
-    # quadratic form, and matrix_power instead of the iterated product.
-    As = np.linalg.matrix_power(A_K, Z.s)
-    Lt = np.linalg.cholesky(Z.P).T
-    if hasattr(W, "vertices"):
-        pts = np.asarray(W.vertices()) @ As.T  # type: ignore[attr-defined]
-        r_chk = float(np.max(np.linalg.norm(pts @ Lt.T, axis=1)))
+    lyap_ok = symmetric and _is_pd_exact(Pq) and _is_pd_exact(Pq * (lam_q * lam_q) - AtPA)
+    target = (1 - Fraction(Z.lam)) * Fraction(Z.rho)  # (1 - lam) rho, exactly
+    As = A_exact.power(Z.s)
+    exact = True
+    if hasattr(W, "vertices_exact"):
+        q = _max_sq_P_norm_exact(W.vertices_exact(), As, P)  # type: ignore[attr-defined]
+        tail_ok = q <= target * target
+        margin = float(target) - math.sqrt(float(q))
     elif isinstance(W, Ball):
-        r_chk = W.radius * float(np.linalg.norm(Lt @ As, 2))
+        G = (As.T @ Dyadic.of(P) @ As).sym() * Dyadic.of(W.radius) * Dyadic.of(W.radius)
+        tail_ok = target >= 0 and dyadic_psd_rounded(Dyadic.eye(d) * Dyadic.of(target * target) - G)
+        lam_f = float(np.max(np.linalg.eigvalsh(G.to_float())))
+        margin = float(target) - math.sqrt(max(lam_f, 0.0))
     else:
-        r_chk = float(W.max_norm_after(As, Z.P))  # type: ignore[attr-defined]
-    margin = (1.0 - Z.lam) * Z.rho - r_chk
-    return bool(lyap_ok and margin >= 0.0), float(margin), bool(lyap_ok)
+        r_chk = float(W.max_norm_after(As.to_float(), P))  # type: ignore[attr-defined]
+        margin = float(target) - r_chk
+        tail_ok, exact = margin >= 0.0, False
+    return bool(lyap_ok and tail_ok), float(margin), bool(exact)
 
 
 def _check_directions(d: int, n_directions: int, seed: int) -> np.ndarray:
@@ -759,10 +1022,14 @@ def verify_rpi(Z: RPISet, A_K: np.ndarray, W: DisturbanceSet, n_directions: int 
 
     (i) The method's sufficient condition, independently of the code that
     built Z: for rakovic2005, ``A_K^s W subset alpha W`` with ``A_K^s`` and
-    ``h_W`` recomputed in exact rationals (box W, moderate ``s d^3``) or by
-    LPs on the H-representation; for ellipsoidal_tail, ``P > 0`` and
-    ``lam^2 P - A_K^T P A_K > 0`` by an exact ``LDL^T`` in rationals of the
-    stored floats, and ``r_s`` recomputed so that ``r_s + lam rho <= rho``.
+    ``h_W`` recomputed in exact rationals (box W) or by LPs on the
+    H-representation (other W, not exact); for ellipsoidal_tail, ``P > 0``
+    and ``lam^2 P - A_K^T P A_K > 0`` by an exact ``LDL^T`` in rationals of
+    the stored floats and the exact ``A_K``, and the tail margin
+    ``max_{w in W} |A_K^s w|_P <= (1 - lam) rho`` exactly (vertices of a
+    polytopic W, an exact PSD test for a ball).  ``exact`` is True only when
+    every part of (i) was decided exactly.  ``A_K`` may be exact (see
+    :func:`minimal_rpi_outer`).
 
     (ii) ``h_Z(A_K^T a) + h_W(a) <= h_Z(a)`` on ``n_directions`` unit
     directions (an equally spaced angle grid in 2-D, seeded random
@@ -780,11 +1047,12 @@ def verify_rpi(Z: RPISet, A_K: np.ndarray, W: DisturbanceSet, n_directions: int 
     -------
     RPIVerification
     """
-    A_K = np.atleast_2d(np.asarray(A_K, dtype=float))
+    A_exact = _as_exact(A_K)
+    A_K = A_exact.to_float()
     if Z.method == "rakovic2005":
-        holds, margin, exact = _check_rakovic(Z, A_K, W)
+        holds, margin, exact = _check_rakovic(Z, A_exact, W)
     else:
-        holds, margin, exact = _check_ellipsoid(Z, A_K, W)
+        holds, margin, exact = _check_ellipsoid(Z, A_exact, W)
     D = _check_directions(A_K.shape[0], n_directions, seed)
     lhs = np.asarray(Z.support(D @ A_K)) + np.asarray(W.support(D))  # rows a^T A_K = (A_K^T a)^T
     sampled = float(np.min(np.asarray(Z.support(D)) - lhs))
@@ -818,6 +1086,10 @@ class Tightened:
         ``{lo <= x <= hi}`` as an H-polytope.
     u_max : ndarray or None
         Inputs only: symmetric bound ``min(hi_i, -lo_i)`` per input.
+    proven : bool
+        The bounds rest on proven support values of the tube (then ``lo``
+        is rounded up and ``hi`` down, so the tightening is sound); False
+        when the tube has no proven support bound (then not feasible).
     """
 
     lo: np.ndarray
@@ -828,6 +1100,7 @@ class Tightened:
     face_names: list[str]
     polytope: HPolytope = field(repr=False)
     u_max: np.ndarray | None = None
+    proven: bool = True
 
     def to_dict(self) -> dict:
         """JSON-ready dict (plain floats and lists)."""
@@ -835,6 +1108,7 @@ class Tightened:
             "lo": [float(v) for v in self.lo],
             "hi": [float(v) for v in self.hi],
             "feasible": bool(self.feasible),
+            "proven": bool(self.proven),
             "reason": self.reason,
             "margins": [float(v) for v in self.margins],
             "face_names": list(self.face_names),
@@ -852,17 +1126,44 @@ def _names(prefix: str, n: int, names: Sequence[str] | None) -> list[str]:
     return [str(v) for v in names]
 
 
+def _proven_support(Z: object, D: np.ndarray) -> tuple[np.ndarray, str | None]:
+    """Proven upper bounds of ``h_Z`` on the rows of ``D``, or the float values and why they are not proven.
+
+    ``Z.support_upper`` when ``Z`` has it (:class:`RPISet`, the nonlinear
+    ``EllipsoidTube``); for a :class:`~certificates.polytope.Box` the closed
+    form in exact arithmetic, rounded up; otherwise not proven.
+    """
+    if hasattr(Z, "support_upper"):
+        try:
+            return np.asarray(Z.support_upper(D), dtype=float).reshape(-1), None  # type: ignore[attr-defined]
+        except (ProofFailed, TypeError, ValueError) as exc:
+            why = f"the support of the tube is not proven ({exc})"
+    elif isinstance(Z, Box):
+        lo = [Fraction(float(v)) for v in Z.lo]
+        hi = [Fraction(float(v)) for v in Z.hi]
+        out = [float_up(sum((max(Fraction(float(a)) * h, Fraction(float(a)) * low) for a, low, h in zip(row, lo, hi)),
+                            Fraction(0))) for row in np.asarray(D, float)]
+        return np.array(out, dtype=float), None
+    else:
+        why = f"{type(Z).__name__} has no proven support bound (support_upper)"
+    return np.asarray(Z.support(D), dtype=float).reshape(-1), why  # type: ignore[attr-defined]
+
+
 def tighten_box(x_min: np.ndarray, x_max: np.ndarray, Z: object,
                 names: Sequence[str] | None = None) -> Tightened:
-    """``X_r = X (-) Z`` for the box ``X = {x_min <= x <= x_max}``.
+    """``X_r = X (-) Z`` for the box ``X = {x_min <= x <= x_max}``, proven to satisfy ``X_r (+) Z subset X``.
 
-    ``lo_i = x_min_i + h_Z(-e_i)``, ``hi_i = x_max_i - h_Z(e_i)``; feasible
-    iff ``hi_i - lo_i > 1e-12`` for every coordinate (a nonempty interior).
+    ``lo_i = x_min_i + h_Z(-e_i)`` rounded up, ``hi_i = x_max_i - h_Z(e_i)``
+    rounded down, with ``h_Z`` the proven upper bound ``Z.support_upper``
+    (exact for a :class:`~certificates.polytope.Box`); feasible iff ``hi_i -
+    lo_i`` (rounded down) ``> 1e-12`` for every coordinate (a nonempty
+    interior) and the support values are proven (``proven``; otherwise the
+    float ``support`` is shown and the result is not feasible).
 
     Parameters
     ----------
     x_min, x_max : array_like, shape (d,)
-    Z : object with ``support(a)`` for a of shape (k, d)
+    Z : object with ``support_upper(a)`` (or ``support(a)``) for a of shape (k, d)
         The tube cross-section (e.g. an :class:`RPISet`).
     names : sequence of str, optional
         Coordinate names for the reason string.
@@ -877,10 +1178,12 @@ def tighten_box(x_min: np.ndarray, x_max: np.ndarray, Z: object,
     if x_max.shape != x_min.shape or np.any(x_min >= x_max):
         raise ValueError("need x_min < x_max componentwise")
     eye = np.eye(d)
-    h_plus = np.asarray(Z.support(eye), dtype=float).reshape(-1)  # type: ignore[attr-defined]
-    h_minus = np.asarray(Z.support(-eye), dtype=float).reshape(-1)  # type: ignore[attr-defined]
-    lo, hi = x_min + h_minus, x_max - h_plus
-    width = hi - lo
+    h_plus, why_p = _proven_support(Z, eye)
+    h_minus, why_m = _proven_support(Z, -eye)
+    why = why_p or why_m
+    lo = np.array([float_up(Fraction(float(a)) + Fraction(float(h))) for a, h in zip(x_min, h_minus)])
+    hi = np.array([float_down(Fraction(float(a)) - Fraction(float(h))) for a, h in zip(x_max, h_plus)])
+    width = np.array([float_down(Fraction(float(h)) - Fraction(float(lw))) for lw, h in zip(lo, hi)])
     labels = _names("x", d, names)
     bad = [
         f"x_max[{i}] - h_Z(e_{i}) = {hi[i]:.3g} {'<' if width[i] < 0 else '<='} "
@@ -888,21 +1191,24 @@ def tighten_box(x_min: np.ndarray, x_max: np.ndarray, Z: object,
         f"{max(-width[i], 0.0):.3g} along {labels[i]}"
         for i in range(d) if not width[i] > _FEAS_TOL
     ]
+    if why:
+        bad.append(why)
     feasible = not bad
     return Tightened(lo=_ro(lo), hi=_ro(hi), feasible=feasible, reason=None if feasible else "; ".join(bad),
                      margins=_ro(width), face_names=[f"{n}: x_r max - x_r min" for n in labels],
-                     polytope=HPolytope.from_box(lo, hi))
+                     polytope=HPolytope.from_box(lo, hi), proven=why is None)
 
 
 def tighten_inputs(u_prime: np.ndarray, K: np.ndarray, Z: object,
                    names: Sequence[str] | None = None) -> Tightened:
-    """``U_r = U' (-) K Z`` for ``U' = {|u_i| <= u'_i}``.
+    """``U_r = U' (-) K Z`` for ``U' = {|u_i| <= u'_i}``, proven to satisfy ``U_r (+) K Z subset U'``.
 
-    ``lo_i = -u'_i + h_Z(-K_i^T)``, ``hi_i = u'_i - h_Z(K_i^T)`` with ``K_i``
-    the i-th row of K (both faces kept: Z need not be symmetric). Feasible
-    iff ``hi_i > 1e-12`` and ``lo_i < -1e-12`` for every input, i.e. the
-    nominal input 0 at the governor's terminal state ``x^r_N = 0`` stays
-    admissible.
+    ``lo_i = -u'_i + h_Z(-K_i^T)`` rounded up, ``hi_i = u'_i - h_Z(K_i^T)``
+    rounded down, with ``K_i`` the i-th row of K (both faces kept: Z need
+    not be symmetric) and ``h_Z`` the proven upper bound
+    ``Z.support_upper``. Feasible iff ``hi_i > 1e-12`` and ``lo_i < -1e-12``
+    for every input, i.e. the nominal input 0 at the governor's terminal
+    state ``x^r_N = 0`` stays admissible, and the support values are proven.
 
     Parameters
     ----------
@@ -910,7 +1216,7 @@ def tighten_inputs(u_prime: np.ndarray, K: np.ndarray, Z: object,
         Half-widths of ``U'`` (``u_max - u^a_max`` in the paper).
     K : ndarray, shape (m, d)
         Ancillary feedback of the tube (``u = v + K e``).
-    Z : object with ``support(a)``
+    Z : object with ``support_upper(a)`` (or ``support(a)``)
     names : sequence of str, optional
         Input names for the reason string.
 
@@ -926,9 +1232,11 @@ def tighten_inputs(u_prime: np.ndarray, K: np.ndarray, Z: object,
         raise ValueError(f"K has {K.shape[0]} rows, u_prime has {m} entries")
     if np.any(u_prime <= 0):
         raise ValueError("u_prime must be positive")
-    h_plus = np.asarray(Z.support(K), dtype=float).reshape(-1)  # type: ignore[attr-defined]
-    h_minus = np.asarray(Z.support(-K), dtype=float).reshape(-1)  # type: ignore[attr-defined]
-    lo, hi = -u_prime + h_minus, u_prime - h_plus
+    h_plus, why_p = _proven_support(Z, K)
+    h_minus, why_m = _proven_support(Z, -K)
+    why = why_p or why_m
+    lo = np.array([float_up(-Fraction(float(u)) + Fraction(float(h))) for u, h in zip(u_prime, h_minus)])
+    hi = np.array([float_down(Fraction(float(u)) - Fraction(float(h))) for u, h in zip(u_prime, h_plus)])
     labels = _names("u", m, names)
     bad: list[str] = []
     margins, faces = [], []
@@ -945,8 +1253,10 @@ def tighten_inputs(u_prime: np.ndarray, K: np.ndarray, Z: object,
                 f"-u_prime[{i}] + h_Z(-K_{i}^T) = {lo[i]:.3g} >= 0: the tube K Z needs {h_minus[i]:.3g} "
                 f"of the {u_prime[i]:.3g} that U' leaves along -{labels[i]} (short by {max(lo[i], 0.0):.3g})"
             )
+    if why:
+        bad.append(why)
     feasible = not bad
     u_max = np.minimum(hi, -lo)
     return Tightened(lo=_ro(lo), hi=_ro(hi), feasible=feasible, reason=None if feasible else "; ".join(bad),
                      margins=_ro(np.array(margins)), face_names=faces,
-                     polytope=HPolytope.from_box(lo, hi), u_max=_ro(u_max))
+                     polytope=HPolytope.from_box(lo, hi), u_max=_ro(u_max), proven=why is None)

@@ -20,9 +20,13 @@ Theorem 1 apply) and inputs ``u = (u_0, ..., u_{N-1})``::
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from controller.tracking_mpc import condense
+
+from .verified import Dyadic, ProofFailed, dyadic_psd
 
 
 def _sym(M: np.ndarray) -> np.ndarray:
@@ -73,3 +77,168 @@ def generalized_max(Pa: np.ndarray, Pb: np.ndarray) -> float:
     L = np.linalg.cholesky(Pb)
     Li = np.linalg.inv(L)
     return float(np.linalg.eigvalsh(_sym(Li @ Pa @ Li.T)).max())
+
+
+# --------------------------------------------------------------------------- proven versions
+#
+# The float functions above are kept for plots and for the empirical sides.
+# The functions below are what the sound sides rest on: exact values (every
+# float matrix taken at its exact binary value; sums and products of floats
+# are dyadic rationals, kept exactly by certificates.verified.Dyadic) or float
+# matrices whose defining matrix inequalities are checked in exact arithmetic.
+
+
+@dataclass(frozen=True)
+class ProvenLowerValue:
+    """A float matrix ``P`` with ``x^T P x <= V(x, u)`` for every ``x`` and every input sequence ``u``.
+
+    P          exactly symmetric float matrix (``P_0`` of the proven recursion,
+               or ``Q`` for the fallback).
+    proven     always True for a returned object (failures raise ProofFailed).
+    method     how it was proven.
+    shifts     ``eps_k`` with ``P_k = Ric(P_{k+1}) - eps_k I`` (floats), ``k = N-1 .. 0``.
+    P_float    the plain float Riccati recursion (unproven), for comparison.
+    """
+
+    P: np.ndarray
+    proven: bool
+    method: str
+    shifts: tuple[float, ...]
+    P_float: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"proven": self.proven, "method": self.method,
+                "max_shift": max(self.shifts, default=0.0), "stages": len(self.shifts)}
+
+
+_SHIFTS = (1e-14, 1e-13, 1e-12, 1e-10, 1e-8, 1e-6)
+
+
+def _float_sym(M: np.ndarray) -> np.ndarray:
+    """An exactly symmetric float matrix (``fl(a + b) = fl(b + a)``)."""
+    M = np.asarray(M, float)
+    return 0.5 * (M + M.T)
+
+
+def _stage_matrix(Ad: Dyadic, Bd: Dyadic, Qd: Dyadic, Rd: Dyadic, P_next: np.ndarray, P_k: np.ndarray) -> Dyadic:
+    """``[[Q + A^T P' A - P_k, A^T P' B], [B^T P' A, R + B^T P' B]]``, exactly."""
+    Pn = Dyadic.of(P_next)
+    AtP = Ad.T @ Pn
+    return Dyadic.block([[Qd + AtP @ Ad - Dyadic.of(P_k), AtP @ Bd],
+                         [(AtP @ Bd).T, Rd + Bd.T @ Pn @ Bd]])
+
+
+def riccati_lower_bound(A, B, Q, R, Q_f, N: int) -> ProvenLowerValue:
+    """A proven ``P_0`` with ``x^T P_0 x <= V(x, u)`` for all ``x``, ``u`` (so ``<= V_m(x)``).
+
+    Backward recursion of float matrices from ``P_N`` (``Q_f`` itself when it
+    is exactly symmetric): ``P_k = Ric(P_{k+1}) - eps_k I`` with the smallest
+    tried ``eps_k`` for which the stage inequality
+
+        [[Q + A^T P_{k+1} A - P_k,  A^T P_{k+1} B],
+         [B^T P_{k+1} A,            R + B^T P_{k+1} B]] >= 0
+
+    holds in exact rational arithmetic on the exact ``A, B, Q, R`` (symmetric
+    parts of ``Q``, ``R``), and ``Q_f - P_N >= 0`` exactly.  The stage
+    inequality says ``|x|_Q^2 + |u|_R^2 + |A x + B u|_{P_{k+1}}^2 >= |x|_{P_k}^2``
+    for all ``x, u``; by induction from ``|x_N|_{Q_f}^2 >= |x_N|_{P_N}^2``,
+    ``V(x, u) >= x^T P_0 x``.
+
+    If some stage cannot be proven, the fallback is ``P = Q`` (``V(x, u) >=
+    x^T Q x`` when ``R, Q, Q_f >= 0``, checked exactly); if that fails too,
+    :class:`ProofFailed` is raised.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    d, m = B.shape
+    Ad, Bd = Dyadic.of(A), Dyadic.of(B)
+    Qd, Rd, Qfd = Dyadic.of(Q).sym(), Dyadic.of(R).sym(), Dyadic.of(Q_f).sym()
+    Qs, Rs = _float_sym(Q), _float_sym(R)
+    P_float = riccati_value(A, B, Qs, Rs, _float_sym(Q_f), N)
+    Qf = np.asarray(Q_f, float)
+    shifts: list[float] = []
+    P = Qf.copy() if np.array_equal(Qf, Qf.T) else _float_sym(Qf)
+    ok = dyadic_psd(Qfd - Dyadic.of(P)).holds
+    if not ok:
+        base = P.copy()
+        for rel in _SHIFTS:
+            P = base - rel * max(float(np.max(np.abs(base))), 1e-300) * np.eye(d)
+            if dyadic_psd(Qfd - Dyadic.of(P)).holds:
+                ok = True
+                break
+    for _ in range(int(N)):
+        if not ok:
+            break
+        BtP = B.T @ P
+        Ric = Qs + A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(Rs + BtP @ B, BtP @ A)
+        Ric = _float_sym(Ric)
+        scale = max(float(np.max(np.abs(Qs + A.T @ P @ A))), 1e-300)
+        ok = False
+        for rel in _SHIFTS:
+            eps = rel * scale
+            P_k = Ric - eps * np.eye(d)
+            if dyadic_psd(_stage_matrix(Ad, Bd, Qd, Rd, P, P_k)).holds:
+                shifts.append(float(eps))
+                P, ok = P_k, True
+                break
+    if ok:
+        return ProvenLowerValue(P=P, proven=True, shifts=tuple(shifts), P_float=P_float,
+                                method="backward Riccati recursion of float matrices, each moved down by eps_k I; "
+                                       "stage inequalities and Q_f - P_N >= 0 checked in exact rational arithmetic")
+    if (dyadic_psd(Rd).holds and dyadic_psd(Qd).holds and dyadic_psd(Qfd).holds
+            and dyadic_psd(Qd - Dyadic.of(Qs)).holds):
+        return ProvenLowerValue(P=Qs, proven=True, shifts=tuple(shifts), P_float=P_float,
+                                method="fallback V(x, u) >= x^T Q x (R, Q, Q_f >= 0 checked exactly): "
+                                       f"the Riccati stage {N - len(shifts) - 1} could not be proven")
+    raise ProofFailed("no proven quadratic lower bound of V: the Riccati stages and the Q fallback failed")
+
+
+def exact_feedback_value(A, B, Q, R, Q_f, K, N: int) -> Dyadic:
+    """The exact ``P_K = sum_{i<N} A_K^{iT} (Q + K^T R K) A_K^i + A_K^{NT} Q_f A_K^N``, ``A_K = A + B K`` exact.
+
+    ``V(x, (K x_i)_i) = x^T P_K x`` exactly (symmetric parts of ``Q, R, Q_f``).
+    Pass ``K = None`` for the cost of the zero input (``A_K = A``).
+    """
+    Ad = Dyadic.of(np.asarray(A, float))
+    S = Dyadic.of(Q).sym()
+    if K is None:
+        AK = Ad
+    else:
+        Bd, Kd = Dyadic.of(np.asarray(B, float)), Dyadic.of(np.atleast_2d(np.asarray(K, float)))
+        AK = Ad + Bd @ Kd
+        S = S + Kd.T @ Dyadic.of(R).sym() @ Kd
+    P = Dyadic.of(Q_f).sym()
+    for _ in range(int(N)):
+        P = S + AK.T @ P @ AK
+    return P
+
+
+def exact_reference_input_value(A, Q, Q_f, N: int) -> Dyadic:
+    """The exact ``M = sum_{i<N} A^{iT} Q A^i + A^{NT} Q_f A^N`` (cost of the zero input)."""
+    return exact_feedback_value(A, None, Q, None, Q_f, None, N)
+
+
+def exact_gradient_map(A, B, Q, Q_f, N: int) -> tuple[Dyadic, Dyadic]:
+    """The exact ``(G, H)`` with ``grad_x V(x, u) = G x + H u`` (``u`` stacked ``(N m,)``).
+
+    ``G = 2 M`` (:func:`exact_reference_input_value`) and ``H``'s block ``j``
+    is ``2 T_{j+1} B`` with ``T_i = sum_{k=i}^{N} A^{kT} Qbar_k A^{k-i}``
+    (``Qbar_k = Q`` for ``k < N``, ``Q_f`` for ``k = N``), by the exact
+    recursion ``T_N = A^{NT} Q_f``, ``T_i = A^{iT} Q + T_{i+1} A``.
+    """
+    Ad, Bd = Dyadic.of(np.asarray(A, float)), Dyadic.of(np.asarray(B, float))
+    Qd, Qfd = Dyadic.of(Q).sym(), Dyadic.of(Q_f).sym()
+    N = int(N)
+    powers = [Dyadic.eye(Ad.shape[0])]
+    for _ in range(N):
+        powers.append(powers[-1] @ Ad)
+    T = powers[N].T @ Qfd
+    blocks = [None] * N
+    blocks[N - 1] = T @ Bd
+    for i in range(N - 1, 0, -1):
+        T = powers[i].T @ Qd + T @ Ad
+        blocks[i - 1] = T @ Bd
+    M = exact_reference_input_value(A, Q, Q_f, N)
+    G = M + M
+    H = Dyadic.hstack(blocks)
+    return G, H + H

@@ -187,3 +187,354 @@ def level_in_ellipsoid(P: Any, S: Any, alpha: float) -> float:
         if c > 0 and exact_psd(Pr * aq - Sr * Fraction(c)).holds:
             return c
     raise ProofFailed(f"ellipsoid level {c0:.17g} inside the terminal set not proven")
+
+
+# ===========================================================================
+# Exact dyadic matrices (appended): products and sums of float matrices
+# without rounding and without the gcd of every Fraction operation.
+# ===========================================================================
+#
+# Every finite float is a dyadic rational ``p 2^e``; sums and products of
+# dyadic rationals are dyadic.  A :class:`Dyadic` keeps a whole matrix as an
+# integer matrix ``m`` (numpy object array of Python ints) and one exponent
+# ``e``: value ``m 2^e``.  Matrix products are integer matrix products, so the
+# exact value of e.g. ``A^T P A`` or ``A_K^100`` costs about as much as the
+# sizes of the integers, never a normalisation per operation.  Since
+# ``2^e > 0``, ``m 2^e`` is PSD iff ``m`` is: :func:`dyadic_psd` runs the exact
+# ``LDL^T`` on the integers.
+
+def _dyadic_parts(x: Any) -> tuple[int, int]:
+    """``x = p 2^e`` exactly, for a finite float, an int or a Fraction with a power-of-two denominator."""
+    if isinstance(x, (bool, np.bool_)):
+        raise TypeError("booleans are not numbers here")
+    if isinstance(x, (int, np.integer)):
+        return int(x), 0
+    if isinstance(x, (float, np.floating)):
+        xf = float(x)
+        if not math.isfinite(xf):
+            raise ValueError(f"non-finite value {x!r} has no exact value")
+        p, q = xf.as_integer_ratio()
+        return p, -(q.bit_length() - 1)
+    if isinstance(x, Fraction):
+        q = x.denominator
+        if q & (q - 1):
+            raise ValueError(f"{x} is not a dyadic rational (denominator {q})")
+        return x.numerator, -(q.bit_length() - 1)
+    p, q = getattr(x, "p", None), getattr(x, "q", None)  # sympy Rational
+    if isinstance(p, int) and isinstance(q, int) and q > 0:
+        return _dyadic_parts(Fraction(p, q))
+    raise TypeError(f"cannot take {type(x).__name__} as an exact dyadic number")
+
+
+def _trailing_zeros(v: int) -> int:
+    return (v & -v).bit_length() - 1
+
+
+class Dyadic:
+    """An exact array of dyadic rationals ``m * 2**e`` (``m``: object array of Python ints).
+
+    Build with :meth:`of` (floats at their exact binary value, ints, dyadic
+    Fractions, or another Dyadic); combine with ``+``, ``-``, ``@``, ``*``
+    (elementwise, broadcasting), ``.T``, indexing, :meth:`hstack`,
+    :meth:`vstack`, :meth:`block`, :meth:`power`; read out with
+    :meth:`to_fractions`, :meth:`to_float` (correctly rounded),
+    :meth:`float_bounds` (outward).  Every operation is exact.
+    """
+
+    __slots__ = ("m", "e")
+
+    def __init__(self, m: np.ndarray, e: int) -> None:
+        self.m = np.asarray(m, dtype=object)
+        self.e = int(e)
+
+    # -- construction
+    @classmethod
+    def of(cls, M: Any) -> "Dyadic":
+        if isinstance(M, Dyadic):
+            return M
+        arr = np.asarray(M, dtype=object) if not isinstance(M, np.ndarray) or M.dtype == object else M
+        parts = [_dyadic_parts(v) for v in arr.reshape(-1)]
+        nz = [e for p, e in parts if p]
+        e0 = min(nz) if nz else 0
+        m = np.empty(len(parts), dtype=object)
+        for i, (p, e) in enumerate(parts):
+            m[i] = (p << (e - e0)) if p else 0
+        return cls(m.reshape(np.shape(arr)), e0).normalised()
+
+    @classmethod
+    def eye(cls, n: int) -> "Dyadic":
+        m = _ints(np.zeros((n, n), dtype=object))
+        for i in range(n):
+            m[i, i] = 1
+        return cls(m, 0)
+
+    @classmethod
+    def zeros(cls, shape) -> "Dyadic":
+        return cls(_ints(np.zeros(shape, dtype=object)), 0)
+
+    # -- structure
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.m.shape
+
+    @property
+    def T(self) -> "Dyadic":
+        return Dyadic(self.m.T, self.e)
+
+    def __getitem__(self, idx) -> "Dyadic":
+        return Dyadic(self.m[idx], self.e)
+
+    def normalised(self) -> "Dyadic":
+        """The same value with the common power of two taken out of ``m``."""
+        tz = None
+        for v in self.m.reshape(-1):
+            if v:
+                t = _trailing_zeros(int(v))
+                tz = t if tz is None else min(tz, t)
+                if tz == 0:
+                    return self
+        if tz is None:
+            return Dyadic(self.m, 0)
+        return Dyadic(_shift(self.m, -tz), self.e + tz)
+
+    # -- arithmetic
+    @staticmethod
+    def _aligned(a: "Dyadic", b: "Dyadic") -> tuple[np.ndarray, np.ndarray, int]:
+        e = min(a.e, b.e)
+        return _shift(a.m, a.e - e), _shift(b.m, b.e - e), e
+
+    def __add__(self, o) -> "Dyadic":
+        o = Dyadic.of(o)
+        am, bm, e = Dyadic._aligned(self, o)
+        return Dyadic(am + bm, e)
+
+    __radd__ = __add__
+
+    def __neg__(self) -> "Dyadic":
+        return Dyadic(-self.m, self.e)
+
+    def __sub__(self, o) -> "Dyadic":
+        return self + (-Dyadic.of(o))
+
+    def __rsub__(self, o) -> "Dyadic":
+        return Dyadic.of(o) - self
+
+    def __mul__(self, o) -> "Dyadic":
+        o = Dyadic.of(o)
+        return Dyadic(self.m * o.m, self.e + o.e)
+
+    __rmul__ = __mul__
+
+    def __matmul__(self, o) -> "Dyadic":
+        o = Dyadic.of(o)
+        return Dyadic(self.m @ o.m, self.e + o.e).normalised()
+
+    def __rmatmul__(self, o) -> "Dyadic":
+        return Dyadic.of(o) @ self
+
+    def half(self) -> "Dyadic":
+        """``self / 2``, exactly."""
+        return Dyadic(self.m, self.e - 1)
+
+    def sym(self) -> "Dyadic":
+        """``(M + M^T) / 2``: the matrix of the quadratic form ``x^T M x``."""
+        return (self + self.T).half()
+
+    def power(self, n: int) -> "Dyadic":
+        """``M^n`` by repeated squaring (``n >= 0``)."""
+        if n < 0:
+            raise ValueError("negative power")
+        result = Dyadic.eye(self.shape[0])
+        base = self
+        while n:
+            if n & 1:
+                result = result @ base
+            n >>= 1
+            if n:
+                base = base @ base
+        return result
+
+    @staticmethod
+    def hstack(parts) -> "Dyadic":
+        parts = [Dyadic.of(p) for p in parts]
+        e = min(p.e for p in parts)
+        return Dyadic(np.hstack([_shift(p.m, p.e - e) for p in parts]), e)
+
+    @staticmethod
+    def vstack(parts) -> "Dyadic":
+        parts = [Dyadic.of(p) for p in parts]
+        e = min(p.e for p in parts)
+        return Dyadic(np.vstack([_shift(p.m, p.e - e) for p in parts]), e)
+
+    @staticmethod
+    def block(rows) -> "Dyadic":
+        return Dyadic.vstack([Dyadic.hstack(r) for r in rows])
+
+    # -- read-out
+    def to_fractions(self) -> np.ndarray:
+        out = np.empty(self.shape, dtype=object)
+        for idx in np.ndindex(self.shape):
+            v = int(self.m[idx])
+            out[idx] = Fraction(v << self.e) if self.e >= 0 else Fraction(v, 1 << -self.e)
+        return out
+
+    def to_float(self) -> np.ndarray:
+        """Nearest floats (correctly rounded)."""
+        out = np.empty(self.shape, dtype=float)
+        for idx, q in zip(np.ndindex(self.shape), self.to_fractions().reshape(-1)):
+            out[idx] = _nearest_float(q)
+        return out
+
+    def float_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Floats ``lo <= self <= hi`` entrywise (each the nearest float on its side)."""
+        lo = np.empty(self.shape, dtype=float)
+        hi = np.empty(self.shape, dtype=float)
+        for idx, q in zip(np.ndindex(self.shape), self.to_fractions().reshape(-1)):
+            lo[idx], hi[idx] = float_down(q), float_up(q)
+        return lo, hi
+
+    def __repr__(self) -> str:
+        return f"Dyadic(shape={self.shape}, e={self.e}, bits={self.max_bits()})"
+
+    def max_bits(self) -> int:
+        return max((int(v).bit_length() for v in self.m.reshape(-1)), default=0)
+
+
+def _ints(m: np.ndarray) -> np.ndarray:
+    out = np.empty(m.shape, dtype=object)
+    for idx in np.ndindex(m.shape):
+        out[idx] = int(m[idx])
+    return out
+
+
+def _shift(m: np.ndarray, k: int) -> np.ndarray:
+    """``m * 2^k`` for ``k >= 0``; for ``k < 0`` an exact right shift (the caller knows it is exact)."""
+    if k == 0:
+        return m
+    out = np.empty(m.shape, dtype=object)
+    flat_in, flat_out = m.reshape(-1), out.reshape(-1)
+    if k > 0:
+        for i, v in enumerate(flat_in):
+            flat_out[i] = int(v) << k
+    else:
+        for i, v in enumerate(flat_in):
+            flat_out[i] = int(v) >> -k
+    return out
+
+
+def _nearest_float(q: Fraction) -> float:
+    try:
+        return float(q)
+    except OverflowError:
+        return math.inf if q > 0 else -math.inf
+
+
+def dyadic_psd(M: "Dyadic", strict: bool = False):
+    """``M >= 0`` (``> 0``) decided exactly: :func:`exact_psd` of the integer matrix of ``M`` (same sign pattern)."""
+    M = Dyadic.of(M)
+    return exact_psd(M.m, strict=strict)
+
+
+__all__ += ["Dyadic", "dyadic_psd", "generalized_max_upper", "inverse_form_upper"]
+
+
+def generalized_max_upper(Pa: Any, Pb: Any) -> float:
+    """A float ``u`` with ``u Pb - Pa >= 0`` proven exactly, so ``x^T Pa x <= u x^T Pb x`` for all ``x``.
+
+    ``Pb`` must be positive definite (checked exactly); ``Pa`` symmetric.  Either
+    may be a :class:`Dyadic`, a Fraction array or floats (exact binary value).
+    The candidate is the float ``lambda_max(Pb^{-1/2} Pa Pb^{-1/2})``, moved up
+    until the exact test holds (:class:`ProofFailed` otherwise).
+    """
+    Da, Db = Dyadic.of(Pa), Dyadic.of(Pb)
+    if not dyadic_psd(Db, strict=True).holds:
+        raise ValueError("Pb must be positive definite")
+    Fa, Fb = Da.to_float(), Db.to_float()
+    Fa, Fb = 0.5 * (Fa + Fa.T), 0.5 * (Fb + Fb.T)
+    Li = np.linalg.inv(np.linalg.cholesky(Fb))
+    lam = float(np.linalg.eigvalsh(Li @ Fa @ Li.T).max())
+    scale = max(abs(lam), float(np.max(np.abs(Fa))) / max(float(np.min(np.linalg.eigvalsh(Fb))), 1e-300), 1e-300)
+    for step in _STEPS:
+        u = float_up(Fraction(lam) + Fraction(step * scale))
+        if dyadic_psd_rounded(Db * Dyadic.of(u) - Da):
+            return u
+    raise ProofFailed(f"x^T Pa x <= {lam:.17g} x^T Pb x (+ margin) not proven")
+
+
+def inverse_form_upper(P: Any, a: Any) -> float:
+    """A float ``t >= a^T P^{-1} a`` proven by the exact Schur test ``[[t, a^T], [a, P]] >= 0``.
+
+    ``P`` positive definite (checked exactly), ``a`` a vector; both exact
+    (floats at their binary value, Fractions or :class:`Dyadic`).
+    """
+    DP = Dyadic.of(P)
+    Da = Dyadic.of(a)
+    Da = Dyadic(Da.m.reshape(-1), Da.e)
+    if not dyadic_psd(DP, strict=True).holds:
+        raise ValueError("P must be positive definite")
+    if not any(Da.m):
+        return 0.0
+    Pf, af = DP.to_float(), Da.to_float()
+    q = float(af @ np.linalg.solve(0.5 * (Pf + Pf.T), af))
+    q = max(q, 0.0)
+    col = Dyadic(Da.m.reshape(-1, 1), Da.e)
+    for step in _STEPS:
+        t = float_up(Fraction(q) * (1 + Fraction(step)) + Fraction(step) * Fraction(1e-300))
+        M = Dyadic.block([[Dyadic.of(np.array([[t]])), col.T], [col, DP]])
+        if dyadic_psd(M).holds:
+            return t
+    raise ProofFailed(f"a^T P^-1 a <= {q:.17g} (+ margin) not proven")
+
+
+# -- exact matrices with long entries: round once, bound the rounding exactly
+#
+# A Dyadic of many-thousand-bit entries (``A_K^100``, ``P_K``) makes the exact
+# ``LDL^T`` slow (the Fractions of the elimination grow further).  Writing it
+# as ``M = F + Delta`` with ``F`` the nearest floats and ``Delta`` exact,
+# ``|Delta|_2 <= |Delta|_F <= r`` with ``r = sqrt_up(sum Delta_ij^2)`` gives
+# ``F - r I <= M <= F + r I``: float-sized exact checks with an exact margin.
+
+__all__ += ["rounding_radius", "dyadic_psd_rounded", "lambda_max_upper_dyadic", "lambda_min_lower_dyadic"]
+
+
+def rounding_radius(M: Any) -> tuple[np.ndarray, float]:
+    """``(F, r)``: ``F`` the nearest floats to ``M`` (exactly symmetric if ``M`` is), ``r >= |M - F|_2``."""
+    D = Dyadic.of(M)
+    F = D.to_float()
+    Delta = D - Dyadic.of(F)
+    s = sum(int(v) * int(v) for v in Delta.m.reshape(-1))
+    r2 = Fraction(s) * (Fraction(2) ** (2 * Delta.e))
+    return F, sqrt_up(r2)
+
+
+def _shift_diag(D: Dyadic, t: float) -> Dyadic:
+    """``D + t I`` exactly."""
+    return D + Dyadic.eye(D.shape[0]) * Dyadic.of(t)
+
+
+def dyadic_psd_rounded(M: Any, strict: bool = False) -> bool:
+    """``M >= 0`` (``> 0``) proven: first ``F - r I >= 0`` (float-sized, exact), else the full exact test."""
+    D = Dyadic.of(M)
+    if D.shape[0] == 0:
+        return True
+    if D.max_bits() > 160:
+        F, r = rounding_radius(D)
+        if np.all(np.isfinite(F)) and math.isfinite(r):
+            if dyadic_psd(_shift_diag(Dyadic.of(F), -r), strict=strict).holds:
+                return True
+    return bool(dyadic_psd(D, strict=strict).holds)
+
+
+def lambda_max_upper_dyadic(M: Any) -> float:
+    """A float ``u >= lambda_max(M)`` for an exactly symmetric exact matrix ``M`` (any entry length).
+
+    ``u = lambda_max_upper(F) + r`` (rounded up), ``F, r`` from :func:`rounding_radius`.
+    """
+    F, r = rounding_radius(M)
+    return float_up(Fraction(lambda_max_upper(F)) + Fraction(r))
+
+
+def lambda_min_lower_dyadic(M: Any) -> float:
+    """A float ``l <= lambda_min(M)`` (``lambda_min_lower(F) - r``, rounded down)."""
+    F, r = rounding_radius(M)
+    return float_down(Fraction(lambda_min_lower(F)) - Fraction(r))
