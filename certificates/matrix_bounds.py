@@ -87,6 +87,7 @@ __all__ = [
     "midrad",
     "interval_norm_upper",
     "interval_add",
+    "interval_mul",
     "interval_matmul",
     "interval_vector_norm_upper",
     "enclose_rational",
@@ -150,7 +151,7 @@ def _cholesky_upper(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Only a candidate: the proof of :func:`verify_norm_candidate` holds for any ``R``.
     """
-    k, n, _ = C.shape
+    n = C.shape[1]
     R = np.zeros_like(C)
     ok = np.all(np.isfinite(C), axis=(1, 2))
     with np.errstate(all="ignore"):
@@ -169,7 +170,7 @@ def _cholesky_upper(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _prove_gram(M: np.ndarray, T: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """Mask of the stacks ``(k, p, n)`` where ``T I - M^T M >= 0`` is proven (module docstring)."""
-    k, p, n = M.shape
+    _, p, n = M.shape
     eye = np.eye(n)
     with np.errstate(all="ignore"):
         G = np.matmul(np.swapaxes(M, 1, 2), M)  # any float approximation: only for the candidate R
@@ -257,7 +258,7 @@ def spectral_norm_upper(M) -> np.ndarray:
     batch = M.shape[:-2]
     Mo = _oriented(M)
     Mo = Mo.reshape((-1,) + Mo.shape[-2:])
-    k, p, n = Mo.shape
+    _, p, n = Mo.shape
     if p == 0 or n == 0:
         return np.zeros(batch)
     frob = frobenius_upper(Mo)
@@ -336,7 +337,8 @@ def interval_add(alo, ahi, blo, bhi) -> tuple[np.ndarray, np.ndarray]:
         return _clean(down(np.asarray(alo, float) + blo), up(np.asarray(ahi, float) + bhi))
 
 
-def _interval_mul(alo, ahi, blo, bhi) -> tuple[np.ndarray, np.ndarray]:
+def interval_mul(alo, ahi, blo, bhi) -> tuple[np.ndarray, np.ndarray]:
+    """Enclosure of ``[a] [b]`` entrywise (broadcasting), ends rounded outward (``0 * inf = 0``)."""
     with np.errstate(all="ignore"):
         c = np.stack(np.broadcast_arrays(alo * blo, alo * bhi, ahi * blo, ahi * bhi))
     c = np.where(np.isnan(c), 0.0, c)  # 0 * inf: the factor 0 is exact
@@ -359,7 +361,7 @@ def interval_matmul(alo, ahi, blo, bhi) -> tuple[np.ndarray, np.ndarray]:
     slo = np.zeros(shape)
     shi = np.zeros(shape)
     for k in range(q):
-        plo, phi = _interval_mul(alo[..., :, k, None], ahi[..., :, k, None], blo[..., None, k, :], bhi[..., None, k, :])
+        plo, phi = interval_mul(alo[..., :, k, None], ahi[..., :, k, None], blo[..., None, k, :], bhi[..., None, k, :])
         slo, shi = interval_add(slo, shi, plo, phi)
     return slo, shi
 
