@@ -86,6 +86,7 @@ __all__ = [
     "spectral_norm_upper",
     "midrad",
     "interval_norm_upper",
+    "interval_norm_estimate",
     "interval_add",
     "interval_mul",
     "interval_matmul",
@@ -324,6 +325,26 @@ def interval_norm_upper(lo, hi) -> np.ndarray:
     with np.errstate(over="ignore"):
         mr = up(spectral_norm_upper(mid) + spectral_norm_upper(rad))
     ab = spectral_norm_upper(np.maximum(np.abs(lo), np.abs(hi)))
+    return np.where(finite, np.minimum(mr, ab), np.inf)
+
+
+def interval_norm_estimate(lo, hi) -> np.ndarray:
+    """The float value of the bound of :func:`interval_norm_upper` (float SVDs): NOT proven, for steering only.
+
+    Within a relative ``1e-13`` or so of the proven bound; a search may use
+    it to decide where to look, as long as what it reports is then proven.
+    """
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    if lo.shape[-1] == 0 or lo.shape[-2] == 0:
+        return np.zeros(lo.shape[:-2])
+    finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-2, -1))
+    lo = np.where(finite[..., None, None], lo, 0.0)
+    hi = np.where(finite[..., None, None], hi, 0.0)
+    mid, rad = midrad(lo, hi)
+    norm = np.linalg.norm
+    mr = norm(mid, ord=2, axis=(-2, -1)) + norm(rad, ord=2, axis=(-2, -1))
+    ab = norm(np.maximum(np.abs(lo), np.abs(hi)), ord=2, axis=(-2, -1))
     return np.where(finite, np.minimum(mr, ab), np.inf)
 
 

@@ -81,6 +81,7 @@ from .matrix_bounds import (
     interval_add,
     interval_matmul,
     interval_mul,
+    interval_norm_estimate,
     interval_norm_upper,
     interval_vector_norm_upper,
 )
@@ -251,7 +252,8 @@ def nonlinear_terminal(prior, Q, R, u_prime, eps_fraction: float = 1.0, cells_pe
         r = Fraction(rho)
         return -eps_q + 2 * nPA_q * r + nP_q * r * r <= 0
 
-    def rho_of(alpha: float) -> float:
+    def rho_of(alpha: float, proven_norms: bool = True) -> float:
+        """``rho`` on the box of ``X_f(alpha)``: proven, or (``proven_norms=False``) its float estimate for steering."""
         half = _box(h1, alpha)
         clo, chi = grid_cells(-half, half, per_dim)
         try:
@@ -260,7 +262,8 @@ def nonlinear_terminal(prior, Q, R, u_prime, eps_fraction: float = 1.0, cells_pe
         except ValueError:
             return math.inf
         lo, hi = interval_add(lo, hi, -ak_hi, -ak_lo)  # J_F - A_K, outward
-        return float(np.max(interval_norm_upper(lo, hi)))
+        bound = interval_norm_upper if proven_norms else interval_norm_estimate
+        return float(np.max(bound(lo, hi)))
 
     alpha, rho, proven = alpha_u, math.inf, False
     if not reasons:
@@ -268,17 +271,26 @@ def nonlinear_terminal(prior, Q, R, u_prime, eps_fraction: float = 1.0, cells_pe
         if decrease_ok(rho):
             proven = True
         else:
-            lo_a, hi_a = alpha_u * 1e-10, alpha_u
+            # Bisection steered by the float estimate of rho (with a relative safety of 1e-12); the level it
+            # ends on, and only that, is then proven (rigorous rho, exact decision), stepping down if needed.
+            lo_a, hi_a, found = alpha_u * 1e-10, alpha_u, False
             for _ in range(40):
                 mid = math.sqrt(lo_a * hi_a)
-                r = rho_of(mid)
-                if decrease_ok(r):
-                    lo_a, rho, proven = mid, r, True
+                r = rho_of(mid, proven_norms=False)
+                if math.isfinite(r) and decrease_ok(r * (1 + 1e-12)):
+                    lo_a, found = mid, True
                 else:
                     hi_a = mid
-            alpha = lo_a if proven else alpha_u
+            base = lo_a if found else alpha_u * 1e-10
+            for shrink in (0.0, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2, 0.5, 0.9):
+                cand = base * (1 - shrink)
+                r = rho_of(cand)
+                if decrease_ok(r):
+                    alpha, rho, proven = cand, r, True
+                    break
             if not proven:
-                reasons.append("the nonlinear remainder is not proven small enough on any level down to 1e-10 alpha_inputs")
+                reasons.append("the nonlinear remainder is not proven small enough on the levels tried (down to "
+                               f"{cand:.3g})")
     alpha_exact = bool(proven and alpha_inclusion_exact(K, P, u_prime, alpha))
     reason = "; ".join(reasons) or None
     proof = NonlinearTerminalProof(eps_p, rho, rho_max, alpha_u, alpha, proven, per_dim**d, nPA, nP, reason)
