@@ -96,7 +96,8 @@ class ProvenLowerValue:
                or ``Q`` for the fallback).
     proven     always True for a returned object (failures raise ProofFailed).
     method     how it was proven.
-    shifts     ``eps_k`` with ``P_k = Ric(P_{k+1}) - eps_k I`` (floats), ``k = N-1 .. 0``.
+    shifts     relative ``eps_k`` with ``P_k = Ric(P_{k+1}) - eps_k D_k`` (floats), ``k = N-1 .. 0``,
+               ``D_k = diag(|Q + A^T P_{k+1} A|_ii)``.
     P_float    the plain float Riccati recursion (unproven), for comparison.
     """
 
@@ -132,8 +133,9 @@ def riccati_lower_bound(A, B, Q, R, Q_f, N: int) -> ProvenLowerValue:
     """A proven ``P_0`` with ``x^T P_0 x <= V(x, u)`` for all ``x``, ``u`` (so ``<= V_m(x)``).
 
     Backward recursion of float matrices from ``P_N`` (``Q_f`` itself when it
-    is exactly symmetric): ``P_k = Ric(P_{k+1}) - eps_k I`` with the smallest
-    tried ``eps_k`` for which the stage inequality
+    is exactly symmetric): ``P_k = Ric(P_{k+1}) - eps_k D_k`` (``D_k`` the
+    diagonal of ``|Q + A^T P_{k+1} A|``, so the shift is relative per
+    coordinate) with the smallest tried ``eps_k`` for which the stage inequality
 
         [[Q + A^T P_{k+1} A - P_k,  A^T P_{k+1} B],
          [B^T P_{k+1} A,            R + B^T P_{k+1} B]] >= 0
@@ -172,19 +174,21 @@ def riccati_lower_bound(A, B, Q, R, Q_f, N: int) -> ProvenLowerValue:
         BtP = B.T @ P
         Ric = Qs + A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(Rs + BtP @ B, BtP @ A)
         Ric = _float_sym(Ric)
-        scale = max(float(np.max(np.abs(Qs + A.T @ P @ A))), 1e-300)
+        # The shift is diagonal and scaled per coordinate (eps_k diag(|Qs + A^T P A|_ii)): badly scaled
+        # coordinates then lose the same relative accuracy as well scaled ones.
+        diag = np.abs(np.diag(Qs + A.T @ P @ A))
+        diag = np.maximum(diag, 1e-300 + 1e-30 * float(np.max(diag)))
         ok = False
         for rel in _SHIFTS:
-            eps = rel * scale
-            P_k = Ric - eps * np.eye(d)
+            P_k = _float_sym(Ric - np.diag(rel * diag))
             if dyadic_psd(_stage_matrix(Ad, Bd, Qd, Rd, P, P_k)).holds:
-                shifts.append(float(eps))
+                shifts.append(float(rel))
                 P, ok = P_k, True
                 break
     if ok:
         return ProvenLowerValue(P=P, proven=True, shifts=tuple(shifts), P_float=P_float,
-                                method="backward Riccati recursion of float matrices, each moved down by eps_k I; "
-                                       "stage inequalities and Q_f - P_N >= 0 checked in exact rational arithmetic")
+                                method="backward Riccati recursion of float matrices, each moved down by "
+                                       "eps_k diag(|Q + A^T P A|_ii); stage inequalities and Q_f - P_N >= 0 checked in exact rational arithmetic")
     if (dyadic_psd(Rd).holds and dyadic_psd(Qd).holds and dyadic_psd(Qfd).holds
             and dyadic_psd(Qd - Dyadic.of(Qs)).holds):
         return ProvenLowerValue(P=Qs, proven=True, shifts=tuple(shifts), P_float=P_float,

@@ -438,13 +438,18 @@ def dyadic_psd(M: "Dyadic", strict: bool = False):
 __all__ += ["Dyadic", "dyadic_psd", "generalized_max_upper", "inverse_form_upper"]
 
 
+#: Relative moves (of the candidate's own size) tried by the appended functions, finer than _STEPS.
+_FINE_STEPS = (0.0, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+
+
 def generalized_max_upper(Pa: Any, Pb: Any) -> float:
     """A float ``u`` with ``u Pb - Pa >= 0`` proven exactly, so ``x^T Pa x <= u x^T Pb x`` for all ``x``.
 
     ``Pb`` must be positive definite (checked exactly); ``Pa`` symmetric.  Either
     may be a :class:`Dyadic`, a Fraction array or floats (exact binary value).
     The candidate is the float ``lambda_max(Pb^{-1/2} Pa Pb^{-1/2})``, moved up
-    until the exact test holds (:class:`ProofFailed` otherwise).
+    by growing relative steps until the exact test holds
+    (:class:`ProofFailed` otherwise).
     """
     Da, Db = Dyadic.of(Pa), Dyadic.of(Pb)
     if not dyadic_psd(Db, strict=True).holds:
@@ -453,19 +458,66 @@ def generalized_max_upper(Pa: Any, Pb: Any) -> float:
     Fa, Fb = 0.5 * (Fa + Fa.T), 0.5 * (Fb + Fb.T)
     Li = np.linalg.inv(np.linalg.cholesky(Fb))
     lam = float(np.linalg.eigvalsh(Li @ Fa @ Li.T).max())
-    scale = max(abs(lam), float(np.max(np.abs(Fa))) / max(float(np.min(np.linalg.eigvalsh(Fb))), 1e-300), 1e-300)
-    for step in _STEPS:
-        u = float_up(Fraction(lam) + Fraction(step * scale))
-        if dyadic_psd_rounded(Db * Dyadic.of(u) - Da):
-            return u
-    raise ProofFailed(f"x^T Pa x <= {lam:.17g} x^T Pb x (+ margin) not proven")
+    size = abs(lam) if lam != 0 else max(float(np.max(np.abs(Fa))) / max(float(np.min(np.linalg.eigvalsh(Fb))), 1e-300), 1e-300)
+    def proven(u: float) -> bool:
+        return dyadic_psd_rounded(Db * Dyadic.of(u) - Da)
+
+    for step in _FINE_STEPS:
+        u = float_up(Fraction(lam) + Fraction(step) * Fraction(size))
+        if proven(u):
+            break
+    else:
+        raise ProofFailed(f"x^T Pa x <= {lam:.17g} x^T Pb x (+ margin) not proven")
+    # Tighten (ill-conditioned Pb makes the float candidate coarse): the exact Rayleigh quotient
+    # of the float eigenvector is a lower bound of the exact maximum; bisect between it and u.
+    try:
+        import scipy.linalg as sla
+
+        _, vecs = sla.eigh(Fa, Fb)
+        x = Dyadic.of(vecs[:, -1].reshape(-1, 1))
+        num, den = (x.T @ Da @ x).to_fractions()[0, 0], (x.T @ Db @ x).to_fractions()[0, 0]
+        lo = num / den
+    except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+        return u
+    hi = Fraction(u)
+    for _ in range(40):
+        if hi - lo <= Fraction(1, 10**14) * abs(hi):
+            break
+        mid = float_up((lo + hi) / 2)
+        if not (lo < Fraction(mid) < hi):
+            break
+        if proven(mid):
+            hi = Fraction(mid)
+        else:
+            lo = Fraction(mid)
+    return float(hi)
+
+
+def _exact_inverse_form(P: Dyadic, a: Dyadic) -> Fraction:
+    """``a^T P^{-1} a`` exactly (Gaussian elimination in Fractions; ``P`` nonsingular)."""
+    n = P.shape[0]
+    M = [list(row) + [v] for row, v in zip(P.to_fractions(), a.to_fractions().reshape(-1))]
+    for k in range(n):
+        piv = next(i for i in range(k, n) if M[i][k] != 0)
+        M[k], M[piv] = M[piv], M[k]
+        for i in range(k + 1, n):
+            f = M[i][k] / M[k][k]
+            if f:
+                M[i] = [x - f * y for x, y in zip(M[i], M[k])]
+    y = [Fraction(0)] * n
+    for k in range(n - 1, -1, -1):
+        y[k] = (M[k][n] - sum((M[k][j] * y[j] for j in range(k + 1, n)), Fraction(0))) / M[k][k]
+    return sum((v * w for v, w in zip(a.to_fractions().reshape(-1), y)), Fraction(0))
 
 
 def inverse_form_upper(P: Any, a: Any) -> float:
     """A float ``t >= a^T P^{-1} a`` proven by the exact Schur test ``[[t, a^T], [a, P]] >= 0``.
 
     ``P`` positive definite (checked exactly), ``a`` a vector; both exact
-    (floats at their binary value, Fractions or :class:`Dyadic`).
+    (floats at their binary value, Fractions or :class:`Dyadic`).  The
+    candidate is the float value, moved up by at most ``1e-13`` relative;
+    when that is not proven (ill-conditioned ``P``), the exact value of
+    ``a^T P^{-1} a`` (Fractions) rounded up.
     """
     DP = Dyadic.of(P)
     Da = Dyadic.of(a)
@@ -475,14 +527,20 @@ def inverse_form_upper(P: Any, a: Any) -> float:
     if not any(Da.m):
         return 0.0
     Pf, af = DP.to_float(), Da.to_float()
-    q = float(af @ np.linalg.solve(0.5 * (Pf + Pf.T), af))
-    q = max(q, 0.0)
+    q = max(float(af @ np.linalg.solve(0.5 * (Pf + Pf.T), af)), 0.0)
     col = Dyadic(Da.m.reshape(-1, 1), Da.e)
-    for step in _STEPS:
-        t = float_up(Fraction(q) * (1 + Fraction(step)) + Fraction(step) * Fraction(1e-300))
-        M = Dyadic.block([[Dyadic.of(np.array([[t]])), col.T], [col, DP]])
-        if dyadic_psd(M).holds:
+
+    def schur(t: float) -> bool:
+        return bool(dyadic_psd(Dyadic.block([[Dyadic.of(np.array([[t]])), col.T], [col, DP]])).holds)
+
+    for step in _FINE_STEPS[:4]:
+        t = float_up(Fraction(q) * (1 + Fraction(step)))
+        if t > 0 and schur(t):
             return t
+    # The float candidate is off (ill-conditioned P): the exact value, rounded up, then the same test.
+    t = float_up(_exact_inverse_form(DP, Da))
+    if schur(t):
+        return t
     raise ProofFailed(f"a^T P^-1 a <= {q:.17g} (+ margin) not proven")
 
 

@@ -406,3 +406,186 @@ def test_tighten_inputs_with_a_box_tube_and_rpi_set() -> None:
     assert res.hi[0] == pytest.approx(0.285 - h_ref, abs=1e-3 * np.abs(Kd).sum() + 1e-9)
     assert f"needs {Z.support(Kd[0]):.3g} of the 0.285" in res.reason
     json.dumps(res.to_dict())
+
+
+# --------------------------------------------------------------------------
+# Issue #10: proven RPI sets, proven support values, sound tightening
+# --------------------------------------------------------------------------
+#
+# References: exact Fractions (powers of A_K by iterated rational_matmul, the
+# support of W in closed form) and mpmath at 50 digits (the ellipsoidal tail
+# rho sqrt(a^T P^-1 a), P-norms of the vertex images).
+
+import dataclasses  # noqa: E402
+import itertools  # noqa: E402
+
+import mpmath as mp  # noqa: E402
+
+from certificates.exact import rational_matmul, to_rational  # noqa: E402
+from certificates.rounding import float_down  # noqa: E402
+from certificates.tightening import exact_closed_loop  # noqa: E402
+
+mp.mp.dps = 50
+
+
+def _mpf(q) -> mp.mpf:
+    q = Fraction(q)
+    return mp.mpf(q.numerator) / q.denominator
+
+
+def _exact_hw(W: object, c: np.ndarray) -> mp.mpf:
+    """h_W(c) for an exact row c (Fractions), in mpmath (exact for polytopes up to 50 digits)."""
+    if isinstance(W, MatchedBox):
+        Bq = to_rational(W.B)
+        return sum((_mpf(Fraction(float(W.radius[j]))) * abs(_mpf(sum((c[t] * Bq[t, j] for t in range(len(c))), Fraction(0))))
+                    for j in range(Bq.shape[1])), mp.mpf(0))
+    if isinstance(W, Ball):
+        return mp.mpf(W.radius) * mp.sqrt(_mpf(sum((v * v for v in c), Fraction(0))))
+    return sum((_mpf(max(v * Fraction(float(h)), v * Fraction(float(lo)))) for v, lo, h in zip(c, W.lo, W.hi)), mp.mpf(0))
+
+
+def _reference_support(Z, A_K_exact: np.ndarray, W: object, a: np.ndarray) -> mp.mpf:
+    """h_Z(a) from Z's parameters with exact F_s (iterated rational products) and an mpmath tail."""
+    row = to_rational(a.reshape(1, -1))
+    fs = mp.mpf(0)
+    for _ in range(Z.s):
+        fs += _exact_hw(W, row[0])
+        row = rational_matmul(row, A_K_exact)
+    if Z.method == "rakovic2005":
+        return fs / (1 - _mpf(Fraction(Z.alpha)))
+    P = mp.matrix([[mp.mpf(float(v)) for v in r] for r in Z.P])
+    am = mp.matrix([[mp.mpf(float(v))] for v in a])
+    return fs + mp.mpf(Z.rho) * mp.sqrt((am.T * mp.inverse(P) * am)[0, 0])
+
+
+def _proof_cases():
+    A, B, K = _double_integrator_dare()
+    A_rk, W_rk = _rkkm05_system()
+    rot = 0.95 * np.array([[0.5, -np.sqrt(3) / 2], [np.sqrt(3) / 2, 0.5]])  # |A_K| has spectral radius 1.3: wide intervals
+    rng = np.random.default_rng(31)
+    A3, B3 = _random_closed_loop(rng, 3, 2)
+    return [
+        ("matched_exact_A_K", exact_closed_loop(A, B, K), MatchedBox(B, [0.94]), 1e-3),
+        ("ball_float_A_K", A + B @ K, Ball(0.01, 2), 1e-3),
+        ("box_rkkm05", A_rk, W_rk, 1e-4),
+        ("rotation_ball", rot, Ball(0.01, 2), 1e-3),
+        ("random_d3_m2_matched", A3, MatchedBox(B3, [0.1, 0.3]), 1e-3),
+    ]
+
+
+def _random_closed_loop(rng, d, m):
+    from tests.conftest import random_stabilisable
+
+    A, B = random_stabilisable(rng, d, m)
+    P = solve_discrete_are(A, B, np.eye(d), np.eye(m))
+    K = -np.linalg.solve(np.eye(m) + B.T @ P @ B, B.T @ P @ A)
+    return exact_closed_loop(A, B, K), B
+
+
+PROOF_CASES = _proof_cases()
+PROOF_IDS = [c[0] for c in PROOF_CASES]
+
+
+def _as_fractions(A_K) -> np.ndarray:
+    return A_K if np.asarray(A_K).dtype == object else to_rational(A_K)
+
+
+@pytest.mark.parametrize("name,A_K,W,eps", PROOF_CASES, ids=PROOF_IDS)
+def test_rpi_parameters_are_proven_and_verified_exactly(name, A_K, W, eps):
+    Z = minimal_rpi_outer(A_K, W, eps=eps)
+    check = verify_rpi(Z, A_K, W, n_directions=90)
+    assert check.condition_holds and check.exact
+    assert np.array_equal(Z.A_K_exact.to_fractions(), _as_fractions(A_K))
+
+
+@pytest.mark.parametrize("name,A_K,W,eps", PROOF_CASES, ids=PROOF_IDS)
+def test_rpi_exact_check_rejects_a_too_small_parameter(name, A_K, W, eps):
+    """The exact check accepts the real rho (alpha, lam) and rejects it made smaller by one part in 1e12."""
+    Z = minimal_rpi_outer(A_K, W, eps=eps)
+    assert verify_rpi(Z, A_K, W, n_directions=8).condition_holds
+    if Z.method == "rakovic2005":
+        bad = [dataclasses.replace(Z, alpha=Z.alpha * (1 - 1e-12))]
+    else:
+        bad = [dataclasses.replace(Z, rho=Z.rho * (1 - 1e-12))]
+        # lam below the true contraction of P (the float value, not rounded up) fails the Lyapunov part
+        Pf, Af = np.asarray(Z.P), np.asarray(Z.A_K)
+        Li = np.linalg.inv(np.linalg.cholesky(Pf))
+        lam_true = float(np.sqrt(np.max(np.linalg.eigvalsh(Li @ Af.T @ Pf @ Af @ Li.T))))
+        bad.append(dataclasses.replace(Z, lam=lam_true * (1 - 1e-9)))
+    for Zb in bad:
+        chk = verify_rpi(Zb, A_K, W, n_directions=8)
+        assert not chk.condition_holds and chk.exact
+
+
+@pytest.mark.parametrize("name,A_K,W,eps", PROOF_CASES, ids=PROOF_IDS)
+def test_support_upper_against_exact_fractions_and_mpmath(name, A_K, W, eps):
+    Z = minimal_rpi_outer(A_K, W, eps=eps)
+    d = Z.dim
+    D = np.vstack([np.eye(d), -np.eye(d), np.random.default_rng(0).standard_normal((2, d))])
+    up = Z.support_upper(D)
+    Aq = _as_fractions(A_K)
+    for a, u in zip(D, up):
+        ref = _reference_support(Z, Aq, W, a)
+        assert mp.mpf(u) >= ref
+        assert (mp.mpf(u) - ref) / ref < 1e-11
+    assert np.all(up >= Z.support(D) * (1 - 1e-12))
+    assert isinstance(Z.support_upper(D[0]), float)
+
+
+def test_max_norm_after_upper_against_mpmath():
+    rng = np.random.default_rng(8)
+    B = rng.standard_normal((3, 2))
+    M = rng.standard_normal((3, 3))
+    L = rng.standard_normal((3, 3))
+    P = L @ L.T + np.eye(3)
+    P = 0.5 * (P + P.T)
+    Pm = mp.matrix(P.tolist())
+    Mm = mp.matrix(M.tolist())
+    W = MatchedBox(B, [0.5, 2.0])
+    ref = max(mp.sqrt((x.T * Pm * x)[0, 0]) for x in (Mm * mp.matrix(v.reshape(-1, 1).tolist())
+                                                       for v in (np.array(c) * W.radius @ B.T for c in itertools.product((-1.0, 1.0), repeat=2))))
+    up = W.max_norm_after_upper(M, P)
+    assert mp.mpf(up) >= ref and (mp.mpf(up) - ref) / ref < 1e-15
+    ball = Ball(0.7, 3)
+    E, _ = mp.eigsy(Mm.T * Pm * Mm)
+    ref_b = mp.mpf(0.7) * mp.sqrt(max(E[i] for i in range(3)))
+    up_b = ball.max_norm_after_upper(M, P)
+    assert mp.mpf(up_b) >= ref_b and (mp.mpf(up_b) - ref_b) / ref_b < 1e-14
+    box = BoxSet([-1.0, -0.5, -0.2], [1.0, 0.5, 0.3])
+    assert box.max_norm_after_upper(M, P) >= box.max_norm_after(M, P)
+
+
+def test_tightening_is_proven_and_rounded_the_safe_way():
+    """X_r (+) Z subset X and U_r (+) K Z subset U' with the exact support of Z (mpmath reference)."""
+    A, B, K = _double_integrator_dare()
+    AKq = exact_closed_loop(A, B, K)
+    W = MatchedBox(B, [0.05])
+    Z = minimal_rpi_outer(AKq, W, eps=1e-4)
+    x_max = np.array([np.pi / 6, np.pi / 3])
+    xt = tighten_box(-x_max, x_max, Z)
+    assert xt.feasible and xt.proven and xt.to_dict()["proven"]
+    for i in range(2):
+        e = np.eye(2)[i]
+        assert _mpf(Fraction(xt.hi[i])) + _reference_support(Z, AKq, W, e) <= mp.mpf(x_max[i])
+        assert _mpf(Fraction(xt.lo[i])) - _reference_support(Z, AKq, W, -e) >= -mp.mpf(x_max[i])
+        assert xt.hi[i] == float_down(Fraction(x_max[i]) - Fraction(Z.support_upper(e)))
+        assert xt.lo[i] == -float_down(Fraction(x_max[i]) - Fraction(Z.support_upper(-e)))
+    ut = tighten_inputs([0.5], K, Z)
+    assert ut.feasible and ut.proven
+    assert _mpf(Fraction(ut.hi[0])) + _reference_support(Z, AKq, W, K[0]) <= mp.mpf(0.5)
+    assert _mpf(Fraction(ut.lo[0])) - _reference_support(Z, AKq, W, -K[0]) >= -mp.mpf(0.5)
+    assert ut.u_max[0] == min(ut.hi[0], -ut.lo[0])
+
+
+def test_tightening_with_an_unproven_tube_is_not_feasible():
+    class FloatOnlyTube:
+        dim = 2
+
+        def support(self, a):
+            return 0.1 * np.linalg.norm(np.atleast_2d(a), axis=1)
+
+    res = tighten_box([-1.0, -1.0], [1.0, 1.0], FloatOnlyTube())
+    assert not res.feasible and not res.proven and "no proven support bound" in res.reason
+    np.testing.assert_allclose(res.hi, [0.9, 0.9])
+    resu = tighten_inputs([1.0], np.array([[1.0, 0.0]]), FloatOnlyTube())
+    assert not resu.feasible and not resu.proven
