@@ -498,7 +498,15 @@ class StateFunction:
         return np.broadcast_to(v, x.shape[:-1]) if x.ndim > 1 else float(v)
 
     def interval(self, lo: np.ndarray, hi: np.ndarray) -> Interval:
-        """Outward-rounded enclosure over boxes ``[lo, hi]`` (shape ``(..., d)``)."""
+        """Outward-rounded enclosure over boxes ``[lo, hi]`` (shape ``(..., d)``).
+
+        Sound where the expression is real: for every point of a box at which
+        the expression has a real value, that value lies in the box's
+        interval, assuming IEEE binary64 with round to nearest and numpy's
+        elementary functions within 4 ulps (``certificates.interval_arithmetic``).
+        Whether the expression is real (and continuous) on a box is proven by
+        :func:`expression_problems`.
+        """
         lo = np.asarray(lo, dtype=float)
         hi = np.asarray(hi, dtype=float)
         env = {n: Interval(lo[..., i], hi[..., i]) for i, n in enumerate(self.names)}
@@ -675,6 +683,9 @@ def _check_classes() -> None:
         raise AssertionError("FUNCTION_CLASSES must classify every whitelisted function, / and **")
     if set(_FUNC_NUMPY) != set(FUNCTIONS):
         raise AssertionError("every whitelisted function needs a numpy evaluation")
+    missing = [n for n in FUNCTIONS if not hasattr(Interval, f"f_{n}")]
+    if missing:
+        raise AssertionError(f"no interval extension for {missing}")
 
 
 _check_classes()

@@ -76,6 +76,8 @@ EXPRESSIONS = [
         lambda a, b: np.heaviside(a, 0.5) * b + np.arcsin(np.tanh(b)) + np.arccos(np.sin(a) / 2),
     ),
     (1 / (x - y) + x**-2, lambda a, b: 1 / (a - b) + a**-2.0),
+    (sp.atan2(y, x) + sp.atan2(x, 2 + y**2), lambda a, b: np.arctan2(b, a) + np.arctan2(a, 2 + b**2)),
+    ((x - 1) ** 3 * sp.Float(3.0) + x ** sp.Float(3.0), lambda a, b: 3 * (a - 1) ** 3 + a**3),
 ]
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from deepmpc_verify.expressions import ExpressionError, evaluate_number, state_function
+from deepmpc_verify.expressions import Bin, Const, ExpressionError, Neg, evaluate_number, parse, state_function
 
 
 @pytest.mark.parametrize("text,value", [
@@ -72,3 +72,49 @@ def test_interval_of_cos_is_tight_on_a_peak():
     f = state_function("cos(a)", ["a"])
     iv = f.interval(np.array([-0.5]), np.array([0.5]))
     assert iv.hi == pytest.approx(1.0) and iv.lo == pytest.approx(math.cos(0.5), abs=1e-12)
+
+
+@pytest.mark.parametrize("text,value", [
+    ("x**2", 2.0), ("x**-1", -1.0), ("x**(-1)", -1.0), ("x**(1+2)", 3.0), ("x**(1/3)", 1 / 3),
+    ("x**(pi/4)", math.pi / 4), ("x**-(2*3)", -6.0), ("x**sqrt(4)", 2.0), ("2**3**2", 9.0),
+])
+def test_constant_exponents_are_folded(text, value):
+    node = parse(text, ["x"])
+    assert isinstance(node, Bin) and node.op == "**" and node.b == Const(value)
+
+
+def test_variable_exponents_are_kept():
+    node = parse("x**(y + 1)", ["x", "y"])
+    assert isinstance(node.b, Bin) and node.constant_exponent() is None
+
+
+@pytest.mark.parametrize("text", ["x**(1/0)", "x**log(-1)", "x**(10**400)"])
+def test_non_finite_exponents_are_refused(text):
+    with pytest.raises(ExpressionError, match="exponent"):
+        parse(text, ["x"])
+
+
+def test_unfolded_constant_exponent_built_by_hand():
+    """A tree built without the parser (as config.py does) still gets an integer power."""
+    node = Bin("**", Bin("-", parse("x", ["x"]), Const(1.0)), Bin("+", Const(1.0), Const(2.0)))
+    assert node.constant_exponent() == 3.0
+    f = state_function("x", ["x"]).__class__(node, ("x",))
+    iv = f.interval(np.array([-0.5]), np.array([0.5]))
+    assert iv.lo <= -3.375 and -0.125 <= iv.hi < 0
+
+
+@pytest.mark.parametrize("text", [
+    "-1 - x**2", "atan2(y, -1 - x**2)", "(x - 1)**3", "-x**2", "(-x)**2", "x - (y - 1)", "x / (y * 2)",
+    "x / y * 2", "x**(y**2)", "2**(-1)", "max(x, -y) + 0.001*sin(pi*x)", "x**(1/3)",
+])
+def test_text_round_trips(text):
+    node = parse(text, ["x", "y"])
+    again = parse(node.to_text(), ["x", "y"])
+    assert again == node, (node.to_text(), again, node)
+
+
+def test_text_of_the_branch_cut_example():
+    assert parse("atan2(roll_rate, -1 - roll_angle**2)", ["roll_angle", "roll_rate"]).to_text() == (
+        "atan2(roll_rate, -1 - roll_angle**2)"
+    )
+    assert isinstance(parse("-1", []), Neg)
