@@ -467,7 +467,7 @@ class RPISet:
         return self.outer_polytope(n_directions).vertices()
 
     def to_dict(self) -> dict:
-        """Plain-float summary (JSON-ready), with the half-widths ``h_Z(+-e_i)``."""
+        """Plain-float summary (JSON-ready), with the half-widths ``h_Z(+-e_i)`` (float) and their proven upper bounds."""
         eye = np.eye(self.dim)
         return {
             "method": self.method,
@@ -479,6 +479,8 @@ class RPISet:
             "eps": float(self.eps),
             "h_Z_plus_e": [float(v) for v in np.asarray(self.support(eye))],
             "h_Z_minus_e": [float(v) for v in np.asarray(self.support(-eye))],
+            "h_Z_plus_e_upper": [float(v) for v in np.asarray(self.support_upper(eye))],
+            "h_Z_minus_e_upper": [float(v) for v in np.asarray(self.support_upper(-eye))],
         }
 
 
@@ -1126,6 +1128,22 @@ def _names(prefix: str, n: int, names: Sequence[str] | None) -> list[str]:
     return [str(v) for v in names]
 
 
+def _sum_up(a: float, b: float) -> float:
+    """``a + b`` rounded up (exact for finite floats; IEEE for infinities)."""
+    a, b = float(a), float(b)
+    if math.isfinite(a) and math.isfinite(b):
+        return float_up(Fraction(a) + Fraction(b))
+    return a + b
+
+
+def _diff_down(a: float, b: float) -> float:
+    """``a - b`` rounded down (exact for finite floats; IEEE for infinities)."""
+    a, b = float(a), float(b)
+    if math.isfinite(a) and math.isfinite(b):
+        return float_down(Fraction(a) - Fraction(b))
+    return a - b
+
+
 def _proven_support(Z: object, D: np.ndarray) -> tuple[np.ndarray, str | None]:
     """Proven upper bounds of ``h_Z`` on the rows of ``D``, or the float values and why they are not proven.
 
@@ -1135,8 +1153,11 @@ def _proven_support(Z: object, D: np.ndarray) -> tuple[np.ndarray, str | None]:
     """
     if hasattr(Z, "support_upper"):
         try:
-            return np.asarray(Z.support_upper(D), dtype=float).reshape(-1), None  # type: ignore[attr-defined]
-        except (ProofFailed, TypeError, ValueError) as exc:
+            h = np.asarray(Z.support_upper(D), dtype=float).reshape(-1)  # type: ignore[attr-defined]
+            if not np.any(np.isnan(h)):
+                return h, None
+            why = "the proven support of the tube is NaN"
+        except (ProofFailed, TypeError, ValueError, ArithmeticError) as exc:
             why = f"the support of the tube is not proven ({exc})"
     elif isinstance(Z, Box):
         lo = [Fraction(float(v)) for v in Z.lo]
@@ -1181,9 +1202,9 @@ def tighten_box(x_min: np.ndarray, x_max: np.ndarray, Z: object,
     h_plus, why_p = _proven_support(Z, eye)
     h_minus, why_m = _proven_support(Z, -eye)
     why = why_p or why_m
-    lo = np.array([float_up(Fraction(float(a)) + Fraction(float(h))) for a, h in zip(x_min, h_minus)])
-    hi = np.array([float_down(Fraction(float(a)) - Fraction(float(h))) for a, h in zip(x_max, h_plus)])
-    width = np.array([float_down(Fraction(float(h)) - Fraction(float(lw))) for lw, h in zip(lo, hi)])
+    lo = np.array([_sum_up(a, h) for a, h in zip(x_min, h_minus)])
+    hi = np.array([_diff_down(a, h) for a, h in zip(x_max, h_plus)])
+    width = np.array([_diff_down(h, lw) for lw, h in zip(lo, hi)])
     labels = _names("x", d, names)
     bad = [
         f"x_max[{i}] - h_Z(e_{i}) = {hi[i]:.3g} {'<' if width[i] < 0 else '<='} "
@@ -1235,8 +1256,8 @@ def tighten_inputs(u_prime: np.ndarray, K: np.ndarray, Z: object,
     h_plus, why_p = _proven_support(Z, K)
     h_minus, why_m = _proven_support(Z, -K)
     why = why_p or why_m
-    lo = np.array([float_up(-Fraction(float(u)) + Fraction(float(h))) for u, h in zip(u_prime, h_minus)])
-    hi = np.array([float_down(Fraction(float(u)) - Fraction(float(h))) for u, h in zip(u_prime, h_plus)])
+    lo = np.array([_sum_up(-u, h) for u, h in zip(u_prime, h_minus)])
+    hi = np.array([_diff_down(u, h) for u, h in zip(u_prime, h_plus)])
     labels = _names("u", m, names)
     bad: list[str] = []
     margins, faces = [], []

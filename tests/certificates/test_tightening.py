@@ -589,3 +589,26 @@ def test_tightening_with_an_unproven_tube_is_not_feasible():
     np.testing.assert_allclose(res.hi, [0.9, 0.9])
     resu = tighten_inputs([1.0], np.array([[1.0, 0.0]]), FloatOnlyTube())
     assert not resu.feasible and not resu.proven
+
+
+def test_tightening_with_an_unbounded_proven_support_is_infeasible_not_an_error():
+    class Unbounded:
+        dim = 2
+
+        def support(self, a):
+            return np.full(len(np.atleast_2d(a)), np.inf)
+
+        support_upper = support
+
+    res = tighten_box([-1.0, -1.0], [1.0, 1.0], Unbounded())
+    assert not res.feasible and res.proven and np.all(res.hi == -np.inf)
+    assert not tighten_inputs([1.0], np.array([[1.0, 0.0]]), Unbounded()).feasible
+
+
+def test_rpi_summary_reports_proven_half_widths():
+    A, B, K = _double_integrator_dare()
+    Z = minimal_rpi_outer(A + B @ K, MatchedBox(B, [0.94]), eps=1e-3)
+    d = Z.to_dict()
+    json.dumps(d)
+    assert all(u >= f for u, f in zip(d["h_Z_plus_e_upper"], d["h_Z_plus_e"]))
+    assert all(u >= f for u, f in zip(d["h_Z_minus_e_upper"], d["h_Z_minus_e"]))
