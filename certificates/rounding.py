@@ -21,6 +21,7 @@ scalars only.  Vectorised sound bounds use outward-rounded intervals
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from fractions import Fraction
 from numbers import Rational
@@ -58,6 +59,8 @@ def float_up(q: ExactNumber) -> float:
         return q
     q = frac(q)
     f = _nearest(q)
+    if f == -math.inf:
+        return -sys.float_info.max  # q is finite: the most negative float is above it
     if math.isfinite(f) and Fraction(f) < q:
         f = math.nextafter(f, math.inf)
     return f
@@ -69,6 +72,8 @@ def float_down(q: ExactNumber) -> float:
         return q
     q = frac(q)
     f = _nearest(q)
+    if f == math.inf:
+        return sys.float_info.max  # q is finite: the largest float is below it
     if math.isfinite(f) and Fraction(f) > q:
         f = math.nextafter(f, -math.inf)
     return f

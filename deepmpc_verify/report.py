@@ -91,13 +91,28 @@ def _condition_row(name: str, c: dict) -> list[str]:
     ]
 
 
+#: The soundness ledger: every sound quantity, its proof, premises and the test that guards it.
+LEDGER = Path(__file__).resolve().parents[1] / "docs" / "SOUNDNESS.md"
+
+
+def ledger_link(name: str) -> str:
+    """Where the ledger explains ``name`` (an absolute file URI when the ledger is installed)."""
+    anchor = name.lower().replace("_", "-")
+    base = LEDGER.as_uri() if LEDGER.exists() else "docs/SOUNDNESS.md"
+    return f"{base}#{anchor}"
+
+
 def _constant_rows(cert: dict) -> list[list[str]]:
     rows = []
+    bad = set(cert.get("tripwire", {}).get("not_certifiable", []))
     for name, k in cert["constants"].items():
-        rows.append([name, _fmt(k["sound"]), _fmt(k["empirical"]), _fmt(k["paper"]), _fmt(k.get("gap")), k["role"], k["method"]])
+        sound = _fmt(k["sound"]) + (" (BREACHED)" if name in bad else "")
+        rows.append([name, sound, _fmt(k["empirical"]), _fmt(k["paper"]), _fmt(k.get("gap")), k["role"], k["method"],
+                     ledger_link(name)])
     return rows
 
 
+CONSTANT_HEADER = ["constant", "sound", "empirical", "paper", "gap", "role", "method", "proof"]
 CLAIM_HEADER = ["claim", "premises proven", "checked", "checked as certified", "violated", "min slack", "status",
                 "statement", "premises"]
 
@@ -174,7 +189,7 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
         lines += ["", "## Assumptions (stated in the config, not proven)", ""] + [f"- {a}" for a in assumed]
     lines += ["", "## Verdicts", "", _md_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert))]
     lines += ["", "## Constants", "", "The best possible value of each constant lies between its empirical and its sound side; `gap` is their ratio.", "",
-              _md_table(["constant", "sound", "empirical", "paper", "gap", "role", "method"], _constant_rows(cert))]
+              _md_table(CONSTANT_HEADER, [r[:-1] + [f"[ledger]({r[-1]})"] for r in _constant_rows(cert)])]
     t = cert["sets"]["tightening"]
     lines += ["", "## Sets", "", f"- tightening ({t['method']}, {t.get('disturbance_set')}): **{'feasible' if t['feasible'] else 'infeasible'}**"
               + (f": {t['reason']}" if t.get("reason") else ""), f"- the governor uses {cert['sets']['governor_uses']}"]
@@ -239,7 +254,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(out)
 
 
-def _html_table(header: list[str], rows: list[list[str]], verdict_col: int | None = None) -> str:
+def _html_table(header: list[str], rows: list[list[str]], verdict_col: int | None = None, link_col: int | None = None) -> str:
     out = ["<table><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr></thead><tbody>"]
     for r in rows:
         cells = []
@@ -249,6 +264,8 @@ def _html_table(header: list[str], rows: list[list[str]], verdict_col: int | Non
                 text = f'<span class="badge" style="background:{VERDICT_COLORS[c]}">{text}</span>'
             if c == "DEFECT":
                 text = f'<span class="badge" style="background:#cf222e">{text}</span>'
+            if i == link_col:
+                text = f'<a href="{html.escape(str(c), quote=True)}">ledger</a>'
             cells.append(f"<td>{text}</td>")
         out.append("<tr>" + "".join(cells) + "</tr>")
     out.append("</tbody></table>")
@@ -288,7 +305,7 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
                      + "".join(f"<li>{html.escape(a)}</li>" for a in assumed) + "</ul>")
     parts += ["<h2>Verdicts</h2>", _html_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert), 1)]
     parts += ["<h2>Constants</h2><p>The best possible value of each constant lies between its empirical and its sound side; <code>gap</code> is their ratio.</p>",
-              _html_table(["constant", "sound", "empirical", "paper", "gap", "role", "method"], _constant_rows(cert))]
+              _html_table(CONSTANT_HEADER, _constant_rows(cert), link_col=7)]
     t = cert["sets"]["tightening"]
     parts.append(f"<h2>Sets</h2><p>Tightening ({html.escape(t['method'])}, {html.escape(str(t.get('disturbance_set')))}): "
                  f"<b>{'feasible' if t['feasible'] else 'infeasible'}</b>{': ' + html.escape(t['reason']) if t.get('reason') else ''}. "
