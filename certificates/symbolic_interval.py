@@ -39,6 +39,12 @@ def _widen_pair(lo: float, hi: float, steps: int) -> Interval:
     return Interval(lo, hi)
 
 
+def _finite_bracket(lo: float, hi: float) -> Interval:
+    """``[lo, hi]`` around a finite number: an infinite end on the wrong side becomes the largest double."""
+    big = float(np.finfo(float).max)
+    return Interval(min(lo, big), max(hi, -big))
+
+
 def _number(e: sp.Expr) -> Interval:
     """Enclosure of a sympy number: exact when it is a double, else the neighbouring doubles.
 
@@ -54,13 +60,14 @@ def _number(e: sp.Expr) -> Interval:
     if e.is_Integer or e.is_Rational or e.is_Float:
         q = sp.Rational(e)  # exact value (a Float is a binary mpf)
         exact = Fraction(int(q.p), int(q.q))
-        return Interval(float_down(exact), float_up(exact))
+        return _finite_bracket(float_down(exact), float_up(exact))
     if e.is_NumberSymbol:  # pi, E, GoldenRatio, ...
         q = sp.Rational(e.evalf(40))
         exact = Fraction(int(q.p), int(q.q))
         margin = abs(exact) * Fraction(1, 10**30)
         # one more step each way: the nearest double (numpy's math.pi) lies strictly inside too
-        return _widen_pair(float_down(exact - margin), float_up(exact + margin), 1)
+        lo, hi = float_down(exact - margin), float_up(exact + margin)
+        return _widen_pair(lo, hi, 1)
     raise ValueError(f"interval_eval: unsupported number {e!r}")
 
 
