@@ -433,6 +433,32 @@ def _check_exact_equilibrium(prior) -> None:
                 f"arithmetic, which the terminal decrease proof needs), but f[{i}](0) = {sp.sstr(v)}")
 
 
+def _check_expressions_on_X(cfg: Config, x_min: np.ndarray, x_max: np.ndarray) -> None:
+    """Every expression real and finite on X; f and g also continuous (their Lipschitz bounds need it).
+
+    Proven by interval arithmetic over cells of X
+    (:func:`deepmpc_verify.expressions.expression_problems`); the first
+    problem found is the error, naming the field.  ``h`` may be
+    discontinuous (Coulomb friction), but must be real and finite on X: its
+    bound over X is part of the certificate and the simulator evaluates it.
+    """
+    from .expressions import expression_problems
+
+    states = cfg.system.states
+    checks = []
+    if cfg.system.nonlinear:
+        f, g = nonlinear_model(cfg)
+        checks += [(f"system.f[{i}]", fn.node, True) for i, fn in enumerate(f)]
+        checks += [(f"system.g[{i}][{j}]", fn.node, True) for i, row in enumerate(g) for j, fn in enumerate(row)]
+    model = cfg.uncertainty.model
+    if model.kind == "expression":
+        checks += [(f"uncertainty.model.h[{i}]", parse(text, states), False) for i, text in enumerate(model.h)]
+    for path, node, continuous in checks:
+        problems = expression_problems(node, states, x_min, x_max, need_continuous=continuous)
+        if problems:
+            raise ConfigError(f"{path}: {problems[0]}")
+
+
 def _check_numbers(cfg: Config) -> None:
     """Semantic checks that need the numbers (shapes are checked by the schema)."""
     d, m = len(cfg.system.states), len(cfg.system.inputs)
@@ -471,6 +497,7 @@ def _check_numbers(cfg: Config) -> None:
         raise ConfigError(f"constraints.x_min[{i}]: must be below x_max[{i}] ({dz.x_min[i]:g} >= {dz.x_max[i]:g})")
     if np.any(dz.u_max <= 0):
         raise ConfigError(f"constraints.u_max: must be positive, got {dz.u_max.tolist()}")
+    _check_expressions_on_X(cfg, dz.x_min, dz.x_max)
     if np.any(dz.W_bar <= 0):
         raise ConfigError(f"adaptive.W_bar: every W_bar_i must be positive, got {dz.W_bar.tolist()}")
     outside = (dz.x0 < dz.x_min) | (dz.x0 > dz.x_max)

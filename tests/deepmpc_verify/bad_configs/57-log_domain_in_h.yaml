@@ -1,0 +1,78 @@
+# expect: uncertainty.model.h[0]: log(theta + 0.2)
+# log of a negative number on part of X: h is not real there.
+name: inverted pendulum with friction
+seed: 0
+system:
+  dt: 0.05
+  time: continuous
+  states:
+  - theta
+  - omega
+  inputs:
+  - torque
+  f:
+  - omega
+  - 9.81*sin(theta) - 0.5*omega
+  g:
+  - - '0'
+  - - '1'
+constraints:
+  x_min:
+  - -pi/4
+  - -3
+  x_max:
+  - pi/4
+  - 3
+  u_max: 12
+uncertainty:
+  bound: auto
+  model:
+    kind: expression
+    h:
+    - 0.1*log(theta + 0.2)
+    noise_bound: 0.05
+mpc:
+  horizon: 20
+  Q:
+  - 10
+  - 1
+  R:
+  - 0.1
+  governor:
+    horizon: 40
+  tightening: rpi
+  disturbance_set: matched
+adaptive:
+  theta: 0.5
+  W_bar:
+  - 1.2
+network:
+  layers:
+  - 2
+  - 5
+  - 5
+  - 3
+  activations:
+  - relu
+  - relu
+  - tanh
+  shallow_layers:
+  - 2
+  - 3
+  buffer:
+    p_max: 100
+    p0: 50
+    selection: svd
+  retrain_every: 50
+  training_delay: 10
+simulation:
+  x0:
+  - 0.4
+  - 0
+  steps: 400
+  controllers:
+  - tube
+  - shallow
+  - deep
+monte_carlo:
+  runs: 10
