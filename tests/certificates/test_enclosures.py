@@ -497,6 +497,10 @@ def test_acos_rounds_outward():
     iv = Interval(-1.0, -1.0).f_acos()
     with mp.workdps(DPS):
         assert _mp(iv.hi) >= mp.pi
+    # asin(1) = pi/2 > math.pi/2, and the clamps of atan/asin use a double above pi/2
+    with mp.workdps(400):
+        for iv, true in ((Interval(1.0, 1.0).f_asin(), mp.pi / 2), (Interval(1e300, 1e300).f_atan(), mp.atan(mp.mpf(1e300)))):
+            assert true <= mp.mpf(float(iv.hi)) <= HALF_PI_UP
 
 
 def test_atan2_encloses_pi():
