@@ -170,7 +170,8 @@ def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float 
     The dual of the Shor relaxation: multipliers with
     ``D = blkdiag(l0 P, diag(lv) or lw I, diag(mu)) >= L^T L``,
     ``L = [G, G E, H]``, give ``|L z|^2 <= z^T D z <= l0 level + r^2 . lv + b^2 . mu``
-    on the set.  The float SDP solution is inflated until ``D - L^T L >= 0`` is
+    on the set.  The float SDP solution is repaired (a diagonal shift sized by
+    its float violation, then growing inflations) until ``D - L^T L >= 0`` is
     proven exactly (:func:`shor_certificate_holds`) for the exact ``L``; the
     bound is ``sqrt`` of the exact value of the objective, rounded up.  If no
     inflation is proven, the triangle inequality (each norm proven, see
@@ -210,10 +211,33 @@ def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float 
     vals = [max(float(l0.value), 0.0), np.maximum(np.asarray(lv.value, float), 0.0), np.maximum(np.asarray(mu.value, float), 0.0)] if solved else None
     scale = max(1.0, float(np.abs(Lf).max()) ** 2)
     lq, rq, bq = Fraction(float(level)), [Fraction(float(v)) for v in r], [Fraction(float(v)) for v in b]
-    for infl in ((1e-9, 1e-7, 1e-5, 1e-3, 1e-2) if solved else ()):
-        a0 = float(vals[0] * (1 + infl) + infl * scale)
-        av = vals[1] * (1 + infl) + infl * scale
-        am = vals[2] * (1 + infl) + infl * scale
+
+    def candidates():
+        """Repaired multipliers, cheapest first: the SDP's solution violates D >= L^T L by up to its tolerance."""
+        if not solved:
+            return
+        a0s, avs, ams = vals
+        # 1. A targeted shift: sigma on the diagonal (sigma / lambda_min(P) on the l0 P block), sigma from
+        #    the float margin of the solution, grown until the exact test passes.
+        diag2 = np.concatenate([avs if w_kind == "box" else np.full(nv, avs[0]), ams])
+        Dm = np.zeros((n, n))
+        Dm[:d, :d] = a0s * Pf
+        Dm[d:, d:] = np.diag(diag2)
+        try:
+            viol = max(0.0, -float(np.linalg.eigvalsh(Dm - Lf.T @ Lf).min()))
+            p_min = float(np.linalg.eigvalsh(Pf).min())
+        except np.linalg.LinAlgError:
+            viol, p_min = math.nan, math.nan
+        if math.isfinite(viol) and p_min > 0:
+            for k in range(8):
+                sigma = viol * (1.0 + 0.25 * 2**k) + scale * 10.0 ** (k - 13)
+                yield f"shift {sigma:.3g}", a0s + sigma / p_min, avs + sigma, ams + sigma
+        # 2. Relative and absolute inflation of every multiplier.
+        for infl in (1e-9, 1e-7, 1e-5, 1e-3, 1e-2):
+            yield f"inflation {infl:g}", a0s * (1 + infl) + infl * scale, avs * (1 + infl) + infl * scale, ams * (1 + infl) + infl * scale
+
+    for how, a0, av, am in candidates():
+        a0 = float(a0)
         diag2 = np.concatenate([av if w_kind == "box" else np.full(nv, av[0]), am])
         if shor_certificate_holds(Ld, d, Pf, a0, diag2):
             # The objective at the proven multipliers, exactly; its square root rounded up.
@@ -223,7 +247,7 @@ def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float 
                 wv = Fraction(float(av[0])) * rq[0] * rq[0]
             bound2 = Fraction(a0) * lq + wv + sum((Fraction(float(a)) * bj * bj for a, bj in zip(am, bq)), Fraction(0))
             return sqrt_up(bound2), {
-                "sdp_value": float(prob.value), "inflation": infl, "exact": True, "size": n,
+                "sdp_value": float(prob.value), "repair": how, "exact": True, "size": n,
                 "check": "exact LDL^T of the Schur-reduced certificate on the exact L = [G, G E, H]",
             }
     tri, tri_info = gradient_norm_bound_triangle(Ld, d, Pf, level, E, r, w_kind, b)
