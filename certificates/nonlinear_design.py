@@ -189,10 +189,11 @@ class NonlinearTerminalProof:
     norm_PAK: float = math.nan
     norm_P: float = math.nan
     reason: str | None = None
+    box_halfwidths: list | None = None
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("eps", "rho", "rho_max", "alpha_inputs", "alpha", "proven", "cells",
-                                              "norm_PAK", "norm_P", "reason")}
+                                              "norm_PAK", "norm_P", "reason", "box_halfwidths")}
 
 
 def nonlinear_terminal(prior, Q, R, u_prime, eps_fraction: float = 1.0, cells_per_dim: int | None = None) -> TerminalIngredients:
@@ -293,7 +294,8 @@ def nonlinear_terminal(prior, Q, R, u_prime, eps_fraction: float = 1.0, cells_pe
                                f"{cand:.3g})")
     alpha_exact = bool(proven and alpha_inclusion_exact(K, P, u_prime, alpha))
     reason = "; ".join(reasons) or None
-    proof = NonlinearTerminalProof(eps_p, rho, rho_max, alpha_u, alpha, proven, per_dim**d, nPA, nP, reason)
+    box_h = [float(v) for v in _box(h1, alpha)] if (proven and h1 is not None) else None
+    proof = NonlinearTerminalProof(eps_p, rho, rho_max, alpha_u, alpha, proven, per_dim**d, nPA, nP, reason, box_h)
     Df = np.array(D, dtype=float) if getattr(D, "dtype", None) == object else np.asarray(D, float)
     return TerminalIngredients(
         method="linearised dare",
