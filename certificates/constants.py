@@ -7,19 +7,28 @@ prior in the regulation phase (reference at 0: DESIGN section 4, the
 analysis of Proposition 1 applies from the time the reference has reached 0).
 
 The region of the analysis is the invariant tube ``X_c(0) = {V_m <= c}``.
-Its outer bound ``E(c) = {x^T P_ric x <= c}`` (``V_m >= x^T P_ric x``, see
-:mod:`certificates.value_function`) carries every sound statement:
+Its outer bound ``E(c) = {x^T P_ell x <= c}`` (``V_m >= x^T P_ell x``, with
+``P_ell <= P_ric`` proven by :func:`~certificates.value_function.riccati_lower_bound`)
+carries every sound statement:
 
-- ``c``: the largest level with ``E(c)`` inside ``X`` and inside the region
-  ``{x^T Q_f x <= alpha}`` where the terminal feedback is admissible, so
-  ``c <= alpha`` (Lemma ``lem:value_mpc``, i);
+- ``c``: a proven level with ``E(c)`` inside ``X`` (exact Schur test per
+  face) and inside the region ``{x^T Q_f x <= alpha}`` where the terminal
+  feedback is admissible (``alpha P_ell - c Q_f >= 0`` exactly) (Lemma
+  ``lem:value_mpc``, i);
 - ``c2``: on ``X_c(0)`` the feedback ``u = K x`` is admissible, hence
-  ``V_m(x) <= x^T P_K x``: ``c2 = lambda_max(P_K)`` (a feasible-input
-  bound); the paper's printed formula and its corrected ``L_bar^(2i)``
-  version are reported beside it;
+  ``V_m(x) <= x^T P_K x``: ``c2 = lambda_max(P_K)`` of the exact ``P_K``,
+  bounded above exactly (a feasible-input bound); the paper's printed
+  formula and its corrected ``L_bar^(2i)`` version are reported beside it
+  (floats, not proofs);
 - ``c3``: ``max |grad_x V(x, u)|`` over ``x in E(c) (+) W'`` and the input
   box, bounded by the dual of a Shor SDP relaxation whose certificate is
-  checked in exact rational arithmetic.
+  checked in exact rational arithmetic on the exact gradient map;
+- ``gamma``, ``c_bar``: exact arithmetic on the sound floats, rounded up.
+
+A sound side is a float only if its proof went through; otherwise it is
+None and ``details["not_proven"]`` says why.  ``matrices["P_ric"]`` is the
+proven ``P_ell`` (the outer ellipsoid the level ``c`` is about), the plain
+float recursion is ``matrices["P_ric_float"]``.
 
 Empirical sides are witnesses inside the same region: states on the
 boundary and inside of ``X_c(0)`` (found by bisection on ``V_m``), vertices

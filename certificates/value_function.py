@@ -16,6 +16,16 @@ Theorem 1 apply) and inputs ``u = (u_0, ..., u_{N-1})``::
   (the governor's reference input once the reference is 0):
   ``V_m(x) <= x^T M x`` for every ``x`` (Lemma ``lem:value_mpc``, ii).
 - :func:`gradient_map`: ``grad_x V(x, u) = G x + H u``.
+
+These float functions serve plots and empirical sides.  The sound sides
+rest on their proven counterparts (issue #10):
+
+- :func:`riccati_lower_bound`: a float ``P_0`` with ``x^T P_0 x <= V(x, u)``
+  for all ``x, u``, proven stage by stage in exact arithmetic;
+- :func:`exact_feedback_value`, :func:`exact_reference_input_value`,
+  :func:`exact_gradient_map`: the exact ``P_K``, ``M``, ``(G, H)`` as
+  :class:`~certificates.verified.Dyadic` matrices (every float at its
+  binary value; sums and products of floats are dyadic rationals).
 """
 
 from __future__ import annotations
