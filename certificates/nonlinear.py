@@ -8,9 +8,12 @@ sympy expressions) are given in the state symbols.  This module gives
   expression over many boxes at once (:class:`Interval` arrays);
 * :func:`jacobian_interval`: the interval Jacobian of a vector function on a
   regular grid of cells;
-* :func:`norm_bound`: a sound upper bound of the 2-norm of every matrix of
+* :func:`norm_bound`: a proven upper bound of the 2-norm of every matrix of
   an interval matrix (the smaller of the midpoint-radius and the entrywise
-  absolute bounds);
+  absolute bounds; every float 2-norm proven, see
+  :mod:`certificates.matrix_bounds`);
+* :func:`continuity_problems`: why ``f`` or ``g`` is not proven continuous
+  on the box (empty when it is);
 * :func:`lipschitz_constants`: ``L_f``, ``L_g`` and ``delta_g`` (DESIGN.md
   section 2: each with a ``sound`` side proven by interval arithmetic and an
   ``empirical`` side from a witness: sampling plus local ascent).
@@ -33,8 +36,25 @@ covered as well: the Jacobian exists almost everywhere and equals sympy's
 formal derivative there, every such value lies in its cell's enclosure, and
 the Lipschitz constant of a locally Lipschitz map on a convex set is the
 essential sup of ``|J_F|_2`` (Fubini on lines parallel to ``x - y``, then
-continuity).  Discontinuous maps (``sign`` or ``Heaviside`` in ``F`` itself)
-give ``DiracDelta`` derivatives, which are rejected.
+continuity).  All of this needs ``F`` CONTINUOUS on ``X``: a map with a jump
+(``sign``, ``Heaviside``, ``atan2`` across its branch cut ``{y = 0, x < 0}``)
+can have a bounded formal derivative everywhere it exists (``atan2``'s is
+smooth across the cut) and no Lipschitz constant at all.  So
+:func:`lipschitz_constants` first asks :func:`continuity_problems`
+(``symbolic_interval.discontinuity_problems``) and reports ``sound: None`` with the reason for ``f``
+(``L_f``) or ``g`` (``L_g``) when continuity is not proven; likewise when
+an interval enclosure of the Jacobian cannot be formed on some cell.  An
+enclosure that is infinite (``sqrt`` at the edge of its domain) gives an
+infinite bound, which is sound.  ``delta_g`` is a pointwise sup and needs
+no continuity.
+
+Floats in the expressions are replaced by the exact rationals they stand for
+before differentiating (:func:`exact_numbers`): sympy multiplies Float
+coefficients with rounding, so the derivative of an expression with Floats
+is otherwise not exactly the derivative of the function it denotes.  The
+last arithmetic of every reported bound rounds up: the norms and their sums
+(:mod:`certificates.matrix_bounds`), ``sqrt(sum_j L_j^2)`` of ``L_g`` (a)
+(exact sum, :func:`certificates.rounding.sqrt_up`).
 
 Adaptive cells
 --------------
@@ -61,7 +81,7 @@ import sympy as sp
 from scipy.optimize import minimize
 
 from . import symbolic_interval as _si
-from .interval_arithmetic import Interval, cell_counts, grid_cells
+from .interval_arithmetic import cell_counts, grid_cells
 from .matrix_bounds import interval_norm_upper
 from .rounding import sqrt_up
 from .symbolic_interval import interval_eval  # noqa: F401 (re-exported)
@@ -161,99 +181,16 @@ def _real_exprs(mat: Sequence[Sequence], symbols: tuple) -> tuple[tuple, tuple]:
 
 # --------------------------------------------------------------------------- continuity
 
-#: Functions continuous on all of R (or R^2 for Min/Max, products and sums).
-_EVERYWHERE_CONTINUOUS = (sp.Add, sp.Mul, sp.sin, sp.cos, sp.exp, sp.tanh, sp.sinh, sp.cosh, sp.atan, sp.Abs,
-                          sp.Min, sp.Max)
-
-
-def _fallback_continuity_problems(exprs, symbols, lo, hi) -> list[str]:
-    """A conservative stand-in for ``symbolic_interval.discontinuity_problems`` (used until it exists).
-
-    Returns an empty list only when every sub-expression is built from
-    functions continuous everywhere (sums, products, non-negative integer
-    powers, ``sin cos exp tanh sinh cosh atan Abs Min Max``) or from
-    functions whose argument is proven (interval enclosure over a grid of
-    cells of the box) to stay where they are continuous: negative integer
-    powers (base never 0), positive real powers (base >= 0), other real
-    powers and symbolic exponents (base > 0), ``log`` (> 0), ``asin``,
-    ``acos`` (in [-1, 1]), ``tan`` (finite enclosure: no pole).  Anything
-    else (``sign``, ``Heaviside``, ``atan2``, ``floor``, ``Piecewise``, ...)
-    is reported.  Sound for continuity, possibly with false alarms.
-    """
-    symbols = tuple(symbols)
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    d = len(symbols)
-    per = 8 if d <= 2 else (4 if d <= 4 else 2)
-    clo, chi = grid_cells(lo, hi, per)
-    env = {s: Interval(clo[:, k], chi[:, k]) for k, s in enumerate(symbols)}
-    problems: list[str] = []
-
-    def enclosure(arg):
-        try:
-            iv = interval_eval(arg, env)
-        except ValueError as exc:
-            return None, str(exc)
-        return (float(np.min(iv.lo)), float(np.max(iv.hi))), None
-
-    for e in exprs:
-        for sub in sp.preorder_traversal(sp.sympify(e)):
-            if sub.is_Atom or not sub.free_symbols or isinstance(sub, _EVERYWHERE_CONTINUOUS):
-                continue
-            if isinstance(sub, sp.Pow):
-                base, ex = sub.args
-                if ex.is_Integer and ex >= 0:
-                    continue
-                rng, err = enclosure(base)
-                if rng is None:
-                    problems.append(f"{sub}: {err}")
-                    continue
-                a, b = rng
-                if ex.is_Integer:
-                    ok = a > 0 or b < 0
-                elif ex.is_number and ex.is_real and ex.is_positive:
-                    ok = a >= 0
-                else:
-                    ok = a > 0
-                if not ok:
-                    problems.append(f"{sub}: the base {base} ranges over [{a:.6g}, {b:.6g}] on the box, where the power "
-                                    "is not proven continuous")
-                continue
-            name = type(sub).__name__
-            if isinstance(sub, (sp.log, sp.asin, sp.acos, sp.tan)) and len(sub.args) == 1:
-                rng, err = enclosure(sub.args[0])
-                if rng is None:
-                    problems.append(f"{sub}: {err}")
-                    continue
-                a, b = rng
-                if isinstance(sub, sp.log):
-                    ok = a > 0
-                elif isinstance(sub, sp.tan):
-                    t_rng, _ = enclosure(sub)
-                    ok = t_rng is not None and math.isfinite(t_rng[0]) and math.isfinite(t_rng[1])
-                else:
-                    ok = -1.0 <= a and b <= 1.0
-                if not ok:
-                    problems.append(f"{sub}: the argument ranges over [{a:.6g}, {b:.6g}] on the box, where {name} is "
-                                    "not proven continuous")
-                continue
-            problems.append(f"{sub}: {name} is not known to be continuous (conservative check)")
-    return problems
-
-
 def continuity_problems(exprs, symbols, lo, hi) -> list[str]:
     """Why the expressions are not proven continuous on the box ``[lo, hi]`` (empty: proven continuous).
 
-    Uses ``certificates.symbolic_interval.discontinuity_problems(exprs,
-    symbols, lo, hi)`` when that module provides it, else the conservative
-    :func:`_fallback_continuity_problems`.
+    :func:`certificates.symbolic_interval.discontinuity_problems` (interval
+    proofs on a grid of cells that no jump, pole or domain edge is met).
     """
     exprs = [sp.sympify(e) for e in exprs]
     if not exprs:
         return []
-    check = getattr(_si, "discontinuity_problems", None)
-    if check is None:
-        check = _fallback_continuity_problems
-    return list(check(exprs, list(symbols), np.asarray(lo, float), np.asarray(hi, float)))
+    return list(_si.discontinuity_problems(exprs, list(symbols), np.asarray(lo, float), np.asarray(hi, float)))
 
 
 def jacobian_interval(

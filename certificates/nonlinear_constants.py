@@ -128,7 +128,7 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
         c1 = lambda_min_lower(Qs)
     except ProofFailed:
         c1 = 0.0
-    lam_Q = lambda_max_upper(Qs)
+    lam_Q = lambda_max_upper(Qs)  # a ProofFailed here (an exact LDL^T refusing every candidate) is a bug: let it raise
     lamP = lambda_max_upper(rational_symmetric_part(P))
     # X_c(0) lies in E_Q(c) = {x^T Q x <= c} (V_m >= c_s >= x^T Q x); Q > 0 here (else the ball of c1 is void).
     inside = bool(np.all(np.asarray(x_min) < 0) and np.all(np.asarray(x_max) > 0))
