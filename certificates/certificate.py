@@ -409,7 +409,7 @@ def _sets(inp: CertificateInputs, ing: Ingredients) -> dict:
         out["tightening"]["u"] = ing.u_tight.to_dict()
     if ing.Z is not None:
         Z = ing.Z
-        ver = _Verified(Z.verification()) if hasattr(Z, "verification") else verify_rpi(Z, Z.A_K, ing.W)
+        ver = _Verified(Z.verification()) if hasattr(Z, "verification") else verify_rpi(Z, Z.A_K_exact, ing.W)
         poly = Z.outer_polytope()
         out["Z"] = {**_polytope_dict(poly), **Z.to_dict(), "rpi_verification": ver.to_dict()}
         if Z.dim == 2:

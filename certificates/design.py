@@ -10,12 +10,15 @@ runs, the ingredients say so, and the tube claims are not certified.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
 from .bounds import DisturbanceBounds
 from .terminal import TerminalIngredients, dare_terminal, lmi_terminal
-from .tightening import Ball, MatchedBox, RPISet, Tightened, minimal_rpi_outer, tighten_box, tighten_inputs
+from .rounding import float_up
+from .tightening import (Ball, MatchedBox, RPISet, Tightened, exact_closed_loop, minimal_rpi_outer, tighten_box,
+                         tighten_inputs)
 
 
 class DesignError(ValueError):
@@ -141,13 +144,14 @@ def build_ingredients(
         notes.append("no tightening: the governor uses X_r = X and U_r = U'")
     else:
         kind = "rpi"
-        radius = bounds.ua_max_i + bounds.h_bound
+        # |u^a_i + h_i| <= ua_max_i + sup|h_i|, the sum rounded up.
+        radius = np.array([float_up(Fraction(float(a)) + Fraction(float(h))) for a, h in zip(bounds.ua_max_i, bounds.h_bound)])
         if disturbance_set == "ball":
             W = Ball(bounds.w_prime_max, A.shape[0])
         else:
             W = MatchedBox(B, radius)
-        A_K = A + B @ term.K
-        Z = minimal_rpi_outer(A_K, W, eps=rpi_eps)
+        # The RPI proof is about the true error dynamics A + B K, not its rounding.
+        Z = minimal_rpi_outer(exact_closed_loop(A, B, term.K), W, eps=rpi_eps)
         x_t, u_t, feasible, reason, (lo, hi, U_r) = tube_sets(name, Z, x_min, x_max, u_prime, term.K, notes,
                                                               state_names, input_names)
     return Ingredients(
