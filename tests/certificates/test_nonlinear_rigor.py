@@ -649,3 +649,33 @@ def test_reachable_boxes_contain_trajectories_at_their_ends():
                 xs = [fx[i] + gx[i][0] * u for i in range(2)]
                 blo, bhi = boxes[k]
                 assert all(mpf(blo[i]) <= xs[i] <= mpf(bhi[i]) for i in range(2))
+
+
+def test_exact_numbers_make_derivatives_exact():
+    """sympy rounds Float products (d/dx 0.1 x^3 = 0.3 x^2 with 0.3 = fl(3 * 0.1)); exact rationals do not."""
+    from certificates.nonlinear import exact_numbers
+
+    x = sp.Symbol("x", real=True)
+    e = sp.Float(0.1) * x**3
+    d_exact = sp.diff(exact_numbers(e), x)
+    assert d_exact == 3 * sp.Rational(*(0.1).as_integer_ratio()) * x**2
+    assert sp.Rational(sp.diff(e, x).coeff(x, 2)) != 3 * sp.Rational(*(0.1).as_integer_ratio())  # what sympy does
+
+
+def test_ellipsoid_tube_without_S_is_the_P_ellipsoid():
+    """A tube given by P alone: support_upper(a) bounds r sqrt(a^T P^-1 a) (mpmath) tightly, both shapes."""
+    rng = np.random.default_rng(71)
+    G = rng.standard_normal((3, 3))
+    P = G @ G.T + 0.2 * np.eye(3)
+    P = 0.5 * (P + P.T)
+    Z = EllipsoidTube(P=P, r=0.37, lam=0.5, w_P=0.1)
+    A = rng.standard_normal((6, 3))
+    h = Z.support_upper(A)
+    Pinv = mp_matrix(P) ** -1
+    for a, hv in zip(A, h):
+        am = mp_matrix(a).T
+        true = mpf(0.37) * mpmath.sqrt((am.T * Pinv * am)[0])
+        assert true <= mpf(hv) <= true * (1 + mpmath.mpf("1e-14"))
+    assert Z.support_upper(A[0]) == h[0]
+    assert Z.support_upper(np.zeros(3)) == 0.0
+    assert np.all(Z.support(A) == h)
