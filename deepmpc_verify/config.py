@@ -497,7 +497,6 @@ def _check_numbers(cfg: Config) -> None:
         raise ConfigError(f"constraints.x_min[{i}]: must be below x_max[{i}] ({dz.x_min[i]:g} >= {dz.x_max[i]:g})")
     if np.any(dz.u_max <= 0):
         raise ConfigError(f"constraints.u_max: must be positive, got {dz.u_max.tolist()}")
-    _check_expressions_on_X(cfg, dz.x_min, dz.x_max)
     if np.any(dz.W_bar <= 0):
         raise ConfigError(f"adaptive.W_bar: every W_bar_i must be positive, got {dz.W_bar.tolist()}")
     outside = (dz.x0 < dz.x_min) | (dz.x0 > dz.x_max)
@@ -555,6 +554,8 @@ def _check_numbers(cfg: Config) -> None:
             raise ConfigError(f"mpc.tightening.u_margin: needs {dz.m} entries, got {len(tight.u_margin)}")
         if any(v < 0 for v in tight.x_margin + tight.u_margin):
             raise ConfigError("mpc.tightening: margins must be non-negative")
+    # Last: every expression is parsed (above) before its values on X are proven.
+    _check_expressions_on_X(cfg, dz.x_min, dz.x_max)
 
 
 def _unstabilisable_mode(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> complex | None:
