@@ -413,6 +413,14 @@ def _check_nonlinear(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+def _show(v) -> str:
+    """A sympy value for a message: a number as its nearest double, else its text."""
+    try:
+        return f"{float(v):.6g}"
+    except (TypeError, ValueError):
+        return str(v)
+
+
 def _check_exact_equilibrium(prior) -> None:
     """``f(0) = 0`` in exact arithmetic: the terminal decrease proof needs it (a float residue of 1e-10 breaks it)."""
     import sympy as sp
@@ -430,7 +438,7 @@ def _check_exact_equilibrium(prior) -> None:
         if not exact_zero:
             raise ConfigError(
                 f"system.f[{i}]: the origin must be an equilibrium of the prior exactly (f(0) = 0 in exact "
-                f"arithmetic, which the terminal decrease proof needs), but f[{i}](0) = {sp.sstr(v)}")
+                f"arithmetic, which the terminal decrease proof needs), but f[{i}](0) = {_show(v)}")
 
 
 def _check_expressions_on_X(cfg: Config, x_min: np.ndarray, x_max: np.ndarray) -> None:

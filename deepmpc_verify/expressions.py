@@ -156,7 +156,11 @@ class Const(Node):
     def to_sympy(self, symbols):
         import sympy as sp
 
-        return sp.Float(self.value) if not float(self.value).is_integer() else sp.Integer(int(self.value))
+        v = float(self.value)
+        if not math.isfinite(v):
+            return sp.Float(v)
+        # The exact binary value: sympy arithmetic on it is then exact (Floats would round products).
+        return sp.Integer(int(v)) if v.is_integer() else sp.Rational(*v.as_integer_ratio())
 
     def to_text(self):
         return _const_text(self.value)
