@@ -520,15 +520,22 @@ def value_constants(
     lam_Q = float(np.linalg.eigvalsh(Q).max())
     c2_paper = L_f**N * lam_Qf + sum(L_f**i * lam_Q for i in range(N))
     c2_corrected = L_f ** (2 * N) * lam_Qf + sum(L_f ** (2 * i) * lam_Q for i in range(N))
-    c2_s = lambda_max_upper_dyadic(P_K_exact)
+    c2_zero = lambda_max_upper_dyadic(M_exact)
+    # The feedback bound needs u = K x admissible on X_c(0): Assumption 1 (decrease and inclusion) proven.
+    a1_ok = bool(term.exact and term.alpha_exact)
+    c2_s = min(lambda_max_upper_dyadic(P_K_exact), c2_zero) if a1_ok else c2_zero
     consts["c2"] = Constant(
         sound=c2_s, empirical=float(np.max(V[ok] / nrm2[ok])), paper=c2_paper,
         method=(
-            "sound: lambda_max(P_K), the cost of the admissible terminal feedback u = K x on X_c(0) (feasible-input "
-            "bound), P_K exact in rationals (A_K = A + B K exact), its eigenvalue bound proven exactly; "
+            ("sound: the smaller of lambda_max(P_K), the cost of the admissible terminal feedback u = K x on X_c(0) "
+             "(Assumption 1 proven), and lambda_max of the zero-input cost (always feasible), both exact in rationals "
+             "(A_K = A + B K exact), the eigenvalue bounds proven exactly; " if a1_ok else
+             "sound: lambda_max of the exact zero-input cost (always feasible: V_m(x) <= x^T M x for every x), proven "
+             "exactly; the feedback bound lambda_max(P_K) is not used: Assumption 1 is not proven; ")
+            +
             "empirical: max over X_c(0) samples of V_m(x)/|x|^2; paper: L_bar^N lambda_max(Q_f) + sum L_bar^i lambda_max(Q)"
         ),
-        details={"corrected_formula": c2_corrected, "global_reference_input": lambda_max_upper_dyadic(M_exact),
+        details={"corrected_formula": c2_corrected, "global_reference_input": c2_zero,
                  "L_bar": L_f,
                  "note": "the paper's formula uses L_bar^i where its proof bounds squared distances by L_bar^(2i); "
                          "corrected_formula (floating point, not a proven bound) is the paper's argument with "

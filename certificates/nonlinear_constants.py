@@ -203,13 +203,13 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
         Lbar_q ** (2 * N) * Fraction(lamP) + sum((Lbar_q ** (2 * i) * Fraction(lam_Q) for i in range(N)), Fraction(0)))
     a1_ok = bool(term.exact and term.alpha_exact)
     consts["c2"] = Constant(
-        sound=lamP if a1_ok else c2_corr, empirical=float(np.max(V[ok] / r2[ok])), paper=c2_paper,
+        sound=lamP if a1_ok else None, empirical=float(np.max(V[ok] / r2[ok])), paper=c2_paper,
         method=("sound: lambda_max(P), a float upper bound with c2 I - P >= 0 proven exactly: on X_c(0), inside X_f, "
                 "the terminal feedback is admissible and costs at most x^T P x (Assumption 1, proven); "
                 if a1_ok else
-                "sound: the corrected formula L_bar^(2N) lambda_max(P) + sum L_bar^(2i) lambda_max(Q) (Assumption 1 "
-                "not proven), exact from sound L_f, L_g, |u_r|, eigenvalue bounds, rounded up"
-                + ("" if Lbar_q is not None else " (none: L_f or L_g has no finite sound side)") + "; ")
+                "sound: none: Assumption 1 is not proven, and the corrected formula L_bar^(2N) lambda_max(P) + sum "
+                "L_bar^(2i) lambda_max(Q) (in details) bounds the cost of the zero input only while its trajectory "
+                "stays in X, where L_f holds, which nothing proves for a nonlinear prior; ")
                + "empirical: max over X_c(0) samples of V_m/|x|^2; paper: L_bar^N lambda_max(Q_f) + sum L_bar^i lambda_max(Q)",
         details={"corrected_formula": c2_corr, "L_bar": Lbar, "u_r_max": u_r},
     )

@@ -237,7 +237,8 @@ def _ingredients(A, B, Q, R, u_max, ua_max, radius, disturbance="matched"):
     u_prime = u_max - ua_max
     alpha = float(min(u_prime[i] ** 2 / float(K[i] @ np.linalg.solve(Qf, K[i])) for i in range(m)))
     W = MatchedBox(B, radius) if disturbance == "matched" else Ball(float(np.linalg.norm(B, 2) * np.linalg.norm(radius)), d)
-    return SimpleNamespace(terminal=SimpleNamespace(K=K, Q_f=Qf, alpha=alpha), u_prime=u_prime,
+    # exact / alpha_exact: what the terminal code proves for these DARE ingredients (test_terminal.py).
+    return SimpleNamespace(terminal=SimpleNamespace(K=K, Q_f=Qf, alpha=alpha, exact=True, alpha_exact=True), u_prime=u_prime,
                            bounds=SimpleNamespace(ua_max_i=ua_max), W=W)
 
 
@@ -296,6 +297,22 @@ def test_value_constants_sound_sides_against_independent_computations(name, A, B
     assert k["c3_hat"].details["c_hat_sound"] == min(k["c"].sound, k["c_bar"].sound)
     # the lower bound of V_m that carries all of it
     assert k["c"].details["P_ell"]["proven"] and k["c"].details["P_ell"]["relative_gap_to_float_riccati"] < 1e-10
+
+
+def test_c2_without_assumption1_is_the_zero_input_cost():
+    """Unproven terminal ingredients: u = K x need not be admissible, only the zero input is (always)."""
+    name, A, B, Q, R, N, u_max, ua_max, radius, x_max, dist = VALUE_CASES[0]
+    ing = _ingredients(A, B, Q, R, u_max, ua_max, radius, dist)
+    ing.terminal.exact = False
+    w = float(np.linalg.norm(B, 2) * np.linalg.norm(radius))
+    k = value_constants(A, B, Q, R, N, u_max, ing, -x_max, x_max, (w, w, w), n_dirs=8).constants
+    M = _m(ing.terminal.Q_f)
+    for _ in range(N):
+        M = _m(Q) + _m(A).T * M * _m(A)
+    E, _ = mp.eigsy((M + M.T) / 2)
+    lam = max(E[i] for i in range(E.rows))
+    assert mp.mpf(k["c2"].sound) >= lam and (mp.mpf(k["c2"].sound) - lam) / lam < 1e-13
+    assert "not proven" in k["c2"].method
 
 
 def test_c3_falls_back_to_the_proven_triangle_bound(monkeypatch):
