@@ -229,7 +229,8 @@ def sample_initial_state(plan: Plan, run: int, mode: str) -> np.ndarray:
     """A seeded start for ``run``: uniform in the box common to the governors' sets (``X_r``),
     or in the invariant tube ``X_c(0)`` of the certified controller (``tube``), such that every
     controller's governor is feasible from it. Falls back to ``x0`` after 50 tries."""
-    from certificates.value_function import generalized_max, riccati_value
+    from certificates.value_function import riccati_lower_bound
+    from certificates.verified import level_in_box, level_in_ellipsoid
     from controller.governor import Reference as _Ref
 
     dz = plan.dz
@@ -239,11 +240,13 @@ def sample_initial_state(plan: Plan, run: int, mode: str) -> np.ndarray:
     if mode == "tube":
         name = next((n for n in ("deep", "shallow", "tube") if n in plan.ingredients), next(iter(plan.ingredients)))
         ing = plan.ingredients[name]
-        # The outer bound {x^T P x <= c} of X_c(0) the certificate uses: P_ric (linear) or Q (nonlinear).
-        P = dz.Q if dz.nonlinear else riccati_value(dz.A, dz.B, dz.Q, dz.R, ing.terminal.Q_f, dz.N)
-        Pinv = np.linalg.inv(P)
-        rad2 = np.diag(Pinv)
-        c = min(min(dz.x_max**2 / rad2), min(dz.x_min**2 / rad2), ing.terminal.alpha / generalized_max(ing.terminal.Q_f, P))
+        # The proven outer bound {x^T P x <= c} of X_c(0) the certificate uses: the proven Riccati lower
+        # bound (linear) or Q (nonlinear), and its proven level c.
+        try:
+            P = dz.Q if dz.nonlinear else riccati_lower_bound(dz.A, dz.B, dz.Q, dz.R, ing.terminal.Q_f, dz.N).P
+            c = min(level_in_box(P, dz.x_min, dz.x_max), level_in_ellipsoid(P, ing.terminal.Q_f, ing.terminal.alpha))
+        except (ArithmeticError, ValueError):  # no proven outer bound: the runs start at x0
+            return dz.x0
         if dz.nonlinear:
             from controller.nmpc import NonlinearTrackingMPC
 
