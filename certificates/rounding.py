@@ -204,8 +204,12 @@ class Bracket:
 
     def midpoint_float(self) -> float:
         """A float inside the bracket, for display (the nearest to its midpoint)."""
+        if self.lo == self.hi:
+            return float(self.lo)
+        if math.isinf(self.lo) and math.isinf(self.hi):
+            return math.nan  # the whole line
         if math.isinf(self.lo) or math.isinf(self.hi):
-            return float(self.hi if math.isinf(self.lo) else self.lo) if not (math.isinf(self.lo) and math.isinf(self.hi)) else math.nan
+            return float(self.hi if math.isinf(self.lo) else self.lo)  # the finite end
         return float((self.lo + self.hi) / 2)
 
     def upper_float(self) -> float:

@@ -79,3 +79,11 @@ def test_bracket_decisions_and_edge_cases():
         Bracket(2, 1)
     with pytest.raises(ValueError):
         Bracket(-1, 1).sqrt()
+
+
+def test_bracket_display_values():
+    assert Bracket.of(-math.inf).midpoint_float() == -math.inf
+    assert Bracket(1, math.inf).midpoint_float() == 1.0
+    assert math.isnan(Bracket(-math.inf, math.inf).midpoint_float())
+    assert Bracket(Fraction(1, 3), Fraction(1, 3)).midpoint_float() == 1 / 3
+    assert Bracket(Fraction(1, 3), Fraction(1, 3)).upper_float() >= Fraction(1, 3) >= Bracket(Fraction(1, 3), 1).lower_float()
