@@ -35,7 +35,7 @@ from controller.network import BOUNDED_ACTIVATIONS
 from controller.uncertainty import ExpressionUncertainty, WingRockPaper
 
 from .interval_arithmetic import Interval, grid_cells
-from .rounding import float_down, float_up, frac, sqrt_up
+from .rounding import add_up, float_down, float_up, frac, mul_up, sqrt_up, vector_norm_up
 from .verified import norm2_upper
 
 
@@ -65,9 +65,6 @@ class UncertaintyBound:
                 "beaten_by_samples": self.beaten}
 
 
-def _add_up(*terms) -> float:
-    """``sum(terms)`` rounded up (exact sum of the floats)."""
-    return float_up(sum((frac(float(t)) for t in terms), Fraction(0)))
 
 
 def _grid(x_min: np.ndarray, x_max: np.ndarray, budget: int = 40_000) -> np.ndarray:
@@ -122,7 +119,7 @@ def uncertainty_bound(
                                 "not proven; checked against sampled |h|", assumed=True, witness=witness)
     lo, hi = grid_cells(x_min, x_max, max(1, int(cells ** (1.0 / x_min.size))))
     if isinstance(model, WingRockPaper):
-        sound = np.array([_add_up(_mul_up(abs(model.amplitude), _wing_rock_sup(model, lo, hi)), model.noise_bound)])
+        sound = np.array([add_up(mul_up(abs(model.amplitude), _wing_rock_sup(model, lo, hi)), model.noise_bound)])
         method = (
             f"interval arithmetic over {len(lo)} cells of X: |amplitude| sup |V0^T sat(varsigma'(x))| + noise_bound"
         )
@@ -130,13 +127,9 @@ def uncertainty_bound(
     sound = np.empty(m)
     for i, fn in enumerate(model.functions):
         iv = fn.interval(lo, hi)
-        sound[i] = _add_up(float(np.max(np.maximum(np.abs(iv.lo), np.abs(iv.hi)))), model.noise_bound)
+        sound[i] = add_up(float(np.max(np.maximum(np.abs(iv.lo), np.abs(iv.hi)))), model.noise_bound)
     method = f"interval arithmetic over {len(lo)} cells of X + noise_bound"
     return UncertaintyBound(sound, empirical, method, witness=witness)
-
-
-def _mul_up(a: float, b: float) -> float:
-    return float_up(frac(float(a)) * frac(float(b)))
 
 
 def _wing_rock_sup(model: WingRockPaper, lo: np.ndarray, hi: np.ndarray) -> float:
@@ -179,7 +172,7 @@ def _max_norm_box(B: np.ndarray, radius: np.ndarray) -> float:
     radius = np.asarray(radius, float)
     m = radius.size
     if m > 16:
-        return _mul_up(norm2_upper(B), sqrt_up(sum(frac(float(r)) ** 2 for r in radius)))
+        return mul_up(norm2_upper(B), sqrt_up(sum(frac(float(r)) ** 2 for r in radius)))
     Bq = [[frac(float(v)) for v in row] for row in B]
     rq = [frac(float(r)) for r in radius]
     best = Fraction(0)
@@ -188,11 +181,6 @@ def _max_norm_box(B: np.ndarray, radius: np.ndarray) -> float:
         sq = sum((sum((row[j] * v[j] for j in range(m)), Fraction(0)) ** 2 for row in Bq), Fraction(0))
         best = max(best, sq)
     return sqrt_up(best)
-
-
-def _norm_up(v) -> float:
-    """``|v|_2`` rounded up."""
-    return sqrt_up(sum((frac(float(x)) ** 2 for x in np.atleast_1d(v)), Fraction(0)))
 
 
 @dataclass(frozen=True)
@@ -270,15 +258,15 @@ def disturbance_bounds(
         W_bar_q = sum((frac(float(w)) ** 2 for w in W_bar_i), Fraction(0))
         W_bar = float_up(W_bar_q)
         sig = float(sigma)
-        ua = _mul_up(sqrt_up(W_bar_q), sig)
-        ua_i = np.array([_mul_up(w, sig) for w in W_bar_i])
-    w_max = _mul_up(delta_g, _norm_up(h_bound))
+        ua = mul_up(sqrt_up(W_bar_q), sig)
+        ua_i = np.array([mul_up(w, sig) for w in W_bar_i])
+    w_max = mul_up(delta_g, vector_norm_up(h_bound))
     if B is not None:
         w_max_ref = _max_norm_box(B, h_bound)
-        w_prime_ref = _max_norm_box(B, np.array([_add_up(a, h) for a, h in zip(ua_i, h_bound)]))
+        w_prime_ref = _max_norm_box(B, np.array([add_up(a, h) for a, h in zip(ua_i, h_bound)]))
     else:
         w_max_ref = w_max
-        w_prime_ref = _mul_up(delta_g, _norm_up([_add_up(a, h) for a, h in zip(ua_i, h_bound)]))
+        w_prime_ref = mul_up(delta_g, vector_norm_up([add_up(a, h) for a, h in zip(ua_i, h_bound)]))
     return DisturbanceBounds(
         sigma=sig,
         W_bar=W_bar,

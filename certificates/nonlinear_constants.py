@@ -42,13 +42,8 @@ from controller.governor import Reference
 from .constants import Constant
 from .exact import rational_symmetric_part
 from .matrix_bounds import ellipsoid_halfwidths_upper
-from .rounding import float_up, sqrt_up
+from .rounding import float_up, vector_norm_up
 from .verified import ProofFailed, lambda_max_upper, lambda_min_lower, level_in_box, level_in_ellipsoid
-
-
-def _norm_upper(v) -> float:
-    """A float ``>= |v|_2`` (exact sum of squares, square root rounded up)."""
-    return sqrt_up(sum((Fraction(float(a)) ** 2 for a in np.asarray(v, float).ravel()), Fraction(0)))
 
 
 def _regulator(prior, Q, R, Q_f, N, u_max, u_prime):
@@ -193,7 +188,7 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
 
     # ---- c2.
     L_f, L_g = lipschitz["L_f"]["sound"], lipschitz["L_g"]["sound"]
-    u_r = _norm_upper(ingredients.U_r)  # >= |u_r_max|_2
+    u_r = vector_norm_up(np.ravel(ingredients.U_r))  # >= |u_r_max|_2
     Lbar_q = None if (L_f is None or L_g is None or not math.isfinite(L_f) or not math.isfinite(L_g)) \
         else Fraction(L_f) + Fraction(L_g) * Fraction(u_r)
     Lbar = float_up(Lbar_q) if Lbar_q is not None else None
@@ -245,8 +240,8 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
         Lf_h, Lg_h = lip_hull["L_f"]["sound"], lip_hull["L_g"]["sound"]
         info.update({"hull": [hull_lo.tolist(), hull_hi.tolist()], "L_f_hull": Lf_h, "L_g_hull": Lg_h})
         if Lf_h is not None and Lg_h is not None and math.isfinite(Lf_h) and math.isfinite(Lg_h):
-            Lam = Fraction(Lf_h) + Fraction(Lg_h) * Fraction(_norm_upper(u_box))  # sound sides only
-            xmax = [Fraction(_norm_upper(np.maximum(np.abs(lo_), np.abs(hi_)))) for lo_, hi_ in boxes]
+            Lam = Fraction(Lf_h) + Fraction(Lg_h) * Fraction(vector_norm_up(np.ravel(u_box)))  # sound sides only
+            xmax = [Fraction(vector_norm_up(np.ravel(np.maximum(np.abs(lo_), np.abs(hi_))))) for lo_, hi_ in boxes]
             total = sum((2 * Fraction(lam_Q) * Lam**i * xmax[i] for i in range(N)), Fraction(0)) \
                 + 2 * Fraction(lamP) * Lam**N * xmax[N]
             c3_s = float_up(total)

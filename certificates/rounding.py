@@ -27,7 +27,8 @@ from fractions import Fraction
 from numbers import Rational
 from typing import Union
 
-__all__ = ["frac", "float_up", "float_down", "sqrt_up", "sqrt_down", "Bracket", "ExactNumber"]
+__all__ = ["frac", "float_up", "float_down", "sqrt_up", "sqrt_down", "add_up", "mul_up", "vector_norm_up", "Bracket",
+           "ExactNumber"]
 
 ExactNumber = Union[int, float, Fraction]
 
@@ -103,6 +104,24 @@ def sqrt_down(q: ExactNumber) -> float:
     while f > 0 and Fraction(f) ** 2 > q:
         f = math.nextafter(f, -math.inf)
     return f
+
+
+def add_up(*terms: ExactNumber) -> float:
+    """``sum(terms)`` of the exact values, rounded up."""
+    return float_up(sum((frac(t) for t in terms), Fraction(0)))
+
+
+def mul_up(*factors: ExactNumber) -> float:
+    """``prod(factors)`` of the exact values, rounded up."""
+    out = Fraction(1)
+    for f in factors:
+        out *= frac(f)
+    return float_up(out)
+
+
+def vector_norm_up(v) -> float:
+    """``|v|_2`` of a vector of floats: the exact sum of squares, its square root rounded up."""
+    return sqrt_up(sum((frac(float(x)) ** 2 for x in v), Fraction(0)))
 
 
 def _ext(x) -> Fraction | float:
