@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -32,3 +33,23 @@ def random_stabilisable(rng: np.random.Generator, d: int, m: int):
 @pytest.fixture
 def wing_rock_path() -> Path:
     return EXAMPLES / "wing-rock.yaml"
+
+
+def mp_matrix(M):
+    """An mpmath matrix of the exact values of ``M`` (floats, Fractions or a ``certificates.verified.Dyadic``).
+
+    Uses the caller's mpmath precision (the tests set 50 digits).
+    """
+    import mpmath as mp
+
+    from certificates.verified import Dyadic
+
+    if isinstance(M, Dyadic):
+        M = M.to_fractions()
+    M = np.atleast_2d(np.asarray(M, dtype=object))
+    out = mp.matrix(M.shape[0], M.shape[1])
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            v = M[i, j]
+            out[i, j] = mp.mpf(v.numerator) / v.denominator if isinstance(v, Fraction) else mp.mpf(float(v))
+    return out

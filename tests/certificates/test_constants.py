@@ -89,14 +89,9 @@ from certificates.exact import exact_psd, rational_matmul  # noqa: E402
 from certificates.rounding import float_up  # noqa: E402
 from certificates.tightening import Ball, MatchedBox  # noqa: E402
 from certificates.value_function import exact_feedback_value, exact_gradient_map, riccati_lower_bound  # noqa: E402
-from tests.conftest import random_stabilisable  # noqa: E402
+from tests.conftest import mp_matrix as _m, random_stabilisable  # noqa: E402
 
 mp.mp.dps = 50
-
-
-def _m(M) -> mp.matrix:
-    M = np.atleast_2d(np.asarray(M, float))
-    return mp.matrix([[mp.mpf(float(v)) for v in row] for row in M])
 
 
 def _mp_gradient_map(A, B, Q, Qf, N):

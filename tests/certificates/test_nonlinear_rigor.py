@@ -35,6 +35,7 @@ from certificates.matrix_bounds import (
 from certificates.nonlinear import lipschitz_constants
 from certificates.nonlinear_constants import _propagate_boxes
 from certificates.nonlinear_design import EllipsoidTube, lipschitz_tube, nonlinear_terminal
+from tests.conftest import mp_matrix
 
 mp = mpmath.mp
 mp.dps = 50
@@ -44,11 +45,6 @@ B = float  # constants of the models are the doubles the config denotes
 
 def mpf(v) -> mpmath.mpf:
     return mpmath.mpf(float(v))  # exact: a double is a binary fraction
-
-
-def mp_matrix(M) -> mpmath.matrix:
-    M = np.atleast_2d(np.asarray(M, dtype=float))
-    return mpmath.matrix([[mpf(v) for v in row] for row in M])
 
 
 def mp_norm2(M) -> mpmath.mpf:

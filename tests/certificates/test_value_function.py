@@ -9,7 +9,7 @@ import scipy.linalg as sla
 from certificates.value_function import feedback_value, gradient_map, reference_input_value, riccati_value
 from controller.governor import Reference
 from controller.tracking_mpc import TrackingMPC
-from tests.conftest import random_stabilisable
+from tests.conftest import mp_matrix as _m, random_stabilisable
 
 
 def _cost(A, B, Q, R, Qf, x, U):
@@ -107,11 +107,6 @@ from certificates.value_function import (  # noqa: E402
 from certificates.verified import lambda_max_upper_dyadic  # noqa: E402
 
 mp.mp.dps = 50
-
-
-def _m(M) -> mp.matrix:
-    M = np.atleast_2d(np.asarray(M, float))
-    return mp.matrix([[mp.mpf(float(v)) for v in row] for row in M])
 
 
 def _msym(M) -> mp.matrix:

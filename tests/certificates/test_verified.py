@@ -28,20 +28,9 @@ from certificates.verified import (
     rounding_radius,
 )
 
+from tests.conftest import mp_matrix as _mp  # noqa: E402
+
 mp.mp.dps = 50
-
-
-def _mp(M) -> mp.matrix:
-    """An mpmath matrix of the exact values (floats, Fractions or a Dyadic)."""
-    if isinstance(M, Dyadic):
-        M = M.to_fractions()
-    M = np.atleast_2d(np.asarray(M, dtype=object))
-    out = mp.matrix(M.shape[0], M.shape[1])
-    for i in range(M.shape[0]):
-        for j in range(M.shape[1]):
-            v = M[i, j]
-            out[i, j] = mp.mpf(v.numerator) / v.denominator if isinstance(v, Fraction) else mp.mpf(float(v))
-    return out
 
 
 def _mp_eigs(M) -> list:

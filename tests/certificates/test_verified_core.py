@@ -19,13 +19,9 @@ from certificates.verified import (
     level_in_slab,
     norm2_upper,
 )
-from tests.conftest import random_stabilisable
+from tests.conftest import mp_matrix as _mp, random_stabilisable
 
 mpmath.mp.dps = 50
-
-
-def _mp(M):
-    return mpmath.matrix([[mpmath.mpf(float(v)) for v in row] for row in np.atleast_2d(M)])
 
 
 def _eigs(M):
