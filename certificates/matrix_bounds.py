@@ -304,24 +304,34 @@ def midrad(lo, hi) -> tuple[np.ndarray, np.ndarray]:
     return mid, rad
 
 
+def _interval_stack(lo, hi, check: bool):
+    """``(lo, hi, finite, mid, rad)`` of a stack of interval matrices, non-finite ones zeroed; None if empty."""
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    if check:
+        if lo.shape != hi.shape or lo.ndim < 2:
+            raise ValueError("lo and hi need the same shape (..., r, c)")
+        if np.any(lo > hi):
+            raise ValueError("lo > hi somewhere")
+    if lo.shape[-1] == 0 or lo.shape[-2] == 0:
+        return None
+    finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-2, -1))
+    lo = np.where(finite[..., None, None], lo, 0.0)
+    hi = np.where(finite[..., None, None], hi, 0.0)
+    mid, rad = midrad(lo, hi)
+    return lo, hi, finite, mid, rad
+
+
 def interval_norm_upper(lo, hi) -> np.ndarray:
     """A proven float ``>= sup |M|_2`` over ``lo <= M <= hi`` for each matrix of a stack ``(..., r, c)``.
 
     The smaller of the midpoint-radius and the entrywise-absolute bounds
     (module docstring); a non-finite end gives ``inf``.
     """
-    lo = np.asarray(lo, dtype=float)
-    hi = np.asarray(hi, dtype=float)
-    if lo.shape != hi.shape or lo.ndim < 2:
-        raise ValueError("lo and hi need the same shape (..., r, c)")
-    if np.any(lo > hi):
-        raise ValueError("lo > hi somewhere")
-    if lo.shape[-1] == 0 or lo.shape[-2] == 0:
-        return np.zeros(lo.shape[:-2])
-    finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-2, -1))
-    lo = np.where(finite[..., None, None], lo, 0.0)
-    hi = np.where(finite[..., None, None], hi, 0.0)
-    mid, rad = midrad(lo, hi)
+    prep = _interval_stack(lo, hi, check=True)
+    if prep is None:
+        return np.zeros(np.shape(lo)[:-2])
+    lo, hi, finite, mid, rad = prep
     with np.errstate(over="ignore"):
         mr = up(spectral_norm_upper(mid) + spectral_norm_upper(rad))
     ab = spectral_norm_upper(np.maximum(np.abs(lo), np.abs(hi)))
@@ -334,14 +344,10 @@ def interval_norm_estimate(lo, hi) -> np.ndarray:
     Within a relative ``1e-13`` or so of the proven bound; a search may use
     it to decide where to look, as long as what it reports is then proven.
     """
-    lo = np.asarray(lo, dtype=float)
-    hi = np.asarray(hi, dtype=float)
-    if lo.shape[-1] == 0 or lo.shape[-2] == 0:
-        return np.zeros(lo.shape[:-2])
-    finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-2, -1))
-    lo = np.where(finite[..., None, None], lo, 0.0)
-    hi = np.where(finite[..., None, None], hi, 0.0)
-    mid, rad = midrad(lo, hi)
+    prep = _interval_stack(lo, hi, check=False)
+    if prep is None:
+        return np.zeros(np.shape(lo)[:-2])
+    lo, hi, finite, mid, rad = prep
     norm = np.linalg.norm
     mr = norm(mid, ord=2, axis=(-2, -1)) + norm(rad, ord=2, axis=(-2, -1))
     ab = norm(np.maximum(np.abs(lo), np.abs(hi)), ord=2, axis=(-2, -1))
