@@ -432,6 +432,17 @@ class Interval:
         return ~((ylo > 0.0) | (yhi < 0.0) | (xlo > 0.0))
 
 
+def check_box(lo, hi, d: int, what: str = "entries") -> tuple[np.ndarray, np.ndarray]:
+    """``lo``, ``hi`` as flat float arrays of ``d`` entries, finite, ``lo <= hi``; ValueError otherwise."""
+    lo = np.asarray(lo, dtype=float).ravel()
+    hi = np.asarray(hi, dtype=float).ravel()
+    if lo.shape != (d,) or hi.shape != (d,):
+        raise ValueError(f"lo and hi need {d} {what}, got {lo.size} and {hi.size}")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
+        raise ValueError("need a finite box with lo <= hi")
+    return lo, hi
+
+
 def cell_counts(cells_per_dim, d: int) -> tuple[int, ...]:
     """Cells per axis from an int (every axis) or one count per axis; each at least 1."""
     if np.isscalar(cells_per_dim):

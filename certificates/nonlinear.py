@@ -81,7 +81,7 @@ import sympy as sp
 from scipy.optimize import minimize
 
 from . import symbolic_interval as _si
-from .interval_arithmetic import cell_counts, grid_cells
+from .interval_arithmetic import cell_counts, check_box, grid_cells
 from .matrix_bounds import interval_norm_upper
 from .rounding import sqrt_up
 from .symbolic_interval import interval_eval  # noqa: F401 (re-exported)
@@ -104,16 +104,6 @@ RTOL = 0.005
 MAX_ROUNDS = 64
 
 # --------------------------------------------------------------------------- Jacobians
-
-
-def _check_box(lo, hi, d: int) -> tuple[np.ndarray, np.ndarray]:
-    lo = np.asarray(lo, dtype=float).ravel()
-    hi = np.asarray(hi, dtype=float).ravel()
-    if lo.size != d or hi.size != d:
-        raise ValueError(f"lo and hi need {d} entries, got {lo.size} and {hi.size}")
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
-        raise ValueError("need finite lo <= hi")
-    return lo, hi
 
 
 def _check_symbols(symbols: Sequence[sp.Symbol], lo: np.ndarray, hi: np.ndarray) -> None:
@@ -204,7 +194,7 @@ def jacobian_interval(
     symbolic Jacobian is computed once (and cached across calls).
     """
     symbols = tuple(symbols)
-    lo, hi = _check_box(lo, hi, len(symbols))
+    lo, hi = check_box(lo, hi, len(symbols))
     _check_symbols(symbols, lo, hi)
     reals, J = _real_jacobian(tuple(sp.sympify(e) for e in exprs), symbols)
     clo, chi = grid_cells(lo, hi, cells_per_dim)
@@ -561,7 +551,7 @@ def lipschitz_constants(
     t_all = time.perf_counter()
     symbols = tuple(symbols)
     d = len(symbols)
-    lo, hi = _check_box(lo, hi, d)
+    lo, hi = check_box(lo, hi, d)
     _check_symbols(symbols, lo, hi)
     f_exprs = [sp.sympify(e) for e in (list(f_exprs))]
     g_rows = [list(r) for r in (g_exprs.tolist() if isinstance(g_exprs, sp.MatrixBase) else g_exprs)]

@@ -28,7 +28,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import sympy as sp
 
-from .interval_arithmetic import Interval, grid_cells
+from .interval_arithmetic import Interval, check_box, grid_cells
 from .rounding import float_down, float_up
 
 __all__ = ["interval_eval", "interval_matrix", "discontinuity_problems"]
@@ -457,12 +457,7 @@ def discontinuity_problems(
     One message per offending sub-expression, in the order met.
     """
     symbols = list(symbols)
-    lo = np.asarray(lo, dtype=float).ravel()
-    hi = np.asarray(hi, dtype=float).ravel()
-    if lo.shape != (len(symbols),) or hi.shape != (len(symbols),):
-        raise ValueError(f"lo and hi need {len(symbols)} entries (one per symbol), got {lo.size} and {hi.size}")
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
-        raise ValueError("need a finite box with lo <= hi")
+    lo, hi = check_box(lo, hi, len(symbols), "entries (one per symbol)")
     counts = _default_cells(len(symbols)) if cells_per_dim is None else cells_per_dim
     if symbols:
         clo, chi = grid_cells(lo, hi, counts)

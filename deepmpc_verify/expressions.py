@@ -46,7 +46,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from certificates.interval_arithmetic import Interval, grid_cells
+from certificates.interval_arithmetic import Interval, check_box, grid_cells
 
 MAX_LENGTH = 2000
 MAX_DEPTH = 60
@@ -637,12 +637,7 @@ def expression_problems(
     One short message per offending sub-expression and kind, in the order met.
     """
     names = tuple(names)
-    lo = np.asarray(lo, dtype=float).ravel()
-    hi = np.asarray(hi, dtype=float).ravel()
-    if lo.shape != (len(names),) or hi.shape != (len(names),):
-        raise ValueError(f"lo and hi need {len(names)} entries (one per name), got {lo.size} and {hi.size}")
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
-        raise ValueError("need a finite box with lo <= hi")
+    lo, hi = check_box(lo, hi, len(names), "entries (one per name)")
     missing = node.names() - set(names)
     if missing:
         raise ValueError(f"expression uses names without a box: {sorted(missing)}")

@@ -53,3 +53,31 @@ def mp_matrix(M):
             v = M[i, j]
             out[i, j] = mp.mpf(v.numerator) / v.denominator if isinstance(v, Fraction) else mp.mpf(float(v))
     return out
+
+
+def mp_gradient_map(A, B, Q, Qf, N):
+    """``G, H`` of ``grad_x V(x, u) = G x + H u`` (zero reference) written out in mpmath.
+
+    ``V = sum_{i<N} x_i^T Q x_i + u_i^T R u_i + x_N^T Q_f x_N``, ``x_i = A^i x +
+    sum_{j<i} A^(i-1-j) B u_j``: an independent summation over the prediction,
+    not the condensation the code under test uses.
+    """
+    import mpmath as mp
+
+    d, m = np.asarray(B).shape
+    A_, B_ = mp_matrix(A), mp_matrix(B)
+    Qs, Qfs = (mp_matrix(Q) + mp_matrix(Q).T) / 2, (mp_matrix(Qf) + mp_matrix(Qf).T) / 2
+    pw = [mp.eye(d)]
+    for _ in range(N):
+        pw.append(A_ * pw[-1])
+    G = 2 * Qs
+    H = mp.zeros(d, N * m)
+    for i in range(1, N + 1):
+        Qi = Qfs if i == N else Qs
+        G += 2 * pw[i].T * Qi * pw[i]
+        for j in range(i):
+            blk = 2 * pw[i].T * Qi * pw[i - 1 - j] * B_
+            for r in range(d):
+                for c in range(m):
+                    H[r, j * m + c] += blk[r, c]
+    return G, H

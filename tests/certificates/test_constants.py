@@ -89,30 +89,10 @@ from certificates.exact import exact_psd, rational_matmul  # noqa: E402
 from certificates.rounding import float_up  # noqa: E402
 from certificates.tightening import Ball, MatchedBox  # noqa: E402
 from certificates.value_function import exact_feedback_value, exact_gradient_map, riccati_lower_bound  # noqa: E402
-from tests.conftest import mp_matrix as _m, random_stabilisable  # noqa: E402
+from tests.conftest import mp_gradient_map as _mp_gradient_map, mp_matrix as _m, random_stabilisable  # noqa: E402
 
 mp.mp.dps = 50
 
-
-def _mp_gradient_map(A, B, Q, Qf, N):
-    """G, H of grad_x V = G x + H u written out in mpmath (sum over the prediction)."""
-    d, m = B.shape
-    A_, B_ = _m(A), _m(B)
-    Qs, Qfs = (_m(Q) + _m(Q).T) / 2, (_m(Qf) + _m(Qf).T) / 2
-    pw = [mp.eye(d)]
-    for _ in range(N):
-        pw.append(A_ * pw[-1])
-    G = 2 * Qs
-    H = mp.zeros(d, N * m)
-    for i in range(1, N + 1):
-        Qi = Qfs if i == N else Qs
-        G += 2 * pw[i].T * Qi * pw[i]
-        for j in range(i):
-            blk = 2 * pw[i].T * Qi * pw[i - 1 - j] * B_
-            for r in range(d):
-                for c in range(m):
-                    H[r, j * m + c] += blk[r, c]
-    return G, H
 
 
 def _ellipse_points(P, level, n, rng):

@@ -9,7 +9,7 @@ import scipy.linalg as sla
 from certificates.value_function import feedback_value, gradient_map, reference_input_value, riccati_value
 from controller.governor import Reference
 from controller.tracking_mpc import TrackingMPC
-from tests.conftest import mp_matrix as _m, random_stabilisable
+from tests.conftest import mp_gradient_map as _mp_gradient_map, mp_matrix as _m, random_stabilisable
 
 
 def _cost(A, B, Q, R, Qf, x, U):
@@ -132,25 +132,6 @@ def _mp_feedback(A, B, Q, R, Qf, K, N) -> mp.matrix:
         P = S + AK.T * P * AK
     return P
 
-
-def _mp_gradient_map(A, B, Q, Qf, N):
-    """G = 2 (Q + Phi^T Qbar Phi), H = 2 Phi^T Qbar Gamma with the condensed matrices written out in mpmath."""
-    d, m = B.shape
-    A_, B_ = _m(A), _m(B)
-    pw = [mp.eye(d)]
-    for _ in range(N):
-        pw.append(A_ * pw[-1])
-    G = 2 * _msym(Q)
-    H = mp.zeros(d, N * m)
-    for i in range(1, N + 1):
-        Qi = _msym(Qf) if i == N else _msym(Q)
-        G += 2 * pw[i].T * Qi * pw[i]
-        for j in range(i):
-            blk = 2 * pw[i].T * Qi * pw[i - 1 - j] * B_
-            for r in range(d):
-                for c in range(m):
-                    H[r, j * m + c] += blk[r, c]
-    return G, H
 
 
 def _mp_min_eig(M: mp.matrix):
