@@ -145,7 +145,7 @@ def qp_baselines(text: str, traj, n: int) -> dict:
 
 def certificate_time(text: str, repeat: int) -> dict:
     from deepmpc_verify.build import make_plan
-    from deepmpc_verify.certify import certificate_for
+    from deepmpc_verify.pipeline import prove
     from deepmpc_verify.config import load_config_text
 
     cfg = load_config_text(text)
@@ -154,7 +154,7 @@ def certificate_time(text: str, repeat: int) -> dict:
         t0 = time.perf_counter()
         plan = make_plan(cfg)
         t1 = time.perf_counter()
-        certificate_for(cfg, plan)
+        prove(plan)
         times.append(time.perf_counter() - t0)
         plan_times.append(t1 - t0)
     return {"median_s": _median(times), "plan_median_s": _median(plan_times), "repeat": repeat}
@@ -232,7 +232,7 @@ def growth_config(d: int, N: int, seed: int = 0) -> str:
 
 def growth(Ns, ds) -> dict:
     from deepmpc_verify.build import make_plan
-    from deepmpc_verify.certify import certificate_for
+    from deepmpc_verify.pipeline import prove
     from deepmpc_verify.config import load_config_text
     from deepmpc_verify.montecarlo import Task, install_plan, run_task
 
@@ -245,7 +245,7 @@ def growth(Ns, ds) -> dict:
         cfg = load_config_text(text)
         t0 = time.perf_counter()
         plan = make_plan(cfg, ["tube", "deep"])
-        certificate_for(cfg, plan)
+        prove(plan)
         cert_s = time.perf_counter() - t0
         install_plan(text, ("tube", "deep"), plan)
         deep = np.concatenate([run_task(text, ("tube", "deep"), Task("deep", r)).step_us for r in range(3)])

@@ -1,14 +1,20 @@
 """The certificate of a design: ingredients, bounds, sets, constants, verdicts.
 
-:func:`build_certificate` assembles ``certificate.json`` (DESIGN section 6)
-for the learning controller (``deep`` by default) from its ingredients and
-the data of the design; the other controllers' ingredients are summarised
-beside it. The result is deterministic for a given config (timings are
-returned separately).
+Two steps (DESIGN section 6). :func:`prove` computes every sound side of
+``certificate.json`` for the learning controller (``deep`` by default):
+bounds, sets, the prior's Jacobian bounds, the value-function constants,
+the network bounds. That is the expensive part and it runs once per
+design; its :class:`Proof` is plain data that can be saved and reloaded.
+:func:`judge` takes a proof and the evidence of a simulation (witnesses
+for empirical sides, an empirical ``beta``), runs the tripwire and decides
+the verdicts; it is cheap and does not prove anything. The other
+controllers' ingredients are summarised beside the certified one. The
+result is deterministic for a given config (timings are kept apart).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass, field
@@ -16,28 +22,30 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .bounds import UncertaintyBound
-from .conditions import CERTIFIED, INCONCLUSIVE, REFUTED, Condition, combine, judge
-from .constants import Constant, value_constants
+from .conditions import CERTIFIED, INCONCLUSIVE, REFUTED, Condition, combine
+from .conditions import judge as judge_condition
+from .constants import Constant
 from .design import Ingredients
+from .jsonable import jsonable
+from .priors import Prior
 from .rounding import Bracket
 from .terminal import assumption1_verdict
 from .tightening import verify_rpi
 from .tripwire import RTOL as TRIPWIRE_RTOL
 from .tripwire import bound_breaches, breaches
-from .verified import norm2_upper
 
 SCHEMA = "deepmpc-verify/certificate/v1"
 
 
 @dataclass
 class CertificateInputs:
-    """What the certificate is computed from (all plain arrays)."""
+    """What the certificate is computed from: the prior, the design data, the ingredients."""
 
     name: str
     config_sha256: str
     controller: str
-    A: np.ndarray
-    B: np.ndarray
+    #: The prior (a :class:`certificates.priors.Prior`): every question that depends on its kind goes to it.
+    prior: Prior
     Q: np.ndarray
     R: np.ndarray
     N: int
@@ -54,14 +62,73 @@ class CertificateInputs:
     network: tuple | None = None
     #: Analytic evidence on Assumption 3 (e.g. noise makes eps_j(0) != 0): {"refuted": bool, "reason": str}.
     assumption3_evidence: dict | None = None
-    #: Empirical beta from simulated data: {"value": float, "method": str, ...} or None.
-    beta_empirical: dict | None = None
-    #: Witnesses from simulated data: {constant: (value, description)}; applied where tighter.
-    empirical_updates: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
-    #: A nonlinear prior (controller.system.NonlinearPrior) and its Lipschitz constants, or None (linear).
-    prior: object | None = None
-    lipschitz: dict | None = None
+
+
+@dataclass
+class Proof:
+    """Every sound side of one certificate, computed once (the ``prove`` stage's artefact).
+
+    Evidence from simulation moves only empirical sides; :func:`judge` then
+    decides the verdicts again from these stored constants without redoing
+    any proof. A proof is plain data: :meth:`to_dict` and :meth:`from_dict`
+    round-trip it losslessly (non-finite floats included), so a saved proof
+    is judged to the same certificate as a fresh one.
+    """
+
+    header: dict
+    terminal: dict
+    bounds: dict
+    sets: dict
+    constants: dict[str, Constant]
+    assumption1: dict
+    h_bound: UncertaintyBound
+    W_bar: list
+    ua_max: list
+    assumption3_evidence: dict | None
+    network: dict
+    controllers: dict
+    notes: list
+    timings: dict
+
+    def to_dict(self) -> dict:
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out["constants"] = {k: _constant_state(c) for k, c in self.constants.items()}
+        hb = self.h_bound
+        out["h_bound"] = {"sound": hb.sound, "empirical": hb.empirical, "method": hb.method, "assumed": hb.assumed,
+                          "witness": list(hb.witness)}
+        return _lossless(out)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Proof:
+        data = dict(data)
+        data["constants"] = {k: Constant(**c) for k, c in data["constants"].items()}
+        hb = data["h_bound"]
+        data["h_bound"] = UncertaintyBound(sound=np.asarray(hb["sound"], float), empirical=np.asarray(hb["empirical"], float),
+                                           method=hb["method"], assumed=bool(hb["assumed"]), witness=tuple(hb["witness"]))
+        return cls(**data)
+
+
+def _constant_state(c: Constant) -> dict:
+    return {"sound": c.sound, "empirical": c.empirical, "paper": c.paper, "method": c.method, "role": c.role,
+            "details": c.details}
+
+
+def _lossless(v):
+    """Plain JSON-ready data that keeps non-finite floats (saved with ``allow_nan``)."""
+    if isinstance(v, dict):
+        return {str(k): _lossless(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_lossless(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _lossless(v.tolist())
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    return jsonable(v)
 
 
 def _lst(a) -> list:
@@ -111,43 +178,29 @@ def _network_constants(network, x_min, x_max) -> tuple[dict[str, Constant], dict
     return out, info
 
 
-def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
-    """``(certificate, timings)`` for the controller ``inp.controller``."""
+def prove(inp: CertificateInputs) -> Proof:
+    """Every sound side of the certificate of ``inp.controller`` (the expensive part, run once).
+
+    Bounds, sets and their exact re-checks, the Jacobian bounds of the
+    prior, the value-function constants (SDPs, exact checks), the network's
+    IBP and Lipschitz bounds; each constant with its empirical side from the
+    tool's own sampling (simulated witnesses are added by :func:`judge`).
+    """
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     ing = inp.ingredients[inp.controller]
     b = ing.bounds
-    d, m = inp.B.shape
+    prior = inp.prior
 
     # ---- bounds.
     hb = inp.h_bound
-    nonlinear = inp.prior is not None
-    if nonlinear and not inp.prior.constant_g:
-        w_emp = _sampled_g_norm(inp.prior, inp.x_min, inp.x_max, b.ua_max_i + hb.empirical)
-    else:
-        w_emp = _matched_norm(inp.B, b.ua_max_i + hb.empirical)
+    w_emp = prior.disturbance_witness(inp.x_min, inp.x_max, b.ua_max_i + hb.empirical)
     bounds = b.to_dict()
     bounds["h_bound"] = hb.to_dict()
     bounds["refined"]["w_prime_max_empirical"] = w_emp
 
     # ---- constants.
-    consts: dict[str, Constant] = {}
-    if nonlinear:
-        lip = inp.lipschitz
-        for key in ("L_f", "L_g", "delta_g"):
-            k = lip[key]
-            consts[key] = Constant(k["sound"], k["empirical"], None, f"over X: {k['method']}")
-        consts["delta_g_hat"] = Constant(lip["delta_g"]["sound"], lip["delta_g"]["empirical"], None,
-                                         "|g(x)| on X_c_hat(0): bounded by delta_g over X")
-    else:
-        L_f, L_f_emp = norm2_upper(inp.A), _attained_norm(inp.A)
-        delta_g, delta_g_emp = norm2_upper(inp.B), _attained_norm(inp.B)
-        proof = "sound: a float candidate s proven by s^2 I - M^T M >= 0 in exact rational arithmetic; " \
-                "empirical: |M v| at the computed top right singular vector v"
-        consts["L_f"] = Constant(L_f, L_f_emp, L_f_emp, f"|A|_2 (linear prior f(x) = A x); {proof}")
-        consts["L_g"] = Constant(0.0, 0.0, 0.0, "closed form: g(x) = B is constant")
-        consts["delta_g"] = Constant(delta_g, delta_g_emp, delta_g_emp, f"|B|_2 (g(x) = B); {proof}")
-        consts["delta_g_hat"] = Constant(delta_g, delta_g_emp, delta_g_emp, "|g(x)| on X_c_hat(0): |B|_2 (g constant)")
+    consts: dict[str, Constant] = dict(prior.lipschitz_constants(inp.x_min, inp.x_max))
     consts["sigma"] = Constant(b.sigma, None, b.sigma, "sqrt(1 + n_L): a bounded last activation bounds |phi| for every retrained network")
     consts["w_prime_max"] = Constant(
         sound=b.w_prime_max_refined, empirical=w_emp, paper=b.w_prime_max,
@@ -159,17 +212,7 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
     consts["theta"] = Constant(inp.theta, inp.theta, inp.theta, "config (adaptive.theta)")
     t1 = time.perf_counter()
     w3 = (b.w_prime_max_refined, w_emp, b.w_prime_max)
-    if nonlinear:
-        from types import SimpleNamespace
-
-        from .nonlinear_constants import nonlinear_value_constants
-
-        nc, samples, ntime = nonlinear_value_constants(inp.prior, inp.Q, inp.R, inp.N, inp.u_max, ing, inp.x_min,
-                                                       inp.x_max, w3, inp.lipschitz)
-        # X_c(0) lies in {x : x^T Q x <= c}: the outer ellipsoid is Q.
-        vc = SimpleNamespace(constants=nc, samples=samples, timings=ntime, matrices={"P_ric": np.asarray(inp.Q, float)})
-    else:
-        vc = value_constants(inp.A, inp.B, inp.Q, inp.R, inp.N, inp.u_max, ing, inp.x_min, inp.x_max, w3)
+    vc = prior.value_constants(inp.Q, inp.R, inp.N, inp.u_max, ing, inp.x_min, inp.x_max, w3)
     timings["value_constants_s"] = time.perf_counter() - t1
     timings.update({f"value_{k}": v for k, v in vc.timings.items()})
     consts.update(vc.constants)
@@ -181,7 +224,49 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
         consts["m"] = Constant(1.0, None, None, "|phi_j| >= 1 for every network (first entry 1)", role="lower")
     if "sigma_initial_network" in consts:
         consts["sigma"].empirical = consts["sigma_initial_network"].empirical
-    for name, (value, what) in inp.empirical_updates.items():
+
+    # ---- sets.
+    sets = _sets(inp, ing)
+    sets["X"] = {"lo": _lst(inp.x_min), "hi": _lst(inp.x_max)}
+    sets["X_f"] = {"Q_f": _lst(ing.terminal.Q_f), "alpha": float(ing.terminal.alpha)}
+    for key, level in (("X_c", consts["c"].sound), ("X_c_bar", consts["c_bar"].sound)):
+        entry = {"level": level, "outer_ellipsoid": _lst(vc.matrices["P_ric"])}
+        if key in vc.samples and prior.d == 2:
+            entry["boundary"] = _lst(np.round(vc.samples[key], 12))
+        sets[key] = entry
+    a1 = assumption1_verdict(ing.terminal)
+    timings["total_s"] = time.perf_counter() - t0
+    return Proof(
+        header={"schema": SCHEMA, "name": inp.name, "config_sha256": inp.config_sha256, "controller": inp.controller},
+        terminal=ing.terminal.to_dict(),
+        bounds=bounds,
+        sets=sets,
+        constants=consts,
+        assumption1=a1,
+        h_bound=hb,
+        W_bar=_lst(inp.W_bar),
+        ua_max=_lst(b.ua_max_i),
+        assumption3_evidence=inp.assumption3_evidence,
+        network=net_info,
+        controllers={name: _controller_summary(i) for name, i in inp.ingredients.items()},
+        notes=list(dict.fromkeys(inp.notes + ing.notes)),
+        timings=timings,
+    )
+
+
+def judge(proof: Proof, beta_empirical: dict | None = None, empirical_updates: dict | None = None) -> dict:
+    """The certificate: the proof's constants with simulated evidence on their empirical sides, judged.
+
+    ``beta_empirical`` is the empirical ``beta`` from simulated data
+    (``{"value", "method", ...}``) or None; ``empirical_updates`` maps a
+    constant to ``(value, description)`` of a simulated witness, applied
+    where it is tighter. Nothing here proves anything: the sound sides are
+    the proof's, the tripwire and the verdicts are decided again. ``proof``
+    is not modified.
+    """
+    consts = copy.deepcopy(proof.constants)
+    hb = proof.h_bound
+    for name, (value, what) in (empirical_updates or {}).items():
         k = consts.get(name)
         if k is None or value is None:
             continue
@@ -190,7 +275,7 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
         if tighter:
             k.empirical = value
             k.method += f"; empirical side tightened by {what}"
-    beta = inp.beta_empirical
+    beta = beta_empirical
     consts["beta"] = Constant(
         sound=None,
         empirical=None if beta is None else beta.get("value"),
@@ -219,17 +304,18 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
 
     # ---- conditions.
     conditions = {}
-    a1 = assumption1_verdict(ing.terminal)
+    a1 = copy.deepcopy(proof.assumption1)
     conditions["assumption1"] = {**a1, "condition": "c_f(f_bar(x, Kx)) - c_f(x) <= -c_s(x, Kx) on X_f, K x in U'"}
-    conditions["assumption2"] = _assumption2(consts, hb, inp.W_bar, b, breached)
-    conditions["assumption3"] = _assumption3(inp.assumption3_evidence, consts["beta"])
+    conditions["assumption2"] = _assumption2(consts, hb, np.asarray(proof.W_bar, float), np.asarray(proof.ua_max, float),
+                                             breached)
+    conditions["assumption3"] = _assumption3(proof.assumption3_evidence, consts["beta"])
     prop = Condition(
         "proposition1", "delta_g u^a_max + w_max < c1 c / (c2 c3)",
         lhs=lambda v: v["w_prime_max"],
         rhs=lambda v: v["c1"] * v["c"] / (v["c2"] * v["c3"]),
         uses=("w_prime_max", "c1", "c", "c2", "c3"),
     )
-    p1 = judge(prop, consts, breached)
+    p1 = judge_condition(prop, consts, breached)
     if conditions["assumption1"]["verdict"] != CERTIFIED and p1["verdict"] == CERTIFIED:
         p1 = {**p1, "verdict": INCONCLUSIVE, "decided_by": ["assumption1"]}
     p1["requires"] = ["assumption1"]
@@ -250,8 +336,8 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
     )
     parts = {
         "proposition1_condition": {k: v for k, v in p1.items() if k != "requires"},
-        "gamma_squared": judge(gamma_c, consts, breached),
-        "beta": judge(beta_c, consts, breached),
+        "gamma_squared": judge_condition(gamma_c, consts, breached),
+        "beta": judge_condition(beta_c, consts, breached),
         "assumption1": conditions["assumption1"],
         "assumption2": conditions["assumption2"],
         "assumption3": conditions["assumption3"],
@@ -263,27 +349,16 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
             conditions[key]["assumes"] = ["uncertainty.bound"]
 
     # ---- sets.
-    sets = _sets(inp, ing)
+    sets = copy.deepcopy(proof.sets)
     if "h_bound" in breached:
         sets["tightening"]["proven"] = False
         sets["tightening"]["not_proven_because"] = "the bound on h it is built from is beaten by samples (tripwire)"
-    sets["X"] = {"lo": _lst(inp.x_min), "hi": _lst(inp.x_max)}
-    sets["X_f"] = {"Q_f": _lst(ing.terminal.Q_f), "alpha": float(ing.terminal.alpha)}
-    for key, level in (("X_c", consts["c"].sound), ("X_c_bar", consts["c_bar"].sound)):
-        entry = {"level": level, "outer_ellipsoid": _lst(vc.matrices["P_ric"])}
-        if key in vc.samples and d == 2:
-            entry["boundary"] = _lst(np.round(vc.samples[key], 12))
-        sets[key] = entry
-    timings["total_s"] = time.perf_counter() - t0
     verdicts = {k: v["verdict"] for k, v in conditions.items()}
-    cert = {
-        "schema": SCHEMA,
-        "name": inp.name,
-        "config_sha256": inp.config_sha256,
-        "controller": inp.controller,
-        "terminal": {**ing.terminal.to_dict(), "assumption1": {"verdict": a1["verdict"], "exact": a1["exact"],
-                                                               "alpha_exact": a1["alpha_exact"], "margin": a1["margin"]}},
-        "bounds": bounds,
+    return {
+        **copy.deepcopy(proof.header),
+        "terminal": {**copy.deepcopy(proof.terminal), "assumption1": {
+            "verdict": a1["verdict"], "exact": a1["exact"], "alpha_exact": a1["alpha_exact"], "margin": a1["margin"]}},
+        "bounds": copy.deepcopy(proof.bounds),
         "sets": sets,
         "constants": {k: c.to_dict() for k, c in consts.items()},
         "conditions": conditions,
@@ -296,11 +371,17 @@ def build_certificate(inp: CertificateInputs) -> tuple[dict, dict]:
             "breaches": trip,
             "not_certifiable": sorted(breached),
         },
-        "network": net_info,
-        "controllers": {name: _controller_summary(i) for name, i in inp.ingredients.items()},
-        "notes": list(dict.fromkeys(inp.notes + ing.notes)),
+        "network": copy.deepcopy(proof.network),
+        "controllers": copy.deepcopy(proof.controllers),
+        "notes": list(proof.notes),
     }
-    return cert, timings
+
+
+def build_certificate(inp: CertificateInputs, beta_empirical: dict | None = None,
+                      empirical_updates: dict | None = None) -> tuple[dict, dict]:
+    """``(certificate, timings)``: :func:`prove`, then :func:`judge` with the given evidence."""
+    proof = prove(inp)
+    return judge(proof, beta_empirical, empirical_updates), proof.timings
 
 
 #: What each sound side rests on: a breach of any of them makes it unusable too.
@@ -328,33 +409,8 @@ def _propagate(breached: set[str], depends: dict[str, tuple[str, ...]]) -> set[s
     return out
 
 
-def _attained_norm(M: np.ndarray) -> float:
-    """``|M v|_2`` at the float top right singular vector ``v`` (a witness of ``|M|_2``)."""
-    M = np.atleast_2d(np.asarray(M, float))
-    if M.size == 0:
-        return 0.0
-    v = np.linalg.svd(M)[2][0]
-    return float(np.linalg.norm(M @ v) / np.linalg.norm(v))
-
-
-def _sampled_g_norm(prior, x_min, x_max, radius) -> float:
-    """max |g(x) v| over a grid of X and the corners of the box |v_i| <= radius_i (a witness)."""
-    import itertools
-
-    d = prior.d
-    n = max(2, int(round(2000 ** (1 / d))))
-    grid = np.stack(np.meshgrid(*[np.linspace(a, b, n) for a, b in zip(x_min, x_max)], indexing="ij"), -1).reshape(-1, d)
-    corners = np.array(list(itertools.product(*[(-r, r) for r in radius])))
-    return float(max(np.max(np.linalg.norm(corners @ prior.g(x).T, axis=1)) for x in grid))
-
-
-def _matched_norm(B: np.ndarray, radius: np.ndarray) -> float:
-    from .bounds import _max_norm_box
-
-    return _max_norm_box(np.asarray(B, float), np.asarray(radius, float))
-
-
-def _assumption2(consts: dict[str, Constant], hb: UncertaintyBound, W_bar: np.ndarray, b, breached=frozenset()) -> dict:
+def _assumption2(consts: dict[str, Constant], hb: UncertaintyBound, W_bar: np.ndarray, ua_max_i: np.ndarray,
+                 breached=frozenset()) -> dict:
     """Assumption ``as:bounds_uncertainty``: W* bounded, |phi_j| <= sigma, |eps_j| <= eps_bar.
 
     The ideal weights are not identifiable, but the assumption only asks
@@ -377,8 +433,8 @@ def _assumption2(consts: dict[str, Constant], hb: UncertaintyBound, W_bar: np.nd
         "witness": {"W_star": 0.0, "eps_bar": hs, "sigma": sigma},
         "note": "witness W* = 0 (eps_j = h, eps_bar = |sup h|); the assumption carries weight only through "
                 "eps_bar and, in Theorem 1, beta",
-        "reach": {"sup_h_sound": [float(v) for v in hb.sound], "W_bar_i_sigma": [float(v) for v in b.ua_max_i],
-                  "adaptive_input_can_cancel_h": bool(np.all(hb.sound <= b.ua_max_i))},
+        "reach": {"sup_h_sound": [float(v) for v in hb.sound], "W_bar_i_sigma": [float(v) for v in ua_max_i],
+                  "adaptive_input_can_cancel_h": bool(np.all(hb.sound <= ua_max_i))},
     }
 
 
@@ -414,7 +470,7 @@ def _sets(inp: CertificateInputs, ing: Ingredients) -> dict:
         out["Z"] = {**_polytope_dict(poly), **Z.to_dict(), "rpi_verification": ver.to_dict()}
         if Z.dim == 2:
             out["Z"]["vertices"] = _lst(Z.vertices_2d())
-    if inp.A.shape[0] == 2:
+    if inp.prior.d == 2:
         lo, hi = ing.X_r_lo, ing.X_r_hi
         out["X_r"]["vertices"] = [[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]
     return out

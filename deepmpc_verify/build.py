@@ -11,15 +11,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from certificates.bounds import UncertaintyBound, disturbance_bounds, sigma_bound, uncertainty_bound
-from certificates.design import DesignError, Ingredients, build_ingredients
+from certificates.bounds import UncertaintyBound, sigma_bound, uncertainty_bound
+from certificates.design import DesignError, Ingredients
+from certificates.priors import Prior
 from certificates.terminal import TerminalDesignError
 from controller.adaptive import AdaptiveLaw
 from controller.buffer import ExperienceBuffer
 from controller.controllers import DeepMPCController, LearningParts
-from controller.governor import GovernorInfeasible, Reference, solve_governor
+from controller.governor import GovernorInfeasible, Reference
 from controller.network import FeatureNetwork, init_weights
-from controller.system import LinearPrior
 from controller.tracking_mpc import TrackingMPC
 from controller.trainer import BackgroundTrainer, DeterministicTrainer, TrainingSettings
 from controller.uncertainty import ExpressionUncertainty, WingRockPaper
@@ -70,7 +70,7 @@ class Plan:
 
     cfg: Config
     dz: Design
-    prior: LinearPrior
+    prior: Prior
     h_bound: UncertaintyBound
     ingredients: dict[str, Ingredients]
     references: dict[str, Reference]
@@ -78,6 +78,8 @@ class Plan:
     governor_notes: dict[str, str]
     #: Per controller, the sets the governor used (from x0).
     governor_sets: dict[str, GovernorSets]
+    #: The config text the Monte Carlo workers rebuild this plan from (set by the ``design`` stage).
+    text: str = field(default="", repr=False)
     #: References and sets of runs that start elsewhere than x0, computed on demand.
     _run_refs: dict = field(default_factory=dict, repr=False)
 
@@ -113,43 +115,23 @@ def _h_bound(cfg: Config, dz: Design) -> UncertaintyBound:
     return uncertainty_bound(make_uncertainty(cfg, dz), dz.x_min, dz.x_max, given=given)
 
 
-def nonlinear_lipschitz(dz: Design) -> dict:
-    """Sound and empirical ``L_f``, ``L_g``, ``delta_g`` of a nonlinear prior over ``X`` (cached on the design)."""
-    cached = getattr(dz, "_lipschitz", None)
-    if cached is None:
-        from certificates.nonlinear import lipschitz_constants
-
-        f, g, syms = dz.prior.sympy()
-        cached, _ = lipschitz_constants(f, g, syms, dz.x_min, dz.x_max)
-        dz._lipschitz = cached
-    return cached
-
-
 def make_ingredients(cfg: Config, dz: Design, name: str, h_bound: np.ndarray) -> Ingredients:
-    B, delta_g = (None, nonlinear_lipschitz(dz)["delta_g"]["sound"]) if (dz.nonlinear and not dz.prior.constant_g) else (dz.B, None)
+    prior = dz.prior
     if name == "tube":
-        bounds = disturbance_bounds(B, dz.u_max, None, None, h_bound, delta_g=delta_g)
+        bounds = prior.disturbance_bounds(dz.u_max, None, None, h_bound, dz.x_min, dz.x_max)
     else:
         layers, acts = network_spec(cfg, name)
         try:
             sigma = sigma_bound(acts, layers[-1])
         except ValueError as exc:
             raise DesignFailure(f"{name}: {exc}") from None
-        bounds = disturbance_bounds(B, dz.u_max, dz.W_bar, sigma, h_bound, delta_g=delta_g)
+        bounds = prior.disturbance_bounds(dz.u_max, dz.W_bar, sigma, h_bound, dz.x_min, dz.x_max)
     tight = cfg.mpc.tightening
     tight_arg = tight.model_dump() if isinstance(tight, Margins) else tight
     try:
-        if dz.nonlinear:
-            from certificates.nonlinear_design import nonlinear_ingredients
-
-            return nonlinear_ingredients(name, dz.prior, dz.Q, dz.R, dz.x_min, dz.x_max, bounds, tightening=tight_arg,
-                                         state_names=dz.states, input_names=dz.inputs)
-        return build_ingredients(
-            name, dz.A, dz.B, dz.Q, dz.R, dz.x_min, dz.x_max, bounds,
-            terminal=cfg.mpc.terminal, tightening=tight_arg,
-            disturbance_set=cfg.mpc.disturbance_set, rpi_eps=cfg.mpc.rpi_eps,
-            state_names=dz.states, input_names=dz.inputs,
-        )
+        return prior.ingredients(name, dz.Q, dz.R, dz.x_min, dz.x_max, bounds, terminal=cfg.mpc.terminal,
+                                 tightening=tight_arg, disturbance_set=cfg.mpc.disturbance_set,
+                                 rpi_eps=cfg.mpc.rpi_eps, state_names=dz.states, input_names=dz.inputs)
     except DesignError as exc:
         raise DesignFailure(str(exc)) from None
     except TerminalDesignError as exc:
@@ -182,14 +164,10 @@ def reference_for(dz: Design, ing: Ingredients, x0: np.ndarray) -> tuple[Referen
     :class:`DesignFailure`.
     """
     F, g, u_r = ing.governor_sets()
-    if dz.nonlinear:
-        from controller.nmpc import solve_nonlinear_governor
 
-        def governor(F_, g_, u_):
-            return solve_nonlinear_governor(dz.prior, dz.Q_gov, dz.R_gov, x0, dz.N_gov, F_, g_, u_)
-    else:
-        def governor(F_, g_, u_):
-            return solve_governor(dz.A, dz.B, dz.Q_gov, dz.R_gov, x0, dz.N_gov, F_, g_, u_)
+    def governor(F_, g_, u_):
+        return dz.prior.governor(dz.Q_gov, dz.R_gov, x0, dz.N_gov, F_, g_, u_)
+
     try:
         ref = governor(F, g, u_r)
         return ref, GovernorSets(ing.X_r_lo, ing.X_r_hi, ing.U_r, ing.tightening_feasible), None
@@ -229,7 +207,6 @@ def sample_initial_state(plan: Plan, run: int, mode: str) -> np.ndarray:
     """A seeded start for ``run``: uniform in the box common to the governors' sets (``X_r``),
     or in the invariant tube ``X_c(0)`` of the certified controller (``tube``), such that every
     controller's governor is feasible from it. Falls back to ``x0`` after 50 tries."""
-    from certificates.value_function import riccati_lower_bound
     from certificates.verified import level_in_box, level_in_ellipsoid
     from controller.governor import Reference as _Ref
 
@@ -240,19 +217,13 @@ def sample_initial_state(plan: Plan, run: int, mode: str) -> np.ndarray:
     if mode == "tube":
         name = next((n for n in ("deep", "shallow", "tube") if n in plan.ingredients), next(iter(plan.ingredients)))
         ing = plan.ingredients[name]
-        # The proven outer bound {x^T P x <= c} of X_c(0) the certificate uses: the proven Riccati lower
-        # bound (linear) or Q (nonlinear), and its proven level c.
+        # The proven outer bound {x^T P x <= c} of X_c(0) the certificate uses (V_m >= x^T P x) and its proven level c.
         try:
-            P = dz.Q if dz.nonlinear else riccati_lower_bound(dz.A, dz.B, dz.Q, dz.R, ing.terminal.Q_f, dz.N).P
+            P = dz.prior.value_ellipsoid(dz.Q, dz.R, ing.terminal.Q_f, dz.N)
             c = min(level_in_box(P, dz.x_min, dz.x_max), level_in_ellipsoid(P, ing.terminal.Q_f, ing.terminal.alpha))
         except (ArithmeticError, ValueError):  # no proven outer bound: the runs start at x0
             return dz.x0
-        if dz.nonlinear:
-            from controller.nmpc import NonlinearTrackingMPC
-
-            mpc = NonlinearTrackingMPC(dz.prior, dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime, _Ref.zero(dz.d, dz.m))
-        else:
-            mpc = TrackingMPC(dz.A, dz.B, dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime, _Ref.zero(dz.d, dz.m))
+        mpc = dz.prior.tracking_mpc(dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime, _Ref.zero(dz.d, dz.m))
     for _ in range(50):
         if mode == "X_r":
             x = rng.uniform(lo, hi)
@@ -286,23 +257,15 @@ def make_mpc(plan: Plan, name: str, run: int = 0) -> TrackingMPC:
     """The tracking MPC of controller ``name`` in ``run`` (its ``Q_f``, ``U'`` and reference)."""
     cfg, dz = plan.cfg, plan.dz
     ing = plan.ingredients[name]
-    if dz.nonlinear:
-        from controller.nmpc import NonlinearTrackingMPC
-
-        return NonlinearTrackingMPC(dz.prior, dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime,
-                                    plan.reference(name, run))
-    return TrackingMPC(
-        dz.A, dz.B, dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime,
-        plan.reference(name, run), solver=cfg.mpc.solver,
-        fallback="osqp" if cfg.mpc.solver != "osqp" else "daqp",
-    )
+    return dz.prior.tracking_mpc(dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime, plan.reference(name, run),
+                                 solver=cfg.mpc.solver)
 
 
 def make_controller(plan: Plan, name: str, run: int, trainer_mode: str | None = None) -> DeepMPCController:
     cfg, dz = plan.cfg, plan.dz
     mpc = make_mpc(plan, name, run)
     if name == "tube":
-        return DeepMPCController(name, plan.prior, mpc)
+        return DeepMPCController(name, plan.prior.model, mpc)
     seeds = run_seeds(cfg.seed, run)
     layers, acts = network_spec(cfg, name)
     # Deep and shallow draw their initial weights from their own streams.
@@ -321,4 +284,4 @@ def make_controller(plan: Plan, name: str, run: int, trainer_mode: str | None = 
         seed=seeds["training"] % (2**31) + CONTROLLERS.index(name),
         labels=n.labels,
     )
-    return DeepMPCController(name, plan.prior, mpc, learning)
+    return DeepMPCController(name, plan.prior.model, mpc, learning)

@@ -110,16 +110,7 @@ class Claim:
 
 def disturbance_norms(dz, x: np.ndarray, ua: np.ndarray, h: np.ndarray) -> np.ndarray:
     """``|g(x_t) (u^a_t + h_t)|_2`` per step (``x`` may have one row more than ``ua``)."""
-    v = ua + h
-    if not dz.nonlinear or dz.prior.constant_g:
-        return np.linalg.norm(v @ dz.B.T, axis=-1)
-    xs = x[..., : v.shape[-2], :]
-    flat_x, flat_v = xs.reshape(-1, xs.shape[-1]), v.reshape(-1, v.shape[-1])
-    out = np.full(flat_v.shape[0], np.nan)
-    for k, (xk, vk) in enumerate(zip(flat_x, flat_v)):
-        if np.all(np.isfinite(xk)) and np.all(np.isfinite(vk)):
-            out[k] = np.linalg.norm(dz.prior.g(xk) @ vk)
-    return out.reshape(v.shape[:-1])
+    return dz.prior.matched_norms(x, ua + h)
 
 
 def _tol(scale) -> np.ndarray:

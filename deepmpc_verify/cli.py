@@ -12,11 +12,11 @@ import argparse
 import json
 import sys
 import traceback
-from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 from typing import Optional
 
+from .build import DesignFailure
 from .config import ConfigError
 
 EXAMPLES = ("wing-rock", "wing-rock-small", "pendulum", "wing-rock-nonlinear-g")
@@ -30,39 +30,6 @@ class Failure(Exception):
     """A valid input whose job fails for a stated reason (exit 1)."""
 
 
-@contextmanager
-def _progress(quiet: bool, total: int, label: str, trainings: int = 0):
-    """Progress bars on stderr: runs, and the trainings of the hidden layers they contain.
-
-    Yields ``tick(task, trajectory)``.
-    """
-    if quiet:
-        yield lambda *_: None
-        return
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    with Progress(TextColumn("{task.description:<18}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console, transient=False) as progress:
-        runs = progress.add_task(label, total=total)
-        train = progress.add_task("trainings", total=trainings or None) if trainings else None
-
-        def tick(task=None, traj=None):
-            progress.advance(runs)
-            if train is not None and traj is not None:
-                progress.advance(train, len(traj.events))
-
-        yield tick
-
-
-def expected_trainings(cfg, names: list[str], runs: int) -> int:
-    """Retraining instants over all runs of the learning controllers (for the progress bar)."""
-    n = cfg.network
-    per_run = len([t for t in range(1, cfg.simulation.steps) if t % n.retrain_every == 0 and min(t + 1, n.buffer.p_max) >= n.buffer.p0])
-    return per_run * runs * sum(1 for c in names if c != "tube")
-
-
 def _parse_controllers(text: Optional[str], default: list[str]) -> list[str]:
     if text is None:
         return list(default)
@@ -71,13 +38,6 @@ def _parse_controllers(text: Optional[str], default: list[str]) -> list[str]:
     if bad or not names:
         raise ConfigError(f"--controllers: unknown controller(s) {bad or text!r}; choose from tube, shallow, deep")
     return list(dict.fromkeys(names))
-
-
-def _load(path: Path):
-    from .config import load_config
-
-    cfg = load_config(path)
-    return cfg, path.read_text(encoding="utf-8")
 
 
 def _default_out(config: Path) -> Path:
@@ -94,34 +54,29 @@ def _positive(name: str, value: Optional[int]) -> None:
         raise ConfigError(f"{name}: must be at least 1, got {value}")
 
 
+def _reporter(quiet: bool):
+    from .pipeline import Reporter
+    from .progress import ProgressBars
+
+    return Reporter() if quiet else ProgressBars()
+
+
 def cmd_simulate(args) -> int:
     """Simulate the closed loop: simulation.json, trajectories.npz, run.json and figures."""
-    from .build import DesignFailure, make_plan
-    from .montecarlo import make_executor
-    from .simulate import run_simulation, write_simulation
+    from . import pipeline
+    from .simulate import write_simulation
 
     _positive("--runs", args.runs)
     _positive("--workers", args.workers)
-    cfg, text = _load(args.config)
+    cfg = pipeline.load(args.config)
     names = _parse_controllers(args.controllers, cfg.simulation.controllers)
     out = args.out or _default_out(args.config)
     _check_out(out)
-    n_runs = args.runs or cfg.monte_carlo.runs
-    try:
-        plan = make_plan(cfg, names)
-    except DesignFailure as exc:
-        raise Failure(str(exc)) from None
-    from .certify import Interrupted, run_cache
-
-    cache = run_cache(out, cfg, names)
-    try:
-        with _progress(args.quiet, n_runs * len(names), "simulating", expected_trainings(cfg, names, n_runs)) as tick:
-            result = run_simulation(cfg, text, plan, names, n_runs, make_executor(args.workers), on_done=tick, cache=cache)
-    except KeyboardInterrupt:
-        raise Interrupted(f"interrupted: {cache.count()} finished runs are saved in {cache.folder}; "
-                          "rerun the same command to resume") from None
+    plan = pipeline.design(args.config, names)
+    result = pipeline.simulate(plan, args.runs, controllers=names, workers=args.workers,
+                               reporter=_reporter(args.quiet), resume=out, label="simulating")
     write_simulation(result, out)
-    cache.clear()
+    pipeline.run_cache(out, cfg, names).clear()
     if not args.quiet:
         _print_simulation(result.summary, out)
     return 0
@@ -144,15 +99,66 @@ def _print_simulation(summary: dict, out: Path) -> None:
 
 def cmd_certify(args) -> int:
     """Certify a design: certificate.json, Monte Carlo, claims along trajectories, report."""
-    from .certify import run_certify
+    from . import pipeline
 
     _positive("--runs", args.runs)
     _positive("--workers", args.workers)
-    cfg, text = _load(args.config)
+    pipeline.load(args.config)  # bad input: exit 2 before anything is written
     out = args.out or _default_out(args.config)
     _check_out(out)
-    return run_certify(cfg, text, out, runs=args.runs, workers=args.workers, scheduler=args.scheduler,
-                       as_json=args.json, quiet=args.quiet)
+    cert = pipeline.certify(args.config, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,
+                            reporter=_reporter(args.quiet))
+    if args.json:
+        sys.stdout.write(cert.to_json())
+    _print_certificate(cert, out, args.quiet)
+    return cert.exit_code
+
+
+def _print_certificate(cert, out: Path, quiet: bool) -> None:
+    """Defects first, then (unless quiet) the verdict table and where the results are."""
+    data, claims = cert.data, cert.claims
+    breached, diverged, bad = cert.breaches, cert.diverged, cert.defects
+    if quiet and not (bad or diverged or breached):
+        return
+    lines = []
+    if breached:
+        lines.append("DEFECT: sound sides beaten by their own witnesses (tripwire; nothing that uses them is "
+                     "certified): " + "; ".join(
+                         f"{n} sound {b['sound']:.6g} {'<' if b['role'] == 'upper' else '>'} empirical {b['empirical']:.6g}"
+                         + (f" at x = {b['witness']['x']}" if "witness" in b else "") for n, b in breached.items()))
+    if diverged:
+        lines.append("DIVERGED: the closed loop left every bound in " + "; ".join(
+            f"{n} runs {runs_}" for n, runs_ in diverged.items()) + " (those runs stop there)")
+    if bad:
+        lines.append("DEFECT: certified claims violated in simulation: " + ", ".join(
+            f"{n} ({claims[n].certified_violated} of {claims[n].certified_steps} certified steps, worst slack "
+            f"{claims[n].min_slack:.3g} at {claims[n].worst})" for n in bad))
+    if not quiet:
+        lines.append(verdict_table(data))
+        if not data["sets"]["tightening"]["feasible"]:
+            lines.append(f"tightening: infeasible: {data['sets']['tightening']['reason']}")
+        unc = [n for n, c in claims.items() if c.violated > c.certified_violated]
+        lines.append(f"claims: {sum(c.checked for c in claims.values())} checks of {len(claims)} claims; "
+                     f"defects: {len(bad)}; uncertified claims violated: {', '.join(unc) or 'none'}")
+        lines.append(f"results and report in {out}/ (report.html)")
+    sys.stderr.write("\n".join(lines) + "\n")
+
+
+def verdict_table(cert: dict) -> str:
+    """A plain-text table of the verdicts (for the terminal)."""
+    rows = [("condition", "verdict", "lhs", "rhs", "margin")]
+
+    def fmt(v):
+        return "—" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
+
+    for name, c in cert["conditions"].items():
+        rows.append((name, c["verdict"], fmt(c.get("lhs")), fmt(c.get("rhs")), fmt(c.get("margin"))))
+        for sub, s in c.get("sub_conditions", {}).items():
+            rows.append((f"  {sub}", s["verdict"], fmt(s.get("lhs")), fmt(s.get("rhs")), fmt(s.get("margin"))))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    lines = ["  ".join(r[i].ljust(widths[i]) for i in range(5)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
 
 
 def cmd_report(args) -> int:
@@ -244,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         _err(f"error: {exc}")
         return 2
-    except Failure as exc:
+    except (Failure, DesignFailure) as exc:
         _err(f"failed: {exc}")
         return 1
     except KeyboardInterrupt as exc:

@@ -320,22 +320,21 @@ class Design:
         s = cfg.system
         self.states, self.inputs = list(s.states), list(s.inputs)
         self.d, self.m = len(self.states), len(self.inputs)
-        self.nonlinear = s.nonlinear
+        from certificates.priors import prior_for
+        from controller.system import LinearPrior, NonlinearPrior
+
         if s.nonlinear:
-            from controller.system import NonlinearPrior
-
             f, g = nonlinear_model(cfg)
-            self.prior = NonlinearPrior(f, g, self.states)
-            # A, B: the linearisation at the origin (terminal ingredients, tube, governor guess).
-            self.A, self.B = self.prior.linearize()
+            model = NonlinearPrior(f, g, self.states)
         else:
-            from controller.system import LinearPrior
-
-            self.A = np.asarray(s.A, float)
-            self.B = np.asarray(s.B, float)
+            A, B = np.asarray(s.A, float), np.asarray(s.B, float)
             if s.time == "continuous":
-                self.A, self.B = np.eye(self.d) + s.dt * self.A, s.dt * self.B
-            self.prior = LinearPrior(self.A, self.B)
+                A, B = np.eye(self.d) + s.dt * A, s.dt * B
+            model = LinearPrior(A, B)
+        #: The prior (:class:`certificates.priors.Prior`); ``prior.model`` is what the closed loop simulates.
+        self.prior = prior_for(model)
+        # A, B: the prior's matrices, or the linearisation at the origin (terminal ingredients, tube, governor guess).
+        self.A, self.B = self.prior.A, self.prior.B
         c = cfg.constraints
         self.x_min = np.asarray(c.x_min, float)
         self.x_max = np.asarray(c.x_max, float)
@@ -715,19 +714,109 @@ def load_config_text(text: str, source: str = "config") -> Config:
     return cfg
 
 
-def load_config(path: str | Path) -> Config:
-    p = Path(path)
+def load_config(source: str | Path | dict | Config) -> Config:
+    """A validated config from a YAML file, a mapping of sections, or a config.
+
+    In a mapping, a discrete-time ``control.StateSpace`` may stand for the
+    linear prior (``system: {plant: ss, states: [...], inputs: [...]}``,
+    or ``system: ss``); its ``A``, ``B`` and ``dt`` are used (``C``, ``D`` are
+    not: the controller measures the state). Raises :class:`ConfigError`.
+    """
+    return load_config_source(source)[0]
+
+
+def load_config_source(source: str | Path | dict | Config) -> tuple[Config, str]:
+    """``(config, text)``: the validated config and the YAML text it is (re)built from."""
+    if isinstance(source, Config):
+        return source, config_text(source)
+    if isinstance(source, dict):
+        text = _mapping_text(source)
+        return load_config_text(text, source="config"), text
+    if not isinstance(source, (str, Path)):
+        raise ConfigError(f"config: expected a path, a mapping or a Config, got {type(source).__name__}")
+    p = Path(source)
     if not p.exists():
-        raise ConfigError(f"{path}: no such file")
+        raise ConfigError(f"{source}: no such file")
     if not p.is_file():
-        raise ConfigError(f"{path}: not a file")
+        raise ConfigError(f"{source}: not a file")
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not UTF-8 text") from None
+        raise ConfigError(f"{source}: not UTF-8 text") from None
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
-    return load_config_text(text, source=str(path))
+        raise ConfigError(f"{source}: cannot read ({exc.strerror})") from None
+    return load_config_text(text, source=str(source)), text
+
+
+def config_text(cfg: Config) -> str:
+    """YAML text of a validated config (every value explicit); it validates back to the same config."""
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+
+
+def _mapping_text(data: dict) -> str:
+    """A mapping of config sections as YAML (plain values only; a StateSpace plant becomes ``A``, ``B``)."""
+    data = dict(data)
+    if "system" in data:
+        data["system"] = _system_from_plant(data["system"])
+    try:
+        return yaml.safe_dump(_plain(data), sort_keys=False)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config: a value is not plain data (numbers, strings, lists, mappings): "
+                          f"{str(exc).splitlines()[0]}") from None
+
+
+def _plain(v: Any) -> Any:
+    """numpy arrays and scalars as lists and Python numbers (anything else is left for YAML to refuse)."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+def _is_statespace(v: Any) -> bool:
+    try:
+        import control
+    except ImportError:  # pragma: no cover - a dependency
+        return False
+    return isinstance(v, control.StateSpace)
+
+
+def _system_from_plant(system: Any) -> Any:
+    """``system`` with a ``control.StateSpace`` plant replaced by its ``A``, ``B``, ``dt`` and names."""
+    if _is_statespace(system):
+        system = {"plant": system}
+    if not isinstance(system, dict) or "plant" not in system:
+        return system
+    out = dict(system)
+    ss = out.pop("plant")
+    if not _is_statespace(ss):
+        raise ConfigError(f"system.plant: expected a control.StateSpace, got {type(ss).__name__}")
+    for key in ("A", "B", "f", "g"):
+        if key in out:
+            raise ConfigError(f"system.{key}: give either system.plant or the matrices, not both")
+    dt = ss.dt
+    if dt is None or dt is False or (dt is not True and float(dt) == 0):
+        raise ConfigError("system.plant: a continuous-time StateSpace; discretise it (control.c2d) or give A, B "
+                          "with time: continuous and dt")
+    if out.get("time", "discrete") != "discrete":
+        raise ConfigError("system.time: a discrete-time plant (system.plant) needs time: discrete")
+    out["A"], out["B"] = np.asarray(ss.A, float).tolist(), np.asarray(ss.B, float).tolist()
+    if dt is not True and "dt" not in out:
+        out["dt"] = float(dt)
+    for key, labels, letter in (("states", ss.state_labels, "x"), ("inputs", ss.input_labels, "u")):
+        if key not in out:
+            ok = all(isinstance(n, str) and _NAME.match(n) for n in labels)
+            out[key] = list(labels) if ok else [f"{letter}{i + 1}" for i in range(len(labels))]
+    return out
 
 
 def config_sha256(cfg: Config) -> str:

@@ -62,7 +62,7 @@ def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: 
     mode = trainer_mode or plan.cfg.network.trainer
     factor = sim.realtime_factor if sim.realtime_factor is not None else (1.0 if mode == "background" else None)
     pace = (plan.dz.dt or 0.05) / factor if factor else 0.0
-    return simulate(plan.prior, unc, ctrl, plan.initial_state(task.run), sim.steps,
+    return simulate(plan.prior.model, unc, ctrl, plan.initial_state(task.run), sim.steps,
                     np.random.default_rng(seeds["noise"]), pace_s=pace)
 
 
@@ -298,7 +298,7 @@ class RunCache:
 
     def clear(self) -> None:
         if self.folder.exists():
-            for p in self.folder.glob(f"{self.key}-*"):
+            for p in [*self.folder.glob(f"{self.key}-*"), self.folder / f"{self.key}.proof.json"]:
                 p.unlink(missing_ok=True)
             try:
                 self.folder.rmdir()

@@ -47,6 +47,11 @@ class SimulationResult:
     summary: dict
     run_info: dict
 
+    @property
+    def runs(self) -> int:
+        """Runs per controller."""
+        return len(next(iter(self.trajectories.values())))
+
 
 def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: str) -> dict:
     cfg, dz = plan.cfg, plan.dz

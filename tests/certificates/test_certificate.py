@@ -7,7 +7,7 @@ import math
 import pytest
 
 from deepmpc_verify.build import make_plan
-from deepmpc_verify.certify import certificate_for
+from deepmpc_verify.pipeline import prove
 from deepmpc_verify.config import load_config, load_config_text
 from tests.deepmpc_verify.test_experiment import multi_input_config
 
@@ -17,7 +17,7 @@ def paper_certificate():
     from tests.conftest import EXAMPLES
 
     cfg = load_config(EXAMPLES / "wing-rock.yaml")
-    cert, _ = certificate_for(cfg, make_plan(cfg))
+    cert = prove(make_plan(cfg)).data
     return cert
 
 
@@ -78,14 +78,14 @@ def test_certificate_is_deterministic(paper_certificate):
     from deepmpc_verify.output import dumps
 
     cfg = load_config(EXAMPLES / "wing-rock.yaml")
-    again, _ = certificate_for(cfg, make_plan(cfg))
+    again = prove(make_plan(cfg)).data
     assert dumps(again) == dumps(paper_certificate)
 
 
 @pytest.mark.parametrize("d", [3, 4])
 def test_two_input_designs_get_a_certificate(wing_rock_path, d):
     cfg = load_config_text(multi_input_config(wing_rock_path, d))
-    cert, _ = certificate_for(cfg, make_plan(cfg))
+    cert = prove(make_plan(cfg)).data
     assert len(cert["terminal"]["K"]) == 2
     for name in ("c1", "c2", "c3", "gamma", "c"):
         k = cert["constants"][name]

@@ -490,14 +490,14 @@ def test_off_equilibrium_prior_is_not_proven():
 @pytest.fixture(scope="module")
 def shipped():
     from deepmpc_verify.build import make_plan
-    from deepmpc_verify.certify import certificate_for
+    from deepmpc_verify.pipeline import prove
     from deepmpc_verify.config import load_config
 
     out = {}
     for name in SHIPPED:
         cfg = load_config(EXAMPLES / f"{name}.yaml")
         plan = make_plan(cfg, ["deep"])
-        cert, _ = certificate_for(cfg, plan)
+        cert = prove(plan).data
         out[name] = (plan, cert)
     return out
 

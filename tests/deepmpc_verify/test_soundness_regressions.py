@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from deepmpc_verify.build import make_plan
-from deepmpc_verify.certify import certificate_for
+from deepmpc_verify.pipeline import prove
 from deepmpc_verify.claims import check_claims
 from deepmpc_verify.cli import main
 from deepmpc_verify.config import load_config, load_config_text
@@ -79,7 +79,7 @@ def test_a_stated_bound_that_samples_beat_certifies_nothing_that_rests_on_it(tmp
 def test_a_stated_bound_that_holds_is_used_as_an_assumption(tmp_path):
     text = (EXAMPLES / "wing-rock-small.yaml").read_text().replace("bound: auto ", "bound: 0.002")
     cfg = load_config_text(text)
-    cert, _ = certificate_for(cfg, make_plan(cfg))
+    cert = prove(make_plan(cfg)).data
     assert cert["bounds"]["h_bound"]["assumed"] and not cert["tripwire"]["breaches"]
     assert cert["conditions"]["proposition1"]["verdict"] == "certified"
     assert cert["conditions"]["proposition1"]["assumes"] == ["uncertainty.bound"]
@@ -209,7 +209,7 @@ def test_a_folded_exponent_on_a_negative_base_is_bounded_soundly_end_to_end():
     cfg["uncertainty"] = {"bound": "auto", "model": {"kind": "expression", "h": ["0.004*(roll_angle - 1)**(1+2)"],
                                                      "noise_bound": 0.0005}}
     config = load_config_text(yaml.safe_dump(cfg))
-    cert, _ = certificate_for(config, make_plan(config))
+    cert = prove(make_plan(config)).data
     x = np.linspace(-np.pi / 6, np.pi / 6, 20001)
     dense = float(np.max(np.abs(0.004 * (x - 1.0) ** 3))) + 0.0005
     hb = cert["bounds"]["h_bound"]

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from deepmpc_verify.build import make_plan
-from deepmpc_verify.certify import certificate_for
+from deepmpc_verify.pipeline import prove
 from deepmpc_verify.config import load_config, load_config_text
 from tests.conftest import EXAMPLES
 
@@ -79,7 +79,7 @@ def _assert_no_breach(cert):
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_examples_have_no_breach_and_keep_their_verdicts(name):
     cfg = load_config(EXAMPLES / f"{name}.yaml")
-    cert, _ = certificate_for(cfg, make_plan(cfg))
+    cert = prove(make_plan(cfg)).data
     _assert_no_breach(cert)
     assert cert["verdicts"] == SHIPPED[name]
 
@@ -87,6 +87,6 @@ def test_shipped_examples_have_no_breach_and_keep_their_verdicts(name):
 @pytest.mark.parametrize("text", [DUFFING, CHAIN], ids=["duffing", "chain"])
 def test_unseen_plants_have_no_breach(text):
     cfg = load_config_text(yaml.safe_dump(yaml.safe_load(text)))
-    cert, _ = certificate_for(cfg, make_plan(cfg))
+    cert = prove(make_plan(cfg)).data
     _assert_no_breach(cert)
     assert cert["verdicts"]["assumption1"] == "certified"

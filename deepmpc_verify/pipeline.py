@@ -1,0 +1,494 @@
+"""The one pass of ``certify``: load → design → prove → simulate → judge → report.
+
+Each stage is a function of the previous stages' artefacts (docs/ARCHITECTURE.md):
+
+========== ================================================ ==========================================
+stage      artefact                                          saved as
+========== ================================================ ==========================================
+load       :class:`~deepmpc_verify.config.Config`            ``config.yaml`` (the text it was read from)
+design     :class:`~deepmpc_verify.build.Plan`               rebuilt from the config (a pure function)
+prove      :class:`Certificate` without simulation,          ``.runs/<key>.proof.json`` while a job runs
+           holding the :class:`~certificates.certificate.Proof`
+simulate   :class:`~deepmpc_verify.simulate.SimulationResult` ``simulation.json``, ``trajectories.npz``
+judge      :class:`Certificate`                              ``certificate.json``
+report     the files of the results folder                   ``report.html``, ``report.md``, figures
+========== ================================================ ==========================================
+
+The expensive proofs (SDPs, exact checks, LipSDP, IBP) run once, in
+``prove``; ``judge`` only moves empirical sides with the simulated evidence
+and decides the verdicts again from the stored constants. Progress goes to
+a :class:`Reporter` passed in by the caller; nothing here prints.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from certificates.certificate import CertificateInputs, Proof
+from certificates.certificate import judge as judge_proof
+from certificates.certificate import prove as prove_inputs
+from certificates.constants import Constant
+from controller.network import init_weights
+
+from .build import CONTROLLERS, DesignFailure, Plan, make_plan, network_spec, run_seeds
+from .config import Config, config_sha256, config_text, load_config_source
+from .output import dumps, write_json, write_npz, write_text
+
+__all__ = [
+    "Certificate",
+    "DesignFailure",
+    "Interrupted",
+    "Reporter",
+    "certify",
+    "design",
+    "judge",
+    "load",
+    "prove",
+    "report",
+    "simulate",
+]
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during the Monte Carlo runs; the message says what was saved."""
+
+
+class Reporter:
+    """Receives the progress of the long stages. This one says nothing; the CLI passes a progress bar.
+
+    :meth:`runs` is a context manager yielding ``tick(task, trajectory)``,
+    called once per finished run.
+    """
+
+    @contextmanager
+    def runs(self, label: str, total: int, trainings: int = 0) -> Iterator[Callable[..., None]]:
+        yield lambda *_: None
+
+
+# --------------------------------------------------------------------------- artefacts
+
+
+@dataclass
+class Certificate:
+    """A judged certificate (``certificate.json`` as :attr:`data`), with the artefacts it came from.
+
+    Attributes
+    ----------
+    data : dict
+        The certificate exactly as written to ``certificate.json``.
+    proof : certificates.certificate.Proof
+        The sound sides it was judged from (re-judge with :func:`judge`).
+    plan : Plan or None
+        The design (None for a certificate read back from a folder).
+    simulation : SimulationResult or None
+        The Monte Carlo evidence, or None for :func:`prove` alone.
+    claims : dict
+        The claims along trajectories (``Claim`` objects), empty without simulation.
+    out : Path or None
+        The results folder, once written.
+    """
+
+    data: dict
+    proof: Proof | None = None
+    plan: Plan | None = field(default=None, repr=False)
+    simulation: Any = field(default=None, repr=False)
+    claims: dict = field(default_factory=dict, repr=False)
+    timings: dict = field(default_factory=dict, repr=False)
+    out: Path | None = None
+
+    @property
+    def verdicts(self) -> dict[str, str]:
+        """``{condition: "certified" | "inconclusive" | "refuted"}``."""
+        return dict(self.data["verdicts"])
+
+    @property
+    def conditions(self) -> dict[str, dict]:
+        return self.data["conditions"]
+
+    @property
+    def constants(self) -> dict[str, Constant]:
+        """Every constant as a :class:`~certificates.constants.Constant` (``.sound``, ``.empirical``, ...)."""
+        return {k: Constant(c["sound"], c["empirical"], c["paper"], c["method"], c["role"], c.get("details", {}))
+                for k, c in self.data["constants"].items()}
+
+    @property
+    def all_certified(self) -> bool:
+        return bool(self.data["all_certified"])
+
+    @property
+    def defects(self) -> list[str]:
+        """Certified claims that a simulated trajectory violates."""
+        return list(self.data.get("simulation", {}).get("defects", []))
+
+    @property
+    def breaches(self) -> dict:
+        """Sound sides beaten by their own witnesses (the tripwire)."""
+        return dict(self.data.get("tripwire", {}).get("breaches", {}))
+
+    @property
+    def diverged(self) -> dict[str, list[int]]:
+        return dict(self.data.get("simulation", {}).get("diverged_runs", {}))
+
+    @property
+    def exit_code(self) -> int:
+        """What ``certify`` exits with: 0 all certified, no defect, no divergence, no breach; else 1."""
+        return 0 if (self.all_certified and not self.defects and not self.diverged and not self.breaches) else 1
+
+    def to_json(self) -> str:
+        """``certificate.json`` (deterministic: sorted keys, non-finite numbers as null)."""
+        return dumps(self.data)
+
+    @classmethod
+    def load(cls, directory: str | Path) -> Certificate:
+        """The certificate of a results folder (``certificate.json``)."""
+        path = Path(directory) / "certificate.json"
+        return cls(data=json.loads(path.read_text()), out=Path(directory))
+
+
+# --------------------------------------------------------------------------- stages
+
+
+def load(source: str | Path | dict | Config) -> Config:
+    """Stage ``load``: a validated :class:`~deepmpc_verify.config.Config`.
+
+    Parameters
+    ----------
+    source : path, dict or Config
+        A YAML file, a mapping with the same sections (a ``control.StateSpace``
+        in discrete time may stand for the linear prior: ``system: {plant: ss,
+        states: [...], inputs: [...]}``), or an already validated config.
+
+    Raises
+    ------
+    ConfigError
+        One line naming what is wrong.
+    """
+    return load_config_source(source)[0]
+
+
+def design(config: Config | str | Path | dict, controllers: list[str] | None = None, *, text: str | None = None) -> Plan:
+    """Stage ``design``: the prior, each controller's ingredients and sets, the governors' plans.
+
+    Raises :class:`DesignFailure` when a valid config has no design (an
+    empty ``U'``, an infeasible governor, ...).
+    """
+    if not isinstance(config, Config):
+        config, text = load_config_source(config)
+    plan = make_plan(config, controllers)
+    plan.text = text if text is not None else config_text(config)
+    return plan
+
+
+def prove(plan: Plan) -> Certificate:
+    """Stage ``prove``: every sound side, judged without simulated evidence.
+
+    The returned certificate carries the :class:`~certificates.certificate.Proof`
+    (``.proof``); :func:`judge` re-judges it with the evidence of a
+    simulation, without proving anything again.
+    """
+    proof = prove_inputs(certificate_inputs(plan))
+    return _judged(plan, proof)
+
+
+def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | None = None, workers: int | None = None,
+             scheduler: str | None = None, reporter: Reporter | None = None, resume: str | Path | None = None,
+             label: str = "Monte Carlo runs"):
+    """Stage ``simulate``: the Monte Carlo runs of the closed loop (a ``SimulationResult``).
+
+    ``workers`` local processes (default: the cores) or a Dask ``scheduler``;
+    with ``resume`` (a results folder), finished runs are kept in
+    ``resume/.runs`` and an interrupted call resumes from them. Ctrl-C
+    raises :class:`Interrupted` saying what is saved.
+    """
+    from .montecarlo import WorkerDied, make_executor
+    from .simulate import run_simulation
+
+    names = list(controllers or plan.ingredients)
+    n_runs = runs or plan.cfg.monte_carlo.runs
+    reporter = reporter or Reporter()
+    cache = run_cache(Path(resume), plan.cfg, names) if resume is not None else None
+    executor = make_executor(workers) if scheduler is None else _dask_executor(scheduler)
+    saved = (lambda: f"{cache.count()} finished runs are saved in {cache.folder}") if cache else (lambda: "nothing is saved")
+    try:
+        with reporter.runs(label, n_runs * len(names), expected_trainings(plan.cfg, names, n_runs)) as tick:
+            return run_simulation(plan.cfg, plan.text, plan, names, n_runs, executor, on_done=tick, cache=cache)
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted: {saved()}; rerun the same command to resume") from None
+    except WorkerDied as exc:
+        raise RuntimeError(f"{exc}; {saved()}: rerun the same command to resume") from None
+    finally:
+        if hasattr(executor, "close"):
+            executor.close()
+
+
+def judge(plan: Plan, proved: Certificate, simulation=None) -> Certificate:
+    """Stage ``judge``: the claims along the trajectories, the evidence on the empirical sides, the verdicts.
+
+    ``proved`` is the result of :func:`prove` (its sound sides are not
+    recomputed); ``simulation`` the result of :func:`simulate`, or None.
+    """
+    from .claims import check_claims, defects
+    from .observed import empirical_beta, ultimate_bounds, witnesses
+
+    if simulation is None:
+        return _judged(plan, proved.proof)
+    t0 = time.perf_counter()
+    cert0 = proved.data
+    claims = check_claims(plan, cert0, simulation.arrays)
+    ctrl = cert0["controller"]
+    arr = simulation.arrays.get(ctrl)
+    beta = updates = ub = None
+    if arr is not None:
+        c_hat = cert0["constants"]["c3_hat"]["details"].get("c_hat_sound", cert0["constants"]["c"]["sound"])
+        beta = empirical_beta(plan, ctrl, arr, c_hat) if ctrl != "tube" else None
+        updates = witnesses(plan, ctrl, arr, cert0["constants"]["c"]["sound"])
+    data = judge_proof(proved.proof, beta, updates)
+    if arr is not None:
+        ub = ultimate_bounds(plan, ctrl, arr, data)
+    diverged = {n: c["diverged_runs"] for n, c in simulation.summary["controllers"].items() if c["diverged_runs"]}
+    data["simulation"] = {
+        "runs": simulation.runs,
+        "controllers": list(simulation.arrays),
+        "claims": {k: c.to_dict() for k, c in claims.items()},
+        "defects": defects(claims),
+        "diverged_runs": diverged,
+        "observed": {"ultimate_bounds": ub, "beta": beta},
+    }
+    data["choices"] = choices(plan)
+    return Certificate(data=data, proof=proved.proof, plan=plan, simulation=simulation, claims=claims,
+                       timings={**proved.timings, "judge_s": time.perf_counter() - t0})
+
+
+def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_info: dict | None = None) -> Path:
+    """Stage ``report``: write the results folder and render ``report.html`` and ``report.md`` from it.
+
+    Writes ``config.yaml``, ``certificate.json``, and with a simulation
+    ``simulation.json``, ``trajectories.npz``, ``run.json``; the report is
+    rendered from those files only (``deepmpc-verify report DIR`` runs the
+    same rendering).
+    """
+    from .report import render
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plan, sim = cert.plan, cert.simulation
+    write_text(out / "config.yaml", text if text is not None else plan.text)
+    write_json(out / "certificate.json", cert.data)
+    if sim is not None:
+        write_json(out / "simulation.json", sim.summary)
+        flat = {f"{name}/{k}": v for name, arrs in sim.arrays.items() for k, v in arrs.items()}
+        write_npz(out / "trajectories.npz", flat)
+    info = dict(run_info if run_info is not None else (sim.run_info if sim is not None else {}))
+    if info:
+        write_json(out / "run.json", info)
+    if sim is not None:
+        render(out)
+    cert.out = out
+    return out
+
+
+def certify(config: str | Path | dict | Config, runs: int | None = None, out: str | Path | None = None, *,
+            workers: int | None = None, scheduler: str | None = None, reporter: Reporter | None = None) -> Certificate:
+    """The whole pass: load, design, prove, simulate, judge and (with ``out``) report.
+
+    Parameters
+    ----------
+    config : path, dict or Config
+        The design (see :func:`load`).
+    runs : int, optional
+        Monte Carlo runs per controller (default ``monte_carlo.runs``).
+    out : path, optional
+        Results folder: ``certificate.json``, ``simulation.json``,
+        ``trajectories.npz``, ``run.json``, ``config.yaml``, the figures and
+        ``report.html``. Finished runs are kept in ``out/.runs`` until the
+        job completes, so an interrupted call resumes. Without ``out``
+        nothing is written.
+    workers, scheduler
+        Local worker processes (default: the cores), or a Dask scheduler address.
+    reporter : Reporter, optional
+        Receives progress (default: silent).
+
+    Returns
+    -------
+    Certificate
+        ``.verdicts``, ``.constants``, ``.exit_code``, ``.data`` (``certificate.json``).
+
+    Examples
+    --------
+    >>> cert = certify("deepmpc_verify/examples/wing-rock-small.yaml", runs=2)  # doctest: +SKIP
+    >>> cert.verdicts["proposition1"]  # doctest: +SKIP
+    'certified'
+    """
+    t0 = time.perf_counter()
+    cfg, text = load_config_source(config)
+    t_load = time.perf_counter()
+    plan = design(cfg, text=text)
+    t_design = time.perf_counter()
+    names = list(cfg.simulation.controllers)
+    cache = run_cache(Path(out), cfg, names) if out is not None else None
+    proved, resumed = _prove_or_resume(plan, cache)
+    t_prove = time.perf_counter()
+    sim = simulate(plan, runs, workers=workers, scheduler=scheduler, reporter=reporter, resume=out)
+    t_sim = time.perf_counter()
+    cert = judge(plan, proved, sim)
+    t_judge = time.perf_counter()
+    run_info = dict(sim.run_info)
+    run_info["timings"] = {
+        **sim.run_info["timings"],
+        "certificate_s": t_prove - t_load,
+        "monte_carlo_s": sim.run_info["timings"]["total_s"],
+        "claims_s": t_judge - t_sim,
+        "certificate": proved.timings,
+        "stages": {"load_s": t_load - t0, "design_s": t_design - t_load, "prove_s": t_prove - t_design,
+                   "simulate_s": t_sim - t_prove, "judge_s": t_judge - t_sim},
+        "proof_passes": 0 if resumed else 1,
+    }
+    run_info["choices"] = cert.data["choices"]
+    cert.timings = run_info["timings"]
+    if out is not None:
+        report(cert, out, text=text, run_info=run_info)
+        run_info["timings"]["stages"]["report_s"] = time.perf_counter() - t_judge
+        run_info["timings"]["total_s"] = time.perf_counter() - t0
+        write_json(Path(out) / "run.json", run_info)
+        cache.clear()
+    return cert
+
+
+# --------------------------------------------------------------------------- helpers of the stages
+
+
+def _judged(plan: Plan, proof: Proof) -> Certificate:
+    data = judge_proof(proof)
+    data["choices"] = choices(plan)
+    return Certificate(data=data, proof=proof, plan=plan, timings=dict(proof.timings))
+
+
+def _prove_or_resume(plan: Plan, cache) -> tuple[Certificate, bool]:
+    """The proof of an interrupted job with the same config when it is saved, else a new one (saved)."""
+    path = cache.folder / f"{cache.key}.proof.json" if cache is not None else None
+    if path is not None and path.exists():
+        try:
+            proof = Proof.from_dict(json.loads(path.read_text()))
+            return _judged(plan, proof), True
+        except (OSError, ValueError, TypeError, KeyError):
+            pass  # a damaged file: prove again
+    proved = prove(plan)
+    if path is not None:
+        from .output import write_bytes
+
+        write_bytes(path, json.dumps(proved.proof.to_dict(), sort_keys=True).encode())
+    return proved, False
+
+
+def run_cache(out: Path, cfg: Config, names: list[str]):
+    """Where finished runs (and the proof) are kept until the job completes (resume after an interruption)."""
+    from .montecarlo import RunCache
+
+    key = hashlib.sha256((config_sha256(cfg) + "|" + ",".join(names)).encode()).hexdigest()
+    return RunCache(Path(out) / ".runs", key)
+
+
+def expected_trainings(cfg: Config, names: list[str], runs: int) -> int:
+    """Retraining instants over all runs of the learning controllers (for a progress bar)."""
+    n = cfg.network
+    per_run = len([t for t in range(1, cfg.simulation.steps)
+                   if t % n.retrain_every == 0 and min(t + 1, n.buffer.p_max) >= n.buffer.p0])
+    return per_run * runs * sum(1 for c in names if c != "tube")
+
+
+def certified_controller(cfg: Config) -> str:
+    """The controller the certificate is about: deep, else shallow, else tube."""
+    names = cfg.simulation.controllers
+    for n in ("deep", "shallow", "tube"):
+        if n in names:
+            return n
+    return names[0]
+
+
+def assumption3_evidence(cfg: Config) -> dict:
+    """What the uncertainty model says about Assumption 3 before any simulation."""
+    model = cfg.uncertainty.model
+    if model.noise_bound > 0:
+        return {
+            "refuted": True,
+            "reason": (
+                f"h contains the noise omega_t on [-{model.noise_bound:g}, {model.noise_bound:g}]: at x = 0, "
+                "eps_j(0) = h(0) - W*^T phi_j(0) is random and nonzero with positive probability for every W*, "
+                "while |eps_j(0)| <= beta |0|^2 = 0 is required"
+            ),
+        }
+    if model.kind == "wing_rock_paper" and model.amplitude != 0:
+        return {
+            "refuted": True,
+            "reason": "h switches with v_t between amplitude and 0 at the same state, so no fixed W* makes "
+                      "eps_j(0) = 0 on both phases",
+        }
+    return {"refuted": False, "reason": "h is a function of the state: a quadratic bound on eps_j is possible but not proven"}
+
+
+def initial_network(cfg: Config, name: str):
+    """``(weights, activations, description)`` of the initial network of run 0 (None for tube MPC)."""
+    if name == "tube":
+        return None
+    layers, acts = network_spec(cfg, name)
+    seeds = run_seeds(cfg.seed, 0)
+    rng = np.random.default_rng([seeds["network"], CONTROLLERS.index(name)])
+    return init_weights(layers, rng), tuple(acts), f"the initial {name} network of run 0 (layers {layers})"
+
+
+def certificate_inputs(plan: Plan) -> CertificateInputs:
+    """What :func:`certificates.certificate.prove` needs, from the design."""
+    cfg, dz = plan.cfg, plan.dz
+    name = certified_controller(cfg)
+    if name not in plan.ingredients:
+        raise DesignFailure(f"the certified controller {name} is not designed (controllers: {', '.join(plan.ingredients)})")
+    return CertificateInputs(
+        name=cfg.name,
+        config_sha256=config_sha256(cfg),
+        controller=name,
+        prior=dz.prior,
+        Q=dz.Q, R=dz.R, N=dz.N, u_max=dz.u_max, x_min=dz.x_min, x_max=dz.x_max,
+        theta=dz.theta, W_bar=dz.W_bar,
+        ingredients=plan.ingredients,
+        h_bound=plan.h_bound,
+        state_names=dz.states, input_names=dz.inputs,
+        network=initial_network(cfg, name),
+        assumption3_evidence=assumption3_evidence(cfg),
+        notes=list(plan.governor_notes.values()),
+    )
+
+
+def choices(plan: Plan) -> list[str]:
+    """The values this design uses where the paper is silent (stated in every report)."""
+    cfg, dz, n = plan.cfg, plan.dz, plan.cfg.network
+    model = cfg.uncertainty.model
+    std = model.noise_std if model.noise_std is not None else model.noise_bound / 3
+    terminal, tightening = dz.prior.describe(cfg.mpc.terminal, cfg.mpc.tightening, cfg.mpc.disturbance_set)
+    return [
+        f"MPC horizon N = {dz.N}; governor horizon N_g = {dz.N_gov} (x^r_N = 0 needs it; the terminal cost is taken about x^r_(t+N) while the reference moves, and Proposition 1 and Theorem 1 are analysed from t = N_g on)",
+        f"Q = {np.round(dz.Q, 6).tolist()}, R = {np.round(dz.R, 6).tolist()} for the MPC and the governor"
+        + ("" if (np.array_equal(dz.Q, dz.Q_gov) and np.array_equal(dz.R, dz.R_gov)) else " (governor: its own Q, R)"),
+        terminal,
+        f"theta = {dz.theta:g}, W_bar_i = {dz.W_bar.tolist()}, K_0 = 0",
+        f"buffer p_max = {n.buffer.p_max}, p0 = {n.buffer.p0}, selection {n.buffer.selection} on the {n.buffer.svd_on} vector",
+        f"retraining every {n.retrain_every} steps, {n.trainer} trainer, weights applied {n.training_delay} steps later; {n.epochs} epochs of {('mini-batches of ' + str(n.batch_size)) if n.batch_size else ('the full batch of p0 = ' + str(n.buffer.p0))}, lr {n.lr:g}, momentum {n.momentum:g}; labels: {n.labels}",
+        f"shallow network: layers {n.shallow_layers}, activations {n.shallow_activations}",
+        f"noise: truncated normal on [-{model.noise_bound:g}, {model.noise_bound:g}] with deviation {std:g}",
+        f"run length {cfg.simulation.steps} steps, {cfg.monte_carlo.runs} Monte Carlo runs (unless --runs), seed {cfg.seed}",
+        tightening,
+        "governor state constraints on x^r_1 .. x^r_(N-1) (x^r_0 = x_0 is given)",
+    ]
+
+
+def _dask_executor(address: str):
+    from .montecarlo import DaskExecutor
+
+    return DaskExecutor(address)

@@ -1,0 +1,29 @@
+"""Progress bars on stderr (rich): the :class:`~deepmpc_verify.pipeline.Reporter` the CLI passes in."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+from .pipeline import Reporter
+
+
+class ProgressBars(Reporter):
+    """Bars for the runs and for the trainings of the hidden layers they contain."""
+
+    @contextmanager
+    def runs(self, label: str, total: int, trainings: int = 0):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        console = Console(stderr=True)
+        with Progress(TextColumn("{task.description:<18}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      console=console, transient=False) as progress:
+            runs = progress.add_task(label, total=total)
+            train = progress.add_task("trainings", total=trainings or None) if trainings else None
+
+            def tick(task=None, traj=None):
+                progress.advance(runs)
+                if train is not None and traj is not None:
+                    progress.advance(train, len(traj.events))
+
+            yield tick
