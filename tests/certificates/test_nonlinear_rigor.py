@@ -286,7 +286,7 @@ def _prior_cases():
     cases = {}
     for name, (fn, gn) in SHIPPED.items():
         dz = Design(load_config(EXAMPLES / f"{name}.yaml"))
-        cases[name] = (dz.prior, np.asarray(dz.x_min, float), np.asarray(dz.x_max, float), fn, gn)
+        cases[name] = (dz.prior.model, np.asarray(dz.x_min, float), np.asarray(dz.x_max, float), fn, gn)
     for name, c in NEW_PRIORS.items():
         cases[name] = (make_prior(c["states"], c["f"], c["g"]), np.asarray(c["lo"]), np.asarray(c["hi"]), c["fn"], c["gn"])
     return cases
@@ -508,7 +508,7 @@ def test_shipped_terminal_in_mpmath(shipped, name):
     fn, gn = SHIPPED[name]
     ing, dz = plan.ingredients["deep"], plan.dz
     assert ing.terminal.exact and ing.terminal.alpha_exact
-    _terminal_checks(dz.prior, fn, gn, ing.terminal, dz.Q, dz.R, ing.u_prime, np.random.default_rng(41), n_dirs=32)
+    _terminal_checks(dz.prior.model, fn, gn, ing.terminal, dz.Q, dz.R, ing.u_prime, np.random.default_rng(41), n_dirs=32)
 
 
 def _tube_checks(prior, fn, gn, Z, K, lo, hi, u_prime, radius, rng):
@@ -565,7 +565,7 @@ def test_shipped_tube_in_mpmath(shipped, name):
     Z = ing.Z
     assert isinstance(Z, EllipsoidTube) and Z.lam < 1
     radius = np.array([float(mpf(a) + mpf(b)) for a, b in zip(ing.bounds.ua_max_i, ing.bounds.h_bound)])
-    _tube_checks(dz.prior, fn, gn, Z, ing.terminal.K, dz.x_min, dz.x_max, ing.u_prime, radius * (1 - 1e-15),
+    _tube_checks(dz.prior.model, fn, gn, Z, ing.terminal.K, dz.x_min, dz.x_max, ing.u_prime, radius * (1 - 1e-15),
                  np.random.default_rng(51))
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from deepmpc_verify.build import make_plan, nonlinear_lipschitz
+from deepmpc_verify.build import make_plan
 from deepmpc_verify.cli import main
 from deepmpc_verify.config import ConfigError, Design, load_config, load_config_text
 from tests.conftest import EXAMPLES
@@ -28,15 +28,16 @@ def test_sound_lipschitz_constants_bracket_dense_sampling_within_1_percent(name)
     import casadi as ca
 
     dz = Design(load_config(EXAMPLES / f"{name}.yaml"))
-    lip = nonlinear_lipschitz(dz)
-    x = dz.prior._x_sym
-    Jf = ca.Function("Jf", [x], [ca.jacobian(dz.prior._f_sx, x)])
+    lip = dz.prior.lipschitz_bounds(dz.x_min, dz.x_max)
+    model = dz.prior.model
+    x = model._x_sym
+    Jf = ca.Function("Jf", [x], [ca.jacobian(model._f_sx, x)])
     dense_Lf = _dense_sup(lambda p: np.linalg.norm(np.asarray(Jf(p)), 2), dz.x_min, dz.x_max)
     assert lip["L_f"]["sound"] >= dense_Lf * (1 - 1e-12)
     assert lip["L_f"]["sound"] <= 1.01 * dense_Lf
-    dense_dg = _dense_sup(lambda p: np.linalg.norm(dz.prior.g(p), 2), dz.x_min, dz.x_max)
+    dense_dg = _dense_sup(lambda p: np.linalg.norm(model.g(p), 2), dz.x_min, dz.x_max)
     assert dense_dg * (1 - 1e-12) <= lip["delta_g"]["sound"] <= 1.01 * dense_dg
-    Jg = ca.Function("Jg", [x], [ca.jacobian(dz.prior._g_sx[:, 0], x)])
+    Jg = ca.Function("Jg", [x], [ca.jacobian(model._g_sx[:, 0], x)])
     dense_Lg = _dense_sup(lambda p: np.linalg.norm(np.asarray(Jg(p)), 2), dz.x_min, dz.x_max)
     assert lip["L_g"]["sound"] >= dense_Lg * (1 - 1e-12)
     assert lip["L_g"]["sound"] <= 1.01 * dense_Lg + 1e-12
@@ -55,7 +56,7 @@ def test_terminal_decrease_holds_for_the_nonlinear_prior_on_samples_of_X_f(name)
         z = rng.standard_normal(2)
         x = L @ (z / np.linalg.norm(z) * rng.uniform() ** 0.5)
         u = K @ x
-        x_next = dz.prior.f_bar(x, u)
+        x_next = dz.prior.model.f_bar(x, u)
         phi = x_next @ P @ x_next - x @ P @ x + x @ dz.Q @ x + u @ dz.R @ u
         assert phi <= 1e-12
         assert np.all(np.abs(u) <= plan.ingredients["deep"].u_prime + 1e-12)
@@ -68,7 +69,7 @@ def test_lipschitz_tube_is_invariant_for_sampled_errors():
     cfg["adaptive"]["W_bar"] = [0.02]
     config = load_config_text(yaml.safe_dump(cfg))
     plan = make_plan(config, ["deep"])
-    ing, prior = plan.ingredients["deep"], plan.dz.prior
+    ing, prior = plan.ingredients["deep"], plan.dz.prior.model
     assert ing.tightening_feasible, ing.tightening_reason
     Z, K = ing.Z, ing.terminal.K
     rng = np.random.default_rng(1)

@@ -145,7 +145,7 @@ def test_killed_background_trainer_keeps_weights_and_the_run_completes():
         trainer.process.kill()
 
     threading.Thread(target=killer, daemon=True).start()
-    tr = simulate(plan.prior, make_uncertainty(config, plan.dz), ctrl, plan.dz.x0, 160, np.random.default_rng(0), pace_s=0.01)
+    tr = simulate(plan.prior.model, make_uncertainty(config, plan.dz), ctrl, plan.dz.x0, 160, np.random.default_rng(0), pace_s=0.01)
     assert tr.diverged_at is None and np.all(np.isfinite(tr.x))
     statuses = [e["status"] for e in tr.events]
     assert "trainer_died" in statuses and "applied" not in statuses

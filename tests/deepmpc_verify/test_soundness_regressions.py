@@ -90,9 +90,9 @@ def test_a_stated_bound_that_holds_is_used_as_an_assumption(tmp_path):
 
 
 def test_a_deliberately_broken_sound_side_is_a_defect(tmp_path, monkeypatch, capsys):
-    import certificates.certificate as certificate
+    import certificates.constants as constants
 
-    original = certificate.value_constants
+    original = constants.value_constants
 
     def broken(*args, **kwargs):
         vc = original(*args, **kwargs)
@@ -100,7 +100,7 @@ def test_a_deliberately_broken_sound_side_is_a_defect(tmp_path, monkeypatch, cap
         c3.sound = 0.5 * c3.empirical  # a "sound" Lipschitz constant below a witness
         return vc
 
-    monkeypatch.setattr(certificate, "value_constants", broken)
+    monkeypatch.setattr(constants, "value_constants", broken)
     out = tmp_path / "out"
     code = _certify(_config(tmp_path, "wing-rock-small"), out)
     cert = json.loads((out / "certificate.json").read_text())
