@@ -64,7 +64,7 @@ def _reporter(quiet: bool):
 def cmd_simulate(args) -> int:
     """Simulate the closed loop: simulation.json, trajectories.npz, run.json and figures."""
     from . import pipeline
-    from .simulate import write_simulation
+    from .simulation import write_simulation
 
     _positive("--runs", args.runs)
     _positive("--workers", args.workers)
@@ -163,7 +163,7 @@ def verdict_table(cert: dict) -> str:
 
 def cmd_report(args) -> int:
     """Re-render report.html and report.md from the saved results."""
-    from .report import rerender
+    from .reporting import rerender
 
     if not args.directory.is_dir():
         raise ConfigError(f"{args.directory}: no such results folder")

@@ -9,7 +9,7 @@ load       :class:`~deepmpc_verify.config.Config`            ``config.yaml`` (th
 design     :class:`~deepmpc_verify.build.Plan`               rebuilt from the config (a pure function)
 prove      :class:`Certificate` without simulation,          ``.runs/<key>.proof.json`` while a job runs
            holding the :class:`~certificates.certificate.Proof`
-simulate   :class:`~deepmpc_verify.simulate.SimulationResult` ``simulation.json``, ``trajectories.npz``
+simulate   :class:`~deepmpc_verify.simulation.SimulationResult` ``simulation.json``, ``trajectories.npz``
 judge      :class:`Certificate`                              ``certificate.json``
 report     the files of the results folder                   ``report.html``, ``report.md``, figures
 ========== ================================================ ==========================================
@@ -209,7 +209,7 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
     raises :class:`Interrupted` saying what is saved.
     """
     from .montecarlo import WorkerDied, make_executor
-    from .simulate import run_simulation
+    from .simulation import run_simulation
 
     names = list(controllers or plan.ingredients)
     n_runs = runs or plan.cfg.monte_carlo.runs
@@ -275,7 +275,7 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
     rendered from those files only (``deepmpc-verify report DIR`` runs the
     same rendering).
     """
-    from .report import render
+    from .reporting import render
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,7 @@ import yaml
 
 from deepmpc_verify.config import Design, load_config_text
 from deepmpc_verify.montecarlo import InProcess, run_monte_carlo
-from deepmpc_verify.simulate import input_violation, state_violation
+from deepmpc_verify.simulation import input_violation, state_violation
 
 
 def _run(text: str, controllers, runs: int):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from deepmpc_verify.report import LEDGER, ledger_link
+from deepmpc_verify.reporting import LEDGER, ledger_link
 
 ROOT = Path(__file__).resolve().parents[2]
 TEXT = LEDGER.read_text()

@@ -102,7 +102,7 @@ def test_qp_solver_failure_falls_back_and_is_counted(monkeypatch):
     from deepmpc_verify.build import make_plan
     from deepmpc_verify.config import load_config_text
     from deepmpc_verify.montecarlo import InProcess, run_monte_carlo
-    from deepmpc_verify.simulate import run_simulation
+    from deepmpc_verify.simulation import run_simulation
 
     cfg = yaml.safe_load((EXAMPLES / "wing-rock.yaml").read_text())
     cfg["simulation"]["steps"] = 40

@@ -23,7 +23,7 @@ from deepmpc_verify.claims import check_claims
 from deepmpc_verify.cli import main
 from deepmpc_verify.config import load_config, load_config_text
 from deepmpc_verify.observed import ultimate_bounds
-from deepmpc_verify.simulate import load_arrays
+from deepmpc_verify.simulation import load_arrays
 from tests.conftest import EXAMPLES
 
 

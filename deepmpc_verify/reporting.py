@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .output import write_text
-from .simulate import figures_from_saved, load_arrays
+from .simulation import figures_from_saved, load_arrays
 
 VERDICT_COLORS = {"certified": "#1a7f37", "inconclusive": "#9a6700", "refuted": "#cf222e"}
 
