@@ -64,7 +64,6 @@ def _reporter(quiet: bool):
 def cmd_simulate(args) -> int:
     """Simulate the closed loop: simulation.json, trajectories.npz, run.json and figures."""
     from . import pipeline
-    from .simulation import write_simulation
 
     _positive("--runs", args.runs)
     _positive("--workers", args.workers)
@@ -72,11 +71,10 @@ def cmd_simulate(args) -> int:
     names = _parse_controllers(args.controllers, cfg.simulation.controllers)
     out = args.out or _default_out(args.config)
     _check_out(out)
-    plan = pipeline.design(args.config, names)
+    plan = pipeline.design(cfg, names)
     result = pipeline.simulate(plan, args.runs, controllers=names, workers=args.workers,
                                reporter=_reporter(args.quiet), resume=out, label="simulating")
-    write_simulation(result, out)
-    pipeline.run_cache(out, cfg, names).clear()
+    pipeline.write_simulation(plan, result, out)
     if not args.quiet:
         _print_simulation(result.summary, out)
     return 0
@@ -103,7 +101,6 @@ def cmd_certify(args) -> int:
 
     _positive("--runs", args.runs)
     _positive("--workers", args.workers)
-    pipeline.load(args.config)  # bad input: exit 2 before anything is written
     out = args.out or _default_out(args.config)
     _check_out(out)
     cert = pipeline.certify(args.config, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,

@@ -54,6 +54,7 @@ __all__ = [
     "prove",
     "report",
     "simulate",
+    "write_simulation",
 ]
 
 
@@ -265,6 +266,19 @@ def judge(plan: Plan, proved: Certificate, simulation=None) -> Certificate:
     data["choices"] = choices(plan)
     return Certificate(data=data, proof=proved.proof, plan=plan, simulation=simulation, claims=claims,
                        timings={**proved.timings, "judge_s": time.perf_counter() - t0})
+
+
+def write_simulation(plan: Plan, result, out: str | Path) -> Path:
+    """``simulate``'s own results folder: ``simulation.json``, ``trajectories.npz``, ``run.json``, figures.
+
+    The finished runs kept for resuming (``out/.runs``) are removed once the files are written.
+    """
+    from .simulation import write_simulation as write
+
+    out = Path(out)
+    write(result, out)
+    run_cache(out, plan.cfg, list(result.arrays)).clear()
+    return out
 
 
 def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_info: dict | None = None) -> Path:

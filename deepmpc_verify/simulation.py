@@ -50,7 +50,21 @@ class SimulationResult:
     @property
     def runs(self) -> int:
         """Runs per controller."""
-        return len(next(iter(self.trajectories.values())))
+        return int(next(iter(self.arrays.values()))["x"].shape[0])
+
+    @classmethod
+    def load(cls, directory: Path, plan: Plan | None = None) -> SimulationResult:
+        """The saved evidence of a results folder (``simulation.json``, ``trajectories.npz``, ``run.json``).
+
+        The per-run ``Trajectory`` objects are not saved: ``trajectories`` is empty.
+        """
+        import json
+
+        d = Path(directory)
+        run = d / "run.json"
+        return cls(plan=plan, trajectories={}, arrays=load_arrays(d / "trajectories.npz"),
+                   summary=json.loads((d / "simulation.json").read_text()),
+                   run_info=json.loads(run.read_text()) if run.exists() else {})
 
 
 def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: str) -> dict:
