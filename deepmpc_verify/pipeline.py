@@ -178,8 +178,26 @@ def load(source: str | Path | dict | Config) -> Config:
 def design(config: Config | str | Path | dict, controllers: list[str] | None = None, *, text: str | None = None) -> Plan:
     """Stage ``design``: the prior, each controller's ingredients and sets, the governors' plans.
 
-    Raises :class:`DesignFailure` when a valid config has no design (an
-    empty ``U'``, an infeasible governor, ...).
+    Parameters
+    ----------
+    config : Config, path or dict
+        The validated config (or anything :func:`load` accepts).
+    controllers : list of str, optional
+        A subset of ``tube``, ``shallow``, ``deep`` (default ``simulation.controllers``).
+    text : str, optional
+        The YAML text the config was read from (written as ``config.yaml``);
+        default: the config's own YAML.
+
+    Returns
+    -------
+    Plan
+        ``plan.prior`` (a :class:`certificates.priors.Prior`), ``plan.ingredients``,
+        ``plan.references``, ``plan.governor_sets``, ``plan.h_bound``.
+
+    Raises
+    ------
+    DesignFailure
+        A valid config without a design (an empty ``U'``, an infeasible governor, ...).
     """
     if not isinstance(config, Config):
         config, text = load_config_source(config)
@@ -191,9 +209,18 @@ def design(config: Config | str | Path | dict, controllers: list[str] | None = N
 def prove(plan: Plan) -> Certificate:
     """Stage ``prove``: every sound side, judged without simulated evidence.
 
-    The returned certificate carries the :class:`~certificates.certificate.Proof`
-    (``.proof``); :func:`judge` re-judges it with the evidence of a
-    simulation, without proving anything again.
+    Parameters
+    ----------
+    plan : Plan
+        From :func:`design`.
+
+    Returns
+    -------
+    Certificate
+        Verdicts and constants from the proofs and the tool's own sampling
+        (no ``simulation`` section). ``.proof`` holds the
+        :class:`~certificates.certificate.Proof`; :func:`judge` re-judges it
+        with the evidence of a simulation without proving anything again.
     """
     proof = prove_inputs(certificate_inputs(plan))
     return _judged(plan, proof)
@@ -202,12 +229,34 @@ def prove(plan: Plan) -> Certificate:
 def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | None = None, workers: int | None = None,
              scheduler: str | None = None, reporter: Reporter | None = None, resume: str | Path | None = None,
              label: str = "Monte Carlo runs"):
-    """Stage ``simulate``: the Monte Carlo runs of the closed loop (a ``SimulationResult``).
+    """Stage ``simulate``: the Monte Carlo runs of the closed loop.
 
-    ``workers`` local processes (default: the cores) or a Dask ``scheduler``;
-    with ``resume`` (a results folder), finished runs are kept in
-    ``resume/.runs`` and an interrupted call resumes from them. Ctrl-C
-    raises :class:`Interrupted` saying what is saved.
+    Parameters
+    ----------
+    plan : Plan
+        From :func:`design`.
+    runs : int, optional
+        Runs per controller (default ``monte_carlo.runs``).
+    controllers : list of str, optional
+        Which of the plan's controllers to run (default: all).
+    workers, scheduler
+        Local worker processes (default: the cores), or a Dask scheduler address.
+    reporter : Reporter, optional
+        Receives a tick per finished run (default: silent).
+    resume : path, optional
+        A results folder: finished runs are kept in ``resume/.runs`` and an
+        interrupted call resumes from them.
+
+    Returns
+    -------
+    SimulationResult
+        ``.arrays`` (per controller, every run's ``x``, ``u``, ``u_a``, ``h``, ``V``, ...),
+        ``.summary`` (``simulation.json``), ``.run_info`` (timings, training events).
+
+    Raises
+    ------
+    Interrupted
+        Ctrl-C; the message says how many runs are saved.
     """
     from .montecarlo import WorkerDied, make_executor
     from .simulation import run_simulation
@@ -233,8 +282,21 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
 def judge(plan: Plan, proved: Certificate, simulation=None) -> Certificate:
     """Stage ``judge``: the claims along the trajectories, the evidence on the empirical sides, the verdicts.
 
-    ``proved`` is the result of :func:`prove` (its sound sides are not
-    recomputed); ``simulation`` the result of :func:`simulate`, or None.
+    Parameters
+    ----------
+    plan : Plan
+        From :func:`design`.
+    proved : Certificate
+        From :func:`prove`; its sound sides are used as they are, never recomputed.
+    simulation : SimulationResult, optional
+        From :func:`simulate` (or ``SimulationResult.load(folder)``); None
+        judges the proof alone.
+
+    Returns
+    -------
+    Certificate
+        With ``simulation`` (claims, defects, diverged runs, observed bounds)
+        and the verdicts decided again with the simulated witnesses.
     """
     from .claims import check_claims, defects
     from .observed import empirical_beta, ultimate_bounds, witnesses
