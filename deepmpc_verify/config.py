@@ -766,7 +766,7 @@ def _mapping_text(data: dict) -> str:
 
 
 def _plain(v: Any) -> Any:
-    """numpy arrays and scalars as lists and Python numbers (anything else is left for YAML to refuse)."""
+    """numpy arrays and scalars as lists, Python numbers and strings (anything else is left for YAML to refuse)."""
     if isinstance(v, dict):
         return {k: _plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -779,6 +779,8 @@ def _plain(v: Any) -> Any:
         return int(v)
     if isinstance(v, np.floating):
         return float(v)
+    if isinstance(v, np.str_):
+        return str(v)
     return v
 
 

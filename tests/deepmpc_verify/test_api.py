@@ -134,6 +134,14 @@ def test_a_value_that_is_not_plain_data_is_one_line_config_error(where):
     assert "\n" not in str(exc.value)
 
 
+def test_numpy_values_in_a_mapping_are_plain_numbers_and_strings():
+    raw = _raw()
+    raw["system"]["states"] = list(np.array(raw["system"]["states"]))  # numpy strings
+    raw["constraints"]["x_max"] = np.array(deepmpc_verify.load_config(_raw()).constraints.x_max)
+    raw["seed"] = np.int64(raw["seed"])
+    assert deepmpc_verify.load_config(raw) == deepmpc_verify.load_config(PATH)
+
+
 # --------------------------------------------------------------------------- c. one proof per certify
 
 
