@@ -64,14 +64,15 @@ def _reporter(quiet: bool):
 def cmd_simulate(args) -> int:
     """Simulate the closed loop: simulation.json, trajectories.npz, run.json and figures."""
     from . import pipeline
+    from .config import load_config_source
 
     _positive("--runs", args.runs)
     _positive("--workers", args.workers)
-    cfg = pipeline.load(args.config)
+    cfg, text = load_config_source(args.config)
     names = _parse_controllers(args.controllers, cfg.simulation.controllers)
     out = args.out or _default_out(args.config)
     _check_out(out)
-    plan = pipeline.design(cfg, names)
+    plan = pipeline.design(cfg, names, text=text)
     result = pipeline.simulate(plan, args.runs, controllers=names, workers=args.workers,
                                reporter=_reporter(args.quiet), resume=out, label="simulating")
     pipeline.write_simulation(plan, result, out)
@@ -98,13 +99,15 @@ def _print_simulation(summary: dict, out: Path) -> None:
 def cmd_certify(args) -> int:
     """Certify a design: certificate.json, Monte Carlo, claims along trajectories, report."""
     from . import pipeline
+    from .config import load_config_source
 
     _positive("--runs", args.runs)
     _positive("--workers", args.workers)
+    cfg, text = load_config_source(args.config)
     out = args.out or _default_out(args.config)
     _check_out(out)
-    cert = pipeline.certify(args.config, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,
-                            reporter=_reporter(args.quiet))
+    cert = pipeline.certify(cfg, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,
+                            reporter=_reporter(args.quiet), text=text)
     if args.json:
         sys.stdout.write(cert.to_json())
     _print_certificate(cert, out, args.quiet)

@@ -372,7 +372,8 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
 
 
 def certify(config: str | Path | dict | Config, runs: int | None = None, out: str | Path | None = None, *,
-            workers: int | None = None, scheduler: str | None = None, reporter: Reporter | None = None) -> Certificate:
+            workers: int | None = None, scheduler: str | None = None, reporter: Reporter | None = None,
+            text: str | None = None) -> Certificate:
     """The whole pass: load, design, prove, simulate, judge and (with ``out``) report.
 
     Parameters
@@ -391,6 +392,8 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
         Local worker processes (default: the cores), or a Dask scheduler address.
     reporter : Reporter, optional
         Receives progress (default: silent).
+    text : str, optional
+        With a ``Config``: the YAML text it was read from (written as ``config.yaml``).
 
     Returns
     -------
@@ -404,7 +407,8 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     'certified'
     """
     t0 = time.perf_counter()
-    cfg, text = load_config_source(config)
+    cfg, canonical = load_config_source(config)
+    text = text if (text is not None and isinstance(config, Config)) else canonical
     t_load = time.perf_counter()
     plan = design(cfg, text=text)
     t_design = time.perf_counter()
