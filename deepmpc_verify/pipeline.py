@@ -301,6 +301,8 @@ def judge(plan: Plan, proved: Certificate, simulation=None) -> Certificate:
     from .claims import check_claims, defects
     from .observed import empirical_beta, ultimate_bounds, witnesses
 
+    if proved.proof is None:
+        raise ValueError("judge needs the proof of prove(plan) (a certificate read back from a folder has none)")
     if simulation is None:
         return _judged(plan, proved.proof)
     t0 = time.perf_counter()
@@ -349,7 +351,8 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
     Writes ``config.yaml``, ``certificate.json``, and with a simulation
     ``simulation.json``, ``trajectories.npz``, ``run.json``; the report is
     rendered from those files only (``deepmpc-verify report DIR`` runs the
-    same rendering).
+    same rendering). A certificate of :func:`prove` alone gets a report
+    without the simulation's sections.
     """
     from .reporting import render
 
@@ -365,8 +368,7 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
     info = dict(run_info if run_info is not None else (sim.run_info if sim is not None else {}))
     if info:
         write_json(out / "run.json", info)
-    if sim is not None:
-        render(out)
+    render(out)
     cert.out = out
     return out
 
@@ -472,8 +474,24 @@ def run_cache(out: Path, cfg: Config, names: list[str]):
     """Where finished runs (and the proof) are kept until the job completes (resume after an interruption)."""
     from .montecarlo import RunCache
 
-    key = hashlib.sha256((config_sha256(cfg) + "|" + ",".join(names)).encode()).hexdigest()
+    key = hashlib.sha256((config_sha256(cfg) + "|" + ",".join(names) + "|" + code_fingerprint()).encode()).hexdigest()
     return RunCache(Path(out) / ".runs", key)
+
+
+def code_fingerprint() -> str:
+    """A hash of the source of the three packages: saved runs and proofs are reused only by the same code."""
+    global _FINGERPRINT
+    if _FINGERPRINT is None:
+        digest = hashlib.sha256()
+        root = Path(__file__).resolve().parent.parent
+        for pkg in ("controller", "certificates", "deepmpc_verify"):
+            for path in sorted((root / pkg).glob("*.py")):
+                digest.update(path.name.encode() + b"\0" + path.read_bytes())
+        _FINGERPRINT = digest.hexdigest()
+    return _FINGERPRINT
+
+
+_FINGERPRINT: str | None = None
 
 
 def expected_trainings(cfg: Config, names: list[str], runs: int) -> int:

@@ -207,6 +207,26 @@ def test_prove_without_simulation():
     assert isinstance(proved.proof, Proof)
 
 
+def test_a_proof_alone_gets_a_report_and_a_read_back_certificate_cannot_be_rejudged(tmp_path):
+    plan = deepmpc_verify.design(PATH)
+    proved = deepmpc_verify.prove(plan)
+    out = deepmpc_verify.report(proved, tmp_path / "p")
+    assert (out / "certificate.json").read_text() == proved.to_json()
+    assert "## Verdicts" in (out / "report.md").read_text() and (out / "report.html").exists()
+    back = deepmpc_verify.Certificate.load(out)
+    assert back.verdicts == proved.verdicts and back.constants["c"].sound == proved.constants["c"].sound
+    with pytest.raises(ValueError, match="needs the proof"):
+        deepmpc_verify.judge(plan, back)
+
+
+def test_saved_runs_and_proofs_are_keyed_by_the_code(tmp_path, monkeypatch):
+    cfg = deepmpc_verify.load_config(PATH)
+    key = pipeline.run_cache(tmp_path, cfg, ["deep"]).key
+    assert pipeline.run_cache(tmp_path, cfg, ["deep"]).key == key
+    monkeypatch.setattr(pipeline, "_FINGERPRINT", "other code")
+    assert pipeline.run_cache(tmp_path, cfg, ["deep"]).key != key
+
+
 # --------------------------------------------------------------------------- the stages stay the package's names
 
 
