@@ -187,6 +187,7 @@ def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float 
     :func:`gradient_norm_bound_triangle`) is the sound side, or None.
     """
     import cvxpy as cp
+    from controller.cvx import solve
 
     Ld = _exact_L(G, H, E)
     Lf = Ld.to_float()
@@ -213,7 +214,7 @@ def gradient_norm_bound_sdp(G, H, P_ell, level, E, r, w_kind, b) -> tuple[float 
     obj = l0 * float(level) + rv @ lv + (b**2) @ mu
     prob = cp.Problem(cp.Minimize(obj), [0.5 * (big + big.T) >> 0])
     try:
-        prob.solve(solver=cp.CLARABEL)
+        solve(prob, cp.CLARABEL)
     except cp.error.SolverError:
         pass
     solved = l0.value is not None and lv.value is not None and mu.value is not None
@@ -369,6 +370,7 @@ def level_set_points(reg: _Regulator, P_ric: np.ndarray, level: float, n_dirs: i
 def _min_value_on_faces(A, B, Q, R, Q_f, N, x_min, x_max, first_box, u_prime) -> tuple[float, np.ndarray]:
     """``min V(x, u)`` over the boundary of ``X`` (a QP per face): the level where ``X_c(0)`` touches it."""
     import cvxpy as cp
+    from controller.cvx import solve
 
     d, m = B.shape
     best, arg = math.inf, None
@@ -383,7 +385,7 @@ def _min_value_on_faces(A, B, Q, R, Q_f, N, x_min, x_max, first_box, u_prime) ->
                 cons.append(cp.abs(u[1:]) <= np.tile(u_prime, (N - 1, 1)))
             prob = cp.Problem(cp.Minimize(cost), cons)
             try:
-                prob.solve(solver=cp.CLARABEL)
+                solve(prob, cp.CLARABEL)
             except cp.error.SolverError:
                 continue  # no witness from this face
             if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and prob.value is not None and prob.value < best:

@@ -422,6 +422,7 @@ def lipsdp_neuron(
     fails) the bound falls back to :func:`spectral_norm_product`.
     """
     import cvxpy as cp
+    from controller.cvx import solve
 
     _check(weights, activations)
     product = spectral_norm_product(weights, activations)
@@ -445,7 +446,7 @@ def lipsdp_neuron(
     prob = cp.Problem(cp.Minimize(rho), [-M >> 0])
     status = "not solved"
     try:
-        prob.solve(solver=solver)
+        solve(prob, solver)
         status = str(prob.status)
     except cp.error.SolverError as exc:  # pragma: no cover - solver failure
         status = f"solver error: {exc}"

@@ -465,6 +465,7 @@ def lmi_terminal(A, B, Q, R, u_prime, solver: str = "CLARABEL") -> TerminalIngre
     False and ``decrease_margin`` gives the float margin.
     """
     import cvxpy as cp
+    from controller.cvx import solve
 
     A, B, Q, R, Qs, Rs, u = _validate(A, B, Q, R, u_prime)
     d, m = B.shape
@@ -487,7 +488,7 @@ def lmi_terminal(A, B, Q, R, u_prime, solver: str = "CLARABEL") -> TerminalIngre
     prob = cp.Problem(cp.Maximize(cp.log_det(S)), cons)
     t0 = time.perf_counter()
     try:
-        prob.solve(solver=solver)
+        solve(prob, solver)
     except cp.error.SolverError as exc:
         raise TerminalDesignError(f"terminal LMI: solver {solver} failed: {exc}") from exc
     solve_s = time.perf_counter() - t0

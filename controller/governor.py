@@ -95,6 +95,7 @@ def solve_governor(
         With the solver status, when ``x_N = 0`` cannot be reached.
     """
     import cvxpy as cp
+    from .cvx import solve
 
     d, m = B.shape
     N = int(horizon)
@@ -112,7 +113,7 @@ def solve_governor(
     ]
     prob = cp.Problem(cp.Minimize(cost), cons)
     try:
-        prob.solve(solver=cp.CLARABEL)
+        solve(prob, cp.CLARABEL)
     except cp.error.SolverError as exc:  # pragma: no cover - solver crash
         raise GovernorInfeasible(f"governor solver failed: {exc}") from exc
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or x.value is None:

@@ -24,6 +24,7 @@ def empirical_beta(plan: Plan, name: str, arr: dict[str, np.ndarray], level: flo
     for every fixed ``W*`` (an LP for one input, an SOCP otherwise).
     """
     import cvxpy as cp
+    from controller.cvx import solve
 
     runs, ts = region_points(plan, name, arr, level)
     if ts.size == 0:
@@ -57,7 +58,7 @@ def empirical_beta(plan: Plan, name: str, arr: dict[str, np.ndarray], level: flo
         prob = cp.Problem(cp.Minimize(beta), [cp.norm(h - phi @ W, 2, axis=1) <= beta * r2])
         for solver in (cp.CLARABEL, cp.SCS):
             try:
-                prob.solve(solver=solver)
+                solve(prob, solver)
             except cp.error.SolverError:
                 continue
             if beta.value is not None and prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):

@@ -80,6 +80,20 @@ def test_mutated_configs_never_crash(cfg, tmp_path, capsys):
     _check(cfg, tmp_path, capsys)
 
 
+@pytest.mark.parametrize("path, value", [
+    (("constraints", "u_max"), 2.0323680895491576e157),  # its square overflows: Clarabel panicked, cvxpy refused inf data
+    (("system", "A", 0, 1), 1e150),
+])
+def test_numbers_whose_squares_overflow_end_in_a_verdict_or_a_one_line_error(path, value, tmp_path, capsys):
+    """Found by the fuzz: huge numbers made a solver panic (a BaseException) or cvxpy refuse the data (exit 3)."""
+    cfg = _base()
+    parent = cfg
+    for k in path[:-1]:
+        parent = parent[k]
+    parent[path[-1]] = value
+    _check(cfg, tmp_path, capsys)
+
+
 @pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(cfg=mutated())
