@@ -263,17 +263,24 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
 
     names = list(controllers or plan.ingredients)
     n_runs = runs or plan.cfg.monte_carlo.runs
+    if not plan.text:  # a plan made without the design stage: the workers rebuild it from the config's YAML
+        plan.text = config_text(plan.cfg)
     reporter = reporter or Reporter()
     cache = run_cache(Path(resume), plan.cfg, names) if resume is not None else None
     executor = make_executor(workers) if scheduler is None else _dask_executor(scheduler)
-    saved = (lambda: f"{cache.count()} finished runs are saved in {cache.folder}") if cache else (lambda: "nothing is saved")
+
+    def saved() -> str:
+        if cache is None:
+            return "no runs are saved (no results folder to resume from)"
+        return f"{cache.count()} finished runs are saved in {cache.folder}; rerun the same command to resume"
+
     try:
         with reporter.runs(label, n_runs * len(names), expected_trainings(plan.cfg, names, n_runs)) as tick:
             return run_simulation(plan.cfg, plan.text, plan, names, n_runs, executor, on_done=tick, cache=cache)
     except KeyboardInterrupt:
-        raise Interrupted(f"interrupted: {saved()}; rerun the same command to resume") from None
+        raise Interrupted(f"interrupted: {saved()}") from None
     except WorkerDied as exc:
-        raise RuntimeError(f"{exc}; {saved()}: rerun the same command to resume") from None
+        raise RuntimeError(f"{exc}; {saved()}") from None
     finally:
         if hasattr(executor, "close"):
             executor.close()
