@@ -3,19 +3,24 @@
 Everything is rendered from the files in the results folder
 (``certificate.json``, ``simulation.json``, ``run.json``,
 ``trajectories.npz``), so ``deepmpc-verify report DIR`` redraws it without
-recomputing anything.
+recomputing anything. Those files are checked first (:func:`load_results`):
+one that is damaged, or lacks what the report reads, is a
+:class:`~deepmpc_verify.config.ConfigError` naming the file, and nothing
+in the folder is changed.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .output import write_text
+from .config import ConfigError
+from .output import read_json, write_text
 from .simulation import figures_from_saved, load_arrays
 
 VERDICT_COLORS = {"certified": "#1a7f37", "inconclusive": "#9a6700", "refuted": "#cf222e"}
@@ -39,21 +44,158 @@ def _fmt(v, digits: int = 4) -> str:
     return str(v)
 
 
+_NUM = (int, float, type(None))
+_ANY = object
+
+#: What the report reads of each file. A key ending in ``?`` is optional, ``"*"`` stands for every key of a
+#: mapping, ``[spec]`` for a list of ``spec``; a leaf is a type or a tuple of types.
+CERT_SPEC = {
+    "name": str, "controller": str, "config_sha256": str,
+    "verdicts": {"*": _ANY},
+    "conditions": {"*": {"verdict": str, "condition?": str, "sound?": dict, "empirical?": dict,
+                         "decided_by?": [str], "sub_conditions?": {"*": {"verdict": str}}}},
+    "constants": {"*": {"sound": _ANY, "empirical": _ANY, "paper": _ANY, "role": str, "method": str}},
+    "sets": {"tightening": {"method": str, "feasible": bool}, "governor_uses": str, "X_r?": dict, "Z?": dict,
+             "X_f?": dict, "X_c?": dict, "X_c_bar?": dict},
+    "simulation?": {"claims?": {"*": {"certified": bool, "checked": int, "violated": int, "min_slack": _ANY,
+                                      "statement": str, "premises?": [{"premise": str, "holds": bool}],
+                                      "step_premises?": list}},
+                    "observed?": dict},
+    "tripwire?": {"breaches?": {"*": {"role": str, "sound": _NUM, "empirical": _NUM}}, "not_certifiable?": list},
+    "assumptions?": [{"name": str, "statement": str, "used_by": [str]}],
+    "notes?": [str],
+}
+SIM_SPEC = {
+    "controllers": {"*": {"runs": int, "rms_state": _NUM, "rms_state_std": _NUM, "max_state_violation": _NUM,
+                          "max_input_violation": _NUM, "max_abs_u_a": _NUM, "retrainings_applied": int}},
+    "meta": {"dt": _NUM, "states": [str], "inputs": [str], "x_min": [_NUM], "x_max": [_NUM], "u_max": [_NUM],
+             "switch_instants": [int], "ua_max": {"*": [_NUM]}, "governor_horizon?": int},
+    "comparison?": {"*": (int, float)},
+    "design?": {"*": {"notes?": [str]}},
+}
+RUN_SPEC = {"choices?": [str]}
+
+
+def _kind(value) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    return {dict: "an object", list: "an array", str: "a string", int: "a number", float: "a number",
+            type(None): "null"}.get(type(value), type(value).__name__)
+
+
+def structure_problem(value, spec, where: str = "") -> str | None:
+    """What in ``value`` does not fit ``spec`` (see :data:`CERT_SPEC`), or None."""
+    at = where or "the top level"
+    if isinstance(spec, dict):
+        if not isinstance(value, dict):
+            return f"{at}: expected an object, got {_kind(value)}"
+        for key, sub in spec.items():
+            if key == "*":
+                for k, v in value.items():
+                    problem = structure_problem(v, sub, f"{where}.{k}" if where else str(k))
+                    if problem:
+                        return problem
+                continue
+            optional = key.endswith("?")
+            name = key.rstrip("?")
+            if name not in value:
+                if optional:
+                    continue
+                return f"{at}: missing key {name!r}"
+            problem = structure_problem(value[name], sub, f"{where}.{name}" if where else name)
+            if problem:
+                return problem
+        return None
+    if isinstance(spec, list):
+        if not isinstance(value, list):
+            return f"{at}: expected an array, got {_kind(value)}"
+        for i, v in enumerate(value):
+            problem = structure_problem(v, spec[0], f"{where}[{i}]")
+            if problem:
+                return problem
+        return None
+    types = spec if isinstance(spec, tuple) else (spec,)
+    if _ANY in types:
+        return None
+    if isinstance(value, bool) and bool not in types:
+        return f"{at}: expected {'a number' if int in types or float in types else types[0].__name__}, got a boolean"
+    if not isinstance(value, types):
+        want = "a number" if (int in types or float in types) else " or ".join(
+            "null" if t is type(None) else ("a " + {str: "string", bool: "boolean", dict: "object", list: "array"}.get(t, t.__name__))
+            for t in types)
+        return f"{at}: expected {want}, got {_kind(value)}"
+    return None
+
+
+def _read(path: Path, spec) -> dict:
+    data = read_json(path)
+    problem = structure_problem(data, spec)
+    if problem:
+        raise ConfigError(f"{path}: wrong structure: {problem}")
+    return data
+
+
+def _check_meta(path: Path, sim: dict) -> None:
+    meta = sim["meta"]
+    d, m = len(meta["states"]), len(meta["inputs"])
+    if d < 1 or m < 1:
+        raise ConfigError(f"{path}: wrong structure: meta: no states or no inputs")
+    for key, n, of in (("x_min", d, "states"), ("x_max", d, "states"), ("u_max", m, "inputs")):
+        if len(meta[key]) != n:
+            raise ConfigError(f"{path}: wrong structure: meta.{key}: {len(meta[key])} values for {n} {of}")
+
+
+def _check_arrays(path: Path, arrays: dict, sim: dict, cert: dict | None) -> None:
+    """The arrays the report draws, with the shapes ``simulation.json`` says."""
+    meta = sim["meta"]
+    d, m = len(meta["states"]), len(meta["inputs"])
+    for name, arr in arrays.items():
+        if name not in sim["controllers"] or name not in meta["ua_max"]:
+            raise ConfigError(f"{path}: controller {name!r} is not in simulation.json")
+        if len(meta["ua_max"][name]) != m:
+            raise ConfigError(f"{path.parent / 'simulation.json'}: wrong structure: meta.ua_max.{name}: "
+                              f"{len(meta['ua_max'][name])} values for {m} inputs")
+        for field in ("x", "u", "u_a", "h_det") + (("V",) if cert is not None else ()):
+            if field not in arr:
+                raise ConfigError(f"{path}: no array {name}/{field}")
+        x = arr["x"]
+        if x.ndim != 3 or x.shape[0] < 1 or x.shape[1] < 2 or x.shape[2] != d:
+            raise ConfigError(f"{path}: {name}/x has shape {x.shape}, expected (runs, steps + 1, {d})")
+        runs, steps = x.shape[0], x.shape[1] - 1
+        want = {"u": (runs, steps, m), "u_a": (runs, steps, m), "h_det": (runs, steps, m), "V": (runs, steps)}
+        for field, shape in want.items():
+            if field in arr and arr[field].shape != shape:
+                raise ConfigError(f"{path}: {name}/{field} has shape {arr[field].shape}, expected {shape}")
+
+
 def load_results(directory: Path) -> dict:
+    """The saved results of ``directory``: ``{"dir", "cert", "sim", "run", "arrays"}`` (None for a missing file).
+
+    Raises
+    ------
+    ConfigError
+        A file is damaged or does not hold what the report reads (its name and what is wrong).
+    """
     d = Path(directory)
     out = {"dir": d}
-    for key, name in (("cert", "certificate.json"), ("sim", "simulation.json"), ("run", "run.json")):
+    for key, name, spec in (("cert", "certificate.json", CERT_SPEC), ("sim", "simulation.json", SIM_SPEC),
+                            ("run", "run.json", RUN_SPEC)):
         p = d / name
-        out[key] = json.loads(p.read_text()) if p.exists() else None
+        out[key] = _read(p, spec) if (p.exists() or p.is_symlink()) else None
+    if out["sim"] is not None:
+        _check_meta(d / "simulation.json", out["sim"])
     npz = d / "trajectories.npz"
-    out["arrays"] = load_arrays(npz) if npz.exists() else None
+    out["arrays"] = load_arrays(npz) if (npz.exists() or npz.is_symlink()) else None
+    if out["arrays"] is not None and out["sim"] is not None:
+        _check_arrays(npz, out["arrays"], out["sim"], out["cert"])
     return out
 
 
-def make_report_figures(res: dict) -> dict[str, Path]:
+def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
+    """The report's figures, drawn into ``into`` (default the results folder)."""
     from . import figures
 
-    d: Path = res["dir"]
+    d: Path = res["dir"] if into is None else Path(into)
     figs: dict[str, Path] = {}
     sim, cert, arrays = res["sim"], res["cert"], res["arrays"]
     if sim and arrays:
@@ -330,16 +472,36 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
 
 
 def render(directory: Path) -> tuple[Path, Path]:
-    res = load_results(directory)
-    if res["cert"] is None:
-        from .config import ConfigError
+    """Draw the figures and write ``report.md`` and ``report.html`` from the files of ``directory``.
 
+    Everything is drawn in a temporary folder first, so a failure leaves the folder as it was.
+    """
+    d = Path(directory)
+    res = load_results(d)
+    if res["cert"] is None:
         raise ConfigError(f"{directory}: no certificate.json (run certify first)")
-    figs = make_report_figures(res)
-    md = write_text(Path(directory) / "report.md", markdown(res, figs))
-    ht = write_text(Path(directory) / "report.html", html_report(res, figs))
+    with tempfile.TemporaryDirectory(prefix=".report-", dir=d) as tmp:
+        figs = make_report_figures(res, Path(tmp))
+        md_text, html_text = markdown(res, figs), html_report(res, figs)
+        for p in figs.values():
+            os.replace(p, d / p.name)
+    md = write_text(d / "report.md", md_text)
+    ht = write_text(d / "report.html", html_text)
     return md, ht
 
 
+#: Errors of drawing the report from files that passed :func:`load_results` but do not fit together.
+_RENDER_ERRORS = (KeyError, TypeError, ValueError, IndexError, AttributeError, ZeroDivisionError, OverflowError)
+
+
 def rerender(directory: Path) -> None:
-    render(directory)
+    """``deepmpc-verify report DIR``: :func:`render`, with a damaged folder a ``ConfigError`` naming its files."""
+    try:
+        render(directory)
+    except ConfigError:
+        raise
+    except _RENDER_ERRORS as exc:
+        names = ", ".join(n for n in ("certificate.json", "simulation.json", "trajectories.npz")
+                          if (Path(directory) / n).exists())
+        raise ConfigError(f"{directory}: the saved results ({names}) do not fit together or lack what the report "
+                          f"draws ({type(exc).__name__}: {exc})") from exc

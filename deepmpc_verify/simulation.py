@@ -58,13 +58,13 @@ class SimulationResult:
 
         The per-run ``Trajectory`` objects are not saved: ``trajectories`` is empty.
         """
-        import json
+        from .output import read_json
 
         d = Path(directory)
         run = d / "run.json"
         return cls(plan=plan, trajectories={}, arrays=load_arrays(d / "trajectories.npz"),
-                   summary=json.loads((d / "simulation.json").read_text()),
-                   run_info=json.loads(run.read_text()) if run.exists() else {})
+                   summary=read_json(d / "simulation.json"),
+                   run_info=read_json(run) if run.exists() else {})
 
 
 def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: str) -> dict:
@@ -223,10 +223,49 @@ def figures_from_saved(arrays: dict, summary: dict, out: Path) -> list[Path]:
 
 
 def load_arrays(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """``trajectories.npz`` back into ``{controller: {field: array}}``."""
+    """``trajectories.npz`` back into ``{controller: {field: array}}``.
+
+    Read without pickle (an object array is refused) and every array
+    loaded now, so a damaged file fails here.
+
+    Raises
+    ------
+    ConfigError
+        The file is not a readable npz of numeric ``controller/field``
+        arrays (truncated, pickled objects, other names or dtypes); the message names the file.
+    """
+    import zipfile
+    import zlib
+
+    from .config import ConfigError
+
+    path = Path(path)
     out: dict[str, dict[str, np.ndarray]] = {}
-    with np.load(path) as npz:
-        for key in npz.files:
-            name, field = key.split("/", 1)
-            out.setdefault(name, {})[field] = npz[key]
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(6)
+        if magic.startswith(b"\x93NUMPY"):
+            raise ConfigError(f"{path}: not an npz archive (a single array)")
+        if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+            raise ConfigError(f"{path}: not an npz archive" + ("" if magic else " (empty)"))
+        with np.load(path, allow_pickle=False) as npz:
+            for key in npz.files:
+                name, sep, field = key.partition("/")
+                if not (sep and name and field):
+                    raise ConfigError(f"{path}: array {key!r} is not named controller/field")
+                try:
+                    arr = npz[key]
+                except ValueError as exc:
+                    if "pickle" in str(exc).lower():
+                        raise ConfigError(f"{path}: array {key!r} holds objects (pickled data, which is not loaded)") from None
+                    raise
+                if arr.dtype.kind not in "biuf":
+                    raise ConfigError(f"{path}: array {key!r} holds {arr.dtype} values, not numbers")
+                out.setdefault(name, {})[field] = arr
+    except ConfigError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
+        raise ConfigError(f"{path}: damaged or not an npz archive ({type(exc).__name__}: {exc})") from None
+    if not out:
+        raise ConfigError(f"{path}: holds no arrays")
     return out
