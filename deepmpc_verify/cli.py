@@ -4,14 +4,25 @@ Exit codes (DESIGN section 6): 0 everything certified and no certified
 claim violated; 1 completed, but something is not certified, a claim is
 violated, or a valid design fails; 2 bad input (one line on stderr, no
 traceback, nothing written); 3 internal or numerical failure.
+
+Every error line is one line: user text echoed in it (paths, names) has
+its control characters escaped. Output folders are checked before any
+work (``_check_out``); a folder created for the check is removed again
+if the job fails. Python warnings (numpy's RuntimeWarnings) are not shown
+unless ``--debug``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import sys
+import tempfile
 import traceback
+import warnings
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 from typing import Optional
@@ -21,9 +32,28 @@ from .config import ConfigError
 
 EXAMPLES = ("wing-rock", "wing-rock-small", "pendulum", "wing-rock-nonlinear-g")
 
+#: Upper limits of ``--runs`` and ``--workers`` (stated in ``--help``).
+MAX_RUNS = 100_000
+MAX_WORKERS = 256
+
+#: The files a results folder gets (none of them may be a folder).
+RESULT_FILES = ("config.yaml", "certificate.json", "simulation.json", "trajectories.npz", "run.json", "report.md",
+                "report.html", "fig_states.png", "fig_inputs.png", "fig_learned.png", "fig_phase.png", "fig_value.png")
+
+#: Folders this invocation created for its output, top first (removed again if it fails).
+_CREATED: list[Path] = []
+
+
+def one_line(text: object) -> str:
+    """``text`` with every control or line-breaking character escaped (``\\n``, ``\\x1b``, ...)."""
+    s = str(text)
+    if s.isprintable():
+        return s
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in s)
+
 
 def _err(msg: str) -> None:
-    sys.stderr.write(msg.rstrip() + "\n")
+    sys.stderr.write(one_line(msg.rstrip()) + "\n")
 
 
 class Failure(Exception):
@@ -44,14 +74,111 @@ def _default_out(config: Path) -> Path:
     return Path("results") / config.stem
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out: {out} exists and is not a folder")
+def _out_folder(text: str | None, config: Path) -> Path:
+    """The output folder of ``--out`` (default ``results/<config name>``), checked and created."""
+    out = _default_out(config) if text is None else _path_argument("--out", text)
+    _check_out(out)
+    return out
 
 
-def _positive(name: str, value: Optional[int]) -> None:
+def _path_argument(option: str, text: str) -> Path:
+    if not text:
+        raise ConfigError(f"{option}: empty path")
+    if "\0" in text:
+        raise ConfigError(f"{option}: {one_line(text)}: a path cannot hold a NUL character")
+    return Path(text)
+
+
+def _probe(folder: Path) -> None:
+    """Create and remove a file in ``folder`` (raises ``OSError`` where that is not possible)."""
+    fd, name = tempfile.mkstemp(prefix=".deepmpc-verify-probe-", dir=folder)
+    os.close(fd)
+    os.unlink(name)
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def _existing_ancestor(path: Path, option: str) -> tuple[Path, list[Path]]:
+    """The nearest existing folder of ``path`` (itself or an ancestor) and the missing folders below it, top first."""
+    shown = one_line(path)
+    missing: list[Path] = []
+    p = path
+    while True:
+        at = "" if p == path else f": {one_line(p)}"
+        try:
+            if p.is_symlink() and not p.exists():
+                raise ConfigError(f"{option}: {shown}{at} is a symbolic link to nothing (dangling)")
+            if p.exists():
+                if not p.is_dir():
+                    raise ConfigError(f"{option}: {shown} exists and is not a folder" if p == path
+                                      else f"{option}: {shown}{at} is a file, not a folder")
+                return p, missing[::-1]
+        except OSError as exc:
+            raise ConfigError(f"{option}: {shown}: cannot access {one_line(p)} ({_reason(exc)})") from None
+        missing.append(p)
+        if p.parent == p:
+            raise ConfigError(f"{option}: {shown}: no existing folder above it")
+        p = p.parent
+
+
+def _check_writable(folder: Path, path: Path, option: str) -> None:
+    try:
+        _probe(folder)
+    except OSError as exc:
+        where = "" if folder == path else f" (cannot create files in {one_line(folder)})"
+        raise ConfigError(f"{option}: {one_line(path)}: not writable{where}: {_reason(exc)}") from None
+
+
+def _check_out(out: Path, option: str = "--out") -> None:
+    """Refuse an output folder that cannot be written, before any work, then create it.
+
+    Refused: a path under a file, a dangling symbolic link, an existing
+    file, a folder (or the nearest existing ancestor of a new one) where a
+    probe file cannot be created and removed (read-only folder or file
+    system), a result file that is a folder. The folders created are
+    recorded in ``_CREATED`` so that :func:`main` removes them if the job fails.
+    """
+    base, missing = _existing_ancestor(out, option)
+    _check_writable(base, out, option)
+    for folder in missing:
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            if not folder.is_dir():
+                raise ConfigError(f"{option}: {one_line(out)}: {one_line(folder)} exists and is not a folder") from None
+            continue
+        except OSError as exc:
+            raise ConfigError(f"{option}: {one_line(out)}: cannot create {one_line(folder)} ({_reason(exc)})") from None
+        _CREATED.append(folder)
+    if not missing:
+        for name in RESULT_FILES:
+            if (out / name).is_dir():
+                raise ConfigError(f"{option}: {one_line(out / name)} is a folder; the results need that name for a file")
+        runs = out / ".runs"
+        if (runs.exists() or runs.is_symlink()) and not runs.is_dir():
+            raise ConfigError(f"{option}: {one_line(runs)} is not a folder; finished runs are kept there")
+
+
+def _remove_created(code: int) -> None:
+    """After a failed job: remove the folders it created (exit 2: with whatever is in them, else only if empty)."""
+    for folder in reversed(_CREATED):
+        if code == 2:
+            shutil.rmtree(folder, ignore_errors=True)
+        else:
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
+    _CREATED.clear()
+
+
+def _positive(name: str, value: int | None, limit: int | None = None) -> None:
     if value is not None and value < 1:
         raise ConfigError(f"{name}: must be at least 1, got {value}")
+    if value is not None and limit is not None and value > limit:
+        raise ConfigError(f"{name}: must be at most {limit}, got {value}")
 
 
 def _reporter(quiet: bool):
@@ -66,12 +193,11 @@ def cmd_simulate(args) -> int:
     from . import pipeline
     from .config import load_config_source
 
-    _positive("--runs", args.runs)
-    _positive("--workers", args.workers)
+    _positive("--runs", args.runs, MAX_RUNS)
+    _positive("--workers", args.workers, MAX_WORKERS)
     cfg, text = load_config_source(args.config)
     names = _parse_controllers(args.controllers, cfg.simulation.controllers)
-    out = args.out or _default_out(args.config)
-    _check_out(out)
+    out = _out_folder(args.out, args.config)
     plan = pipeline.design(cfg, names, text=text)
     result = pipeline.simulate(plan, args.runs, controllers=names, workers=args.workers,
                                reporter=_reporter(args.quiet), resume=out, label="simulating")
@@ -82,18 +208,21 @@ def cmd_simulate(args) -> int:
 
 
 def _print_simulation(summary: dict, out: Path) -> None:
+    """The closed-loop table on stderr; user text (the config's name, the path) is ``Text``, never rich markup."""
     from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
 
-    table = Table(title=f"{summary['name']}: closed loop over runs")
+    table = Table(title=Text(f"{one_line(summary['name'])}: closed loop over runs"))
     for col in ("controller", "runs", "RMS |x|", "max dist. outside X", "max excess of |u|", "retrainings"):
-        table.add_column(col)
+        table.add_column(Text(col))
     for name, c in summary["controllers"].items():
-        table.add_row(name, str(c["runs"]), f"{c['rms_state']:.4f} ± {c['rms_state_std']:.4f}",
-                      f"{c['max_state_violation']:.3g}", f"{c['max_input_violation']:.3g}", str(c["retrainings_applied"]))
+        table.add_row(*(Text(v) for v in (one_line(name), str(c["runs"]), f"{c['rms_state']:.4f} ± {c['rms_state_std']:.4f}",
+                                          f"{c['max_state_violation']:.3g}", f"{c['max_input_violation']:.3g}",
+                                          str(c["retrainings_applied"]))))
     console = Console(stderr=True)
     console.print(table)
-    console.print(f"results in {out}/")
+    console.print(Text(f"results in {one_line(out)}/"))
 
 
 def cmd_certify(args) -> int:
@@ -101,11 +230,10 @@ def cmd_certify(args) -> int:
     from . import pipeline
     from .config import load_config_source
 
-    _positive("--runs", args.runs)
-    _positive("--workers", args.workers)
+    _positive("--runs", args.runs, MAX_RUNS)
+    _positive("--workers", args.workers, MAX_WORKERS)
     cfg, text = load_config_source(args.config)
-    out = args.out or _default_out(args.config)
-    _check_out(out)
+    out = _out_folder(args.out, args.config)
     cert = pipeline.certify(cfg, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,
                             reporter=_reporter(args.quiet), text=text)
     if args.json:
@@ -140,7 +268,7 @@ def _print_certificate(cert, out: Path, quiet: bool) -> None:
         unc = [n for n, c in claims.items() if c.violated > c.certified_violated]
         lines.append(f"claims: {sum(c.checked for c in claims.values())} checks of {len(claims)} claims; "
                      f"defects: {len(bad)}; uncertified claims violated: {', '.join(unc) or 'none'}")
-        lines.append(f"results and report in {out}/ (report.html)")
+        lines.append(f"results and report in {one_line(out)}/ (report.html)")
     sys.stderr.write("\n".join(lines) + "\n")
 
 
@@ -165,9 +293,22 @@ def cmd_report(args) -> int:
     """Re-render report.html and report.md from the saved results."""
     from .reporting import rerender
 
-    if not args.directory.is_dir():
-        raise ConfigError(f"{args.directory}: no such results folder")
-    rerender(args.directory)
+    directory = _path_argument("report", args.directory)
+    shown = one_line(directory)
+    try:
+        if directory.is_symlink() and not directory.exists():
+            raise ConfigError(f"{shown}: a symbolic link to nothing (dangling), not a results folder")
+        if not directory.exists():
+            raise ConfigError(f"{shown}: no such results folder")
+        if not directory.is_dir():
+            raise ConfigError(f"{shown}: not a folder")
+    except OSError as exc:
+        raise ConfigError(f"{shown}: cannot access ({_reason(exc)})") from None
+    _check_writable(directory, directory, "report")
+    for name in ("report.md", "report.html"):
+        if (directory / name).is_dir():
+            raise ConfigError(f"report: {one_line(directory / name)} is a folder; the report needs that name for a file")
+    rerender(directory)
     return 0
 
 
@@ -206,9 +347,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(sp, certify: bool):
         sp.add_argument("config", type=Path, help="design config (YAML)")
-        sp.add_argument("--out", type=Path, default=None, help="output folder (default results/<config name>)")
-        sp.add_argument("--runs", type=int, default=None, help="Monte Carlo runs per controller (default monte_carlo.runs)")
-        sp.add_argument("--workers", type=int, default=None, help="local worker processes (default: the cores)")
+        sp.add_argument("--out", default=None,
+                        help="output folder (default results/<config name>); checked to be writable before any work")
+        sp.add_argument("--runs", type=int, default=None,
+                        help=f"Monte Carlo runs per controller, 1 to {MAX_RUNS} (default monte_carlo.runs)")
+        sp.add_argument("--workers", type=int, default=None,
+                        help=f"local worker processes, 1 to {MAX_WORKERS} (default: the cores)")
         sp.add_argument("--quiet", action="store_true", help="no progress output")
         sp.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
 
@@ -224,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("report", help="re-render the report of a results folder")
-    r.add_argument("directory", type=Path)
+    r.add_argument("directory", help="a results folder (of certify or simulate)")
     r.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_report)
 
@@ -242,6 +386,34 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args_list = sys.argv[1:] if argv is None else list(argv)
     debug = "--debug" in args_list
+    _CREATED.clear()
+    with _warnings_hidden(not debug):
+        code = _run(args_list, debug)
+    if code != 0:
+        _remove_created(code)
+    return code
+
+
+@contextmanager
+def _warnings_hidden(hide: bool):
+    """Python warnings off (here and, through ``PYTHONWARNINGS``, in worker processes started meanwhile)."""
+    with warnings.catch_warnings():
+        if not hide:
+            yield
+            return
+        warnings.simplefilter("ignore")
+        saved = os.environ.get("PYTHONWARNINGS")
+        os.environ["PYTHONWARNINGS"] = "ignore"
+        try:
+            yield
+        finally:
+            if saved is None:
+                os.environ.pop("PYTHONWARNINGS", None)
+            else:
+                os.environ["PYTHONWARNINGS"] = saved
+
+
+def _run(args_list: list[str], debug: bool) -> int:
     try:
         args = build_parser().parse_args(args_list)
         return int(args.func(args))
