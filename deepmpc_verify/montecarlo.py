@@ -123,9 +123,12 @@ class LocalProcesses:
         self._pool = self._make_pool()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            if exc_type is None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+            else:  # an interrupt or an error: do not wait for the runs in flight
+                _stop(self._pool)
             self._pool = None
 
     def run(self, fn, tasks, on_done=None):
@@ -166,13 +169,30 @@ class WorkerDied(RuntimeError):
     """Monte Carlo workers kept dying; the finished runs are saved."""
 
 
-def _stop(pool: ProcessPoolExecutor) -> None:
-    """Cancel what has not started and end the workers now (interrupt, broken pool)."""
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in list(getattr(pool, "_processes", {}).values() or []):
+def _stop(pool: ProcessPoolExecutor, timeout: float = 2.0) -> None:
+    """Cancel what has not started and end the workers now (interrupt, broken pool).
+
+    The workers are taken before ``shutdown`` (which drops the pool's list
+    of processes), terminated, then joined; one still alive after
+    ``timeout`` seconds is killed.
+    """
+    import time
+
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
         try:
             proc.terminate()
         except Exception:  # noqa: BLE001 - already gone
+            pass
+    pool.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + timeout
+    for proc in procs:
+        try:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        except Exception:  # noqa: BLE001 - already gone or reaped by the pool's thread
             pass
 
 
