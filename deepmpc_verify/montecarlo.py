@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import sys
+import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Protocol
@@ -84,14 +88,84 @@ class InProcess:
         return out
 
 
-def _init_worker(plans: list) -> None:  # pragma: no cover - runs in workers
-    import signal
-
+def _init_worker(plans: list, main_pid: int | None = None) -> None:  # pragma: no cover - runs in workers
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     # Ctrl-C is the parent's to handle: it saves what finished and stops the pool.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Stopped by the parent (SIGTERM): take this worker's own children (a background trainer) along.
+    signal.signal(signal.SIGTERM, lambda *_: _exit_worker(143))
+    _die_with_parent(main_pid)
     for text, controllers, plan in plans:
         install_plan(text, controllers, plan)
+
+
+PR_SET_PDEATHSIG = 1
+WATCH_INTERVAL_S = 0.25
+
+
+def _exit_worker(code: int) -> None:  # pragma: no cover - runs in workers
+    """End this worker now, and the processes it started (a background trainer)."""
+    try:
+        import multiprocessing as mp
+
+        for child in mp.active_children():
+            child.kill()
+    except Exception:  # noqa: BLE001 - exiting anyway
+        pass
+    os._exit(code)
+
+
+def _die_with_parent(main_pid: int | None) -> None:  # pragma: no cover - runs in workers
+    """A worker ends when the process that ran the Monte Carlo ends, however it ends (kill -9 included).
+
+    A worker is a child of the forkserver, not of the main process: the
+    parent-death signal covers the forkserver, a watchdog thread covers the
+    main process (its pid is passed in). Once the workers are gone, the
+    forkserver and the resource tracker see their pipes close and exit too.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except Exception:  # noqa: BLE001 - the watchdog still covers it
+            pass
+    parent = os.getppid()
+    pidfd = None
+    if main_pid is not None and hasattr(os, "pidfd_open"):
+        try:
+            pidfd = os.pidfd_open(main_pid)
+        except ProcessLookupError:
+            _exit_worker(1)  # the main process is already gone
+        except OSError:
+            pidfd = None
+
+    def gone() -> bool:
+        if os.getppid() != parent:
+            return True
+        if main_pid is None:
+            return False
+        if pidfd is not None:  # readable once the main process has exited (a zombie included)
+            import select
+
+            return bool(select.select([pidfd], [], [], 0)[0])
+        try:
+            os.kill(main_pid, 0)
+        except ProcessLookupError:
+            return True
+        except OSError:
+            pass
+        return False
+
+    def watch() -> None:
+        import time
+
+        while not gone():
+            time.sleep(WATCH_INTERVAL_S)
+        _exit_worker(1)
+
+    threading.Thread(target=watch, name="deepmpc-verify-parent-watchdog", daemon=True).start()
 
 
 class LocalProcesses:
@@ -116,7 +190,8 @@ class LocalProcesses:
         else:  # pragma: no cover - not Linux
             ctx = mp.get_context("spawn")
         plans = [(t, c, p) for (t, c), p in _PLANS.items()]
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker, initargs=(plans,))
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
+                                   initargs=(plans, os.getpid()))
 
     def __enter__(self) -> "LocalProcesses":
         """Keep one pool for several :meth:`run` calls (workers start once)."""
@@ -194,6 +269,26 @@ def _stop(pool: ProcessPoolExecutor, timeout: float = 2.0) -> None:
                 proc.join(1.0)
         except Exception:  # noqa: BLE001 - already gone or reaped by the pool's thread
             pass
+
+
+@contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt while the block runs (handled like Ctrl-C), then the old handler is back.
+
+    Only in the main thread (the only one that may set signal handlers); elsewhere it does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
 class DaskExecutor:

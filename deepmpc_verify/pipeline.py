@@ -258,7 +258,7 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
     Interrupted
         Ctrl-C; the message says how many runs are saved.
     """
-    from .montecarlo import WorkerDied, make_executor
+    from .montecarlo import WorkerDied, make_executor, sigterm_as_interrupt
     from .simulation import run_simulation
 
     names = list(controllers or plan.ingredients)
@@ -275,8 +275,9 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
         return f"{cache.count()} finished runs are saved in {cache.folder}; rerun the same command to resume"
 
     try:
-        with reporter.runs(label, n_runs * len(names), expected_trainings(plan.cfg, names, n_runs)) as tick:
-            return run_simulation(plan.cfg, plan.text, plan, names, n_runs, executor, on_done=tick, cache=cache)
+        with sigterm_as_interrupt():  # SIGTERM is handled like Ctrl-C: finished runs saved, workers stopped
+            with reporter.runs(label, n_runs * len(names), expected_trainings(plan.cfg, names, n_runs)) as tick:
+                return run_simulation(plan.cfg, plan.text, plan, names, n_runs, executor, on_done=tick, cache=cache)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted: {saved()}") from None
     except WorkerDied as exc:
