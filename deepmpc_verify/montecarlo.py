@@ -408,6 +408,11 @@ class RunCache:
         write_npz(stem.with_suffix(".npz"), arrays)
         write_json(stem.with_suffix(".json"), {"events": tr.events, "qp_fallbacks": tr.qp_fallbacks, "diverged_at": tr.diverged_at})
 
+    def saved(self, controllers: list[str], runs: int) -> int:
+        """How many of these runs are saved (both files present)."""
+        return sum(1 for c in controllers for r in range(runs)
+                   if self._stem(Task(c, r)).with_suffix(".npz").exists() and self._stem(Task(c, r)).with_suffix(".json").exists())
+
     def count(self) -> int:
         return len(list(self.folder.glob(f"{self.key}-*.json"))) if self.folder.exists() else 0
 

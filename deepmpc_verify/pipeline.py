@@ -73,6 +73,9 @@ class Reporter:
     def runs(self, label: str, total: int, trainings: int = 0) -> Iterator[Callable[..., None]]:
         yield lambda *_: None
 
+    def note(self, text: str) -> None:
+        """A one-line remark on the job (e.g. that it resumes from saved runs); this one says nothing."""
+
 
 # --------------------------------------------------------------------------- artefacts
 
@@ -276,7 +279,11 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
 
     try:
         with sigterm_as_interrupt():  # SIGTERM is handled like Ctrl-C: finished runs saved, workers stopped
-            with reporter.runs(label, n_runs * len(names), expected_trainings(plan.cfg, names, n_runs)) as tick:
+            total = n_runs * len(names)
+            kept = cache.saved(names, n_runs) if cache is not None else 0
+            if kept:
+                reporter.note(f"resuming: {kept} of {total} runs are saved in {cache.folder}")
+            with reporter.runs(label, total, expected_trainings(plan.cfg, names, n_runs)) as tick:
                 return run_simulation(plan.cfg, plan.text, plan, names, n_runs, executor, on_done=tick, cache=cache)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted: {saved()}") from None
@@ -424,7 +431,7 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     t_design = time.perf_counter()
     names = list(cfg.simulation.controllers)
     cache = run_cache(Path(out), cfg, names) if out is not None else None
-    proved, resumed = _prove_or_resume(plan, cache)
+    proved, resumed = _prove_or_resume(plan, cache, reporter)
     t_prove = time.perf_counter()
     sim = simulate(plan, runs, workers=workers, scheduler=scheduler, reporter=reporter, resume=out)
     t_sim = time.perf_counter()
@@ -461,12 +468,13 @@ def _judged(plan: Plan, proof: Proof) -> Certificate:
     return Certificate(data=data, proof=proof, plan=plan, timings=dict(proof.timings))
 
 
-def _prove_or_resume(plan: Plan, cache) -> tuple[Certificate, bool]:
+def _prove_or_resume(plan: Plan, cache, reporter: Reporter | None = None) -> tuple[Certificate, bool]:
     """The proof of an interrupted job with the same config when it is saved, else a new one (saved)."""
     path = cache.folder / f"{cache.key}.proof.json" if cache is not None else None
     if path is not None and path.exists():
         try:
             proof = Proof.from_dict(json.loads(path.read_text()))
+            (reporter or Reporter()).note(f"resuming: the proof saved in {cache.folder} is used (not proved again)")
             return _judged(plan, proof), True
         except (OSError, ValueError, TypeError, KeyError):
             pass  # a damaged file: prove again

@@ -27,3 +27,9 @@ class ProgressBars(Reporter):
                     progress.advance(train, len(traj.events))
 
             yield tick
+
+    def note(self, text: str) -> None:
+        """One line on stderr, as written (never read as rich markup)."""
+        from rich.console import Console
+
+        Console(stderr=True).print(text, markup=False, highlight=False, emoji=False, soft_wrap=True)
