@@ -25,7 +25,7 @@ import numpy as np
 from controller.closed_loop import Trajectory, simulate
 
 from .build import Plan, make_controller, make_plan, make_uncertainty, run_seeds
-from .config import load_config_text
+from .config import ConfigError, load_config_text
 
 
 @dataclass(frozen=True)
@@ -291,6 +291,27 @@ def sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
+CONNECT_TIMEOUT_S = 5
+SCHEDULER_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+def check_scheduler_address(address) -> str:
+    """``address`` if it is a Dask scheduler address (``SCHEME://HOST:PORT``, ``HOST:PORT`` is tcp), else a ConfigError."""
+    if not isinstance(address, str) or not address.strip():
+        raise ConfigError("--scheduler: empty address; give SCHEME://HOST:PORT, e.g. tcp://scheduler:8786")
+    if any(not ch.isprintable() or ch.isspace() for ch in address):
+        raise ConfigError(f"--scheduler: {address!r} contains spaces or control characters")
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    if scheme.lower() not in SCHEDULER_SCHEMES:
+        raise ConfigError(f"--scheduler: unknown address scheme {scheme!r} in {address!r}; "
+                          f"use one of {', '.join(SCHEDULER_SCHEMES)} (e.g. tcp://scheduler:8786)")
+    if not rest:
+        raise ConfigError(f"--scheduler: no host in {address!r}; give SCHEME://HOST:PORT, e.g. tcp://scheduler:8786")
+    return address
+
+
 class DaskExecutor:
     """Runs the tasks on a Dask distributed cluster (``dask.distributed.Client``).
 
@@ -316,19 +337,25 @@ class DaskExecutor:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _connect(self):
-        from distributed import Client
+    def connect(self):
+        """The client, connected now (a bad or unreachable address is a ConfigError within a few seconds)."""
+        return self._connect()
 
+    def _connect(self):
         if self._client is None:
             if hasattr(self.address, "submit"):  # an existing Client
                 self._client = self.address
             else:
+                address = check_scheduler_address(self.address)
                 try:
-                    self._client = Client(self.address, timeout="10s")
-                except (OSError, TimeoutError) as exc:
-                    from .config import ConfigError
-
-                    raise ConfigError(f"--scheduler: cannot reach a Dask scheduler at {self.address!r} ({exc})") from None
+                    from distributed import Client
+                except ImportError:
+                    raise ConfigError("--scheduler: needs the Dask distributed package (pip install distributed)") from None
+                try:
+                    self._client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
+                except Exception as exc:  # noqa: BLE001 - refused, timed out, not a Dask scheduler, no ucx, ...
+                    detail = " ".join(str(exc).split())[:200] or type(exc).__name__
+                    raise ConfigError(f"--scheduler: cannot reach a Dask scheduler at {address!r} ({detail})") from None
         return self._client
 
     @property

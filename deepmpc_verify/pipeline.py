@@ -279,6 +279,8 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
 
     try:
         with sigterm_as_interrupt():  # SIGTERM is handled like Ctrl-C: finished runs saved, workers stopped
+            if hasattr(executor, "connect"):  # a Dask scheduler: a bad address fails here, before any progress
+                executor.connect()
             total = n_runs * len(names)
             kept = cache.saved(names, n_runs) if cache is not None else 0
             if kept:
