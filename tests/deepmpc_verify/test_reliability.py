@@ -84,8 +84,9 @@ def test_a_killed_worker_is_replaced_and_the_result_is_the_same(baseline, tmp_pa
     while time.time() < deadline and not killed and proc.poll() is None:
         runs = out / ".runs"
         if runs.exists() and list(runs.glob("*.json")):
-            # A worker of the pool: a grandchild that runs our task (not the forkserver itself).
-            workers = [p for p in parent.children(recursive=True) if "forkserver" not in " ".join(p.cmdline())]
+            # A worker of the pool: a grandchild, a child of the forkserver. (Its command line is the
+            # forkserver's too, so it cannot be told apart by name.)
+            workers = [p for p in parent.children(recursive=True) if p.ppid() != parent.pid]
             if workers:
                 workers[-1].kill()
                 killed = True
