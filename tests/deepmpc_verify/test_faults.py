@@ -201,7 +201,7 @@ def test_after_kill_9_of_the_main_process_no_process_of_its_tree_survives(cfg, t
     assert len(tree) >= 4, [p.cmdline()[-1][:60] for p in tree]
     proc.kill()
     proc.wait(timeout=10)
-    seconds, alive = _wait_gone(tree, 10)
+    _, alive = _wait_gone(tree, 10)
     assert alive == [], [(p.pid, " ".join(p.cmdline())[:80]) for p in alive]
     # and nothing holds the caller's pipes open any more
     proc.stdout.read()
@@ -239,10 +239,9 @@ def test_sigterm_as_interrupt_raises_keyboard_interrupt_and_restores_the_handler
     from deepmpc_verify.montecarlo import sigterm_as_interrupt
 
     before = signal.getsignal(signal.SIGTERM)
-    with pytest.raises(KeyboardInterrupt):
-        with sigterm_as_interrupt():
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(5)
+    with pytest.raises(KeyboardInterrupt), sigterm_as_interrupt():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
     assert signal.getsignal(signal.SIGTERM) is before
 
     seen = []
@@ -259,8 +258,8 @@ def test_sigterm_as_interrupt_raises_keyboard_interrupt_and_restores_the_handler
 
 def test_stop_ends_the_workers_of_a_pool_after_shutdown_dropped_them():
     """Python 3.11 sets pool._processes to None on shutdown: _stop takes them before."""
-    from concurrent.futures import ProcessPoolExecutor
     import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
 
     from deepmpc_verify.montecarlo import _stop
 
