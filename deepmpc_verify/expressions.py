@@ -12,8 +12,14 @@ before any evaluation. The accepted tree is rebuilt from small node classes
 that know three evaluations: numpy (vectorised), interval arithmetic
 (outward-rounded, for sound bounds) and sympy (for symbolic Jacobians).
 
-All numeric literals become floats, so ``9**9**9`` overflows at once
-instead of building a huge integer.
+All numeric literals become floats, so ``9**9**9`` or ``10**10**10``
+overflows at once instead of building a huge integer; a literal that is not
+a finite double (``1e999``, an integer of 400 digits) is refused when
+parsed, and the text is at most :data:`MAX_LENGTH` characters, so no literal
+is large enough to be slow to read.  The text must be ASCII (Python would
+otherwise fold look-alike letters such as a fullwidth ``x`` into ``x``), and
+the variable names given must be identifiers (the whole name: a trailing
+newline is not part of one).
 
 Exponents
 ---------
@@ -40,7 +46,9 @@ and (for ``f`` and ``g``) continuous on a box is proven separately by
 from __future__ import annotations
 
 import ast
+import keyword
 import math
+import re
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -53,6 +61,14 @@ MAX_DEPTH = 60
 MAX_NODES = 2000
 
 CONSTANTS = {"pi": math.pi, "e": math.e}
+
+#: A variable name: ASCII letters, digits and ``_``, starting with a letter (the whole string).
+IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def is_identifier(name: object) -> bool:
+    """``name`` is a whole identifier (``fullmatch``: ``"x\\n"`` is not), not a Python keyword."""
+    return isinstance(name, str) and IDENTIFIER.fullmatch(name) is not None and not keyword.iskeyword(name)
 
 #: name -> number of arguments
 FUNCTIONS = {
@@ -392,7 +408,7 @@ def _build(node: ast.AST, names: frozenset[str], depth: int, count: list[int]) -
         v = node.value
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ExpressionError(f"only numbers are allowed, not {type(v).__name__} {v!r}")
-        return Const(float(v))
+        return Const(_literal(v))
     if isinstance(node, ast.Name):
         if node.id.startswith("_"):
             raise ExpressionError(f"name {node.id!r} is not allowed")
@@ -435,6 +451,18 @@ def _build(node: ast.AST, names: frozenset[str], depth: int, count: list[int]) -
     raise ExpressionError(f"{kind} is not allowed in an expression")
 
 
+def _literal(v: int | float) -> float:
+    """A numeric literal as a finite double, or :class:`ExpressionError` (no arithmetic on a huge int)."""
+    try:
+        f = float(v)
+    except OverflowError:
+        f = math.inf
+    if not math.isfinite(f):
+        what = f"an integer of {len(str(abs(v)))} digits" if isinstance(v, int) else "a number literal"
+        raise ExpressionError(f"{what} is out of range (beyond the largest double, 1.8e308)")
+    return f
+
+
 def parse(text: str | int | float, names: Sequence[str] = ()) -> Node:
     """Parse ``text`` into a checked expression tree.
 
@@ -450,14 +478,20 @@ def parse(text: str | int | float, names: Sequence[str] = ()) -> Node:
     """
     if isinstance(text, bool):
         raise ExpressionError(f"expected a number or an expression, got {text!r}")
+    bad = [n for n in names if not is_identifier(n)]
+    if bad:
+        raise ExpressionError(f"{bad[0]!r} is not a valid variable name (letters, digits, _; starting with a letter)")
     if isinstance(text, (int, float)):
-        return Const(float(text))
+        return Const(_literal(text))
     if not isinstance(text, str):
         raise ExpressionError(f"expected a number or an expression, got {type(text).__name__}")
     if len(text) > MAX_LENGTH:
         raise ExpressionError(f"expression longer than {MAX_LENGTH} characters")
     if not text.strip():
         raise ExpressionError("empty expression")
+    if not text.isascii():
+        ch = next(c for c in text if not c.isascii())
+        raise ExpressionError(f"only ASCII characters are allowed in an expression, not {ch!r}")
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
@@ -601,6 +635,7 @@ def expression_problems(
     hi,
     need_continuous: bool,
     cells_per_dim: int | Sequence[int] | None = None,
+    max_magnitude: float | None = None,
 ) -> list[str]:
     """What is not proven about ``node`` on the box ``X = [lo, hi]``; empty = proven.
 
@@ -618,7 +653,8 @@ def expression_problems(
       e.g. Coulomb friction): every ``sign`` argument excludes 0, and for
       every ``atan2(y, x)`` the enclosure of ``y`` excludes 0 or that of
       ``x`` is > 0 (the branch cut ``{y = 0, x <= 0}`` is not met);
-    * finally the enclosure of the whole expression is finite (no overflow).
+    * finally the enclosure of the whole expression is finite (no overflow)
+      and, with ``max_magnitude``, within ``[-max_magnitude, max_magnitude]``.
 
     Continuity on each closed cell gives continuity on ``X`` (finitely many
     closed cells cover it).  Enclosures overestimate, so a problem reads
@@ -631,6 +667,7 @@ def expression_problems(
     lo, hi : the box, shape ``(len(names),)``.
     need_continuous : also prove that no discontinuity is met.
     cells_per_dim : cells per axis (an int or one per axis).
+    max_magnitude : optional bound of ``|value|`` on X (the config uses 1e12).
 
     Returns
     -------
@@ -667,6 +704,10 @@ def expression_problems(
     root = enclose(node)
     if not problems and not (_all_finite(root.lo) and _all_finite(root.hi)):
         problems.setdefault(f"{node.to_text()}: the value may be infinite on X (overflow)", None)
+    elif not problems and max_magnitude is not None and (
+        _any(root.lo < -max_magnitude) or _any(root.hi > max_magnitude)
+    ):
+        problems.setdefault(f"{node.to_text()}: the value may exceed {max_magnitude:g} in magnitude on X", None)
     return list(problems)
 
 

@@ -118,3 +118,111 @@ def test_text_of_the_branch_cut_example():
         "atan2(roll_rate, -1 - roll_angle**2)"
     )
     assert isinstance(parse("-1", []), Neg)
+
+
+# --------------------------------------------------------------------------- issue 12: numbers, names, text
+
+
+@pytest.mark.parametrize("text,message", [
+    ("1" * 1000, "an integer of 1000 digits is out of range"),
+    ("7" * 400 + "/4", "an integer of 400 digits is out of range"),
+    ("2*" + "9" * 310, "an integer of 310 digits is out of range"),
+    ("1e9999", "a number literal is out of range"),
+    ("-1e400 + 1", "a number literal is out of range"),
+    ("10**10**10", "does not evaluate to a finite number"),
+    ("9**9**9**9", "does not evaluate to a finite number"),
+    ("(10**308)*10", "does not evaluate to a finite number"),
+    ("2**(2**(2**(2**(2**9))))", "does not evaluate to a finite number"),
+    ("1" * 1999, "digits is out of range"),
+    ("1" * 2001, "longer than 2000 characters"),
+])
+def test_numbers_out_of_range_are_refused_fast(text, message):
+    """Literals become floats (a huge one is refused when parsed); no integer arithmetic ever runs."""
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(ExpressionError, match=message.replace("*", r"\*")) as exc:
+        evaluate_number(text)
+    assert time.perf_counter() - t0 < 0.5
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("text", ["x**(10**400)", "1" * 400 + "*x", "x + 1e999"])
+def test_out_of_range_in_state_functions(text):
+    with pytest.raises(ExpressionError):
+        parse(text, ["x"])
+
+
+def test_an_overflowing_constant_in_a_state_function_is_a_problem_on_X():
+    from deepmpc_verify.expressions import expression_problems
+
+    node = parse("10**10**10*x", ["x"])  # parsed (10**1e10 is not an exponent), never a finite value
+    assert "infinite on X" in expression_problems(node, ["x"], [0.5], [1.0], need_continuous=False)[0]
+
+
+@pytest.mark.parametrize("text,char", [
+    ("\uff58**2", "\uff58"),  # fullwidth x: Python would read it as x (NFKC)
+    ("sin(\u03c0)", "\u03c0"),
+    ("x\u00a0+ 1", "\u00a0"),
+    ("x + \u2028 1", "\u2028"),
+])
+def test_non_ascii_text_is_refused(text, char):
+    with pytest.raises(ExpressionError, match="only ASCII characters") as exc:
+        parse(text, ["x"])
+    assert repr(char) in str(exc.value)
+
+
+@pytest.mark.parametrize("name", ["x\n", "\nx", "x ", "x\t", "x\x00", "x-y", "1x", "_x", "", "lambda", "None", "True",
+                                  "\uff58", 3, None])
+def test_variable_names_must_be_whole_identifiers(name):
+    """fullmatch: ``^...$`` would accept "x\\n" ($ matches before a final newline)."""
+    with pytest.raises(ExpressionError, match="not a valid variable name") as exc:
+        parse("1", ["y", name])
+    assert "\n" not in str(exc.value)
+
+
+def test_identifier_rule():
+    from deepmpc_verify.expressions import is_identifier
+
+    assert all(is_identifier(n) for n in ("x", "roll_angle", "x1", "A_b2", "match", "case", "type"))
+    assert not any(is_identifier(n) for n in ("x\n", "x\r", "x\u2028", "if", "else", "x.y", "x y"))
+
+
+def test_echoed_expression_text_stays_one_line():
+    for text in ["sin(x\n", "x +\n", "x\x1b[31m", "1 +\r 2 +"]:
+        with pytest.raises(ExpressionError) as exc:
+            evaluate_number(text)
+        assert str(exc.value).isprintable(), str(exc.value)
+
+
+@pytest.mark.parametrize("text,lo,hi,bad", [
+    ("1e13*x", [0.0], [1.0], True),
+    ("1e11*x", [0.0], [1.0], False),
+    ("exp(x)", [0.0], [28.0], True),   # e^28 = 1.4e12
+    ("exp(x)", [0.0], [27.0], False),  # e^27 = 5.3e11
+    ("-1e12 - x", [0.0], [1.0], True),
+    ("x", [-1.0], [1.0], False),
+])
+def test_the_magnitude_bound_on_X(text, lo, hi, bad):
+    from deepmpc_verify.expressions import expression_problems
+
+    node = parse(text, ["x"])
+    problems = expression_problems(node, ["x"], lo, hi, need_continuous=False, max_magnitude=1e12)
+    assert bool(problems) == bad, problems
+    if bad:
+        assert "may exceed 1e+12 in magnitude on X" in problems[0]
+    assert expression_problems(node, ["x"], lo, hi, need_continuous=False) == []  # no bound asked: finite is enough
+
+
+@pytest.mark.parametrize("text,fragment", [
+    ("asin(2)", "may leave [-1, 1]"), ("acos(-3)", "may leave [-1, 1]"), ("sqrt(-1)", "may be < 0"),
+    ("log(0)", "may be <= 0"), ("x**-1", "pole at 0"), ("1/y", "denominator y may be 0"), ("log(x)", "may be <= 0"),
+    ("y**0.5", "base may be < 0"), ("(-1)**0.5", "base may be < 0"), ("tan(pi/2)", "pole"),
+    ("exp(1000*x)", "infinite on X"),
+])
+def test_h_that_is_not_real_or_singular_on_X_is_a_problem(text, fragment):
+    """What config.py refuses at validation for h (NaN everywhere, a pole or a log of 0 inside X)."""
+    from deepmpc_verify.expressions import expression_problems
+
+    problems = expression_problems(parse(text, ["x", "y"]), ["x", "y"], [-1.0, -1.0], [1.0, 1.0], need_continuous=False)
+    assert problems and fragment in problems[0], problems
