@@ -4,6 +4,50 @@ Numbers may be written as safe expressions (``pi/6``); they are evaluated by
 :mod:`deepmpc_verify.expressions`, never by ``eval``. Unknown keys are
 errors, with the nearest valid key suggested. Every error is a single
 :class:`ConfigError` line that names the field path.
+
+Limits
+------
+What the schema admits is what the tool can do in bounded time and memory;
+everything else is refused at validation, before any work, naming the limit.
+
+* Numbers: every number (a literal or an evaluated expression) is finite
+  with ``|v| <= MAX_MAGNITUDE`` (1e12); booleans are not numbers. An integer
+  literal of more than ``MAX_INT_CHARS`` (40) characters is refused by the
+  YAML loader before it is converted (no huge-int arithmetic); expressions
+  compute in floats only (``10**10**10`` overflows at once and is refused).
+* Integers (``steps``, ``horizon``, ``runs``, ``epochs``, layer sizes, ...)
+  are integers, not booleans, strings or floats, each with an upper bound
+  (the fields below); ``seed`` lies in ``[0, 2**64)``.
+* Names (states, inputs) are whole identifiers (``fullmatch``: a trailing
+  newline is not part of a name), not Python keywords nor names of the
+  expression language; ``name`` is one line of printable text.
+* YAML: plain scalars, lists and mappings only (no ``!!set``, ``!!omap``,
+  ``!!pairs``, ``!!binary``, ``!!timestamp``, ``!!python/...`` or custom tags;
+  dates are plain strings); a key given twice in one mapping is refused with
+  both lines; at most ``MAX_YAML_NODES`` nodes (aliases expanded); at most
+  ``MAX_CONFIG_BYTES`` bytes (a file is never read past that).
+* Sizes, measured on this tool (one core; a d-state chain, ``certify`` minus
+  the Monte Carlo):
+
+  ====================================== ============ ===========================================
+  limit                                  value        why
+  ====================================== ============ ===========================================
+  states, linear prior                   20           d = 20: 20 s, 0.5 GB; d = 24: 6.4 GB (2^d corners of X)
+  states, nonlinear prior                10           d = 10: 43 s, 0.7 GB; d = 12 fails in the proof, d = 16 > 5 min, 3.5 GB
+  inputs                                 8            d = m = 8: 75 s; m = 12 > 5 min (2^m corners of U)
+  ``mpc.horizon`` N; N m + d             250; 256     N m + d = 251: 10 s, 0.55 GB; 502: 66 s, 3.1 GB
+  ``mpc.governor.horizon`` N_g; N_g(d+m) 2000; 6000   N_g (d + m) = 6000: 23 s, 0.3 GB
+  hidden layer width; neurons; layers    64; 100; 8   LipSDP: 99 neurons 70 s, 1.5 GB; 131: 225 s, 4.1 GB
+  ``network.epochs``                     200000       and per training: epochs ceil(p0 / batch) <= 2e5 SGD steps
+                                                      (about 80 s), epochs p0 <= 1e7 samples
+  SGD steps of the whole Monte Carlo     1e7          deterministic trainer: about an hour on one core
+  ``buffer.p_max``, ``batch_size``       10000
+  ``simulation.steps``, ``runs``         100000 each  and steps x runs x controllers <= 1e7 closed-loop steps
+  ``realtime_factor``                    [1e-3, 1e6]  and the pace dt / factor <= 60 s per step, a day in all
+  ``system.dt``                          [1e-6, 1e6]
+  ====================================== ============ ===========================================
+
+:func:`work_estimate` gives these sizes of a config.
 """
 
 from __future__ import annotations
@@ -11,47 +55,135 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
+import math
+import os
 import re
+import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, WithJsonSchema, field_validator,
+                      model_validator)
 
-from .expressions import ExpressionError, evaluate_number, parse
+from .expressions import CONSTANTS, FUNCTIONS, IDENTIFIER, ExpressionError, evaluate_number, is_identifier, parse
 
 MAX_CONFIG_BYTES = 1_000_000
 MAX_YAML_NODES = 100_000
+#: An integer literal in the YAML longer than this is refused before it is converted (2**64 has 20 digits).
+MAX_INT_CHARS = 40
+
+#: Every number of a config is finite with ``|v| <= MAX_MAGNITUDE``.
+MAX_MAGNITUDE = 1e12
+#: ``seed`` lies in ``[0, SEED_LIMIT)`` (numpy's SeedSequence takes any such int).
+SEED_LIMIT = 2**64
+MAX_LINEAR_STATES = 20
+MAX_NONLINEAR_STATES = 10
+MAX_INPUTS = 8
+MAX_HORIZON = 250
+#: ``N m + d``: the order of the proof's largest matrices (the condensed MPC).
+MAX_MPC_SIZE = 256
+MAX_GOVERNOR_HORIZON = 2000
+#: ``N_g (d + m)``: the variables of the governor's QP.
+MAX_GOVERNOR_SIZE = 6000
+MAX_LAYER_WIDTH = 64
+MAX_HIDDEN_LAYERS = 8
+#: Hidden neurons of one network in total (LipSDP's matrix has d + this order).
+MAX_NEURONS = 100
+MAX_EPOCHS = 200_000
+MAX_BUFFER = 10_000
+MAX_STEPS = 100_000
+MAX_RUNS = 100_000
+#: SGD steps (mini-batches) of one training, and samples it processes.
+MAX_SGD_STEPS_PER_TRAINING = 200_000
+MAX_SAMPLES_PER_TRAINING = 10_000_000
+#: SGD steps over all trainings of the Monte Carlo with the deterministic trainer (the loop waits for each;
+#: the background trainer trains while the loop runs and skips an instant that finds it busy).
+MAX_SGD_STEPS = 10_000_000
+#: Closed-loop steps of the Monte Carlo: steps x runs x controllers.
+MAX_SIMULATED_STEPS = 10_000_000
+REALTIME_FACTOR_RANGE = (1e-3, 1e6)
+#: Pacing sleeps dt / realtime_factor per step: at most this many seconds, and MAX_PACED_S over the Monte Carlo.
+MAX_PACE_S = 60.0
+MAX_PACED_S = 86_400.0
+DT_RANGE = (1e-6, 1e6)
+MAX_NAME_LENGTH = 200
+
+
+def one_line(text: str) -> str:
+    """``text`` as one printable line: control characters and line separators escaped (``\\n``, ``\\x1b``)."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
 
 
 class ConfigError(ValueError):
-    """A bad config or argument: one line naming the field and what is wrong."""
+    """A bad config or argument: one line naming the field and what is wrong.
+
+    The message is made one line here, for every raiser: user text echoed
+    into it (a key, a name, a path) cannot start a second line on stderr.
+    """
+
+    def __init__(self, message: object = "", *args: object) -> None:
+        super().__init__(one_line(str(message)), *args)
 
 
 # --------------------------------------------------------------------------- field types
 
 
+def _out_of_range(v: float | int) -> str:
+    shown = f"{v:.6g}" if isinstance(v, float) else (str(v) if len(str(v)) <= 24 else f"an integer of {len(str(abs(v)))} digits")
+    return f"{shown} is out of range: numbers must be finite with |v| <= {MAX_MAGNITUDE:g}"
+
+
 def _number(v: Any) -> float:
     if isinstance(v, bool):
         raise ValueError(f"expected a number, got {v!r}")
-    if isinstance(v, (int, float)):
-        v = float(v)
-        if not np.isfinite(v):
+    if isinstance(v, int):
+        if abs(v) > MAX_MAGNITUDE:  # compared as ints: no float() of a huge int
+            raise ValueError(_out_of_range(v))
+        return float(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
             raise ValueError("must be a finite number")
-        return v
-    if isinstance(v, str):
+    elif isinstance(v, str):
         try:
-            return evaluate_number(v)
+            v = evaluate_number(v)
         except ExpressionError as exc:
             raise ValueError(str(exc)) from None
-    raise ValueError(f"expected a number or an expression, got {type(v).__name__}")
+    else:
+        raise ValueError(f"expected a number or an expression, got {type(v).__name__}")
+    if abs(v) > MAX_MAGNITUDE:
+        raise ValueError(_out_of_range(v))
+    return v
 
 
-Num = Annotated[float, BeforeValidator(_number)]
+def _integer(v: Any) -> int:
+    """Integers only: not booleans (``steps: true`` is not 1), strings or floats."""
+    if isinstance(v, bool):
+        raise ValueError(f"Input should be a valid integer, not a boolean ({str(v).lower()})")
+    if not isinstance(v, int):
+        raise ValueError(f"Input should be a valid integer, got {type(v).__name__}")
+    return v
+
+
+Num = Annotated[float, BeforeValidator(_number), WithJsonSchema({
+    "anyOf": [{"type": "number", "minimum": -MAX_MAGNITUDE, "maximum": MAX_MAGNITUDE}, {"type": "string"}],
+    "description": f"A finite number with |v| <= {MAX_MAGNITUDE:g}, or a constant expression of one (pi/6).",
+})]
+Int = Annotated[int, BeforeValidator(_integer)]
 Vector = list[Num]
 Matrix = list[list[Num]]
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+#: A state or input name: a whole identifier (checked with ``fullmatch``, by :func:`is_identifier`).
+_NAME = IDENTIFIER
+#: Names of the expression language: not state names (``e`` would shadow Euler's number).
+_RESERVED = frozenset(CONSTANTS) | frozenset(FUNCTIONS)
+
+
+def _valid_name(name: Any, reserved: bool = False) -> bool:
+    """A whole identifier, not a Python keyword (and, with ``reserved``, not a name of the expression language)."""
+    return is_identifier(name) and not (reserved and name in _RESERVED)
 
 
 def _as_array(v: Any, what: str) -> np.ndarray:
@@ -101,14 +233,18 @@ class System(Strict):
     dt g(x) u``), which keeps it control-affine.
     """
 
-    dt: Num | None = Field(None, gt=0, description="Sampling time (s): plots, pacing, continuous-time models.")
+    dt: Num | None = Field(None, description=f"Sampling time (s), in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}]: "
+                                             "plots, pacing, continuous-time models.")
     time: Literal["discrete", "continuous"] = Field("discrete", description="Whether A, B or f, g are discrete or continuous time.")
-    states: list[str] = Field(description="State names (identifiers).", max_length=64)
-    inputs: list[str] = Field(description="Input names (identifiers).", max_length=16)
+    states: list[str] = Field(description=f"State names (identifiers); at most {MAX_LINEAR_STATES} "
+                                          f"({MAX_NONLINEAR_STATES} for a nonlinear prior).")
+    inputs: list[str] = Field(description=f"Input names (identifiers); at most {MAX_INPUTS}.")
     A: Matrix | None = Field(None, description="d x d state matrix of a linear prior f(x) = A x.")
     B: Matrix | None = Field(None, description="d x m input matrix of a linear prior (g(x) = B).")
-    f: list[Expr] | None = Field(None, description="d expressions of the states: the nonlinear prior f(x).")
-    g: list[list[Expr]] | None = Field(None, description="d rows of m expressions of the states: g(x).")
+    f: list[Expr] | None = Field(None, description="d expressions of the states: the nonlinear prior f(x).",
+                                 max_length=MAX_LINEAR_STATES)
+    g: list[list[Expr]] | None = Field(None, description="d rows of m expressions of the states: g(x).",
+                                       max_length=MAX_LINEAR_STATES)
 
     @model_validator(mode="after")
     def _one_model(self) -> "System":
@@ -130,14 +266,29 @@ class System(Strict):
     def nonlinear(self) -> bool:
         return self.f is not None
 
+    @field_validator("dt")
+    @classmethod
+    def _dt(cls, v):
+        if v is not None and not DT_RANGE[0] <= v <= DT_RANGE[1]:
+            raise ValueError(f"must lie in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}] seconds, got {v:g}")
+        return v
+
     @field_validator("states", "inputs")
     @classmethod
-    def _names(cls, v: list[str]) -> list[str]:
+    def _names(cls, v: list[str], info) -> list[str]:
         if not v:
             raise ValueError("must list at least one name")
+        limit = MAX_LINEAR_STATES if info.field_name == "states" else MAX_INPUTS
+        if len(v) > limit:
+            more = f" ({MAX_NONLINEAR_STATES} with a nonlinear prior)" if info.field_name == "states" else ""
+            raise ValueError(f"at most {limit} {info.field_name}{more}, got {len(v)}")
         for name in v:
-            if not isinstance(name, str) or not _NAME.match(name):
-                raise ValueError(f"{name!r} is not a valid name (letters, digits, _; starting with a letter)")
+            if not _valid_name(name):
+                raise ValueError(f"{name!r} is not a valid name (letters, digits, _; starting with a letter; "
+                                 "not a Python keyword)")
+            if info.field_name == "states" and name in _RESERVED:
+                raise ValueError(f"{name!r} is a name of the expression language (a constant or a function), "
+                                 "not a state name")
         if len(set(v)) != len(v):
             raise ValueError("names must be distinct")
         return v
@@ -155,7 +306,7 @@ class WingRockModel(Strict):
     kind: Literal["wing_rock_paper"]
     V0: Vector
     amplitude: Num = 4.0
-    switch_period: int = Field(50, ge=1)
+    switch_period: Int = Field(50, ge=1, le=MAX_STEPS)
     noise_bound: Num = Field(0.1523, ge=0)
     saturation: Num = Field(0.1523 / 5, gt=0)
     noise_std: Num | None = Field(None, ge=0, description="Std of the truncated normal noise; default noise_bound/3.")
@@ -172,7 +323,7 @@ class ExpressionModel(Strict):
     """``h_i(x) = expression_i + noise``, expressions of the state names."""
 
     kind: Literal["expression"]
-    h: list[str | Num]
+    h: list[str | Num] = Field(max_length=MAX_INPUTS)
     noise_bound: Num = Field(0.0, ge=0)
     noise_std: Num | None = Field(None, ge=0)
 
@@ -183,7 +334,9 @@ class Uncertainty(Strict):
 
 
 class Governor(Strict):
-    horizon: int | None = Field(None, ge=1, le=5000, description="Governor horizon N_g (default: the MPC horizon).")
+    horizon: Int | None = Field(None, ge=1, le=MAX_GOVERNOR_HORIZON,
+                                description="Governor horizon N_g (default: the MPC horizon); "
+                                            f"N_g (d + m) <= {MAX_GOVERNOR_SIZE}.")
     Q: Num | Vector | Matrix | None = None
     R: Num | Vector | Matrix | None = None
 
@@ -194,7 +347,7 @@ class Margins(Strict):
 
 
 class MPC(Strict):
-    horizon: int = Field(ge=1, le=500)
+    horizon: Int = Field(ge=1, le=MAX_HORIZON, description=f"MPC horizon N; N m + d <= {MAX_MPC_SIZE}.")
     Q: Num | Vector | Matrix
     R: Num | Vector | Matrix
     terminal: Literal["dare", "lmi"] = "dare"
@@ -218,8 +371,8 @@ class Adaptive(Strict):
 
 
 class Buffer(Strict):
-    p_max: int = Field(100, ge=1, le=1_000_000)
-    p0: int = Field(50, ge=1, le=1_000_000)
+    p_max: Int = Field(100, ge=1, le=MAX_BUFFER)
+    p0: Int = Field(50, ge=1, le=MAX_BUFFER)
     selection: Literal["svd", "fifo"] = "svd"
     svd_on: Literal["pair", "label"] = "pair"
 
@@ -230,23 +383,35 @@ class Buffer(Strict):
         return self
 
 
-LayerSize = Annotated[int, Field(ge=1, le=4096)]
+LayerSize = Annotated[Int, Field(ge=1, le=MAX_LAYER_WIDTH)]
+#: The input size, then at most MAX_HIDDEN_LAYERS hidden layers (checked by Network).
+Layers = list[LayerSize]
+Activations = Annotated[list[str], Field(max_length=MAX_HIDDEN_LAYERS)]
 
 
 class Network(Strict):
-    layers: list[LayerSize]
-    activations: list[str]
-    shallow_layers: list[LayerSize] = [2, 3]
-    shallow_activations: list[str] = ["tanh"]
+    layers: Layers = Field(description=f"Input size d, then hidden widths (at most {MAX_HIDDEN_LAYERS} layers of at "
+                                       f"most {MAX_LAYER_WIDTH}, {MAX_NEURONS} neurons in all).")
+    activations: Activations
+    shallow_layers: Layers = [2, 3]
+    shallow_activations: Activations = ["tanh"]
     lr: Num = Field(0.01, gt=0)
     momentum: Num = Field(0.9, ge=0, lt=1)
-    epochs: int = Field(100, ge=1, le=1_000_000, description="Passes over the p0 samples of one training.")
-    batch_size: int | None = Field(None, ge=1, description="Mini-batch size; default p0 (the appendix's loss over D_k).")
+    epochs: Int = Field(100, ge=1, le=MAX_EPOCHS, description="Passes over the p0 samples of one training.")
+    batch_size: Int | None = Field(None, ge=1, le=MAX_BUFFER,
+                                   description="Mini-batch size; default p0 (the appendix's loss over D_k).")
     buffer: Buffer = Buffer()
-    retrain_every: int = Field(50, ge=1)
-    training_delay: int = Field(10, ge=0)
+    retrain_every: Int = Field(50, ge=1, le=MAX_STEPS)
+    training_delay: Int = Field(10, ge=0, le=MAX_STEPS)
     trainer: Literal["deterministic", "background"] = "deterministic"
     labels: Literal["adaptive", "measured"] = "adaptive"
+
+    @field_validator("layers", "shallow_layers")
+    @classmethod
+    def _depth(cls, v: list[int]) -> list[int]:
+        if len(v) > MAX_HIDDEN_LAYERS + 1:
+            raise ValueError(f"at most {MAX_HIDDEN_LAYERS} hidden layers (after the input size), got {len(v) - 1}")
+        return v
 
 
 Controller = Literal["tube", "shallow", "deep"]
@@ -254,17 +419,35 @@ Controller = Literal["tube", "shallow", "deep"]
 
 class Simulation(Strict):
     x0: Vector
-    steps: int = Field(ge=1, le=1_000_000)
-    controllers: list[Controller] = ["tube", "shallow", "deep"]
+    steps: Int = Field(ge=1, le=MAX_STEPS)
+    controllers: list[Controller] = Field(["tube", "shallow", "deep"], description="At least one, each at most once.")
     realtime_factor: Num | None = Field(
-        None, gt=0,
-        description="Pace the loop at dt / realtime_factor seconds per step (the plant's real time for 1). "
-                    "Default: 1 with the background trainer (it trains while the loop runs), none otherwise.",
+        None,
+        description="Pace the loop at dt / realtime_factor seconds per step (the plant's real time for 1), "
+                    f"in [{REALTIME_FACTOR_RANGE[0]:g}, {REALTIME_FACTOR_RANGE[1]:g}] and at most {MAX_PACE_S:g} s "
+                    "per step. Default: 1 with the background trainer (it trains while the loop runs), none otherwise.",
     )
+
+    @field_validator("controllers")
+    @classmethod
+    def _distinct(cls, v):
+        if not v:
+            raise ValueError("must list at least one controller (tube, shallow, deep)")
+        if len(set(v)) != len(v):
+            raise ValueError("controllers must be distinct")
+        return v
+
+    @field_validator("realtime_factor")
+    @classmethod
+    def _factor(cls, v):
+        lo, hi = REALTIME_FACTOR_RANGE
+        if v is not None and not lo <= v <= hi:
+            raise ValueError(f"must lie in [{lo:g}, {hi:g}], got {v:g}")
+        return v
 
 
 class MonteCarlo(Strict):
-    runs: int = Field(20, ge=1, le=1_000_000)
+    runs: Int = Field(20, ge=1, le=MAX_RUNS)
     initial_state: Literal["x0", "X_r", "tube"] = Field(
         "x0",
         description="Run 0 starts at simulation.x0; later runs at x0 (x0), at a state drawn uniformly from the "
@@ -273,10 +456,15 @@ class MonteCarlo(Strict):
 
 
 class Config(Strict):
-    """A Deep MPC design (DESIGN section 6)."""
+    """A Deep MPC design (DESIGN section 6).
 
-    name: str = "design"
-    seed: int = 0
+    Every number is finite with |v| <= 1e12 (expressions are evaluated first); integers are integers (not
+    booleans); the sizes are bounded by what the tool can do (see the limits of each field and
+    deepmpc_verify.config's docstring).
+    """
+
+    name: str = Field("design", max_length=MAX_NAME_LENGTH, description="One line of printable text.")
+    seed: Int = Field(0, description="In [0, 2**64).", json_schema_extra={"minimum": 0, "exclusiveMaximum": SEED_LIMIT})
     system: System
     constraints: Constraints
     uncertainty: Uncertainty
@@ -285,6 +473,21 @@ class Config(Strict):
     network: Network
     simulation: Simulation
     monte_carlo: MonteCarlo = MonteCarlo()
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not v.isprintable():
+            ch = next(c for c in v if not c.isprintable())
+            raise ValueError(f"must be one line of printable text, but holds {ch!r}")
+        return v
+
+    @field_validator("seed")
+    @classmethod
+    def _seed(cls, v: int) -> int:
+        if not 0 <= v < SEED_LIMIT:
+            raise ValueError(f"must satisfy 0 <= seed < 2**64, got {v}")
+        return v
 
     @model_validator(mode="after")
     def _cross(self) -> "Config":
@@ -441,13 +644,17 @@ def _check_exact_equilibrium(prior) -> None:
 
 
 def _check_expressions_on_X(cfg: Config, x_min: np.ndarray, x_max: np.ndarray) -> None:
-    """Every expression real and finite on X; f and g also continuous (their Lipschitz bounds need it).
+    """Every expression real, finite and within ``MAX_MAGNITUDE`` on X; f and g also continuous.
 
     Proven by interval arithmetic over cells of X
     (:func:`deepmpc_verify.expressions.expression_problems`); the first
     problem found is the error, naming the field.  ``h`` may be
     discontinuous (Coulomb friction), but must be real and finite on X: its
     bound over X is part of the certificate and the simulator evaluates it.
+    So an ``h`` that is NaN everywhere (``asin(2)``) or singular inside X
+    (``theta**-1``, ``1/omega``, ``log(theta)`` with 0 in X) is refused here,
+    before any design or simulation.  f and g need continuity for their
+    Lipschitz bounds.
     """
     from .expressions import expression_problems
 
@@ -461,13 +668,99 @@ def _check_expressions_on_X(cfg: Config, x_min: np.ndarray, x_max: np.ndarray) -
     if model.kind == "expression":
         checks += [(f"uncertainty.model.h[{i}]", parse(text, states), False) for i, text in enumerate(model.h)]
     for path, node, continuous in checks:
-        problems = expression_problems(node, states, x_min, x_max, need_continuous=continuous)
+        problems = expression_problems(node, states, x_min, x_max, need_continuous=continuous,
+                                       max_magnitude=MAX_MAGNITUDE)
         if problems:
             raise ConfigError(f"{path}: {problems[0]}")
 
 
+def work_estimate(cfg: Config) -> dict[str, int | float | None]:
+    """The sizes of a config that bound the tool's time and memory (each has a budget, module docstring).
+
+    ``states``, ``inputs``; ``mpc_size`` ``N m + d`` (order of the proof's
+    largest matrices); ``governor_size`` ``N_g (d + m)`` (variables of the
+    governor's QP); ``neurons`` and ``shallow_neurons`` (hidden, in all);
+    ``sgd_steps_per_training`` ``epochs ceil(p0 / batch)`` and
+    ``samples_per_training`` ``epochs p0``; ``trainings_per_run`` (at most
+    ``(steps - 1) // retrain_every``) and ``sgd_steps`` over the Monte Carlo
+    (deterministic trainer; None for the background one, which skips an
+    instant that finds it busy); ``simulated_steps`` ``steps runs
+    controllers``; ``pace_s``, the seconds slept per step (None: not paced).
+    """
+    d, m = len(cfg.system.states), len(cfg.system.inputs)
+    N = cfg.mpc.horizon
+    N_g = cfg.mpc.governor.horizon or N
+    net, sim = cfg.network, cfg.simulation
+    p0 = net.buffer.p0
+    batch = min(net.batch_size or p0, p0)
+    sgd_per_training = net.epochs * -(-p0 // batch)
+    learning = [c for c in sim.controllers if c != "tube"]
+    trainings = max(0, (sim.steps - 1) // net.retrain_every)
+    factor = sim.realtime_factor if sim.realtime_factor is not None else (1.0 if net.trainer == "background" else None)
+    return {
+        "states": d,
+        "inputs": m,
+        "mpc_size": N * m + d,
+        "governor_size": N_g * (d + m),
+        "neurons": sum(net.layers[1:]),
+        "shallow_neurons": sum(net.shallow_layers[1:]),
+        "sgd_steps_per_training": sgd_per_training,
+        "samples_per_training": net.epochs * p0,
+        "trainings_per_run": trainings,
+        "sgd_steps": cfg.monte_carlo.runs * len(learning) * trainings * sgd_per_training
+        if net.trainer == "deterministic" else None,
+        "simulated_steps": sim.steps * cfg.monte_carlo.runs * len(sim.controllers),
+        "pace_s": None if factor is None else (cfg.system.dt or 0.05) / factor,
+    }
+
+
+def _check_work(cfg: Config) -> None:
+    """Refuse a config whose work exceeds a documented budget (before any of it is done)."""
+    w = work_estimate(cfg)
+    d, m = w["states"], w["inputs"]
+    if cfg.system.nonlinear and d > MAX_NONLINEAR_STATES:
+        raise ConfigError(f"system.states: a nonlinear prior may have at most {MAX_NONLINEAR_STATES} states, got {d} "
+                          "(its interval proofs grid X; more states need more time and memory than the tool allows)")
+    if w["mpc_size"] > MAX_MPC_SIZE:
+        raise ConfigError(f"mpc.horizon: N m + d = {cfg.mpc.horizon}*{m} + {d} = {w['mpc_size']} exceeds {MAX_MPC_SIZE} "
+                          "(the order of the proof's largest matrices; time and memory grow with its cube)")
+    if w["governor_size"] > MAX_GOVERNOR_SIZE:
+        N_g = cfg.mpc.governor.horizon or cfg.mpc.horizon
+        raise ConfigError(f"mpc.governor.horizon: N_g (d + m) = {N_g}*{d + m} = {w['governor_size']} exceeds "
+                          f"{MAX_GOVERNOR_SIZE} (the variables of the governor's QP)")
+    for key, n in (("network.layers", w["neurons"]), ("network.shallow_layers", w["shallow_neurons"])):
+        if n > MAX_NEURONS:
+            raise ConfigError(f"{key}: {n} hidden neurons in all exceed {MAX_NEURONS} (the Lipschitz bound's SDP has "
+                              "order d + neurons)")
+    if w["sgd_steps_per_training"] > MAX_SGD_STEPS_PER_TRAINING:
+        raise ConfigError(f"network.epochs: one training takes epochs x ceil(p0 / batch_size) = "
+                          f"{w['sgd_steps_per_training']} SGD steps, more than {MAX_SGD_STEPS_PER_TRAINING}")
+    if w["samples_per_training"] > MAX_SAMPLES_PER_TRAINING:
+        raise ConfigError(f"network.epochs: one training processes epochs x p0 = {w['samples_per_training']} samples, "
+                          f"more than {MAX_SAMPLES_PER_TRAINING}")
+    if w["simulated_steps"] > MAX_SIMULATED_STEPS:
+        raise ConfigError(f"monte_carlo.runs: steps x runs x controllers = {cfg.simulation.steps} x {cfg.monte_carlo.runs}"
+                          f" x {len(cfg.simulation.controllers)} = {w['simulated_steps']} closed-loop steps exceed "
+                          f"{MAX_SIMULATED_STEPS} (lower simulation.steps or monte_carlo.runs)")
+    if w["sgd_steps"] is not None and w["sgd_steps"] > MAX_SGD_STEPS:
+        raise ConfigError(f"network: the Monte Carlo would train for {w['sgd_steps']} SGD steps (runs x learning "
+                          f"controllers x {w['trainings_per_run']} trainings per run x {w['sgd_steps_per_training']}), "
+                          f"more than {MAX_SGD_STEPS} (lower monte_carlo.runs or network.epochs, or raise "
+                          "network.retrain_every)")
+    if w["pace_s"] is not None:
+        key = "simulation.realtime_factor" if cfg.simulation.realtime_factor is not None else "system.dt"
+        if w["pace_s"] > MAX_PACE_S:
+            raise ConfigError(f"{key}: the loop would be paced at dt / realtime_factor = {w['pace_s']:.6g} s per step, "
+                              f"more than {MAX_PACE_S:g} s")
+        if w["pace_s"] * w["simulated_steps"] > MAX_PACED_S:
+            raise ConfigError(f"{key}: the paced Monte Carlo would sleep {w['pace_s'] * w['simulated_steps']:.6g} s in all "
+                              f"({w['pace_s']:.6g} s per step x {w['simulated_steps']} steps), more than "
+                              f"{MAX_PACED_S:g} s (a day)")
+
+
 def _check_numbers(cfg: Config) -> None:
     """Semantic checks that need the numbers (shapes are checked by the schema)."""
+    _check_work(cfg)
     d, m = len(cfg.system.states), len(cfg.system.inputs)
     if cfg.system.nonlinear:
         if cfg.mpc.terminal == "lmi":
@@ -595,13 +888,117 @@ def _psd(M: np.ndarray, path: str, strict: bool) -> None:
 # --------------------------------------------------------------------------- loading
 
 
+_YAML = "tag:yaml.org,2002:"
+#: The only tags a config may hold: plain scalars, lists and mappings (and ``<<`` merge keys).
+_SCALAR_TAGS = frozenset(_YAML + t for t in ("str", "int", "float", "bool", "null"))
+_SEQ_TAG, _MAP_TAG, _MERGE_TAG = _YAML + "seq", _YAML + "map", _YAML + "merge"
+#: Plain scalars never resolve to these (a date is a string; ``=`` too).
+_NOT_RESOLVED = frozenset((_YAML + "timestamp", _YAML + "value"))
+
+
 class _BoundedLoader(yaml.SafeLoader):
-    """A safe loader that refuses alias bombs (billion laughs) quickly."""
+    """The safe loader of configs: plain scalars, lists and mappings only, checked when composed.
+
+    For every document, before anything is constructed (:meth:`compose_document`):
+
+    * at most :data:`MAX_YAML_NODES` nodes, counting every visit through an
+      alias (billion laughs are refused quickly);
+    * no tag but ``str``, ``int``, ``float``, ``bool``, ``null``, ``seq``,
+      ``map`` and ``<<`` merge keys: ``!!set`` (its order depends on
+      ``PYTHONHASHSEED``), ``!!omap``, ``!!pairs``, ``!!binary``,
+      ``!!timestamp``, ``!!python/...`` and custom ``!tags`` are refused with
+      their line; an unquoted date is a plain string;
+    * no key given twice in one mapping (YAML would silently keep the last);
+    * no integer literal longer than :data:`MAX_INT_CHARS` characters (it
+      would be converted before any range check could refuse it).
+
+    Each refusal is a :class:`ConfigError` naming the field path and line.
+    """
+
+    yaml_implicit_resolvers = {
+        first: [(tag, rx) for tag, rx in resolvers if tag not in _NOT_RESOLVED]
+        for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+    }
 
     def compose_document(self):
         node = super().compose_document()
         _count_nodes(node)
+        self._check_nodes(node)
         return node
+
+    def _check_nodes(self, root) -> None:
+        done: set[int] = set()
+        stack = [(root, "config")]
+        while stack:
+            node, path = stack.pop()
+            if isinstance(node, yaml.ScalarNode):
+                _check_scalar(node, path)
+                continue
+            if id(node) in done:  # an alias of a node already checked
+                continue
+            done.add(id(node))
+            want = _SEQ_TAG if isinstance(node, yaml.SequenceNode) else _MAP_TAG
+            if node.tag != want:
+                _refuse_tag(node, path)
+            if isinstance(node, yaml.SequenceNode):
+                stack.extend((child, f"{path}[{i}]") for i, child in reversed(list(enumerate(node.value))))
+                continue
+            first: dict[Any, int] = {}
+            children = []
+            for k, v in node.value:
+                if isinstance(k, yaml.ScalarNode) and k.tag == _MERGE_TAG:
+                    children.append((v, path))  # merged mappings: keys there may be overridden here
+                    continue
+                if not isinstance(k, yaml.ScalarNode):
+                    raise ConfigError(f"{path}: a key must be a plain name, not a list or mapping "
+                                      f"(line {k.start_mark.line + 1})")
+                _check_scalar(k, path)
+                key = self.construct_object(k)
+                where = _join(path, key)
+                line = k.start_mark.line + 1
+                if key in first:
+                    raise ConfigError(f"{where}: duplicate key {key!r} (line {line}, first at line {first[key]}); "
+                                      "YAML would silently keep the last")
+                first[key] = line
+                children.append((v, where))
+            stack.extend(reversed(children))
+
+
+def _short_tag(tag: str) -> str:
+    return "!!" + tag[len(_YAML):] if tag.startswith(_YAML) else tag
+
+
+def _refuse_tag(node, path: str) -> None:
+    mark = node.start_mark
+    raise ConfigError(f"{path}: not valid YAML for a config (line {mark.line + 1}, column {mark.column + 1}): "
+                      f"the tag {_short_tag(node.tag)!r} is not allowed (plain numbers, strings, lists and mappings only)")
+
+
+#: YAML 1.1 reads ``010`` as octal 8 and ``1:30`` as 90 (base 60): refused, not guessed.
+_SURPRISING_NUMBER = re.compile(r"[-+]?(0[0-7_]+|[0-9][0-9_]*(:[0-5]?[0-9])+(\.[0-9_]*)?)")
+
+
+def _check_scalar(node, path: str) -> None:
+    if node.tag not in _SCALAR_TAGS:
+        _refuse_tag(node, path)
+    line = node.start_mark.line + 1
+    if node.tag == _YAML + "int" and len(node.value) > MAX_INT_CHARS:
+        raise ConfigError(f"{path}: an integer of {len(node.value)} characters (line {line}) is out "
+                          f"of range: numbers must be finite with |v| <= {MAX_MAGNITUDE:g} (a seed below 2**64)")
+    if node.tag in (_YAML + "int", _YAML + "float") and node.style is None and _SURPRISING_NUMBER.fullmatch(node.value):
+        how = "base 60" if ":" in node.value else "octal"
+        raise ConfigError(f"{path}: {node.value} (line {line}) is read by YAML 1.1 as a number in {how}; "
+                          "write it in decimal, or quote it")
+
+
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _join(path: str, key: Any) -> str:
+    """``path.key``, with a key that is not a plain name quoted (``path['a b']``): one line, unambiguous."""
+    if isinstance(key, str) and _KEY.fullmatch(key):
+        return key if path in ("", "config") else f"{path}.{key}"
+    return f"{'' if path in ('', 'config') else path}[{key!r}]"
 
 
 def _count_nodes(root) -> None:
@@ -621,18 +1018,29 @@ def _count_nodes(root) -> None:
                 stack.append(v)
 
 
-def _format_loc(loc: tuple) -> str:
-    parts: list[str] = []
-    for p in loc:
-        if isinstance(p, int):
-            parts.append(f"[{p}]")
-        elif p in ("wing_rock_paper", "expression") and parts and parts[-1].endswith("model"):
+#: Parts of a pydantic error location that are union branches or validators, not keys.
+_BRANCH = re.compile(r"(function-|list\[|literal\[|dict\[|nullable\[)|(float|str|int|none|bool|Margins)$")
+
+
+def _format_loc(loc: tuple, user_key_last: bool = False) -> str:
+    """The field path of a pydantic error location (``mpc.governor.horizon``, ``constraints.x_max[0]``).
+
+    Keys that are not plain names are quoted (``mpc['a\\nb']``), so user text
+    stays on one line; with ``user_key_last`` the last part is a user's key
+    (an unknown key) and is shown whatever it looks like.
+    """
+    path = ""
+    for i, p in enumerate(loc):
+        user = user_key_last and i == len(loc) - 1
+        if isinstance(p, int) and not user:
+            path += f"[{p}]"
+        elif not user and p in ("wing_rock_paper", "expression") and path.endswith("model"):
             continue
-        elif isinstance(p, str) and (p.startswith("function-") or p in ("list[float]", "float", "str", "Margins", "literal['rpi','none']")):
+        elif not user and isinstance(p, str) and _BRANCH.match(p):
             continue
         else:
-            parts.append(("." if parts else "") + str(p))
-    return "".join(parts) or "config"
+            path = _join(path, p)
+    return path or "config"
 
 
 def _model_for(loc: tuple):
@@ -671,8 +1079,14 @@ def _first_error(exc: ValidationError) -> str:
     # Prefer unknown-key errors: they explain the others.
     errs.sort(key=lambda e: 0 if e["type"] == "extra_forbidden" else 1)
     e = errs[0]
+    if e["type"] != "extra_forbidden":
+        # Of the errors of the same field (the branches of a union: a number, a list, 'auto'), the most
+        # specific: the deepest path (constraints.u_max[1]), then a message of ours over a type mismatch.
+        base = _format_loc(tuple(e["loc"]))
+        same = [x for x in errs if x["type"] != "extra_forbidden" and _format_loc(tuple(x["loc"])).startswith(base)]
+        e = min(same, key=lambda x: (-len(_format_loc(tuple(x["loc"]))), x["type"] != "value_error"))
     loc = tuple(e["loc"])
-    path = _format_loc(loc)
+    path = _format_loc(loc, user_key_last=e["type"] == "extra_forbidden")
     if e["type"] == "extra_forbidden":
         model = _model_for(loc)
         known = list(getattr(model, "model_fields", {}).keys()) if model else []
@@ -702,6 +1116,8 @@ def load_config_text(text: str, source: str = "config") -> Config:
         raise ConfigError(f"{source}: not valid YAML{where}: {problem}") from None
     except RecursionError:
         raise ConfigError(f"{source}: YAML nested too deeply") from None
+    except (ValueError, TypeError, OverflowError) as exc:  # a scalar PyYAML cannot convert
+        raise ConfigError(f"{source}: not valid YAML: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of sections at the top level")
     try:
@@ -734,18 +1150,48 @@ def load_config_source(source: str | Path | dict | Config) -> tuple[Config, str]
         return load_config_text(text, source="config"), text
     if not isinstance(source, (str, Path)):
         raise ConfigError(f"config: expected a path, a mapping or a Config, got {type(source).__name__}")
-    p = Path(source)
-    if not p.exists():
-        raise ConfigError(f"{source}: no such file")
-    if not p.is_file():
-        raise ConfigError(f"{source}: not a file")
+    text = read_config_file(source)
+    return load_config_text(text, source=str(source)), text
+
+
+def read_config_file(source: str | Path) -> str:
+    """The text of a config file, read once and never past :data:`MAX_CONFIG_BYTES` + 1 bytes.
+
+    Refused as :class:`ConfigError` (one line): a missing file, a directory or
+    anything but a regular file (a FIFO is opened without blocking and
+    refused), a file that cannot be opened or read (permissions, I/O), one
+    larger than the limit (by its size, before reading; and by what is read,
+    for files whose size is not known in advance), text that is not UTF-8.
+    Newlines are read as by :meth:`pathlib.Path.read_text`.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
     try:
-        text = p.read_text(encoding="utf-8")
+        fd = os.open(os.fspath(source), flags)
+    except (FileNotFoundError, NotADirectoryError):
+        raise ConfigError(f"{source}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read ({exc.strerror or type(exc).__name__})") from None
+    except ValueError as exc:  # an embedded NUL byte
+        raise ConfigError(f"{source}: cannot read ({exc})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            os.close(fd)
+            raise ConfigError(f"{source}: not a file")
+        if info.st_size > MAX_CONFIG_BYTES:
+            os.close(fd)
+            raise ConfigError(f"{source}: larger than {MAX_CONFIG_BYTES} bytes")
+        with os.fdopen(fd, "rb") as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read ({exc.strerror or type(exc).__name__})") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{source}: larger than {MAX_CONFIG_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise ConfigError(f"{source}: not UTF-8 text") from None
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read ({exc.strerror})") from None
-    return load_config_text(text, source=str(source)), text
+    return text.replace("\r\n", "\n").replace("\r", "\n")
 
 
 def config_text(cfg: Config) -> str:
@@ -760,21 +1206,29 @@ def _mapping_text(data: dict) -> str:
         data["system"] = _system_from_plant(data["system"])
     try:
         return yaml.safe_dump(_plain(data), sort_keys=False)
-    except yaml.YAMLError as exc:
+    except ConfigError:
+        raise
+    except (yaml.YAMLError, ValueError, TypeError) as exc:
         raise ConfigError(f"config: a value is not plain data (numbers, strings, lists, mappings): "
                           f"{str(exc).splitlines()[0]}") from None
 
 
-def _plain(v: Any) -> Any:
-    """numpy arrays and scalars as lists, Python numbers and strings (anything else is left for YAML to refuse)."""
+def _plain(v: Any, path: str = "config") -> Any:
+    """numpy arrays and scalars as lists, Python numbers and strings (anything else is left for YAML to refuse).
+
+    An integer too long for the loader is refused here, by its size (it could not even be written as text).
+    """
     if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
+        return {k: _plain(x, _join(path, k)) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
+        return [_plain(x, f"{path}[{i}]") for i, x in enumerate(v)]
     if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
+        return _plain(v.tolist(), path)
     if isinstance(v, np.bool_):
         return bool(v)
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**MAX_INT_CHARS:
+        raise ConfigError(f"{path}: an integer of more than {MAX_INT_CHARS} digits is out of range: numbers must be "
+                          f"finite with |v| <= {MAX_MAGNITUDE:g} (a seed below 2**64)")
     if isinstance(v, np.integer):
         return int(v)
     if isinstance(v, np.floating):
@@ -816,7 +1270,7 @@ def _system_from_plant(system: Any) -> Any:
         out["dt"] = float(dt)
     for key, labels, letter in (("states", ss.state_labels, "x"), ("inputs", ss.input_labels, "u")):
         if key not in out:
-            ok = all(isinstance(n, str) and _NAME.match(n) for n in labels)
+            ok = all(_valid_name(n, reserved=key == "states") for n in labels)
             out[key] = list(labels) if ok else [f"{letter}{i + 1}" for i in range(len(labels))]
     return out
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -23,10 +25,17 @@ def test_the_corpus_is_large_enough():
     assert len(CORPUS) >= 30
 
 
+def test_the_corpus_is_numbered_without_gaps():
+    numbers = sorted(int(re.match(r"(\d+)-", p.name).group(1)) for p in CORPUS)
+    assert numbers == list(range(1, len(CORPUS) + 1))
+
+
 @pytest.mark.parametrize("path", CORPUS, ids=[p.stem for p in CORPUS])
 def test_bad_config_exits_2_with_one_line(path, tmp_path, capsys):
     out = tmp_path / "out"
+    t0 = time.perf_counter()
     code = main(["certify", str(path), "--out", str(out)])
+    elapsed = time.perf_counter() - t0
     captured = capsys.readouterr()
     assert code == 2
     assert captured.out == ""
@@ -35,6 +44,7 @@ def test_bad_config_exits_2_with_one_line(path, tmp_path, capsys):
     assert _expect(path) in lines[0]
     assert "Traceback" not in captured.err
     assert not out.exists()
+    assert elapsed < 10.0  # refused at validation, before any work
 
 
 def test_nothing_from_a_config_runs_as_code(tmp_path):

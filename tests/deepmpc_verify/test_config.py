@@ -2,10 +2,24 @@
 
 from __future__ import annotations
 
+import copy
+import os
+import pickle
+import stat
+import time
+import typing
+
 import numpy as np
 import pytest
+import yaml
+from pydantic import BaseModel
 
-from deepmpc_verify.config import ConfigError, Design, load_config, load_config_text
+from deepmpc_verify import config as config_module
+from deepmpc_verify.config import (
+    MAX_CONFIG_BYTES, Config, ConfigError, Design, _BoundedLoader, load_config, load_config_source, load_config_text,
+    one_line, read_config_file, work_estimate,
+)
+from tests.conftest import EXAMPLES
 
 
 def test_shipped_example_loads(wing_rock_path):
@@ -49,3 +63,512 @@ def test_yaml_alias_bomb_is_refused_fast():
         bomb += f"{chr(97 + k)}: &{chr(97 + k)} [" + ", ".join([f"*{chr(96 + k)}"] * 10) + "]\n"
     with pytest.raises(ConfigError, match="alias bomb"):
         load_config_text(bomb)
+
+
+# --------------------------------------------------------------------------- issue 12: the classes of bad input
+
+
+def _example(name="wing-rock") -> dict:
+    return yaml.safe_load((EXAMPLES / f"{name}.yaml").read_text())
+
+
+def _set(data: dict, path: str, value) -> dict:
+    """``data`` with the value at ``a.b[1].c`` replaced (missing mappings created)."""
+    data = copy.deepcopy(data)
+    keys = [int(k) if k.isdigit() else k for k in path.replace("[", ".").replace("]", "").split(".")]
+    node = data
+    for k in keys[:-1]:
+        node = node.setdefault(k, {}) if isinstance(k, str) else node[k]
+    node[keys[-1]] = value
+    return data
+
+
+def _refused(data_or_text, *fragments):
+    load = load_config_text if isinstance(data_or_text, str) else load_config
+    with pytest.raises(ConfigError) as exc:
+        load(data_or_text)
+    msg = str(exc.value)
+    assert msg.isprintable(), msg
+    for f in fragments:
+        assert f in msg, msg
+    return msg
+
+
+def test_every_shipped_example_is_valid_and_within_every_budget():
+    for path in sorted(EXAMPLES.glob("*.yaml")):
+        cfg = load_config(path)
+        w = work_estimate(cfg)
+        assert w["mpc_size"] <= config_module.MAX_MPC_SIZE and w["simulated_steps"] <= config_module.MAX_SIMULATED_STEPS
+
+
+# 1. + 2. integers: every integer field is an integer (not a boolean), with an upper bound that names the limit.
+
+INT_FIELDS = {  # path -> (largest valid, what a value above it says)
+    "seed": (2**64 - 1, "must satisfy 0 <= seed < 2**64"),
+    "uncertainty.model.switch_period": (100_000, "less than or equal to 100000"),
+    "mpc.horizon": (250, "less than or equal to 250"),
+    "mpc.governor.horizon": (2000, "less than or equal to 2000"),
+    "network.layers[1]": (64, "less than or equal to 64"),
+    "network.shallow_layers[1]": (64, "less than or equal to 64"),
+    "network.epochs": (200_000, "less than or equal to 200000"),
+    "network.batch_size": (10_000, "less than or equal to 10000"),
+    "network.retrain_every": (100_000, "less than or equal to 100000"),
+    "network.training_delay": (100_000, "less than or equal to 100000"),
+    "network.buffer.p_max": (10_000, "less than or equal to 10000"),
+    "network.buffer.p0": (10_000, "less than or equal to 10000"),
+    "simulation.steps": (100_000, "less than or equal to 100000"),
+    "monte_carlo.runs": (100_000, "less than or equal to 100000"),
+}
+
+
+def _int_fields(model=Config, prefix="") -> set[str]:
+    """Every field of the schema whose type is (or holds) an int: the table above must cover them all."""
+    out = set()
+    for name, field in model.model_fields.items():
+        path = f"{prefix}{name}"
+        stack = [field.annotation]
+        while stack:
+            ann = stack.pop()
+            if ann is int:
+                out.add(path)
+            elif isinstance(ann, type) and issubclass(ann, BaseModel):
+                out |= _int_fields(ann, path + ".")
+            else:
+                stack.extend(typing.get_args(ann))
+    return out
+
+
+def test_the_table_covers_every_integer_field():
+    assert _int_fields() == {p.split("[")[0] for p in INT_FIELDS}
+
+
+@pytest.mark.parametrize("path", sorted(INT_FIELDS))
+@pytest.mark.parametrize("value,fragment", [
+    (True, "Input should be a valid integer, not a boolean (true)"),
+    (False, "Input should be a valid integer, not a boolean (false)"),
+    (3.0, "Input should be a valid integer, got float"),
+    ("3", "Input should be a valid integer, got str"),
+])
+def test_integer_fields_take_integers_only(path, value, fragment):
+    _refused(_set(_example(), path, value), f"{path}: {fragment}")
+
+
+@pytest.mark.parametrize("path", sorted(INT_FIELDS))
+def test_integer_fields_have_an_upper_bound_named_in_the_error(path):
+    top, fragment = INT_FIELDS[path]
+    _refused(_set(_example(), path, top + 1), f"{path}: ", fragment)
+    _refused(_set(_example(), path, 10**30), f"{path}: ")  # a 31-digit integer: refused, quickly
+    _refused(_set(_example(), path, 10**1000), f"{path}: an integer of more than 40 digits")
+
+
+@pytest.mark.parametrize("value", [-1, -(2**64), 2**64, 2**64 + 1, 10**25])
+def test_seed_lies_in_0_to_2_64(value):
+    _refused(_set(_example(), "seed", value), "seed: must satisfy 0 <= seed < 2**64")
+
+
+def test_seed_extremes_are_valid():
+    assert load_config(_set(_example(), "seed", 2**64 - 1)).seed == 2**64 - 1
+    assert load_config(_set(_example(), "seed", 0)).seed == 0
+
+
+# 1. numbers: finite, |v| <= 1e12, refused without huge-int arithmetic.
+
+@pytest.mark.parametrize("path,value,fragment", [
+    ("constraints.u_max", 1e157, "constraints.u_max: 1e+157 is out of range: numbers must be finite with |v| <= 1e+12"),
+    ("constraints.u_max", "2e157", "constraints.u_max: 2e+157 is out of range"),
+    ("constraints.u_max", 10**13, "constraints.u_max: 10000000000000 is out of range"),
+    ("constraints.u_max", 10**35, "constraints.u_max: an integer of 36 digits is out of range"),
+    ("constraints.x_max[0]", 10**1000, "constraints.x_max[0]: an integer of more than 40 digits"),
+    ("constraints.x_max[0]", 10**40 + 1, "constraints.x_max[0]: an integer of more than 40 digits"),
+    ("constraints.x_max[0]", 10**39, "constraints.x_max[0]: an integer of 40 digits is out of range"),
+    ("constraints.x_max[0]", "1" * 1000, "constraints.x_max[0]: an integer of 1000 digits is out of range"),
+    ("constraints.x_max[0]", "1e9999", "constraints.x_max[0]: a number literal is out of range"),
+    ("constraints.x_max[0]", "10**10**10", "does not evaluate to a finite number"),
+    ("constraints.x_max[0]", -1e13, "constraints.x_max[0]: -1e+13 is out of range"),
+    ("system.A[0][1]", 1e150, "system.A[0][1]: 1e+150 is out of range"),
+    ("mpc.Q", 1e13, "mpc.Q: 1e+13 is out of range"),
+    ("adaptive.W_bar", [1e20], "adaptive.W_bar[0]: 1e+20 is out of range"),
+    ("uncertainty.bound", 1e13, "uncertainty.bound: 1e+13 is out of range"),
+    ("uncertainty.model.amplitude", "exp(100)", "uncertainty.model.amplitude: 2.68812e+43 is out of range"),
+    ("system.dt", 1e-300, "system.dt: must lie in [1e-06, 1e+06] seconds"),
+    ("system.dt", 1e7, "system.dt: must lie in [1e-06, 1e+06] seconds"),
+    ("simulation.realtime_factor", 5e-324, "simulation.realtime_factor: must lie in [0.001, 1e+06], got 4.94066e-324"),
+    ("simulation.realtime_factor", 1e-4, "simulation.realtime_factor: must lie in [0.001, 1e+06]"),
+    ("simulation.realtime_factor", 1e7, "simulation.realtime_factor: must lie in [0.001, 1e+06]"),
+    ("simulation.realtime_factor", True, "simulation.realtime_factor: expected a number, got True"),
+    ("constraints.u_max", True, "constraints.u_max: expected a number, got True"),
+])
+def test_numbers_out_of_range_are_refused_quickly(path, value, fragment):
+    t0 = time.perf_counter()
+    _refused(_set(_example(), path, value), fragment)
+    assert time.perf_counter() - t0 < 1.0
+
+
+def test_a_huge_integer_in_the_yaml_is_refused_before_it_is_converted():
+    text = (EXAMPLES / "wing-rock.yaml").read_text().replace("x_max: [pi/6, pi/3]", "x_max: [" + "9" * 900_000 + ", pi/3]")
+    t0 = time.perf_counter()
+    _refused(text, "constraints.x_max[0]: an integer of 900000 characters (line 15) is out of range")
+    assert time.perf_counter() - t0 < 1.0
+
+
+@pytest.mark.parametrize("literal,how", [("010", "octal"), ("-0777", "octal"), ("1:30", "base 60"), ("1:30.5", "base 60")])
+def test_yaml_1_1_octal_and_base_60_numbers_are_refused(literal, how):
+    text = (EXAMPLES / "wing-rock.yaml").read_text().replace("steps: 400", f"steps: {literal}")
+    _refused(text, f"simulation.steps: {literal} (line", f"as a number in {how}")
+
+
+def test_the_pace_of_the_loop_is_bounded():
+    _refused(_set(_set(_example(), "simulation.realtime_factor", 1e-3), "simulation.steps", 400),
+             "simulation.realtime_factor: the paced Monte Carlo would sleep")
+    bg = _set(_set(_example(), "network.trainer", "background"), "system.dt", 120)
+    _refused(bg, "system.dt: the loop would be paced at dt / realtime_factor = 120 s per step, more than 60 s")
+    ok = _set(_set(_example(), "simulation.realtime_factor", 1e6), "network.trainer", "background")
+    assert work_estimate(load_config(ok))["pace_s"] == pytest.approx(0.05 / 1e6)
+
+
+# 7. sizes: each budget, refused at validation with the limit named.
+
+def _chain(d: int, m: int = 1, nonlinear: bool = False) -> dict:
+    cfg = _example("pendulum")
+    names = [f"x{i + 1}" for i in range(d)]
+    inputs = [f"u{j + 1}" for j in range(m)]
+    if nonlinear:
+        g = [["0"] * m for _ in range(d)]
+        for j in range(m):
+            g[d - m + j][j] = "0.05"
+        cfg["system"] = {"dt": 0.05, "states": names, "inputs": inputs, "g": g,
+                         "f": [f"x{i + 1} + 0.05*x{i + 2}" for i in range(d - 1)] + [f"x{d} + 0.025*sin(x1)"]}
+    else:
+        A = 0.9 * np.eye(d) + 0.05 * np.eye(d, k=1)
+        B = np.zeros((d, m))
+        B[d - m:, :] = 0.05 * np.eye(m)
+        cfg["system"] = {"dt": 0.05, "states": names, "inputs": inputs, "A": A.tolist(), "B": B.tolist()}
+    cfg["constraints"] = {"x_min": [-1.0] * d, "x_max": [1.0] * d, "u_max": 20}
+    cfg["uncertainty"] = {"bound": "auto", "model": {"kind": "expression", "h": ["0.1*sin(x1)"] * m, "noise_bound": 0.01}}
+    cfg["mpc"] = {"horizon": 10, "Q": [1.0] * d, "R": [0.1] * m, "governor": {"horizon": 40}}
+    cfg["adaptive"] = {"theta": 0.5, "W_bar": [0.2] * m}
+    cfg["network"].update(layers=[d, 5, 3], activations=["relu", "tanh"], shallow_layers=[d, 3])
+    cfg["simulation"] = {"x0": [0.0] * d, "steps": 20, "controllers": ["tube", "deep"]}
+    return cfg
+
+
+@pytest.mark.parametrize("d,m,nonlinear,fragment", [
+    (10, 1, True, None),
+    (11, 1, True, "system.states: a nonlinear prior may have at most 10 states, got 11"),
+    (21, 1, True, "system.states: at most 20 states (10 with a nonlinear prior), got 21"),
+    (40, 1, True, "system.states: at most 20 states"),
+    (20, 1, False, None),
+    (21, 1, False, "system.states: at most 20 states"),
+    (8, 8, False, None),
+    (9, 9, False, "system.inputs: at most 8 inputs, got 9"),
+])
+def test_states_and_inputs_are_bounded(d, m, nonlinear, fragment):
+    t0 = time.perf_counter()
+    if fragment is None:
+        cfg = load_config(_chain(d, m, nonlinear))
+        assert len(cfg.system.states) == d
+    else:
+        _refused(_chain(d, m, nonlinear), fragment)
+    assert time.perf_counter() - t0 < 5.0
+
+
+@pytest.mark.parametrize("changes,fragment", [
+    ({"mpc.horizon": 128}, "mpc.horizon: N m + d = 128*2 + 2 = 258 exceeds 256"),
+    ({"mpc.governor.horizon": 1501}, "mpc.governor.horizon: N_g (d + m) = 1501*4 = 6004 exceeds 6000"),
+    ({"network.layers": [2, 64, 37, 3]}, "network.layers: 104 hidden neurons in all exceed 100"),
+    ({"network.shallow_layers": [2, 64, 64]}, "network.shallow_layers: 128 hidden neurons in all exceed 100"),
+    ({"network.layers": [2] + [3] * 9}, "network.layers: at most 8 hidden layers (after the input size), got 9"),
+    ({"network.activations": ["relu"] * 9}, "network.activations: List should have at most 8 items"),
+    ({"network.batch_size": 1, "network.buffer": {"p_max": 5000, "p0": 5000}},
+     "network.epochs: one training takes epochs x ceil(p0 / batch_size) = 500000 SGD steps, more than 200000"),
+    ({"network.epochs": 200_000, "network.buffer": {"p_max": 100, "p0": 100}},
+     "network.epochs: one training processes epochs x p0 = 20000000 samples, more than 10000000"),
+    ({"network.epochs": 100_000}, "network: the Monte Carlo would train for 28000000 SGD steps"),
+    ({"simulation.steps": 100_000, "monte_carlo.runs": 100}, "monte_carlo.runs: steps x runs x controllers = 100000 x 100 x 3"),
+])
+def test_work_budgets(changes, fragment):
+    cfg = _example("pendulum")
+    cfg["system"].update(inputs=["torque", "push"], g=[["1", "0"], ["0", "1"]])
+    cfg["uncertainty"]["model"]["h"] = ["0.8 + 1.5*sin(theta)", "-0.6*tanh(5*omega)"]
+    cfg["mpc"]["R"], cfg["adaptive"]["W_bar"] = [0.1, 0.1], [1.2, 1.2]
+    cfg["simulation"]["controllers"] = ["tube", "shallow", "deep"]
+    cfg["monte_carlo"]["runs"] = 20
+    load_config(cfg)  # the base is valid
+    for path, value in changes.items():
+        cfg = _set(cfg, path, value)
+    t0 = time.perf_counter()
+    _refused(cfg, fragment)
+    assert time.perf_counter() - t0 < 1.0
+
+
+def test_the_background_trainer_is_not_held_to_the_monte_carlo_training_budget():
+    """It trains while the loop runs and skips an instant that finds it busy: bounded by the run's time."""
+    cfg = _set(_set(_example(), "network.epochs", 200_000), "network.trainer", "background")
+    assert work_estimate(load_config(cfg))["sgd_steps"] is None
+    _refused(_set(cfg, "network.trainer", "deterministic"), "network: the Monte Carlo would train for")
+
+
+# 3. YAML: tags, duplicate keys.
+
+def _yaml(text):
+    return yaml.load(text, Loader=_BoundedLoader)
+
+
+@pytest.mark.parametrize("doc,tag", [
+    ("a: !!set {x, y}", "!!set"), ("a: !!omap [x: 1]", "!!omap"), ("a: !!pairs [x: 1, x: 2]", "!!pairs"),
+    ("a: !!binary aGk=", "!!binary"), ("a: !!timestamp 2024-01-01", "!!timestamp"), ("a: !foo bar", "!foo"),
+    ("a: !!python/name:os.system", "!!python/name:os.system"), ("a: !!python/object/apply:os.system ['true']", "!!python/object/apply:os.system"),
+    ("a: !<tag:example.com,2000:x> 1", "tag:example.com,2000:x"), ("a: [1, !!set {x}]", "!!set"),
+    ("!!binary YQ==: 1", "!!binary"), ("a: !!value =", "!!value"), ("a: !!merge x", "!!merge"),
+    ("a: !!python/tuple [1, 2]", "!!python/tuple"), ("a: {b: !!float 1, c: !foo%0Abar 2}", "!foo\\nbar"),
+])
+def test_yaml_tags_other_than_plain_are_refused_with_their_line(doc, tag):
+    with pytest.raises(ConfigError) as exc:
+        _yaml("x: 1\n" + doc)
+    msg = str(exc.value)
+    assert f"the tag '{tag}' is not allowed" in msg and "(line 2, column" in msg and "not valid YAML" in msg, msg
+    assert msg.isprintable()
+
+
+def test_plain_tags_and_dates_are_plain_values():
+    assert _yaml("a: !!str 5\nb: !!int '5'\nc: !!float 1\nd: 2024-01-01\ne: =\nf: !!null ''\ng: !!bool yes") == {
+        "a": "5", "b": 5, "c": 1.0, "d": "2024-01-01", "e": "=", "f": None, "g": True}
+
+
+@pytest.mark.parametrize("doc,where", [
+    ("a: 1\na: 2", "a: duplicate key 'a' (line 2, first at line 1)"),
+    ("s:\n  b: 1\n  c: 2\n  b: 3", "s.b: duplicate key 'b' (line 4, first at line 2)"),
+    ("s: {b: 1, b: 2}", "s.b: duplicate key 'b' (line 1, first at line 1)"),
+    ("s: [{b: 1}, {c: 1, c: 2}]", "s[1].c: duplicate key 'c'"),
+    ("a: 1\n'a': 2", "a: duplicate key 'a'"),
+    ("1: x\n0x1: y", "[1]: duplicate key 1"),
+    ("yes: x\ntrue: y", "[True]: duplicate key True"),
+    ("\"a\\nb\": 1\n\"a\\nb\": 2", "['a\\nb']: duplicate key 'a\\nb'"),
+    ("'a\\nb': 1\n\"a\\nb\": 2", None),  # single quotes: a backslash and an n; double: a newline
+])
+def test_duplicate_keys_are_refused_with_their_lines(doc, where):
+    if where is None:
+        assert len(_yaml(doc)) == 2
+        return
+    with pytest.raises(ConfigError) as exc:
+        _yaml(doc)
+    assert where in str(exc.value) and str(exc.value).isprintable(), str(exc.value)
+
+
+def test_merge_keys_may_be_overridden():
+    """<< is YAML's way to override: not a duplicate (only keys written twice in one mapping are)."""
+    assert _yaml("base: &b {x: 1, y: 2}\nuse:\n  <<: *b\n  x: 3") == {"base": {"x": 1, "y": 2}, "use": {"x": 3, "y": 2}}
+
+
+def test_a_set_of_states_would_depend_on_the_hash_seed_and_is_refused():
+    text = (EXAMPLES / "wing-rock.yaml").read_text().replace("states: [roll_angle, roll_rate]",
+                                                               "states: !!set {roll_angle, roll_rate}")
+    _refused(text, "system.states: not valid YAML for a config (line 9, column 11): the tag '!!set' is not allowed")
+
+
+def test_the_rules_hold_for_a_mapping_too():
+    """A dict goes through the same loader (via YAML): a huge integer is refused by length, not converted."""
+    _refused(_set(_example(), "seed", 10**5000), "seed: an integer of more than 40 digits is out of range")
+    _refused(_set(_example(), "seed", 10**39), "seed: must satisfy 0 <= seed < 2**64")
+    text = (EXAMPLES / "wing-rock.yaml").read_text().replace("seed: 0", "seed: " + "1" * 41)
+    _refused(text, "seed: an integer of 41 characters (line 6)")
+
+
+# 4. names and user text echoed into errors.
+
+@pytest.mark.parametrize("name", ["roll_angle\n", "roll_angle\r", "roll\tangle", "roll_angle ", "\nroll_angle", "roll angle",
+                                  "roll_angle\u2028", "roll_angle\x00", "1roll", "_roll", "roll-angle", "lambda", "None",
+                                  "\uff52oll", ""])
+def test_state_and_input_names_are_whole_identifiers(name):
+    _refused(_set(_example(), "system.states", [name, "roll_rate"]), "system.states: ", "is not a valid name")
+    _refused(_set(_example(), "system.inputs", [name]), "system.inputs: ", "is not a valid name")
+
+
+@pytest.mark.parametrize("name", ["e", "pi", "sin", "atan2", "max"])
+def test_names_of_the_expression_language_are_not_state_names(name):
+    _refused(_set(_example(), "system.states", [name, "roll_rate"]),
+             f"system.states: '{name}' is a name of the expression language")
+
+
+@pytest.mark.parametrize("text", ["new\nline", "carriage\rreturn", "esc\x1b[31mred", "sep\u2028line", "tab\there",
+                                  "fs\x1cline", "nel\x85line", "bidi\u202eevil"])
+def test_user_text_in_any_error_stays_on_one_line(text):
+    data = _example()
+    unknown = copy.deepcopy(data)
+    unknown["mpc"][text] = 1
+    cases = [
+        (unknown, "unknown key"),
+        (_set(data, "network.activations", ["relu", "relu", text]), "unknown activation"),
+        (_set(data, "name", text), "name: must be one line of printable text"),
+        (_set(data, "constraints.u_max", f"sin({text})"), "constraints.u_max: "),
+        (_set(data, "mpc.terminal", text), "mpc.terminal: "),
+    ]
+    for bad, fragment in cases:
+        msg = _refused(bad, fragment)
+        if fragment in ("unknown key", "unknown activation"):
+            assert one_line(text) in msg, msg
+
+
+def test_config_error_is_one_line_whoever_raises_it():
+    assert str(ConfigError("a\nb\r\x1b[0m\u2028")) == "a\\nb\\r\\x1b[0m\\u2028"
+    assert str(ConfigError(one_line("x\ny"))) == "x\\ny"  # idempotent
+    assert str(pickle.loads(pickle.dumps(ConfigError("a\nb")))) == "a\\nb"
+
+
+# 5. controllers, h on X.
+
+@pytest.mark.parametrize("controllers,fragment", [
+    ([], "simulation.controllers: must list at least one controller"),
+    (["tube", "tube"], "simulation.controllers: controllers must be distinct"),
+    (["tube", "deeper"], "simulation.controllers[1]: Input should be 'tube', 'shallow' or 'deep'"),
+])
+def test_controllers(controllers, fragment):
+    _refused(_set(_example(), "simulation.controllers", controllers), fragment)
+
+
+@pytest.mark.parametrize("h,fragment", [
+    ("asin(2)", "asin(2): the argument may leave [-1, 1] on X"),
+    ("theta**-1", "theta**(-1): a negative power has a pole at 0"),
+    ("1/omega", "1 / omega: the denominator omega may be 0 on X"),
+    ("log(theta)", "log(theta): the argument may be <= 0 on X"),
+    ("sqrt(omega)", "sqrt(omega): the argument may be < 0 on X"),
+    ("exp(500*omega)", "the value may be infinite on X"),
+    ("1e12*exp(theta)*omega", "the value may exceed 1e+12 in magnitude on X"),
+])
+def test_h_not_real_finite_or_bounded_on_X_is_refused_at_validation(h, fragment):
+    data = _set(_example("pendulum"), "uncertainty.model.h", [h])
+    t0 = time.perf_counter()
+    _refused(data, "uncertainty.model.h[0]: ", fragment)
+    assert time.perf_counter() - t0 < 5.0
+
+
+# 6. the config file: read once, never past the limit, every failure one line.
+
+def test_a_missing_file_a_folder_and_a_path_under_a_file(tmp_path):
+    _refused(tmp_path / "nope.yaml", "nope.yaml: no such file")
+    _refused(tmp_path, ": not a file")
+    f = tmp_path / "f.yaml"
+    f.write_text("x: 1")
+    _refused(f / "sub.yaml", "sub.yaml: no such file")
+    _refused(tmp_path / "a\x00b.yaml", "a\\x00b.yaml: cannot read (embedded null byte)")
+    _refused(tmp_path / "two\nlines.yaml", "two\\nlines.yaml: no such file")
+
+
+def test_a_fifo_is_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "config.yaml"
+    os.mkfifo(fifo)
+    t0 = time.perf_counter()
+    _refused(fifo, "config.yaml: not a file")
+    assert time.perf_counter() - t0 < 2.0
+
+
+def test_a_sparse_file_of_512_mb_is_refused_by_its_size_without_reading(tmp_path, monkeypatch):
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as fh:
+        fh.truncate(512 * 2**20)
+    reads = []
+    real_fdopen = os.fdopen
+
+    def fdopen(*a, **k):
+        fh = real_fdopen(*a, **k)
+        real_read = fh.read
+        fh.read = lambda n=-1: reads.append(n) or real_read(n)
+        return fh
+
+    monkeypatch.setattr(config_module.os, "fdopen", fdopen)
+    t0 = time.perf_counter()
+    _refused(big, f"big.yaml: larger than {MAX_CONFIG_BYTES} bytes")
+    assert time.perf_counter() - t0 < 1.0 and reads == []
+
+
+def test_a_file_whose_size_is_not_known_is_read_at_most_limit_plus_one(tmp_path, monkeypatch):
+    """A /proc-like file reports size 0: what is read is bounded all the same."""
+    big = tmp_path / "big.yaml"
+    big.write_bytes(b"#" * (3 * MAX_CONFIG_BYTES))
+    real_fstat = os.fstat
+    monkeypatch.setattr(config_module.os, "fstat", lambda fd: os.stat_result(
+        (stat.S_IFREG | 0o644,) + tuple(real_fstat(fd))[1:6] + (0,) + tuple(real_fstat(fd))[7:10]))
+    reads = []
+    real_fdopen = os.fdopen
+
+    def fdopen(*a, **k):
+        fh = real_fdopen(*a, **k)
+        real_read = fh.read
+        fh.read = lambda n=-1: reads.append(n) or real_read(n)
+        return fh
+
+    monkeypatch.setattr(config_module.os, "fdopen", fdopen)
+    _refused(big, "larger than")
+    assert reads == [MAX_CONFIG_BYTES + 1]
+
+
+@pytest.mark.parametrize("error,fragment", [
+    (PermissionError(13, "Permission denied"), "cannot read (Permission denied)"),
+    (OSError(5, "Input/output error"), "cannot read (Input/output error)"),
+    (IsADirectoryError(21, "Is a directory"), "cannot read (Is a directory)"),
+    (OSError(36, "File name too long"), "cannot read (File name too long)"),
+])
+def test_a_file_that_cannot_be_opened_is_one_line(tmp_path, monkeypatch, error, fragment):
+    """As in an unreadable folder (as root chmod does not deny reads, so the error is injected)."""
+    target = tmp_path / "locked" / "config.yaml"
+    real_open = os.open
+
+    def fake_open(path, *a, **k):
+        if os.fspath(path) == str(target):
+            raise error
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(config_module.os, "open", fake_open)
+    _refused(target, f"{target}: {fragment}")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root reads through chmod 000")
+def test_a_file_in_an_unreadable_folder_is_one_line(tmp_path):
+    folder = tmp_path / "locked"
+    folder.mkdir()
+    (folder / "config.yaml").write_text((EXAMPLES / "wing-rock.yaml").read_text())
+    folder.chmod(0)
+    try:
+        _refused(folder / "config.yaml", "cannot read (Permission denied)")
+    finally:
+        folder.chmod(0o755)
+
+
+def test_a_read_error_is_one_line(tmp_path, monkeypatch):
+    path = tmp_path / "config.yaml"
+    path.write_text((EXAMPLES / "wing-rock.yaml").read_text())
+    real_fdopen = os.fdopen
+
+    def fdopen(*a, **k):
+        fh = real_fdopen(*a, **k)
+
+        def read(n=-1):
+            raise OSError(5, "Input/output error")
+
+        fh.read = read
+        return fh
+
+    monkeypatch.setattr(config_module.os, "fdopen", fdopen)
+    _refused(path, "config.yaml: cannot read (Input/output error)")
+
+
+def test_text_not_utf8_and_newlines(tmp_path):
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes("name: caf\u00e9\n".encode("latin-1"))
+    _refused(bad, "latin1.yaml: not UTF-8 text")
+    text = (EXAMPLES / "wing-rock.yaml").read_text()
+    crlf = tmp_path / "crlf.yaml"
+    crlf.write_bytes(text.replace("\n", "\r\n").encode())
+    cfg, read = load_config_source(crlf)
+    assert read == text and cfg == load_config_text(text)
+    assert read_config_file(EXAMPLES / "wing-rock.yaml") == text
+
+
+def test_the_file_is_read_once(tmp_path, monkeypatch):
+    path = tmp_path / "config.yaml"
+    path.write_text((EXAMPLES / "wing-rock.yaml").read_text())
+    opened = []
+    real_open = os.open
+    monkeypatch.setattr(config_module.os, "open", lambda p, *a, **k: opened.append(p) or real_open(p, *a, **k))
+    _, text = load_config_source(path)
+    assert opened == [str(path)] and text == path.read_text()
