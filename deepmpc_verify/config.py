@@ -24,7 +24,7 @@ everything else is refused at validation, before any work, naming the limit.
 * YAML: plain scalars, lists and mappings only (no ``!!set``, ``!!omap``,
   ``!!pairs``, ``!!binary``, ``!!timestamp``, ``!!python/...`` or custom tags;
   dates are plain strings); a key given twice in one mapping is refused with
-  both lines; at most ``MAX_YAML_NODES`` nodes (aliases expanded); at most
+  both lines; so are YAML 1.1's octal (``010``) and base-60 (``1:30``) numbers; at most ``MAX_YAML_NODES`` nodes (aliases expanded); at most
   ``MAX_CONFIG_BYTES`` bytes (a file is never read past that).
 * Sizes, measured on this tool (one core; a d-state chain, ``certify`` minus
   the Monte Carlo):
@@ -910,7 +910,9 @@ class _BoundedLoader(yaml.SafeLoader):
       their line; an unquoted date is a plain string;
     * no key given twice in one mapping (YAML would silently keep the last);
     * no integer literal longer than :data:`MAX_INT_CHARS` characters (it
-      would be converted before any range check could refuse it).
+      would be converted before any range check could refuse it), and no
+      plain number that YAML 1.1 reads in octal (``010`` is 8) or base 60
+      (``1:30`` is 90).
 
     Each refusal is a :class:`ConfigError` naming the field path and line.
     """
