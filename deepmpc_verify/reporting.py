@@ -70,7 +70,7 @@ SIM_SPEC = {
                           "max_input_violation": _NUM, "max_abs_u_a": _NUM, "retrainings_applied": int}},
     "meta": {"dt": _NUM, "states": [str], "inputs": [str], "x_min": [_NUM], "x_max": [_NUM], "u_max": [_NUM],
              "switch_instants": [int], "ua_max": {"*": [_NUM]}, "governor_horizon?": int},
-    "comparison?": {"*": (int, float)},
+    "comparison?": {"*": _NUM},  # null when a run's rms is not finite (a diverged run)
     "design?": {"*": {"notes?": [str]}},
 }
 RUN_SPEC = {"choices?": [str]}
@@ -385,7 +385,8 @@ def _summary_lines(cert: dict, sim: dict | None) -> list[str]:
     if sim:
         comp = sim.get("comparison", {})
         if comp:
-            out += ["", "; ".join(f"{k.replace('_', ' ')}: {100 * val:.1f} %" for k, val in comp.items())]
+            out += ["", "; ".join(f"{k.replace('_', ' ')}: " + (f"{100 * val:.1f} %" if val is not None else "not finite")
+                                  for k, val in comp.items())]
     return out
 
 

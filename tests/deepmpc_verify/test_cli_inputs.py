@@ -450,6 +450,17 @@ def test_report_on_an_intact_folder_rewrites_the_same_report(results, tmp_path, 
     assert sorted(_snapshot(d)) == sorted(before)  # no temporary folder left behind
 
 
+def test_what_the_tool_itself_writes_for_diverged_runs_is_reported(results, tmp_path, capsys):
+    """A diverged run makes the rms comparison null in simulation.json: the report must take it (it refused it)."""
+    d = tmp_path / "res"
+    shutil.copytree(results, d)
+    sim = json.loads((d / "simulation.json").read_text())
+    sim["comparison"] = {k: None for k in sim["comparison"]} or {"deep_vs_tube_rms_reduction": None}
+    (d / "simulation.json").write_text(json.dumps(sim))
+    assert main(["report", str(d)]) == 0, capsys.readouterr().err
+    assert "not finite" in (d / "report.md").read_text()
+
+
 def test_saved_simulation_reads_the_same_checks(results, tmp_path):
     from deepmpc_verify.simulation import SimulationResult, load_arrays
 
