@@ -191,11 +191,12 @@ def _reporter(quiet: bool):
 def cmd_simulate(args) -> int:
     """Simulate the closed loop: simulation.json, trajectories.npz, run.json and figures."""
     from . import pipeline
-    from .config import load_config_source
+    from .config import check_runs, load_config_source
 
     _positive("--runs", args.runs, MAX_RUNS)
     _positive("--workers", args.workers, MAX_WORKERS)
     cfg, text = load_config_source(args.config)
+    check_runs(cfg, args.runs)
     names = _parse_controllers(args.controllers, cfg.simulation.controllers)
     out = _out_folder(args.out, args.config)
     plan = pipeline.design(cfg, names, text=text)
@@ -228,11 +229,12 @@ def _print_simulation(summary: dict, out: Path) -> None:
 def cmd_certify(args) -> int:
     """Certify a design: certificate.json, Monte Carlo, claims along trajectories, report."""
     from . import pipeline
-    from .config import load_config_source
+    from .config import check_runs, load_config_source
 
     _positive("--runs", args.runs, MAX_RUNS)
     _positive("--workers", args.workers, MAX_WORKERS)
     cfg, text = load_config_source(args.config)
+    check_runs(cfg, args.runs)
     out = _out_folder(args.out, args.config)
     cert = pipeline.certify(cfg, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,
                             reporter=_reporter(args.quiet), text=text)

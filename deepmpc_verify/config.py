@@ -714,6 +714,19 @@ def work_estimate(cfg: Config) -> dict[str, int | float | None]:
     }
 
 
+def check_runs(cfg: Config, runs: int | None) -> None:
+    """Refuse ``runs`` Monte Carlo runs (``--runs``, ``certify(runs=...)``) past the work budgets of the config."""
+    if runs is None:
+        return
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
+        raise ConfigError(f"runs: must be an integer from 1 to {MAX_RUNS}, got {runs!r}")
+    more = cfg.model_copy(update={"monte_carlo": cfg.monte_carlo.model_copy(update={"runs": runs})})
+    try:
+        _check_work(more)
+    except ConfigError as exc:
+        raise ConfigError(f"runs = {runs}: {exc}") from None
+
+
 def _check_work(cfg: Config) -> None:
     """Refuse a config whose work exceeds a documented budget (before any of it is done)."""
     w = work_estimate(cfg)

@@ -39,7 +39,7 @@ from certificates.constants import Constant
 from controller.network import init_weights
 
 from .build import CONTROLLERS, DesignFailure, Plan, make_plan, network_spec, run_seeds
-from .config import Config, config_sha256, config_text, load_config_source
+from .config import Config, check_runs, config_sha256, config_text, load_config_source
 from .output import dumps, write_json, write_npz, write_text
 
 __all__ = [
@@ -265,6 +265,7 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
     from .simulation import run_simulation
 
     names = list(controllers or plan.ingredients)
+    check_runs(plan.cfg, runs)
     n_runs = runs or plan.cfg.monte_carlo.runs
     if not plan.text:  # a plan made without the design stage: the workers rebuild it from the config's YAML
         plan.text = config_text(plan.cfg)
@@ -427,6 +428,7 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     """
     t0 = time.perf_counter()
     cfg, canonical = load_config_source(config)
+    check_runs(cfg, runs)
     text = text if (text is not None and isinstance(config, Config)) else canonical
     t_load = time.perf_counter()
     plan = design(cfg, text=text)

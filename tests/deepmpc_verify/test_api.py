@@ -244,3 +244,17 @@ def test_stage_functions_are_not_shadowed_by_submodules():
         assert callable(getattr(deepmpc_verify, name)), f"deepmpc_verify.{name} is {getattr(deepmpc_verify, name)!r}"
     for name in ("design", "prove", "simulate", "judge", "report", "certify"):
         assert getattr(deepmpc_verify, name) is getattr(pipeline, name), name
+
+
+@pytest.mark.parametrize("runs", [0, -1, True, 2.0, 10**6, 30_000])
+def test_runs_past_the_limits_or_the_work_budget_are_refused_before_any_work(runs, tmp_path, monkeypatch):
+    """30000 runs of the small example: steps x runs x controllers = 400 x 30000 x 3 > 1e7 closed-loop steps."""
+    monkeypatch.setattr(pipeline, "make_plan", lambda *a, **k: pytest.fail("the design ran"))
+    with pytest.raises(ConfigError) as exc:
+        deepmpc_verify.certify(PATH, runs=runs, out=tmp_path / "o")
+    assert "runs" in str(exc.value) and "\n" not in str(exc.value)
+    assert not (tmp_path / "o").exists()
+
+
+def test_runs_within_the_budget_pass_the_check():
+    pipeline.check_runs(deepmpc_verify.load_config(PATH), 5000)  # 6e6 closed-loop steps, 7e6 SGD steps: within 1e7
