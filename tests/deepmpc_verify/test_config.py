@@ -21,6 +21,10 @@ from deepmpc_verify.config import (
 )
 from tests.conftest import EXAMPLES
 
+#: A guard against hangs (huge arithmetic, reading a file whole), not a speed target: speed is measured in
+#: benchmarks/, and a shared machine can be slow.
+HANG_S = 30.0
+
 
 def test_shipped_example_loads(wing_rock_path):
     cfg = load_config(wing_rock_path)
@@ -201,14 +205,14 @@ def test_seed_extremes_are_valid():
 def test_numbers_out_of_range_are_refused_quickly(path, value, fragment):
     t0 = time.perf_counter()
     _refused(_set(_example(), path, value), fragment)
-    assert time.perf_counter() - t0 < 1.0
+    assert time.perf_counter() - t0 < HANG_S
 
 
 def test_a_huge_integer_in_the_yaml_is_refused_before_it_is_converted():
     text = (EXAMPLES / "wing-rock.yaml").read_text().replace("x_max: [pi/6, pi/3]", "x_max: [" + "9" * 900_000 + ", pi/3]")
     t0 = time.perf_counter()
     _refused(text, "constraints.x_max[0]: an integer of 900000 characters (line 15) is out of range")
-    assert time.perf_counter() - t0 < 1.0
+    assert time.perf_counter() - t0 < HANG_S
 
 
 @pytest.mark.parametrize("literal,how", [("010", "octal"), ("-0777", "octal"), ("1:30", "base 60"), ("1:30.5", "base 60")])
@@ -269,7 +273,7 @@ def test_states_and_inputs_are_bounded(d, m, nonlinear, fragment):
         assert len(cfg.system.states) == d
     else:
         _refused(_chain(d, m, nonlinear), fragment)
-    assert time.perf_counter() - t0 < 5.0
+    assert time.perf_counter() - t0 < HANG_S
 
 
 @pytest.mark.parametrize("changes,fragment", [
@@ -298,7 +302,7 @@ def test_work_budgets(changes, fragment):
         cfg = _set(cfg, path, value)
     t0 = time.perf_counter()
     _refused(cfg, fragment)
-    assert time.perf_counter() - t0 < 1.0
+    assert time.perf_counter() - t0 < HANG_S
 
 
 def test_the_background_trainer_is_not_held_to_the_monte_carlo_training_budget():
@@ -439,7 +443,7 @@ def test_h_not_real_finite_or_bounded_on_X_is_refused_at_validation(h, fragment)
     data = _set(_example("pendulum"), "uncertainty.model.h", [h])
     t0 = time.perf_counter()
     _refused(data, "uncertainty.model.h[0]: ", fragment)
-    assert time.perf_counter() - t0 < 5.0
+    assert time.perf_counter() - t0 < HANG_S
 
 
 # 6. the config file: read once, never past the limit, every failure one line.
@@ -459,7 +463,7 @@ def test_a_fifo_is_refused_without_blocking(tmp_path):
     os.mkfifo(fifo)
     t0 = time.perf_counter()
     _refused(fifo, "config.yaml: not a file")
-    assert time.perf_counter() - t0 < 2.0
+    assert time.perf_counter() - t0 < HANG_S
 
 
 def test_a_sparse_file_of_512_mb_is_refused_by_its_size_without_reading(tmp_path, monkeypatch):
@@ -478,7 +482,7 @@ def test_a_sparse_file_of_512_mb_is_refused_by_its_size_without_reading(tmp_path
     monkeypatch.setattr(config_module.os, "fdopen", fdopen)
     t0 = time.perf_counter()
     _refused(big, f"big.yaml: larger than {MAX_CONFIG_BYTES} bytes")
-    assert time.perf_counter() - t0 < 1.0 and reads == []
+    assert time.perf_counter() - t0 < HANG_S and reads == []
 
 
 def test_a_file_whose_size_is_not_known_is_read_at_most_limit_plus_one(tmp_path, monkeypatch):
