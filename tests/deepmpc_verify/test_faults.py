@@ -165,6 +165,7 @@ def test_ctrl_c_with_two_workers_exits_130_with_one_line_and_a_rerun_resumes(cfg
     assert not (out / ".runs").exists()
 
 
+@pytest.mark.slow  # CI runs the same real path in test_reliability.test_a_killed_worker_is_replaced_...
 def test_a_sigkilled_worker_is_replaced_once_and_the_results_are_identical(cfg, baseline, tmp_path, reaper):
     code, ref = baseline
     out = tmp_path / "out"
