@@ -97,7 +97,7 @@ class Proof:
         hb = self.h_bound
         out["h_bound"] = {"sound": hb.sound, "empirical": hb.empirical, "method": hb.method, "assumed": hb.assumed,
                           "witness": list(hb.witness)}
-        return _lossless(out)
+        return jsonable(out, keep_nonfinite=True)
 
     @classmethod
     def from_dict(cls, data: dict) -> Proof:
@@ -112,23 +112,6 @@ class Proof:
 def _constant_state(c: Constant) -> dict:
     return {"sound": c.sound, "empirical": c.empirical, "paper": c.paper, "method": c.method, "role": c.role,
             "details": c.details}
-
-
-def _lossless(v):
-    """Plain JSON-ready data that keeps non-finite floats (saved with ``allow_nan``)."""
-    if isinstance(v, dict):
-        return {str(k): _lossless(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_lossless(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _lossless(v.tolist())
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return float(v)
-    return jsonable(v)
 
 
 def _lst(a) -> list:

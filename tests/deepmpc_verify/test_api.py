@@ -258,3 +258,17 @@ def test_runs_past_the_limits_or_the_work_budget_are_refused_before_any_work(run
 
 def test_runs_within_the_budget_pass_the_check():
     pipeline.check_runs(deepmpc_verify.load_config(PATH), 5000)  # 6e6 closed-loop steps, 7e6 SGD steps: within 1e7
+
+
+def test_a_saved_proof_keeps_non_finite_numbers():
+    """inf and nan survive the round trip (null would read back as 'not proven')."""
+    import copy
+    import math
+
+    proof = copy.deepcopy(deepmpc_verify.prove(deepmpc_verify.design(PATH)).proof)
+    proof.constants["c3"].sound = math.inf
+    proof.constants["c3"].details = {"where": [math.nan, -math.inf]}
+    back = Proof.from_dict(json.loads(json.dumps(proof.to_dict())))
+    assert back.constants["c3"].sound == math.inf
+    where = back.constants["c3"].details["where"]
+    assert math.isnan(where[0]) and where[1] == -math.inf

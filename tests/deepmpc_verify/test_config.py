@@ -466,10 +466,8 @@ def test_a_fifo_is_refused_without_blocking(tmp_path):
     assert time.perf_counter() - t0 < HANG_S
 
 
-def test_a_sparse_file_of_512_mb_is_refused_by_its_size_without_reading(tmp_path, monkeypatch):
-    big = tmp_path / "big.yaml"
-    with open(big, "wb") as fh:
-        fh.truncate(512 * 2**20)
+def _record_reads(monkeypatch) -> list:
+    """The sizes asked of every read of the config file (through the loader's ``os.fdopen``)."""
     reads = []
     real_fdopen = os.fdopen
 
@@ -480,6 +478,14 @@ def test_a_sparse_file_of_512_mb_is_refused_by_its_size_without_reading(tmp_path
         return fh
 
     monkeypatch.setattr(config_module.os, "fdopen", fdopen)
+    return reads
+
+
+def test_a_sparse_file_of_512_mb_is_refused_by_its_size_without_reading(tmp_path, monkeypatch):
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as fh:
+        fh.truncate(512 * 2**20)
+    reads = _record_reads(monkeypatch)
     t0 = time.perf_counter()
     _refused(big, f"big.yaml: larger than {MAX_CONFIG_BYTES} bytes")
     assert time.perf_counter() - t0 < HANG_S and reads == []
@@ -492,16 +498,7 @@ def test_a_file_whose_size_is_not_known_is_read_at_most_limit_plus_one(tmp_path,
     real_fstat = os.fstat
     monkeypatch.setattr(config_module.os, "fstat", lambda fd: os.stat_result(
         (stat.S_IFREG | 0o644,) + tuple(real_fstat(fd))[1:6] + (0,) + tuple(real_fstat(fd))[7:10]))
-    reads = []
-    real_fdopen = os.fdopen
-
-    def fdopen(*a, **k):
-        fh = real_fdopen(*a, **k)
-        real_read = fh.read
-        fh.read = lambda n=-1: reads.append(n) or real_read(n)
-        return fh
-
-    monkeypatch.setattr(config_module.os, "fdopen", fdopen)
+    reads = _record_reads(monkeypatch)
     _refused(big, "larger than")
     assert reads == [MAX_CONFIG_BYTES + 1]
 
