@@ -28,12 +28,13 @@ from pathlib import Path
 from typing import Optional
 
 from .build import DesignFailure
+from .config import MAX_RUNS as MAX_CONFIG_RUNS
 from .config import ConfigError
 
 EXAMPLES = ("wing-rock", "wing-rock-small", "pendulum", "wing-rock-nonlinear-g")
 
-#: Upper limits of ``--runs`` and ``--workers`` (stated in ``--help``).
-MAX_RUNS = 100_000
+#: Upper limits of ``--runs`` (the config's own limit of ``monte_carlo.runs``) and ``--workers`` (stated in ``--help``).
+MAX_RUNS = MAX_CONFIG_RUNS
 MAX_WORKERS = 256
 
 #: The files a results folder gets (none of them may be a folder).
