@@ -272,7 +272,20 @@ def test_stop_ends_the_workers_of_a_pool_after_shutdown_dropped_them():
     t0 = time.monotonic()
     _stop(pool)
     assert time.monotonic() - t0 < 5
-    assert not any(p.is_alive() for p in procs)
+    # Not p.is_alive(): once the pool's own thread has reaped a worker, is_alive() of this handle can still
+    # say True (its waitpid fails). Ask the system: gone, or a zombie waiting to be reaped.
+    import psutil
+
+    def ended(pid: int) -> bool:
+        try:
+            return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return True
+
+    deadline = time.monotonic() + 5
+    while not all(ended(p.pid) for p in procs) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert all(ended(p.pid) for p in procs), [p.pid for p in procs if not ended(p.pid)]
     deadline = time.monotonic() + 10
     while not all(f.done() for f in futs) and time.monotonic() < deadline:
         time.sleep(0.05)
