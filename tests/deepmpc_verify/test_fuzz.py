@@ -74,7 +74,10 @@ def _check(cfg, tmp_path, capsys):
     assert time.perf_counter() - t0 < 120
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+# The CI subset is derandomized (the same 25 mutations every run, so CI is deterministic); the slow study
+# below explores new ones each time and its finds become cases here.
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(cfg=mutated())
 def test_mutated_configs_never_crash(cfg, tmp_path, capsys):
     _check(cfg, tmp_path, capsys)
