@@ -36,6 +36,10 @@ from .tripwire import bound_breaches, breaches
 
 SCHEMA = "deepmpc-verify/certificate/v1"
 
+#: The paper's conditions: ``all_certified`` (and ``--require all``) is about these; the toolkit's additions
+#: (``theorem1_strengthened``, ``direct_invariance``, ``tightening``) are judged beside them.
+PAPER_CONDITIONS = ("assumption1", "assumption2", "assumption3", "proposition1", "theorem1")
+
 
 @dataclass
 class CertificateInputs:
@@ -327,8 +331,9 @@ def judge(proof: Proof, beta_empirical: dict | None = None, empirical_updates: d
     }
     conditions["theorem1"] = combine(
         "theorem1", "w'_max < c1 c/(c2 c3), gamma^2 < 1/2, beta < ..., with assumptions 1-3", parts)
+    conditions["theorem1_strengthened"] = _theorem1_strengthened(consts, breached, parts)
     if hb.assumed:
-        for key in ("proposition1", "theorem1"):
+        for key in ("proposition1", "theorem1", "theorem1_strengthened"):
             conditions[key]["assumes"] = ["uncertainty.bound"]
 
     # ---- sets.
@@ -336,6 +341,9 @@ def judge(proof: Proof, beta_empirical: dict | None = None, empirical_updates: d
     if "h_bound" in breached:
         sets["tightening"]["proven"] = False
         sets["tightening"]["not_proven_because"] = "the bound on h it is built from is beaten by samples (tripwire)"
+    conditions["tightening"] = _tightening_condition(sets, np.asarray(proof.sets["X"]["hi"], float)
+                                                     - np.asarray(proof.sets["X"]["lo"], float),
+                                                     np.asarray(proof.sets["U_prime"]["u_max"], float))
     verdicts = {k: v["verdict"] for k, v in conditions.items()}
     return {
         **copy.deepcopy(proof.header),
@@ -346,7 +354,7 @@ def judge(proof: Proof, beta_empirical: dict | None = None, empirical_updates: d
         "constants": {k: c.to_dict() for k, c in consts.items()},
         "conditions": conditions,
         "verdicts": verdicts,
-        "all_certified": all(v == CERTIFIED for v in verdicts.values()),
+        "all_certified": all(verdicts[k] == CERTIFIED for k in PAPER_CONDITIONS),
         "assumptions": assumptions,
         "tripwire": {
             "rule": "upper bounds: sound >= empirical; lower bounds: sound <= empirical; stated bounds hold on samples",
@@ -358,6 +366,83 @@ def judge(proof: Proof, beta_empirical: dict | None = None, empirical_updates: d
         "controllers": copy.deepcopy(proof.controllers),
         "notes": list(proof.notes),
     }
+
+
+def _tightening_condition(sets: dict, x_width: np.ndarray, u_prime: np.ndarray) -> dict:
+    """The tube of the governor: ``X_r = X (-) Z`` and ``U_r = U' (-) K Z`` nonempty, ``Z`` proven RPI.
+
+    ``margin`` is the smallest relative room the tube leaves: the width of
+    ``X_r`` over that of ``X`` per state, and each face of ``U_r`` over
+    ``u'`` per input (rounded down; negative when the tube does not fit).
+    Certified when the tightening is built from the proven RPI set and fits;
+    refuted when even the minimal RPI set cannot fit (``Z`` is within ``eps``
+    of it per coordinate, so a shortfall beyond that is a fact, not an
+    artefact of the outer approximation); inconclusive otherwise.
+    """
+    t = sets["tightening"]
+    base = {"condition": "X (-) Z and U' (-) K Z nonempty, Z robust positively invariant (proven)",
+            "lhs": 0.0, "rhs": None, "margin": None}
+    if t["method"] not in ("rpi", "lipschitz"):
+        return {**base, "verdict": INCONCLUSIVE,
+                "reason": f"tightening: {t['method']} (no tube is derived, so there is nothing to certify)"}
+    x, u, Z = t.get("x"), t.get("u"), sets.get("Z")
+    if x is None or u is None or Z is None:
+        return {**base, "verdict": INCONCLUSIVE, "reason": t.get("reason") or "no tube"}
+    rel_x = np.asarray(x["margins"], float) / x_width
+    rel_u = np.asarray(u["margins"], float) / np.repeat(u_prime, 2)
+    rel = np.concatenate([rel_x, rel_u])
+    margin = float(np.nextafter(rel.min(), -np.inf))
+    proven = bool(x["proven"] and u["proven"] and Z["rpi_verification"]["condition_holds"] and t.get("proven", True))
+    out = {**base, "rhs": margin, "margin": margin, "faces": x["face_names"] + u["face_names"],
+           "relative_margins": rel.tolist()}
+    if proven and t["feasible"]:
+        return {**out, "verdict": CERTIFIED}
+    if proven and t["method"] == "rpi" and _tube_surely_short(x["margins"], float(Z["eps"])):
+        return {**out, "verdict": REFUTED, "reason": t.get("reason")}
+    return {**out, "verdict": INCONCLUSIVE, "reason": t.get("not_proven_because") or t.get("reason")}
+
+
+def _tube_surely_short(x_widths, eps: float) -> bool:
+    """A face of ``X_r`` short by more than ``2 eps``: since ``F_inf`` is inside ``Z`` and ``Z`` inside
+    ``F_inf (+) eps B_inf``, it is then short for the minimal RPI set too (a Lipschitz tube is not minimal)."""
+    return bool(np.any(np.asarray(x_widths, float) < -2 * eps * (1 + 1e-6) - 1e-12))
+
+
+def _theorem1_strengthened(consts: dict[str, Constant], breached: set[str], paper_parts: dict) -> dict:
+    """Theorem 1 with Young's inequality at its best ``eps`` (docs/THEOREM1_STRENGTHENED.md).
+
+    The paper squares ``V_m(x+) <= gamma V_m(x) + c3_hat |g u~|`` with
+    ``(a + b)^2 <= 2 a^2 + 2 b^2``; ``(a + b)^2 <= (1 + eps) a^2 + (1 + 1/eps) b^2``
+    with ``eps = 1/gamma - 1`` turns ``gamma^2 < 1/2`` into ``gamma < 1`` and the
+    bound on ``beta`` into ``c1 m sqrt(1 - theta) (1 - gamma) / (sigma c3_hat delta_g_hat)``,
+    equal to the paper's at ``gamma = 1/2`` and never smaller. The other parts
+    (Proposition 1's condition, Assumptions 1-3) are the paper's.
+    """
+    gamma_c = Condition("gamma_below_1", "gamma < 1", lhs=lambda v: v["gamma"], rhs=lambda v: 1, uses=("gamma",))
+
+    def beta_rhs(v):
+        one_minus = 1 - v["gamma"]
+        if one_minus.hi <= 0:
+            return -math.inf  # gamma >= 1: no beta > 0 satisfies it
+        one_minus = Bracket(max(one_minus.lo, 0), one_minus.hi)
+        return v["c1"] * v["m"] * (1 - v["theta"]).sqrt() * one_minus / (v["sigma"] * v["c3_hat"] * v["delta_g_hat"])
+
+    beta_c = Condition(
+        "beta", "beta < c1 m sqrt(1 - theta) (1 - gamma) / (sigma c3_hat delta_g_hat)",
+        lhs=lambda v: v["beta"], rhs=beta_rhs,
+        uses=("beta", "c1", "m", "sigma", "c3_hat", "delta_g_hat", "gamma", "theta"),
+    )
+    parts = {
+        "proposition1_condition": paper_parts["proposition1_condition"],
+        "gamma_below_1": judge_condition(gamma_c, consts, breached),
+        "beta": judge_condition(beta_c, consts, breached),
+        **{k: paper_parts[k] for k in ("assumption1", "assumption2", "assumption3")},
+    }
+    out = combine("theorem1_strengthened",
+                  "w'_max < c1 c/(c2 c3), gamma < 1, beta < c1 m sqrt(1-theta)(1-gamma)/(sigma c3_hat delta_g_hat), "
+                  "with assumptions 1-3 (Young's inequality with eps = 1/gamma - 1)", parts)
+    out["derivation"] = "docs/THEOREM1_STRENGTHENED.md"
+    return out
 
 
 def build_certificate(inp: CertificateInputs, beta_empirical: dict | None = None,

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from deepmpc_verify.build import make_plan
-from deepmpc_verify.pipeline import prove
 from deepmpc_verify.config import load_config, load_config_text
+from deepmpc_verify.pipeline import prove
 from tests.deepmpc_verify.test_experiment import multi_input_config
 
 
@@ -74,8 +74,8 @@ def test_c2_paper_formula_and_correction(paper_certificate):
 
 
 def test_certificate_is_deterministic(paper_certificate):
-    from tests.conftest import EXAMPLES
     from deepmpc_verify.output import dumps
+    from tests.conftest import EXAMPLES
 
     cfg = load_config(EXAMPLES / "wing-rock.yaml")
     again = prove(make_plan(cfg)).data
@@ -91,3 +91,43 @@ def test_two_input_designs_get_a_certificate(wing_rock_path, d):
         k = cert["constants"][name]
         assert k["sound"] is not None and k["empirical"] is not None and k["gap"] >= 1 - 1e-12
     assert cert["conditions"]["assumption1"]["verdict"] == "certified"
+
+
+def test_strengthened_theorem1_beside_the_paper(paper_certificate):
+    cond = paper_certificate["conditions"]
+    paper, strong = cond["theorem1"]["sub_conditions"], cond["theorem1_strengthened"]["sub_conditions"]
+    assert paper["gamma_squared"]["verdict"] == "refuted"  # gamma = 0.98: gamma^2 >= 1/2
+    assert strong["gamma_below_1"]["verdict"] == "certified"
+    gamma = paper_certificate["constants"]["gamma"]["sound"]
+    k = paper_certificate["constants"]
+    expect = (k["c1"]["sound"] * k["m"]["sound"] * math.sqrt(1 - k["theta"]["sound"]) * (1 - gamma)
+              / (k["sigma"]["sound"] * k["c3_hat"]["sound"] * k["delta_g_hat"]["sound"]))
+    assert strong["beta"]["sound"]["rhs"] == pytest.approx(expect, rel=1e-12) and expect > 0
+    assert paper["beta"]["sound"]["rhs"] == -math.inf
+    # The paper's verdicts are untouched and all_certified is about them only.
+    assert set(paper_certificate["verdicts"]) >= {"assumption1", "assumption2", "assumption3", "proposition1", "theorem1",
+                                                  "theorem1_strengthened", "tightening"}
+
+
+def test_tightening_condition(paper_certificate):
+    t = paper_certificate["conditions"]["tightening"]
+    # The paper's tube is wider than X by far more than the accuracy of Z: no tube exists.
+    x = paper_certificate["sets"]["tightening"]["x"]
+    width = [hi - lo for lo, hi in zip(paper_certificate["sets"]["X"]["lo"], paper_certificate["sets"]["X"]["hi"])]
+    assert t["verdict"] == "refuted" and t["margin"] == pytest.approx(min(min(m / w for m, w in zip(x["margins"], width)),
+                                                                         min(t["relative_margins"])))
+    assert t["margin"] < 0
+
+
+def test_tightening_condition_certified_when_the_tube_fits():
+    from tests.conftest import EXAMPLES
+
+    cert = prove(make_plan(load_config(EXAMPLES / "wing-rock-small.yaml"))).data
+    t, sets = cert["conditions"]["tightening"], cert["sets"]
+    assert sets["tightening"]["feasible"] and t["verdict"] == "certified"
+    # margin: the smallest relative width left, recomputed from X_r and U_r.
+    lo, hi = sets["tightening"]["x"]["lo"], sets["tightening"]["x"]["hi"]
+    rel_x = [(h - lw) / (xh - xl) for lw, h, xl, xh in zip(lo, hi, sets["X"]["lo"], sets["X"]["hi"])]
+    u = sets["tightening"]["u"]
+    rel_u = [min(uh, -ul) / up for ul, uh, up in zip(u["lo"], u["hi"], sets["U_prime"]["u_max"])]
+    assert t["margin"] == pytest.approx(min(rel_x + rel_u), rel=1e-9) and 0 < t["margin"] < 1
