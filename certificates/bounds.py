@@ -21,6 +21,13 @@ an *assumption*, not a proof: it is kept as the sound side, labelled
 ``assumed``, and checked against the tool's own samples of ``h`` (the
 tripwire of :mod:`certificates.certificate` then refuses to certify what
 rests on it when a sample beats it).
+
+A scaled model (``uncertainty.scale`` s,
+:class:`~controller.uncertainty.ScaledUncertainty`) is bounded through its
+unscaled model: the sound side is ``s`` times the unscaled sound bound,
+rounded up (a stated bound is read as a bound of the unscaled ``h`` and
+scaled the same way), the empirical side and the witnesses ``s`` times the
+unscaled ones; the method says so.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from fractions import Fraction
 import numpy as np
 
 from controller.network import BOUNDED_ACTIVATIONS
-from controller.uncertainty import ExpressionUncertainty, WingRockPaper
+from controller.uncertainty import ExpressionUncertainty, ScaledUncertainty, WingRockPaper
 
 from .interval_arithmetic import Interval, grid_cells
 from .rounding import add_up, float_down, float_up, frac, mul_up, sqrt_up, vector_norm_up
@@ -59,6 +66,23 @@ class UncertaintyBound:
         """Inputs whose sound side is below the sampled value (a broken bound)."""
         return [i for i, (s, e) in enumerate(zip(self.sound, self.empirical)) if e > s]
 
+    def scaled(self, scale: float) -> UncertaintyBound:
+        """The bound of ``scale * h``: the sound side times ``scale`` rounded up, the empirical side times ``scale``.
+
+        Parameters
+        ----------
+        scale : float
+            ``s > 0`` (``uncertainty.scale``).
+        """
+        if not scale > 0.0:
+            raise ValueError(f"a scale must be positive, got {scale!r}")
+        sound = np.array([mul_up(scale, float(v)) if np.isfinite(v) else float(v) for v in self.sound])
+        empirical = np.array([scale * float(v) for v in self.empirical])
+        witness = tuple({**w, "value": scale * float(w["value"])} for w in self.witness)
+        method = (f"{self.method}; scaled by uncertainty.scale = {scale:.17g}: the sound side is scale x the unscaled "
+                  "bound rounded up, the empirical side scale x the unscaled one")
+        return UncertaintyBound(sound, empirical, method, assumed=self.assumed, witness=witness)
+
     def to_dict(self) -> dict:
         return {"sound": [float(v) for v in self.sound], "empirical": [float(v) for v in self.empirical],
                 "method": self.method, "assumed": bool(self.assumed), "witness": list(self.witness),
@@ -75,7 +99,7 @@ def _grid(x_min: np.ndarray, x_max: np.ndarray, budget: int = 40_000) -> np.ndar
 
 
 def uncertainty_bound(
-    model: WingRockPaper | ExpressionUncertainty,
+    model: WingRockPaper | ExpressionUncertainty | ScaledUncertainty,
     x_min: np.ndarray,
     x_max: np.ndarray,
     given: float | list[float] | None = None,
@@ -94,7 +118,13 @@ def uncertainty_bound(
 
     The empirical side is the largest value on a dense grid plus the noise
     bound (the truncated noise comes arbitrarily close to its bound).
+
+    A :class:`~controller.uncertainty.ScaledUncertainty` ``s h`` is bounded
+    as ``h`` (``given`` then bounds the unscaled ``h``), then scaled by
+    :meth:`UncertaintyBound.scaled` (the sound side rounded up).
     """
+    if isinstance(model, ScaledUncertainty):
+        return uncertainty_bound(model.inner, x_min, x_max, given=given, cells=cells).scaled(model.scale)
     x_min = np.asarray(x_min, float)
     x_max = np.asarray(x_max, float)
     pts = _grid(x_min, x_max)

@@ -15,6 +15,10 @@ truncation then cuts 0.27 % of the mass) and is a config value.
 ``expression`` evaluates user expressions of the state names (parsed by the
 safe expression parser of :mod:`deepmpc_verify.expressions`) plus the same
 bounded noise.
+
+:class:`ScaledUncertainty` multiplies any of them by a scale ``s``: the plant
+then sees ``s h(x_t)``, noise included (so the noise bound and deviation are
+``s`` times the model's), with the same random draws as the unscaled model.
 """
 
 from __future__ import annotations
@@ -143,3 +147,45 @@ class ExpressionUncertainty:
 
     def bound(self) -> None:
         return None
+
+
+@dataclass
+class ScaledUncertainty:
+    """``s h(x_t)``: any uncertainty model times a scale ``s > 0`` (``uncertainty.scale``).
+
+    The noise is the inner model's, drawn from the same generator, times
+    ``s``: a run at scale ``s`` sees exactly ``s`` times the ``h`` of the same
+    run at scale 1 (same seed), whatever the kind of model.
+
+    Parameters
+    ----------
+    inner : Uncertainty
+        The unscaled model (``wing_rock_paper``, ``expression``, any other).
+    scale : float
+        ``s > 0``.
+    """
+
+    inner: Uncertainty
+    scale: float
+
+    def __post_init__(self) -> None:
+        if not self.scale > 0.0:
+            raise ValueError(f"the scale of an uncertainty must be positive, got {self.scale!r}")
+
+    @property
+    def m(self) -> int:
+        return self.inner.m
+
+    def reset(self, rng: np.random.Generator, steps: int) -> None:
+        self.inner.reset(rng, steps)
+
+    def deterministic(self, t: int, x: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(self.inner.deterministic(t, x), float)
+
+    def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(self.inner(t, x), float)
+
+    def bound(self) -> np.ndarray | None:
+        """``s`` times the inner model's closed-form bound (None without one)."""
+        b = self.inner.bound()
+        return None if b is None else self.scale * np.asarray(b, float)

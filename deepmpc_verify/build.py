@@ -22,7 +22,11 @@ from controller.governor import GovernorInfeasible, Reference
 from controller.network import FeatureNetwork, init_weights
 from controller.tracking_mpc import TrackingMPC
 from controller.trainer import BackgroundTrainer, DeterministicTrainer, TrainingSettings
-from controller.uncertainty import ExpressionUncertainty, WingRockPaper
+from controller.uncertainty import (
+    ExpressionUncertainty,
+    ScaledUncertainty,
+    WingRockPaper,
+)
 
 from .config import Config, Design, Margins
 from .expressions import state_function
@@ -35,6 +39,16 @@ class DesignFailure(RuntimeError):
 
 
 def make_uncertainty(cfg: Config, dz: Design):
+    """The true ``h`` the plant sees: the config's model, times ``uncertainty.scale`` when it is not 1.
+
+    The scale wraps the model (:class:`~controller.uncertainty.ScaledUncertainty`),
+    so it acts the same on every kind of model, noise included.
+    """
+    inner = _unscaled_uncertainty(cfg, dz)
+    return inner if dz.scale == 1.0 else ScaledUncertainty(inner, dz.scale)
+
+
+def _unscaled_uncertainty(cfg: Config, dz: Design):
     model = cfg.uncertainty.model
     if model.kind == "wing_rock_paper":
         return WingRockPaper(

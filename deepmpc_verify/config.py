@@ -45,6 +45,7 @@ everything else is refused at validation, before any work, naming the limit.
   ``simulation.steps``, ``runs``         100000 each  and steps x runs x controllers <= 1e7 closed-loop steps
   ``realtime_factor``                    [1e-3, 1e6]  and the pace dt / factor <= 60 s per step, a day in all
   ``system.dt``                          [1e-6, 1e6]
+  ``uncertainty.scale``                  (0, 1e6]     multiplies h, its bounds and W_bar (``frontier``)
   ====================================== ============ ===========================================
 
 :func:`work_estimate` gives these sizes of a config.
@@ -65,7 +66,7 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 import yaml
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, WithJsonSchema, field_validator,
-                      model_validator)
+                      model_serializer, model_validator)
 
 from .expressions import CONSTANTS, FUNCTIONS, IDENTIFIER, ExpressionError, evaluate_number, is_identifier, parse
 
@@ -109,6 +110,8 @@ MAX_PACE_S = 60.0
 MAX_PACED_S = 86_400.0
 DT_RANGE = (1e-6, 1e6)
 MAX_NAME_LENGTH = 200
+#: ``uncertainty.scale`` lies in ``(0, MAX_SCALE]``.
+MAX_SCALE = 1e6
 
 
 def one_line(text: str) -> str:
@@ -329,8 +332,37 @@ class ExpressionModel(Strict):
 
 
 class Uncertainty(Strict):
+    """The matched uncertainty ``h``: its model, the bound on ``sup |h|`` the certificate uses, and a scale.
+
+    ``scale`` s multiplies the whole uncertainty: the simulated ``h`` (its
+    deterministic part and its noise, hence the noise bound and deviation),
+    the stated ``bound`` when it is a number, the computed sound bound of
+    ``bound: auto`` (rounded up) and ``adaptive.W_bar`` (the adaptive input
+    must cancel an ``h`` s times as large). ``deepmpc-verify frontier``
+    searches the largest s each condition is certified at. Left out, it is 1
+    and the config (and its hash) is exactly what it was without the key.
+    """
+
     bound: Literal["auto"] | Num | Vector = "auto"
     model: Annotated[Union[WingRockModel, ExpressionModel], Field(discriminator="kind")]
+    scale: Num = Field(1.0, description=f"Multiplies h (with its noise), a stated bound and adaptive.W_bar together; "
+                                        f"0 < scale <= {MAX_SCALE:g}. Default 1 (then left out of the config's hash).",
+                       json_schema_extra={"exclusiveMinimum": 0, "maximum": MAX_SCALE})
+
+    @field_validator("scale")
+    @classmethod
+    def _scale(cls, v: float) -> float:
+        if not 0.0 < v <= MAX_SCALE:
+            raise ValueError(f"must satisfy 0 < scale <= {MAX_SCALE:g}, got {v:g}")
+        return v
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler) -> dict:
+        # A scale that was not written is not part of the config: its text and hash stay as without the key.
+        data = handler(self)
+        if "scale" not in self.model_fields_set and isinstance(data, dict):
+            data.pop("scale", None)
+        return data
 
 
 class Governor(Strict):
@@ -515,7 +547,8 @@ class Design:
 
     Attributes are the mathematical objects of DESIGN section 3: ``A``,
     ``B``, ``Q``, ``R``, ``x_min``, ``x_max``, ``u_max`` (m,), ``W_bar`` (m,),
-    governor weights and horizon, ``x0``.
+    governor weights and horizon, ``x0``. ``W_bar`` is the config's times
+    ``scale`` (``uncertainty.scale``), as are ``noise_bound`` and ``noise_std``.
     """
 
     def __init__(self, cfg: Config) -> None:
@@ -549,7 +582,15 @@ class Design:
         self.R_gov = self.R if gov.R is None else _weight(gov.R, self.m, "mpc.governor.R")
         self.N = cfg.mpc.horizon
         self.N_gov = gov.horizon or cfg.mpc.horizon
-        self.W_bar = np.broadcast_to(np.asarray(cfg.adaptive.W_bar, float), (self.m,)).copy()
+        #: ``uncertainty.scale``: it multiplies ``h`` (:func:`deepmpc_verify.build.make_uncertainty`), its bound and W_bar.
+        self.scale = float(cfg.uncertainty.scale)
+        W_bar = np.broadcast_to(np.asarray(cfg.adaptive.W_bar, float), (self.m,)).copy()
+        #: The projection radii W_bar_i the design and the adaptive law use: the config's, times ``scale``.
+        self.W_bar = W_bar if self.scale == 1.0 else self.scale * W_bar
+        model = cfg.uncertainty.model
+        #: The bound and deviation of the simulated noise (the model's, times ``scale``).
+        self.noise_bound = self.scale * model.noise_bound
+        self.noise_std = self.scale * (model.noise_std if model.noise_std is not None else model.noise_bound / 3)
         self.theta = cfg.adaptive.theta
         self.x0 = np.asarray(cfg.simulation.x0, float)
         self.dt = s.dt

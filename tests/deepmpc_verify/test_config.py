@@ -573,3 +573,52 @@ def test_the_file_is_read_once(tmp_path, monkeypatch):
     monkeypatch.setattr(config_module.os, "open", lambda p, *a, **k: opened.append(p) or real_open(p, *a, **k))
     _, text = load_config_source(path)
     assert opened == [str(path)] and text == path.read_text()
+
+
+# uncertainty.scale: optional, (0, 1e6], finite; left out it leaves the config, its text and its hash as they were.
+
+def test_uncertainty_scale_defaults_to_1_and_is_not_part_of_an_unscaled_config():
+    from deepmpc_verify.config import config_sha256, config_text
+
+    plain = load_config(_example())
+    assert plain.uncertainty.scale == 1.0 and Design(plain).scale == 1.0
+    assert "scale" not in config_text(plain)
+    assert "scale" not in plain.model_dump()["uncertainty"]
+    written = load_config(_set(_example(), "uncertainty.scale", 1))
+    assert "scale" in config_text(written)
+    assert config_sha256(written) != config_sha256(plain)  # the hash changes only when the key is written
+    again = load_config_text(config_text(written))
+    assert config_sha256(again) == config_sha256(written)
+
+
+@pytest.mark.parametrize("value,fragment", [
+    (0, "uncertainty.scale: must satisfy 0 < scale <= 1e+06, got 0"),
+    (-0.5, "uncertainty.scale: must satisfy 0 < scale <= 1e+06, got -0.5"),
+    (1e6 * (1 + 1e-15), "uncertainty.scale: must satisfy 0 < scale <= 1e+06"),
+    (float("inf"), "uncertainty.scale: must be a finite number"),
+    (float("nan"), "uncertainty.scale: must be a finite number"),
+    (True, "uncertainty.scale: expected a number, got True"),
+    ("pi/0", "uncertainty.scale"),
+    ([1, 2], "uncertainty.scale"),
+])
+def test_uncertainty_scale_is_refused_out_of_its_range(value, fragment):
+    msg = _refused(_set(_example(), "uncertainty.scale", value), fragment)
+    assert "\n" not in msg
+
+
+def test_uncertainty_scale_multiplies_W_bar_and_the_noise_of_the_design():
+    dz = Design(load_config(_set(_example(), "uncertainty.scale", "1/4")))
+    assert dz.scale == 0.25
+    assert dz.W_bar == pytest.approx([0.25 * 0.25])
+    assert dz.noise_bound == pytest.approx(0.25 * 0.1523)
+    assert dz.noise_std == pytest.approx(0.25 * 0.1523 / 3)
+    top = Design(load_config(_set(_example(), "uncertainty.scale", 1e6)))
+    assert top.W_bar == pytest.approx([0.25e6])
+
+
+def test_uncertainty_scale_is_in_the_json_schema():
+    from deepmpc_verify.config import MAX_SCALE, json_schema
+
+    prop = json_schema()["$defs"]["Uncertainty"]["properties"]["scale"]
+    assert prop["default"] == 1.0 and prop["exclusiveMinimum"] == 0 and prop["maximum"] == MAX_SCALE
+    assert "uncertainty.scale" in config_module.__doc__
