@@ -75,6 +75,7 @@ __all__ = [
     "linear_region",
     "maximal_rpi",
     "nonlinear_not_covered",
+    "prove_S",
     "proven_max",
     "unconstrained_law",
 ]
@@ -782,32 +783,28 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
                                         "an upper bound of the margin any RPI set could reach"}
     timings["refutation"] = time.perf_counter() - t
     bad = np.flatnonzero(h_fs > region.b0 + _REFUTE_REL * np.maximum(np.abs(region.b0), 1e-300))
+    refutation = None
     if bad.size:
         k = int(bad[np.argmin(rel0[bad])])
-        return done(REFUTED, f"the minimal RPI set of x+ = A_0 x + w (w in {{B v : |v_i| <= ua_max_i + h_sup_i}}) "
-                             f"leaves the region where the MPC law is linear: along {region.labels[k]} its support "
-                             f"is >= {h_fs[k]:.6g} > {region.b0[k]:.6g}; every RPI set contains it",
-                    K_0=K_0, A_0=A_0)
+        refutation = (f"the minimal RPI set of x+ = A_0 x + w (w in {{B v : |v_i| <= ua_max_i + h_sup_i}}) leaves "
+                      f"the region where the MPC law is linear: along {region.labels[k]} its support is >= "
+                      f"{h_fs[k]:.6g} > {region.b0[k]:.6g}, and every RPI set contains it")
 
-    # 4. Z and Z ⊂ C, with the margin.
+    # 4. Z and Z ⊂ C, with the margin (also when refuted: the margin is what a bisection follows).
     t = time.perf_counter()
     eps_abs = float(rpi_eps) * float(np.min(0.5 * (x_max - x_min)))
-    try:
-        Z = minimal_rpi_outer(A0_exact.to_fractions(), W_d, eps=eps_abs, s_max=20000)
-    except ValueError as exc:
-        return done(INCONCLUSIVE, f"no outer approximation of the minimal RPI set: {exc}", K_0=K_0, A_0=A_0)
-    try:
-        hz = np.asarray(Z.support_upper(region.F), float)
-    except (ProofFailed, TypeError, ValueError, ArithmeticError) as exc:
-        return done(INCONCLUSIVE, f"the support of Z is not proven: {exc}", K_0=K_0, A_0=A_0, Z=Z)
+    Z, hz, why = _outer_rpi(A0_exact, W_d, region.F, eps_abs)
     timings["Z"] = time.perf_counter() - t
+    if hz is None:
+        return done(REFUTED if refutation else INCONCLUSIVE, refutation or why, None, K_0, A_0, Z=Z)
     rel = (region.b - hz) / np.maximum(np.abs(region.b), 1e-300)
-    margin = float(np.min(rel))
-    worst = int(np.argmin(rel))
+    margin, worst = float(np.min(rel)), int(np.argmin(rel))
     details["Z"] = _z_dict(Z)
     z_in_c = bool(np.all(hz <= region.b))
     details["Z_in_C"] = {"holds": z_in_c, "worst_row": region.labels[worst], "h_Z_upper": float(hz[worst]),
                          "bound": float(region.b[worst])}
+    if refutation:
+        return done(REFUTED, refutation, margin, K_0, A_0, Z=Z)
     if not z_in_c:
         return done(INCONCLUSIVE, f"Z is not proven inside C = O' ∩ X: along {region.labels[worst]} h_Z <= "
                                   f"{hz[worst]:.6g} > {region.b[worst]:.6g}", margin, K_0, A_0, Z=Z)
@@ -827,10 +824,11 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
                     K_0, A_0, Z=Z)
     S = HPolytope(mrpi.F, mrpi.g)
     t = time.perf_counter()
-    proofs, why = _prove_S(S, A0_exact, W_d, Z, region, x_min, x_max)
+    proofs, why = prove_S(S, A0_exact, W_d, Z, region, x_min, x_max)
     timings["proofs"] = time.perf_counter() - t
     details["proofs"] = proofs
-    details["S"] = {"A": S.A.tolist(), "b": S.b.tolist(), **_supports_of_S(S.A, S.b, x_min, x_max)}
+    details["S"] = {"A": S.A.tolist(), "b": S.b.tolist(), "proven": why is None,
+                    **_supports_of_S(S.A, S.b, x_min, x_max)}
     if d == 2:
         details["S"]["vertices"] = _vertices(S)
     if why:
@@ -838,13 +836,33 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     return done(CERTIFIED, None, margin, K_0, A_0, S=S, Z=Z)
 
 
-def _prove_S(S: HPolytope, A0_exact: Dyadic, W_d: MatchedBox, Z: RPISet, region: LinearRegion,
-             x_min: np.ndarray, x_max: np.ndarray) -> tuple[dict, str | None]:
-    """(i) ``max_S F_i A_0 x + h_W(F_i) <= g_i``, (ii) ``max_S c x <= b`` for C's rows, (iii) ``h_Z(F_i) <= g_i``.
+def _outer_rpi(A0_exact: Dyadic, W_d: MatchedBox, F: np.ndarray,
+               eps_abs: float) -> tuple[RPISet | None, np.ndarray | None, str | None]:
+    """``Z`` and its proven support values on the rows of ``F`` (or the reason they are missing)."""
+    try:
+        Z = minimal_rpi_outer(A0_exact.to_fractions(), W_d, eps=eps_abs, s_max=20000)
+    except ValueError as exc:
+        return None, None, f"no outer approximation of the minimal RPI set: {exc}"
+    try:
+        return Z, np.asarray(Z.support_upper(F), float), None
+    except (ProofFailed, TypeError, ValueError, ArithmeticError) as exc:
+        return Z, None, f"the support of Z is not proven: {exc}"
 
-    Each maximum by :func:`proven_max` (exact rows ``F_i A_0`` with the exact
-    ``A_0``, exact ``h_W``), each comparison exact.  Returns the minimum
-    slacks and the first failure.
+
+def prove_S(S: HPolytope, A0_exact: Dyadic, W_d: MatchedBox, Z: RPISet, region: LinearRegion,
+             x_min: np.ndarray, x_max: np.ndarray) -> tuple[dict, str | None]:
+    """Prove ``S = {F x <= g}`` (X's rows first): RPI for ``x+ = A_0 x + w``, ``w in W_d``, ``S ⊂ C``, ``Z ⊂ S``.
+
+    (i) ``max_{x in S} F_i A_0 x + h_{W_d}(F_i) <= g_i`` for every row;
+    (ii) ``max_{x in S} c x <= b`` for every row of ``C`` after X's (X's rows
+    are rows of S); (iii) ``h_Z(F_i) <= g_i`` with ``Z.support_upper``.  Each
+    maximum by :func:`proven_max` (exact rows ``F_i A_0`` with the exact
+    ``A_0``, exact ``h_W``), each comparison exact.
+
+    Returns
+    -------
+    proofs : per part, whether it holds and its smallest slack.
+    failure : the failures joined, or None when all three hold.
     """
     F, g = S.A, S.b
     rows_next = (Dyadic.of(F) @ A0_exact).to_fractions()
