@@ -21,6 +21,14 @@ Each claim records ``checked`` (steps where it applies), ``certified_steps``
 (of those, the steps checked as certified), ``violated``,
 ``certified_violated``, ``min_slack`` (smallest ``rhs - lhs``; negative
 when violated) and where the worst case happened.
+
+It also records, per controller, which **runs** violate it (at any step)
+and which runs have a step it is checked at but not as certified. The runs
+are independent, so where the claim is not proven for every step
+(:attr:`Claim.needs_statistics`) the count of violating runs gives an exact
+Clopper-Pearson bound on the probability that a run drawn the same way
+violates it (:mod:`deepmpc_verify.statistics`): a statement about the
+sampled initial states and noise, not a proof.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .build import Plan, make_mpc
+from .statistics import run_bound
 
 CERTIFIED = "certified"
 
@@ -52,6 +61,12 @@ class Claim:
     min_slack: float | None = None
     worst: dict | None = None
     per_controller: dict = field(default_factory=dict)
+    #: Per controller: how many runs were simulated (:meth:`note_runs`; at least the runs seen by :meth:`add`).
+    runs: dict[str, int] = field(default_factory=dict)
+    #: Per controller: the runs :meth:`add` saw, those with a violated step, those with a step not checked as certified.
+    seen_runs: dict[str, set[int]] = field(default_factory=dict)
+    violating_runs: dict[str, set[int]] = field(default_factory=dict)
+    uncertified_runs: dict[str, set[int]] = field(default_factory=dict)
 
     @property
     def certified(self) -> bool:
@@ -71,9 +86,11 @@ class Claim:
         keep = np.isfinite(slack)  # steps after a divergence are not checked
         if not keep.all():
             slack, steps, tol, cert = slack[keep], steps[keep], tol[keep], cert[keep]
+        self.seen_runs.setdefault(controller, set()).add(int(run))
         if slack.size == 0:
             return
         bad = slack < -tol
+        self._note_run(controller, int(run), bool(bad.any()), not bool(cert.all()))
         self.checked += int(slack.size)
         self.certified_steps += int(np.sum(cert))
         self.violated += int(np.sum(bad))
@@ -91,11 +108,68 @@ class Claim:
             self.min_slack = float(slack[k])
             self.worst = {"controller": controller, "run": int(run), "t": int(steps[k]), "certified_step": bool(cert[k])}
 
+    def _note_run(self, controller: str, run: int, violated: bool, uncertified: bool) -> None:
+        if violated:
+            self.violating_runs.setdefault(controller, set()).add(run)
+        if uncertified:
+            self.uncertified_runs.setdefault(controller, set()).add(run)
+
+    def note_runs(self, controller: str, runs: int) -> None:
+        """How many runs of ``controller`` were simulated (runs where the claim never applies count too)."""
+        self.runs[controller] = int(runs)
+
+    def run_count(self, controller: str) -> int:
+        """The runs of ``controller``: those simulated (:meth:`note_runs`), at least those :meth:`add` saw."""
+        return max(self.runs.get(controller, 0), len(self.seen_runs.get(controller, ())))
+
+    def violating_run_count(self, controller: str) -> int:
+        """How many runs of ``controller`` violate the claim at some checked step."""
+        return len(self.violating_runs.get(controller, ()))
+
+    @property
+    def needs_statistics(self) -> bool:
+        """Not proven for every step it is checked at: a premise fails, or some step is not checked as certified.
+
+        Where every checked step is certified, a violation is a defect, not
+        an event with a probability; elsewhere the claim is only observed,
+        and the runs bound how often it fails.
+        """
+        return not self.certified or self.certified_steps < self.checked
+
+    def statistical(self, controller: str, confidence: float) -> dict:
+        """The Clopper-Pearson bound over the runs of ``controller`` (:func:`~deepmpc_verify.statistics.run_bound`).
+
+        A claim never checked on a run of ``controller`` gets no bound
+        (``violating_runs`` and ``violation_probability_upper`` None, the
+        statement says why).
+        """
+        runs = self.run_count(controller)
+        applied = controller in self.per_controller
+        out = run_bound(self.violating_run_count(controller) if applied else None, runs, confidence, controller)
+        out["runs_not_all_certified"] = len(self.uncertified_runs.get(controller, ())) if applied else None
+        return out
+
     @property
     def defect(self) -> bool:
         return self.certified_violated > 0
 
-    def to_dict(self) -> dict:
+    def to_dict(self, confidence: float | None = None, controller: str | None = None) -> dict:
+        """The claim as ``certificate.json`` holds it.
+
+        With ``confidence`` and ``controller`` (the certified one), a claim
+        that :attr:`needs_statistics` gets ``statistical`` (over the runs of
+        ``controller``) and each controller's entry of ``per_controller`` its own.
+        """
+        per = {name: {**pc, "runs": self.run_count(name), "violating_runs": self.violating_run_count(name)}
+               for name, pc in self.per_controller.items()}
+        out = self._fields(per)
+        if confidence is not None and controller is not None and self.needs_statistics:
+            out["statistical"] = self.statistical(controller, confidence)
+            for name, pc in per.items():
+                pc["statistical"] = self.statistical(name, confidence)
+        return out
+
+    def _fields(self, per_controller: dict) -> dict:
         return {
             "statement": self.statement, "basis": self.basis, "certified": self.certified,
             "premises": [{"premise": text, "holds": bool(ok)} for text, ok in self.premises],
@@ -104,7 +178,7 @@ class Claim:
             "violated": self.violated, "certified_violated": self.certified_violated,
             "min_slack": self.min_slack, "worst": self.worst, "defect": self.defect,
             "tolerance": f"{CLAIM_RTOL:g} relative (max(1, |scale|))",
-            "per_controller": self.per_controller,
+            "per_controller": per_controller,
         }
 
 
@@ -180,6 +254,8 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
         alpha = float(ing.terminal.alpha)
         Q_f = ing.terminal.Q_f
         is_cert = name == certified_name
+        for claim in claims.values():
+            claim.note_runs(name, arr["x"].shape[0])
         for run in range(arr["x"].shape[0]):
             ref = plan.reference(name, run)
             N, Ng = dz.N, ref.horizon
@@ -258,3 +334,31 @@ def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, 
 
 def defects(claims: dict[str, Claim]) -> list[str]:
     return [n for n, c in claims.items() if c.defect]
+
+
+#: Verdicts with a natural per-run event: the run violates one of these claims (its conclusions along the run).
+VERDICT_EVENTS = {
+    "proposition1": ("x_in_X", "proposition1_i", "proposition1_ii"),
+}
+
+
+def verdict_statistics(cert: dict, claims: dict[str, Claim], confidence: float) -> dict[str, dict]:
+    """For each verdict of :data:`VERDICT_EVENTS` that is not certified: the bound over the certified controller's runs.
+
+    The event is "the run violates one of the verdict's claims at a step
+    where it is checked"; the bound is a statement about the sampled runs,
+    not the proof the verdict lacks.
+    """
+    ctrl = cert["controller"]
+    out = {}
+    for verdict, names in VERDICT_EVENTS.items():
+        if cert["conditions"].get(verdict, {}).get("verdict") == CERTIFIED:
+            continue
+        used = [claims[n] for n in names if n in claims]
+        applied = [c for c in used if ctrl in c.per_controller]
+        runs = max((c.run_count(ctrl) for c in used), default=0)
+        bad = set().union(*(c.violating_runs.get(ctrl, set()) for c in applied)) if applied else None
+        entry = run_bound(None if bad is None else len(bad), runs, confidence, ctrl,
+                          what=f"violates one of the claims {', '.join(names)} (the conclusions of {verdict})")
+        out[verdict] = {**entry, "claims": list(names)}
+    return out

@@ -1,9 +1,11 @@
 """Command line: ``deepmpc-verify certify | simulate | report | example | schema``.
 
-Exit codes (DESIGN section 6): 0 everything certified and no certified
-claim violated; 1 completed, but something is not certified, a claim is
-violated, or a valid design fails; 2 bad input (one line on stderr, no
-traceback, nothing written); 3 internal or numerical failure.
+Exit codes (DESIGN section 6): 0 the conditions ``certify --require``
+names (default ``safety``) certified and no defect (no certified claim
+violated, no tripwire breach, no diverged run); 1 completed, but a required
+condition is not certified, there is a defect, or a valid design fails; 2
+bad input (one line on stderr, no traceback, nothing written); 3 internal
+or numerical failure.
 
 Every error line is one line: user text echoed in it (paths, names) has
 its control characters escaped. Output folders are checked before any
@@ -25,7 +27,6 @@ import warnings
 from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
-from typing import Optional
 
 from .build import DesignFailure
 from .config import MAX_RUNS as MAX_CONFIG_RUNS
@@ -61,7 +62,7 @@ class Failure(Exception):
     """A valid input whose job fails for a stated reason (exit 1)."""
 
 
-def _parse_controllers(text: Optional[str], default: list[str]) -> list[str]:
+def _parse_controllers(text: str | None, default: list[str]) -> list[str]:
     if text is None:
         return list(default)
     names = [c.strip() for c in text.split(",") if c.strip()]
@@ -234,11 +235,13 @@ def cmd_certify(args) -> int:
 
     _positive("--runs", args.runs, MAX_RUNS)
     _positive("--workers", args.workers, MAX_WORKERS)
+    confidence = pipeline.check_confidence(args.confidence)
+    require = pipeline.check_require(args.require)
     cfg, text = load_config_source(args.config)
     check_runs(cfg, args.runs)
     out = _out_folder(args.out, args.config)
     cert = pipeline.certify(cfg, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,
-                            reporter=_reporter(args.quiet), text=text)
+                            reporter=_reporter(args.quiet), text=text, confidence=confidence, require=require)
     if args.json:
         sys.stdout.write(cert.to_json())
     _print_certificate(cert, out, args.quiet)
@@ -271,8 +274,16 @@ def _print_certificate(cert, out: Path, quiet: bool) -> None:
         unc = [n for n, c in claims.items() if c.violated > c.certified_violated]
         lines.append(f"claims: {sum(c.checked for c in claims.values())} checks of {len(claims)} claims; "
                      f"defects: {len(bad)}; uncertified claims violated: {', '.join(unc) or 'none'}")
+        lines.append(requirement_line(cert.requirement))
         lines.append(f"results and report in {one_line(out)}/ (report.html)")
     sys.stderr.write("\n".join(lines) + "\n")
+
+
+def requirement_line(req: dict) -> str:
+    """``--require`` and its outcome, one line: what exit 0 needs and what is missing."""
+    if req["satisfied"]:
+        return f"required for exit 0 ({req['spec']}): met ({', '.join(req['conditions']) or 'no condition'}; no defect)"
+    return f"required for exit 0 ({req['spec']}): NOT met: " + "; ".join(req["unmet"])
 
 
 def verdict_table(cert: dict) -> str:
@@ -342,8 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="deepmpc-verify",
                 description="Deep MPC with certificates: what a learning MPC is proven to do, what it is only seen to do, "
                             "and how far apart the two are.",
-                epilog="exit codes: 0 all certified and no certified claim violated; 1 completed but not all certified, "
-                       "a violation, or a design that fails; 2 bad input; 3 internal or numerical failure")
+                epilog="exit codes: 0 the required conditions (certify --require, default safety) certified and no "
+                       "defect; 1 completed but a required condition not certified, a defect, or a design that fails; "
+                       "2 bad input; 3 internal or numerical failure")
     p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -363,6 +375,12 @@ def build_parser() -> argparse.ArgumentParser:
     common(c, True)
     c.add_argument("--scheduler", default=None, help="Dask scheduler address for the Monte Carlo runs")
     c.add_argument("--json", action="store_true", help="print the certificate JSON to stdout")
+    c.add_argument("--require", default="safety", metavar="safety|all|NAME,...",
+                   help="what must be certified for exit 0: safety (default: assumption1, assumption2, the tightening "
+                        "when a tube is derived, proposition1 or direct_invariance), all (the paper's assumption1-3, "
+                        "proposition1, theorem1), or condition names, comma separated; always: no defect")
+    c.add_argument("--confidence", type=float, default=0.99, metavar="P",
+                   help="confidence of the Clopper-Pearson bounds on what is not proven, 0 < P < 1 (default 0.99)")
     c.set_defaults(func=cmd_certify)
 
     s = sub.add_parser("simulate", help="closed-loop simulation and figures")

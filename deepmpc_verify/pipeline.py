@@ -25,10 +25,11 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +40,14 @@ from certificates.constants import Constant
 from controller.network import init_weights
 
 from .build import CONTROLLERS, DesignFailure, Plan, make_plan, network_spec, run_seeds
-from .config import Config, check_runs, config_sha256, config_text, load_config_source
+from .config import (
+    Config,
+    ConfigError,
+    check_runs,
+    config_sha256,
+    config_text,
+    load_config_source,
+)
 from .output import dumps, write_json, write_npz, write_text
 
 __all__ = [
@@ -142,9 +150,26 @@ class Certificate:
         return dict(self.data.get("simulation", {}).get("diverged_runs", {}))
 
     @property
+    def requirement(self) -> dict:
+        """What exit 0 requires and whether it is met (``certificate.json``'s ``require``; default ``safety``).
+
+        See :func:`deepmpc_verify.requirements.evaluate`: ``{"spec", "conditions",
+        "status", "also", "notes", "satisfied", "unmet"}``.
+        """
+        from .requirements import evaluate
+
+        saved = self.data.get("require")
+        return saved if saved is not None else evaluate(self.data, "safety")
+
+    @property
     def exit_code(self) -> int:
-        """What ``certify`` exits with: 0 all certified, no defect, no divergence, no breach; else 1."""
-        return 0 if (self.all_certified and not self.defects and not self.diverged and not self.breaches) else 1
+        """What ``certify`` exits with: 0 the required conditions certified, no defect, no divergence, no breach; else 1.
+
+        The requirement is the one the certificate was judged with
+        (``require=`` of :func:`certify` and :func:`judge`, default ``safety``);
+        ``require="all"`` asks for every condition of the paper.
+        """
+        return 0 if self.requirement["satisfied"] else 1
 
     def to_json(self) -> str:
         """``certificate.json`` (deterministic: sorted keys, non-finite numbers as null)."""
@@ -297,7 +322,8 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
             executor.close()
 
 
-def judge(plan: Plan, proved: Certificate, simulation=None) -> Certificate:
+def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float = 0.99,
+          require: str = "safety") -> Certificate:
     """Stage ``judge``: the claims along the trajectories, the evidence on the empirical sides, the verdicts.
 
     Parameters
@@ -309,20 +335,33 @@ def judge(plan: Plan, proved: Certificate, simulation=None) -> Certificate:
     simulation : SimulationResult, optional
         From :func:`simulate` (or ``SimulationResult.load(folder)``); None
         judges the proof alone.
+    confidence : float
+        ``1 - delta`` of the Clopper-Pearson bounds on the claims that are
+        not proven (``simulation.claims.<name>.statistical``), in (0, 1).
+    require : str
+        What exit 0 requires (``safety``, ``all`` or condition names, comma
+        separated; :mod:`deepmpc_verify.requirements`), recorded as ``require``.
 
     Returns
     -------
     Certificate
-        With ``simulation`` (claims, defects, diverged runs, observed bounds)
-        and the verdicts decided again with the simulated witnesses.
+        With ``simulation`` (claims, defects, diverged runs, observed bounds,
+        statistical bounds), the verdicts decided again with the simulated
+        witnesses, and ``require``.
+
+    Raises
+    ------
+    ConfigError
+        ``confidence`` outside (0, 1), or an unknown name in ``require``.
     """
-    from .claims import check_claims, defects
+    from .claims import check_claims, defects, verdict_statistics
     from .observed import empirical_beta, ultimate_bounds, witnesses
 
+    confidence, require = check_confidence(confidence), check_require(require)
     if proved.proof is None:
         raise ValueError("judge needs the proof of prove(plan) (a certificate read back from a folder has none)")
     if simulation is None:
-        return _judged(plan, proved.proof)
+        return _judged(plan, proved.proof, require)
     t0 = time.perf_counter()
     cert0 = proved.data
     claims = check_claims(plan, cert0, simulation.arrays)
@@ -340,12 +379,15 @@ def judge(plan: Plan, proved: Certificate, simulation=None) -> Certificate:
     data["simulation"] = {
         "runs": simulation.runs,
         "controllers": list(simulation.arrays),
-        "claims": {k: c.to_dict() for k, c in claims.items()},
+        "claims": {k: c.to_dict(confidence, ctrl) for k, c in claims.items()},
         "defects": defects(claims),
         "diverged_runs": diverged,
         "observed": {"ultimate_bounds": ub, "beta": beta},
+        "statistics": statistics_header(confidence),
+        "verdict_statistics": verdict_statistics(data, claims, confidence),
     }
     data["choices"] = choices(plan)
+    data["require"] = evaluate_requirement(data, require)
     return Certificate(data=data, proof=proved.proof, plan=plan, simulation=simulation, claims=claims,
                        timings={**proved.timings, "judge_s": time.perf_counter() - t0})
 
@@ -393,7 +435,7 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
 
 def certify(config: str | Path | dict | Config, runs: int | None = None, out: str | Path | None = None, *,
             workers: int | None = None, scheduler: str | None = None, reporter: Reporter | None = None,
-            text: str | None = None) -> Certificate:
+            text: str | None = None, confidence: float = 0.99, require: str = "safety") -> Certificate:
     """The whole pass: load, design, prove, simulate, judge and (with ``out``) report.
 
     Parameters
@@ -414,11 +456,21 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
         Receives progress (default: silent).
     text : str, optional
         With a ``Config``: the YAML text it was read from (written as ``config.yaml``).
+    confidence : float
+        Of the statistical bounds on what is not proven (see :func:`judge`), in (0, 1).
+    require : str
+        What ``.exit_code`` 0 requires: ``safety`` (default), ``all`` or
+        condition names, comma separated (see :func:`judge`).
 
     Returns
     -------
     Certificate
-        ``.verdicts``, ``.constants``, ``.exit_code``, ``.data`` (``certificate.json``).
+        ``.verdicts``, ``.constants``, ``.exit_code``, ``.requirement``, ``.data`` (``certificate.json``).
+
+    Raises
+    ------
+    ConfigError
+        Bad input (the config, ``runs``, ``confidence``, ``require``), before any work.
 
     Examples
     --------
@@ -427,6 +479,7 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     'certified'
     """
     t0 = time.perf_counter()
+    confidence, require = check_confidence(confidence), check_require(require)
     cfg, canonical = load_config_source(config)
     check_runs(cfg, runs)
     text = text if (text is not None and isinstance(config, Config)) else canonical
@@ -439,7 +492,7 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     t_prove = time.perf_counter()
     sim = simulate(plan, runs, workers=workers, scheduler=scheduler, reporter=reporter, resume=out)
     t_sim = time.perf_counter()
-    cert = judge(plan, proved, sim)
+    cert = judge(plan, proved, sim, confidence=confidence, require=require)
     t_judge = time.perf_counter()
     run_info = dict(sim.run_info)
     run_info["timings"] = {
@@ -466,9 +519,46 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
 # --------------------------------------------------------------------------- helpers of the stages
 
 
-def _judged(plan: Plan, proof: Proof) -> Certificate:
+def check_confidence(confidence: float) -> float:
+    """The confidence of the statistical bounds, in (0, 1); else a one-line ``ConfigError`` naming ``--confidence``."""
+    from .statistics import check_confidence as check
+
+    try:
+        return check(confidence, "--confidence")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def check_require(spec: str | None) -> str:
+    """``--require`` checked and canonical (:func:`deepmpc_verify.requirements.parse`); ``ConfigError`` if unknown."""
+    from .requirements import parse
+
+    return parse(spec)
+
+
+def evaluate_requirement(data: dict, spec: str) -> dict:
+    """``require`` of ``certificate.json``: the requirement ``spec`` judged on ``data``."""
+    from .requirements import evaluate
+
+    return evaluate(data, spec)
+
+
+def statistics_header(confidence: float) -> dict:
+    """``simulation.statistics``: the confidence of the bounds and what they mean."""
+    return {
+        "confidence": confidence,
+        "method": "exact one-sided Clopper-Pearson upper bound on the per-run violation probability "
+                  "(P(Binomial(n, p) <= k) = 1 - confidence), rounded up and checked in directed-rounding arithmetic",
+        "applies_to": "claims not proven at every step they are checked at (uncertified premises or steps), "
+                      "over the independent Monte Carlo runs; a statement about the sampled distribution of "
+                      "initial states and noise, not a worst case",
+    }
+
+
+def _judged(plan: Plan, proof: Proof, require: str = "safety") -> Certificate:
     data = judge_proof(proof)
     data["choices"] = choices(plan)
+    data["require"] = evaluate_requirement(data, require)
     return Certificate(data=data, proof=proof, plan=plan, timings=dict(proof.timings))
 
 

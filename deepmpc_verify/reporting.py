@@ -47,6 +47,10 @@ def _fmt(v, digits: int = 4) -> str:
 _NUM = (int, float, type(None))
 _ANY = object
 
+#: A statistical bound (``simulation.claims.<name>.statistical``, ``simulation.verdict_statistics.<name>``).
+STAT_SPEC = {"runs": int, "violating_runs": (int, type(None)), "confidence": _NUM,
+             "violation_probability_upper": _NUM, "statement": str}
+
 #: What the report reads of each file. A key ending in ``?`` is optional, ``"*"`` stands for every key of a
 #: mapping, ``[spec]`` for a list of ``spec``; a leaf is a type or a tuple of types.
 CERT_SPEC = {
@@ -59,8 +63,10 @@ CERT_SPEC = {
              "X_f?": dict, "X_c?": dict, "X_c_bar?": dict},
     "simulation?": {"claims?": {"*": {"certified": bool, "checked": int, "violated": int, "min_slack": _ANY,
                                       "statement": str, "premises?": [{"premise": str, "holds": bool}],
-                                      "step_premises?": list}},
+                                      "step_premises?": list, "statistical?": STAT_SPEC}},
+                    "verdict_statistics?": {"*": STAT_SPEC},
                     "observed?": dict},
+    "require?": {"spec": str, "conditions": [str], "satisfied": bool, "unmet": [str], "notes?": [str]},
     "tripwire?": {"breaches?": {"*": {"role": str, "sound": _NUM, "empirical": _NUM}}, "not_certifiable?": list},
     "assumptions?": [{"name": str, "statement": str, "used_by": [str]}],
     "notes?": [str],
@@ -273,6 +279,50 @@ def _claim_rows(cert: dict) -> list[list[str]]:
     return rows
 
 
+REQUIRE_TITLE = "Required for exit 0"
+STAT_TITLE = "Statistical bounds (not proven)"
+STAT_HEADER = ["claim", "controller", "runs", "violating runs", "confidence", "P(a run violates it) at most"]
+
+
+def _require_lines(cert: dict) -> list[str]:
+    """What ``certify`` exit 0 requires (``--require``), whether it is met and what is missing (plain text)."""
+    req = cert.get("require")
+    if req is None:
+        return []
+    head = (f"`--require {req['spec']}`: " + (", ".join(req["conditions"]) or "no condition")
+            + " certified, and no defect (no certified claim violated, no tripwire breach, no diverged run).")
+    outcome = "**met**: certify exits 0." if req["satisfied"] else "**not met** (exit 1): " + "; ".join(req["unmet"]) + "."
+    return [head, outcome] + list(req.get("notes", []))
+
+
+def _stat_rows(cert: dict) -> list[list[str]]:
+    """The bounds of the claims that are not proven (over the certified controller's runs), then of the verdicts."""
+    sim = cert.get("simulation", {})
+    claims = sim.get("claims", {})
+    ctrl = cert["controller"]
+    rows = []
+    for name in sorted(n for n, c in claims.items() if c.get("statistical")):
+        rows.append(_stat_row(name, ctrl, claims[name]["statistical"]))
+    for name, st in sim.get("verdict_statistics", {}).items():
+        rows.append(_stat_row(f"{name} ({', '.join(st.get('claims', []))})", ctrl, st))
+    return rows
+
+
+def _stat_row(label: str, ctrl: str, st: dict) -> list[str]:
+    from .statistics import format_percent, format_up
+
+    upper = st["violation_probability_upper"]
+    bound = "not checked on these runs" if upper is None else format_up(upper)
+    return [label, ctrl, str(st["runs"]), _fmt(st["violating_runs"]), format_percent(st["confidence"]), bound]
+
+
+def _stat_intro(cert: dict) -> str:
+    return (f"Exact one-sided Clopper-Pearson bounds over the independent Monte Carlo runs of {cert['controller']}, "
+            "for the claims the certificate does not prove at every step they are checked at: statements about the "
+            "sampled distribution of initial states and noise, not worst cases. Per controller: "
+            "`simulation.claims.<name>.per_controller.<controller>.statistical` in certificate.json.")
+
+
 def _sim_rows(sim: dict) -> list[list[str]]:
     rows = []
     for name, c in sim["controllers"].items():
@@ -329,6 +379,9 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
     assumed = _assumption_items(cert)
     if assumed:
         lines += ["", "## Assumptions (stated in the config, not proven)", ""] + [f"- {a}" for a in assumed]
+    req = _require_lines(cert)
+    if req:
+        lines += ["", f"## {REQUIRE_TITLE}", ""] + [f"- {line}" for line in req]
     lines += ["", "## Verdicts", "", _md_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert))]
     lines += ["", "## Constants", "", "The best possible value of each constant lies between its empirical and its sound side; `gap` is their ratio.", "",
               _md_table(CONSTANT_HEADER, [r[:-1] + [f"[ledger]({r[-1]})"] for r in _constant_rows(cert)])]
@@ -338,6 +391,9 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
     if cert.get("simulation", {}).get("claims"):
         lines += ["", "## Claims along the trajectories", "",
                   _md_table(CLAIM_HEADER, _claim_rows(cert))]
+    stats = _stat_rows(cert)
+    if stats:
+        lines += ["", f"## {STAT_TITLE}", "", _stat_intro(cert), "", _md_table(STAT_HEADER, stats)]
     ob = _observed_rows(cert)
     if ob:
         lines += ["", "## Observed against certified", "", _md_table(["quantity", "observed", "proven", "conservatism"], ob)]
@@ -425,19 +481,23 @@ code{background:#f6f8fa;padding:0 3px}
 """
 
 
+def _inline_html(line: str) -> str:
+    """A line of the markdown report in HTML: escaped, ``**bold**`` as ``<b>``, backticks as ``<code>``."""
+    esc = html.escape(line)
+    while esc.count("**") >= 2:
+        esc = esc.replace("**", "<b>", 1).replace("**", "</b>", 1)
+    while esc.count("`") >= 2:
+        esc = esc.replace("`", "<code>", 1).replace("`", "</code>", 1)
+    return esc
+
+
 def html_report(res: dict, figs: dict[str, Path]) -> str:
     cert, sim, run = res["cert"], res["sim"], res["run"]
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Design report: {html.escape(cert['name'])}</title>",
              f"<style>{CSS}</style></head><body>", f"<h1>Design report: {html.escape(cert['name'])}</h1>"]
     for line in _summary_lines(cert, sim):
         if line:
-            esc = html.escape(line)
-            # The summary lines use **bold** (markdown): turn it into <b>.
-            while "**" in esc:
-                esc = esc.replace("**", "<b>", 1).replace("**", "</b>", 1)
-            while "`" in esc:
-                esc = esc.replace("`", "<code>", 1).replace("`", "</code>", 1)
-            parts.append(f"<p>{esc}</p>")
+            parts.append(f"<p>{_inline_html(line)}</p>")
     claims = cert.get("simulation", {}).get("claims", {})
     items = _defect_items(cert)
     if items:
@@ -446,6 +506,9 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
     if assumed:
         parts.append("<h2>Assumptions (stated in the config, not proven)</h2><ul>"
                      + "".join(f"<li>{html.escape(a)}</li>" for a in assumed) + "</ul>")
+    req = _require_lines(cert)
+    if req:
+        parts.append(f"<h2>{REQUIRE_TITLE}</h2><ul>" + "".join(f"<li>{_inline_html(line)}</li>" for line in req) + "</ul>")
     parts += ["<h2>Verdicts</h2>", _html_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert), 1)]
     parts += ["<h2>Constants</h2><p>The best possible value of each constant lies between its empirical and its sound side; <code>gap</code> is their ratio.</p>",
               _html_table(CONSTANT_HEADER, _constant_rows(cert), link_col=7)]
@@ -455,6 +518,9 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
                  f"The governor uses {html.escape(cert['sets']['governor_uses'])}.</p>")
     if claims:
         parts += ["<h2>Claims along the trajectories</h2>", _html_table(CLAIM_HEADER, _claim_rows(cert))]
+    stats = _stat_rows(cert)
+    if stats:
+        parts += [f"<h2>{STAT_TITLE}</h2>", f"<p>{_inline_html(_stat_intro(cert))}</p>", _html_table(STAT_HEADER, stats)]
     ob = _observed_rows(cert)
     if ob:
         parts += ["<h2>Observed against certified</h2>", _html_table(["quantity", "observed", "proven", "conservatism"], ob)]
