@@ -177,6 +177,11 @@ def nonlinear_not_covered(reason: str) -> DirectRoute:
                        details={})
 
 
+def _finite(v: float) -> float | None:
+    """``v``, or None when it is not finite (JSON has no infinities)."""
+    return float(v) if math.isfinite(v) else None
+
+
 def _list(M) -> list | None:
     return None if M is None else np.asarray(M, dtype=float).tolist()
 
@@ -722,9 +727,9 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     -------
     DirectRoute
         ``certified`` when every proof passes; ``refuted`` when ``A_0`` is not
-        Schur stable or the float minimal RPI set of the undisturbed-by-rounding
-        problem (``O ∩ X``, ``ua_max + h_sup``) already leaves the region by
-        more than a relative 1e-9; else ``inconclusive`` with the reason.
+        Schur stable or a float partial sum of the minimal RPI set for
+        ``ua_max + h_sup`` (no ``eps_L``) already leaves ``O ∩ X`` by more
+        than a relative 1e-9; else ``inconclusive`` with the reason.
     """
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -774,21 +779,8 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
                              f"{details['contraction']['spectral_radius']:.10g}): no bounded RPI set exists",
                     K_0=K_0, A_0=A_0)
     t = time.perf_counter()
-    h_fs, s_terms = _fs_support_float(A_0, W_0, region.F)
-    slack0 = region.b0 - h_fs
-    rel0 = slack0 / np.maximum(np.abs(region.b0), 1e-300)
-    details["refutation"] = {"F_s_terms": s_terms, "margin_empirical": float(np.min(rel0)),
-                             "worst_row": region.labels[int(np.argmin(rel0))],
-                             "meaning": "relative slack in O ∩ X of sum_{i<s} A_0^i W (ua_max + h_sup, floats): "
-                                        "an upper bound of the margin any RPI set could reach"}
+    details["refutation"], refutation = _refutation(A_0, W_0, region)
     timings["refutation"] = time.perf_counter() - t
-    bad = np.flatnonzero(h_fs > region.b0 + _REFUTE_REL * np.maximum(np.abs(region.b0), 1e-300))
-    refutation = None
-    if bad.size:
-        k = int(bad[np.argmin(rel0[bad])])
-        refutation = (f"the minimal RPI set of x+ = A_0 x + w (w in {{B v : |v_i| <= ua_max_i + h_sup_i}}) leaves "
-                      f"the region where the MPC law is linear: along {region.labels[k]} its support is >= "
-                      f"{h_fs[k]:.6g} > {region.b0[k]:.6g}, and every RPI set contains it")
 
     # 4. Z and Z ⊂ C, with the margin (also when refuted: the margin is what a bisection follows).
     t = time.perf_counter()
@@ -810,30 +802,55 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
                                   f"{hz[worst]:.6g} > {region.b[worst]:.6g}", margin, K_0, A_0, Z=Z)
 
     # 5. S: the maximal RPI set of a slightly inflated disturbance, then its proofs.
+    S, why = _invariant_set(A0_exact, W_d, Z, region, x_min, x_max, max_iterations, details, timings)
+    if why:
+        return done(INCONCLUSIVE, why, margin, K_0, A_0, Z=Z)
+    return done(CERTIFIED, None, margin, K_0, A_0, S=S, Z=Z)
+
+
+def _refutation(A_0: np.ndarray, W_0: MatchedBox, region: LinearRegion) -> tuple[dict, str | None]:
+    """The empirical side: does ``sum_{i<s} A_0^i W_0`` (floats, no ``eps_L``) already leave ``O ∩ X``?"""
+    h_fs, s_terms = _fs_support_float(A_0, W_0, region.F)
+    scale = np.maximum(np.abs(region.b0), 1e-300)
+    rel0 = (region.b0 - h_fs) / scale
+    out = {"F_s_terms": s_terms, "margin_empirical": float(np.min(rel0)),
+           "worst_row": region.labels[int(np.argmin(rel0))],
+           "meaning": "relative slack in O ∩ X of sum_{i<s} A_0^i W (radius ua_max + h_sup, floats): no RPI "
+                      "set of the route can have more"}
+    bad = np.flatnonzero(h_fs > region.b0 + _REFUTE_REL * scale)
+    if not bad.size:
+        return out, None
+    k = int(bad[np.argmin(rel0[bad])])
+    return out, (f"the minimal RPI set of x+ = A_0 x + w (w in {{B v : |v_i| <= ua_max_i + h_sup_i}}) leaves "
+                 f"the region where the MPC law is linear: along {region.labels[k]} its support is >= "
+                 f"{h_fs[k]:.6g} > {region.b0[k]:.6g}, and every RPI set contains it")
+
+
+def _invariant_set(A0_exact: Dyadic, W_d: MatchedBox, Z: RPISet, region: LinearRegion, x_min: np.ndarray,
+                   x_max: np.ndarray, max_iterations: int, details: dict,
+                   timings: dict) -> tuple[HPolytope | None, str | None]:
+    """S by :func:`maximal_rpi` for ``W_d`` inflated by ``_W_INFLATION``, then :func:`prove_S` (fills ``details``)."""
     t = time.perf_counter()
-    W_inf = MatchedBox(B, radius * (1.0 + _W_INFLATION))
-    mrpi = maximal_rpi(A_0, W_inf, region.F, region.b, 2 * d, max_iterations)
+    d = A0_exact.shape[0]
+    W_inf = MatchedBox(W_d.B, W_d.radius * (1.0 + _W_INFLATION))
+    mrpi = maximal_rpi(A0_exact.to_float(), W_inf, region.F, region.b, 2 * d, max_iterations)
     timings["maximal_rpi"] = time.perf_counter() - t
     details["maximal_rpi"] = {"iterations": mrpi.iterations, "converged": mrpi.converged, "rows": len(mrpi.F),
                               "rows_added": mrpi.rows_added, "disturbance_inflation": _W_INFLATION,
                               "shrink_per_level": _SHRINK}
     if mrpi.empty:
-        return done(INCONCLUSIVE, "the maximal RPI set computed in C is empty", margin, K_0, A_0, Z=Z)
+        return None, "the maximal RPI set computed in C is empty"
     if not mrpi.converged:
-        return done(INCONCLUSIVE, f"maximal RPI iteration did not converge in {max_iterations} steps", margin,
-                    K_0, A_0, Z=Z)
+        return None, f"maximal RPI iteration did not converge in {max_iterations} steps"
     S = HPolytope(mrpi.F, mrpi.g)
     t = time.perf_counter()
-    proofs, why = prove_S(S, A0_exact, W_d, Z, region, x_min, x_max)
+    details["proofs"], why = prove_S(S, A0_exact, W_d, Z, region, x_min, x_max)
     timings["proofs"] = time.perf_counter() - t
-    details["proofs"] = proofs
     details["S"] = {"A": S.A.tolist(), "b": S.b.tolist(), "proven": why is None,
                     **_supports_of_S(S.A, S.b, x_min, x_max)}
     if d == 2:
         details["S"]["vertices"] = _vertices(S)
-    if why:
-        return done(INCONCLUSIVE, why, margin, K_0, A_0, S=None, Z=Z)
-    return done(CERTIFIED, None, margin, K_0, A_0, S=S, Z=Z)
+    return (None if why else S), why
 
 
 def _outer_rpi(A0_exact: Dyadic, W_d: MatchedBox, F: np.ndarray,
@@ -865,6 +882,10 @@ def prove_S(S: HPolytope, A0_exact: Dyadic, W_d: MatchedBox, Z: RPISet, region: 
     failure : the failures joined, or None when all three hold.
     """
     F, g = S.A, S.b
+    d = S.dim
+    box = np.vstack([np.eye(d), -np.eye(d)]), np.concatenate([x_max, -np.asarray(x_min, float)])
+    if len(F) < 2 * d or not (np.array_equal(F[:2 * d], box[0]) and np.array_equal(g[:2 * d], box[1])):
+        raise ValueError("S must start with X's rows [I; -I] x <= [x_max; -x_min] (the LP bounds use S ⊂ X)")
     rows_next = (Dyadic.of(F) @ A0_exact).to_fractions()
     hw = _hw_exact(F, W_d)
     out: dict = {}
@@ -882,7 +903,7 @@ def prove_S(S: HPolytope, A0_exact: Dyadic, W_d: MatchedBox, Z: RPISet, region: 
         if s < 0:
             failures.append(f"S is not proven invariant: row {i} exceeds its bound by {float(-s):.3g}")
             break
-    out["invariance"] = {"holds": not failures, "min_slack": slack_i, "rows": len(F)}
+    out["invariance"] = {"holds": not failures, "min_slack": _finite(slack_i), "rows": len(F)}
 
     slack_ii, n_fail = math.inf, len(failures)
     for k in range(2 * S.dim, len(region.F)):
@@ -892,7 +913,7 @@ def prove_S(S: HPolytope, A0_exact: Dyadic, W_d: MatchedBox, Z: RPISet, region: 
         if ub is None or ub > Fraction(float(region.b[k])):
             failures.append(f"S is not proven inside C along {region.labels[k]}")
             break
-    out["S_in_C"] = {"holds": len(failures) == n_fail, "min_slack": slack_ii,
+    out["S_in_C"] = {"holds": len(failures) == n_fail, "min_slack": _finite(slack_ii),
                      "note": "X's rows are rows of S (exactly)"}
 
     try:

@@ -515,7 +515,7 @@ def test_proven_max_bounds_the_lp_optimum_tightly_against_mpmath(wing_routes):
 
 def test_to_dict_is_json_ready_and_states_its_premises(wing_routes):
     route = wing_routes[0.1]
-    out = json.loads(json.dumps(route.to_dict()))
+    out = json.loads(json.dumps(route.to_dict(), allow_nan=False))
     assert out["verdict"] == CERTIFIED and out["margin"] == pytest.approx(route.margin)
     assert {"A", "b", "support_plus_e", "support_minus_e", "vertices"} <= set(out["S"])
     assert {"A", "b", "vertices", "h_Z_plus_e_upper"} <= set(out["Z"])
@@ -533,5 +533,5 @@ def test_nonlinear_prior_is_not_covered():
     route = nonlinear_not_covered("nonlinear prior: the MPC law is not linear")
     assert route.verdict == INCONCLUSIVE and route.margin is None and route.S is None and route.Z is None
     assert not np.any(route.contains_S(np.zeros((3, 2))))
-    out = json.loads(json.dumps(route.to_dict()))
+    out = json.loads(json.dumps(route.to_dict(), allow_nan=False))
     assert out["reason"].startswith("nonlinear prior") and out["S"] is None
