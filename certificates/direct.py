@@ -69,6 +69,7 @@ __all__ = [
     "DirectRoute",
     "LawBound",
     "LinearRegion",
+    "MaximalRPI",
     "direct_invariance",
     "gradient_residual",
     "law_error_bound",
@@ -510,8 +511,8 @@ class _LPSet:
                 self.empty = True
                 return
             # The box only has to contain the set: a stale (larger) box stays valid as the set shrinks.
-            self.hi[i] = min(self.hi[i], -up.fun + 1e-12 * (1 + abs(up.fun)))
-            self.lo[i] = max(self.lo[i], dn.fun - 1e-12 * (1 + abs(dn.fun)))
+            self.hi[i] = min(self.hi[i], -up.fun + 1e-9 * (1 + abs(up.fun)))
+            self.lo[i] = max(self.lo[i], dn.fun - 1e-9 * (1 + abs(dn.fun)))
 
     def add(self, v: np.ndarray, g: float) -> None:
         self.F.append(np.asarray(v, float))
@@ -519,7 +520,9 @@ class _LPSet:
 
 
 @dataclass(frozen=True)
-class _MaximalRPI:
+class MaximalRPI:
+    """Result of :func:`maximal_rpi`: rows ``F x <= g`` (X's first), levels run, convergence, emptiness."""
+
     F: np.ndarray
     g: np.ndarray
     iterations: int
@@ -529,7 +532,7 @@ class _MaximalRPI:
 
 
 def maximal_rpi(A_0: np.ndarray, W: MatchedBox, F: np.ndarray, c: np.ndarray, n_box: int,
-                max_iterations: int = 200, shrink: float = _SHRINK) -> _MaximalRPI:
+                max_iterations: int = 200, shrink: float = _SHRINK) -> MaximalRPI:
     """The maximal RPI set of ``x+ = A_0 x + w``, ``w in W``, inside ``{F x <= c}`` (floats; not a proof).
 
     Kolmanovsky and Gilbert's recursion: level ``k`` adds the rows
@@ -542,7 +545,7 @@ def maximal_rpi(A_0: np.ndarray, W: MatchedBox, F: np.ndarray, c: np.ndarray, n_
 
     Returns
     -------
-    _MaximalRPI
+    MaximalRPI
         ``F``, ``g`` normalised rows (X's first, unchanged), the number of
         levels, whether it converged within ``max_iterations``.
     """
@@ -583,7 +586,7 @@ def maximal_rpi(A_0: np.ndarray, W: MatchedBox, F: np.ndarray, c: np.ndarray, n_
     empty = bool(oracle.empty)
     if converged and not empty:
         Fs, gs = _prune(Fs, gs, n_box)
-    return _MaximalRPI(F=Fs, g=gs, iterations=k, converged=converged, empty=empty, rows_added=added)
+    return MaximalRPI(F=Fs, g=gs, iterations=k, converged=converged, empty=empty, rows_added=added)
 
 
 def _normalise(F: np.ndarray, g: np.ndarray, n_box: int) -> tuple[np.ndarray, np.ndarray]:
