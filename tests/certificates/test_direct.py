@@ -417,6 +417,16 @@ def test_margin_decreases_as_the_disturbance_grows(wing_routes):
     assert h[1] == pytest.approx(2 * h[0], rel=0.02)
 
 
+def test_a_capped_maximal_rpi_iteration_is_inconclusive_with_the_margin():
+    Q, R = np.eye(2), np.eye(1)
+    P, _ = _dare(WING_A, WING_B, Q, R)
+    route = direct_invariance(WING_A, WING_B, Q, R, P, 20, [U_MAX], [U_MAX - 0.21], [0.21], [0.21], *WING_X,
+                              max_iterations=3)
+    assert route.verdict == INCONCLUSIVE and route.S is None
+    assert route.reason == "maximal RPI iteration did not converge in 3 steps"
+    assert 0 < route.margin < 0.05 and route.Z is not None
+
+
 def test_unstable_closed_loop_is_refuted_without_a_margin():
     A, B = np.array([[1.1, 0.0], [0.0, 0.5]]), np.array([[0.0], [1.0]])  # the first mode is not controllable
     route = direct_invariance(A, B, np.eye(2), np.eye(1), np.eye(2), 5, [1.0], [0.9], [0.1], [0.0],
