@@ -94,6 +94,8 @@ class Proof:
     controllers: dict
     notes: list
     timings: dict
+    #: The direct invariance route (:meth:`certificates.direct.DirectRoute.to_dict`).
+    direct: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         out = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -222,6 +224,9 @@ def prove(inp: CertificateInputs) -> Proof:
             entry["boundary"] = _lst(np.round(vc.samples[key], 12))
         sets[key] = entry
     a1 = assumption1_verdict(ing.terminal)
+    t1 = time.perf_counter()
+    direct = prior.direct_route(inp.Q, inp.R, inp.N, inp.u_max, ing, hb.sound, inp.x_min, inp.x_max).to_dict(timings=False)
+    timings["direct_s"] = time.perf_counter() - t1
     timings["total_s"] = time.perf_counter() - t0
     return Proof(
         header={"schema": SCHEMA, "name": inp.name, "config_sha256": inp.config_sha256, "controller": inp.controller},
@@ -238,6 +243,7 @@ def prove(inp: CertificateInputs) -> Proof:
         controllers={name: _controller_summary(i) for name, i in inp.ingredients.items()},
         notes=list(dict.fromkeys(inp.notes + ing.notes)),
         timings=timings,
+        direct=direct,
     )
 
 
@@ -341,6 +347,9 @@ def judge(proof: Proof, beta_empirical: dict | None = None, empirical_updates: d
     if "h_bound" in breached:
         sets["tightening"]["proven"] = False
         sets["tightening"]["not_proven_because"] = "the bound on h it is built from is beaten by samples (tripwire)"
+    conditions["direct_invariance"] = _direct_condition(proof.direct, breached, hb.assumed)
+    if proof.direct.get("S") is not None:
+        sets["direct"] = {k: copy.deepcopy(proof.direct[k]) for k in ("S", "Z", "K_0", "A_0")}
     conditions["tightening"] = _tightening_condition(sets, np.asarray(proof.sets["X"]["hi"], float)
                                                      - np.asarray(proof.sets["X"]["lo"], float),
                                                      np.asarray(proof.sets["U_prime"]["u_max"], float))
@@ -366,6 +375,19 @@ def judge(proof: Proof, beta_empirical: dict | None = None, empirical_updates: d
         "controllers": copy.deepcopy(proof.controllers),
         "notes": list(proof.notes),
     }
+
+
+def _direct_condition(direct: dict, breached: set[str], assumed: bool) -> dict:
+    """``direct_invariance``: the route's own verdict, not certified when the bound on ``h`` it uses is breached."""
+    keep = ("verdict", "condition", "margin", "reason", "premises", "claims", "details")
+    out = {k: copy.deepcopy(direct.get(k)) for k in keep}
+    out.update(lhs=0.0, rhs=direct.get("margin"), argument="docs/DIRECT_ROUTE.md")
+    if "h_bound" in breached and out["verdict"] == CERTIFIED:
+        out.update(verdict=INCONCLUSIVE, defect=["h_bound"],
+                   reason="the bound on h the route rests on is beaten by samples (tripwire)")
+    if assumed:
+        out["assumes"] = ["uncertainty.bound"]
+    return out
 
 
 def _tightening_condition(sets: dict, x_width: np.ndarray, u_prime: np.ndarray) -> dict:

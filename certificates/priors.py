@@ -132,6 +132,12 @@ class Prior(ABC):
                         w_prime: tuple[float, float, float]) -> ValueConstants:
         """``c``, ``c1``, ``c2``, ``c3``, ``gamma``, ``c_bar``, ``c3_hat`` (``w_prime``: sound, empirical, paper)."""
 
+    # ---- the direct route -----------------------------------------------------------------------------
+
+    @abstractmethod
+    def direct_route(self, Q, R, N: int, u_max, ingredients: Ingredients, h_sup, x_min, x_max):
+        """The direct invariance route (:mod:`certificates.direct`) of the closed loop with these ingredients."""
+
     # ---- words --------------------------------------------------------------------------------------
 
     def describe(self, terminal: str, tightening, disturbance_set: str) -> tuple[str, str]:
@@ -216,6 +222,12 @@ class LinearPrior(Prior):
 
         return value_constants(self.A, self.B, Q, R, N, u_max, ingredients, x_min, x_max, w_prime)
 
+    def direct_route(self, Q, R, N, u_max, ingredients, h_sup, x_min, x_max):
+        from .direct import direct_invariance
+
+        return direct_invariance(self.A, self.B, Q, R, ingredients.terminal.Q_f, N, u_max, ingredients.u_prime,
+                                 ingredients.bounds.ua_max_i, h_sup, x_min, x_max)
+
 
 class ControlAffinePrior(Prior):
     """Expressions ``f(x)``, ``g(x)`` (a :class:`controller.system.NonlinearPrior`), analysed over ``X``.
@@ -292,6 +304,13 @@ class ControlAffinePrior(Prior):
                                                              w_prime, self.lipschitz_bounds(x_min, x_max))
         return ValueConstants(constants=consts, matrices={"P_ric": self.value_ellipsoid(Q, R, None, N)},
                               samples=samples, timings=timings)
+
+    def direct_route(self, Q, R, N, u_max, ingredients, h_sup, x_min, x_max):
+        from .direct import nonlinear_not_covered
+
+        return nonlinear_not_covered(
+            "the direct route needs the MPC law to be linear where no constraint is active, which holds for a "
+            "linear prior only; for a nonlinear prior it is not proven (no analogue is implemented)")
 
     def describe(self, terminal, tightening, disturbance_set) -> tuple[str, str]:
         term = ("terminal ingredients: DARE on the linearisation at 0 with the stage weight Q + lambda_min(Q) I; alpha "

@@ -131,3 +131,21 @@ def test_tightening_condition_certified_when_the_tube_fits():
     u = sets["tightening"]["u"]
     rel_u = [min(uh, -ul) / up for ul, uh, up in zip(u["lo"], u["hi"], sets["U_prime"]["u_max"])]
     assert t["margin"] == pytest.approx(min(rel_x + rel_u), rel=1e-9) and 0 < t["margin"] < 1
+
+
+def test_direct_route_in_the_certificate(paper_certificate):
+    from tests.conftest import EXAMPLES
+
+    d = paper_certificate["conditions"]["direct_invariance"]
+    # The paper's numbers: the minimal RPI set needs far more of the first input than U' leaves.
+    assert d["verdict"] == "refuted" and d["margin"] < -1 and "every RPI set contains it" in d["reason"]
+    small = prove(make_plan(load_config(EXAMPLES / "wing-rock-small.yaml"))).data
+    d, S = small["conditions"]["direct_invariance"], small["sets"]["direct"]
+    assert d["verdict"] == "certified" and 0 < d["margin"] < 1 and d["premises"]
+    # Z inside S inside X, per state (proven supports).
+    lo, hi = small["sets"]["X"]["lo"], small["sets"]["X"]["hi"]
+    for i in range(2):
+        assert S["Z"]["h_Z_plus_e_upper"][i] <= S["S"]["support_plus_e_upper"][i] <= hi[i]
+        assert S["Z"]["h_Z_minus_e_upper"][i] <= S["S"]["support_minus_e_upper"][i] <= -lo[i]
+    nonlinear = prove(make_plan(load_config(EXAMPLES / "pendulum.yaml"))).data["conditions"]["direct_invariance"]
+    assert nonlinear["verdict"] == "inconclusive" and "linear prior" in nonlinear["reason"]

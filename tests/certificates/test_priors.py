@@ -50,6 +50,9 @@ class ThirdKind(Prior):
     def value_constants(self, *args):
         return self._inner.value_constants(*args)
 
+    def direct_route(self, *args):
+        return self._inner.direct_route(*args)
+
 
 def test_a_third_kind_of_prior_goes_through_every_stage_unchanged(monkeypatch):
     path = EXAMPLES / "wing-rock-small.yaml"
