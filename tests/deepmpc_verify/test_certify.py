@@ -40,7 +40,9 @@ def test_every_claim_is_checked_and_nothing_certified_is_violated(paper_run):
         assert c["checked"] > 0, name
         assert set(c) >= {"checked", "violated", "min_slack"}
     assert cert["simulation"]["defects"] == []
-    # The paper's design is not fully certified: exit 1 without any defect.
+    # The paper's design is not safety-certified (no tube, Proposition 1 refuted): exit 1 without any defect.
+    assert cert["require"]["spec"] == "safety" and not cert["require"]["satisfied"]
+    assert any(u.startswith("proposition1 or direct_invariance: ") for u in cert["require"]["unmet"])
     assert code == 1
     assert cert["simulation"]["observed"]["beta"]["value"] > 0
     assert cert["constants"]["beta"]["empirical"] == cert["simulation"]["observed"]["beta"]["value"]
@@ -70,11 +72,15 @@ def test_report_re_renders_from_saved_results(paper_run, tmp_path):
 
 def test_small_disturbance_example_certifies_proposition1(tmp_path):
     out = tmp_path / "out"
-    main(["certify", str(short_config(tmp_path, "wing-rock-small")), "--out", str(out), "--runs", "1", "--workers", "1", "--quiet"])
+    code = main(["certify", str(short_config(tmp_path, "wing-rock-small")), "--out", str(out), "--runs", "1", "--workers", "1",
+                 "--quiet"])
     cert = json.loads((out / "certificate.json").read_text())
     assert cert["conditions"]["assumption1"]["verdict"] == "certified"
     assert cert["conditions"]["proposition1"]["verdict"] == "certified"
     assert cert["sets"]["tightening"]["feasible"]
+    # Safety-certified (the default --require) though not all-certified (Theorem 1 is not): exit 0.
+    assert not cert["all_certified"] and cert["require"]["satisfied"]
+    assert code == 0
     claims = cert["simulation"]["claims"]
     assert claims["proposition1_ii"]["certified"] and claims["proposition1_ii"]["checked"] > 0
     assert claims["x_in_X"]["certified"] and claims["x_in_X"]["violated"] == 0
