@@ -151,8 +151,24 @@ def _ellipse(P: np.ndarray, level: float, n: int = 200) -> np.ndarray:
     return (L @ np.vstack([np.cos(th), np.sin(th)])).T
 
 
+def _direct_sets(ax, direct: dict | None, verdict: str | None) -> None:
+    """The direct route's invariant set ``S`` and ultimate bound ``Z`` (2-D vertices, when computed)."""
+    import matplotlib.patches as mpatches
+
+    if not direct:
+        return
+    tag = "" if verdict == "certified" else ", not proven"
+    S, Z = direct.get("S") or {}, direct.get("Z") or {}
+    if S.get("vertices"):
+        ax.add_patch(mpatches.Polygon(np.asarray(S["vertices"]), fill=False, ec="#2ca02c", lw=1.4, ls=":",
+                                      label=f"S (direct route: invariant{tag})"))
+    if Z.get("vertices"):
+        ax.add_patch(mpatches.Polygon(np.asarray(Z["vertices"]), fc="#2ca02c", alpha=0.18, ec="#2ca02c", lw=0.8,
+                                      label=f"Z of A_0 (direct route: ultimate bound{tag})"))
+
+
 def phase_figure(arrays: dict, names: list[str], cert: dict, meta: dict, path: Path) -> Path:
-    """Phase plane of the first two states: X, X_r, Z, X_f, X_c, X_c_bar and the trajectories."""
+    """Phase plane of the first two states: X, X_r, Z, the direct route's S and Z, X_f, X_c, X_c_bar, trajectories."""
     import matplotlib.patches as mpatches
 
     plt = _plt()
@@ -168,6 +184,7 @@ def phase_figure(arrays: dict, names: list[str], cert: dict, meta: dict, path: P
     if "Z" in sets and "vertices" in sets["Z"]:
         v = np.asarray(sets["Z"]["vertices"])
         ax.add_patch(mpatches.Polygon(v, fc="purple", alpha=0.12, ec="purple", lw=0.8, label="Z (tube section, drawn at 0)"))
+    _direct_sets(ax, sets.get("direct"), cert["conditions"].get("direct_invariance", {}).get("verdict"))
     if d == 2:
         Qf, alpha = np.asarray(sets["X_f"]["Q_f"]), sets["X_f"]["alpha"]
         if alpha and np.isfinite(alpha):
