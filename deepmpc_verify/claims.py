@@ -300,7 +300,83 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
                 claims["lemma_value_i"].add(name, run, ts[inside], (alpha - cf)[inside], _tol(alpha), c_lvl <= alpha)
             if is_cert:
                 _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X)
+    _direct_claims(plan, cert, arrays, claims)
     return claims
+
+
+#: Relative tolerance of the direct route's linear-law claim (the QP solver's accuracy on an unconstrained solve).
+LAW_TOL = 1e-6
+
+
+def direct_entries(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]]) -> dict | None:
+    """First entry ``t_e`` into the direct route's ``S`` of each run of the certified controller (None: never).
+
+    ``t_e`` is the first ``t >= N_g`` with ``x_t`` in ``S``, an exact comparison (no tolerance). None when the
+    certificate has no ``S`` or the certified controller was not simulated.
+    """
+    direct, name = cert["sets"].get("direct"), cert["controller"]
+    if not direct or not (direct.get("S") or {}).get("proven") or name not in arrays:
+        return None
+    F, g = np.asarray(direct["S"]["A"], float), np.asarray(direct["S"]["b"], float)
+    x = arrays[name]["x"]
+    first: list[int | None] = []
+    for run in range(x.shape[0]):
+        T = x.shape[1] - 1  # the last state has no input: entry at t < T
+        Ng = plan.reference(name, run).horizon
+        with np.errstate(invalid="ignore"):
+            inside = np.all(x[run, :T] @ F.T <= g, axis=1) & (np.arange(T) >= Ng)
+        hit = np.nonzero(inside)[0]
+        first.append(int(hit[0]) if hit.size else None)
+    return {"controller": name, "first_entry": first, "runs": len(first),
+            "entered_runs": sum(t is not None for t in first),
+            "rule": "t_e = the first t >= N_g with x_t in S (exact comparison)"}
+
+
+def _direct_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]], claims: dict[str, Claim]) -> None:
+    """The direct route's claims from ``t_e`` on (docs/DIRECT_ROUTE.md): ``x_t in S``, the ultimate bound, the law.
+
+    From the first entry ``t_e`` into ``S`` the closed loop is ``x+ = A_0 x + w`` with ``w`` in the matched box
+    ``W_d``, so ``x_{t_e+k} = A_0^k x_{t_e} + sum_{i<k} A_0^i w`` lies in ``A_0^k x_{t_e} (+) Z``: the distance
+    to ``Z`` is at most ``|A_0^k x_{t_e}|``, which contracts to 0. The MPC's first input is ``K_0 x_t``.
+    """
+    entries = direct_entries(plan, cert, arrays)
+    if entries is None:
+        return
+    name, direct = entries["controller"], cert["sets"]["direct"]
+    premises = [_verdict(cert, "direct_invariance", "the direct invariance route"), _h_bound_premise(cert),
+                ("construction (projection, bounded features)", True)]
+    after = "t >= t_e: the first t >= N_g with x_t in S (observed), for the certified controller"
+    made = {
+        "direct_in_S": Claim("direct_in_S", "x_t in S for t >= t_e (the direct route's robust invariant set)",
+                             premises, [after]),
+        "direct_ultimate_bound": Claim(
+            "direct_ultimate_bound", "x_{t_e+k} - A_0^k x_{t_e} in Z (the direct route's ultimate bound): "
+            "dist(x_t, Z) <= |A_0^k x_{t_e}|, contracting to 0", premises, [after]),
+        "direct_linear_law": Claim(
+            "direct_linear_law", f"u^m_t = K_0 x_t for t >= t_e (no input constraint of e:MPC active), to {LAW_TOL:g} "
+            "relative", premises, [after]),
+    }
+    claims.update(made)
+    F, g = np.asarray(direct["S"]["A"], float), np.asarray(direct["S"]["b"], float)
+    FZ, gZ = np.asarray(direct["Z"]["A"], float), np.asarray(direct["Z"]["b"], float)
+    A0, K0 = np.asarray(direct["A_0"], float), np.asarray(direct["K_0"], float)
+    x_all, um_all = arrays[name]["x"], arrays[name]["u_m"]
+    for claim in made.values():
+        claim.note_runs(name, x_all.shape[0])
+    for run, te in enumerate(entries["first_entry"]):
+        if te is None:
+            continue
+        x, um = x_all[run], um_all[run]
+        ts = np.arange(te, x.shape[0])
+        made["direct_in_S"].add(name, run, ts, (g - x[ts] @ F.T).min(axis=1), _tol(g.max()))
+        free = np.empty((ts.size, x.shape[1]))  # A_0^k x_{t_e}
+        free[0] = x[te]
+        for k in range(1, ts.size):
+            free[k] = A0 @ free[k - 1]
+        made["direct_ultimate_bound"].add(name, run, ts, (gZ - (x[ts] - free) @ FZ.T).min(axis=1), _tol(gZ.max()))
+        tu = ts[ts < um.shape[0]]
+        gap = np.abs(um[tu] - x[tu] @ K0.T).max(axis=1)
+        made["direct_linear_law"].add(name, run, tu, LAW_TOL * np.maximum(1.0, np.abs(um[tu]).max(axis=1)) - gap, 0.0)
 
 
 def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X) -> None:

@@ -354,7 +354,7 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
     ConfigError
         ``confidence`` outside (0, 1), or an unknown name in ``require``.
     """
-    from .claims import check_claims, defects, verdict_statistics
+    from .claims import check_claims, defects, direct_entries, verdict_statistics
     from .observed import empirical_beta, ultimate_bounds, witnesses
 
     confidence, require = check_confidence(confidence), check_require(require)
@@ -385,6 +385,7 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
         "observed": {"ultimate_bounds": ub, "beta": beta},
         "statistics": statistics_header(confidence),
         "verdict_statistics": verdict_statistics(data, claims, confidence),
+        "direct_invariance": direct_entries(plan, cert0, simulation.arrays),
     }
     data["choices"] = choices(plan)
     data["require"] = evaluate_requirement(data, require)
