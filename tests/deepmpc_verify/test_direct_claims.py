@@ -101,3 +101,26 @@ def test_no_claims_are_certified_when_the_route_is_not(run):
     # Without a proven S nothing is claimed at all.
     cert["sets"]["direct"]["S"]["proven"] = False
     assert direct_entries(plan, cert, arrays) is None and not set(NAMES) & set(_claims(plan, cert, arrays))
+
+
+@pytest.mark.parametrize("d", [3])
+def test_a_plant_the_route_was_not_built_on(wing_rock_path, d):
+    """A 3-state, 2-input chain with a state-dependent h: certified route, runs enter S and never leave Z's bound."""
+    import yaml
+
+    from tests.deepmpc_verify.test_experiment import multi_input_config
+
+    cfg = yaml.safe_load(multi_input_config(wing_rock_path, d))
+    # A smaller uncertainty (the same shape) so that the route fits; a few runs from sampled initial states.
+    cfg["uncertainty"]["model"]["h"] = ["0.03 + 0.02*sin(3*x1)", f"-0.025*cos(2*x{d})"]
+    cfg["uncertainty"]["model"]["noise_bound"] = 0.005
+    cfg["adaptive"]["W_bar"] = [0.02, 0.02]
+    cfg["simulation"]["controllers"] = ["deep"]
+    cert = dv.certify(cfg, runs=3, workers=1)
+    data = cert.data
+    assert data["conditions"]["direct_invariance"]["verdict"] == "certified"
+    entries = data["simulation"]["direct_invariance"]
+    assert entries["entered_runs"] == 3
+    for name in NAMES:
+        c = data["simulation"]["claims"][name]
+        assert c["certified_steps"] > 0 and c["violated"] == 0, name
