@@ -79,8 +79,8 @@ class UncertaintyBound:
         sound = np.array([mul_up(scale, float(v)) if np.isfinite(v) else float(v) for v in self.sound])
         empirical = np.array([scale * float(v) for v in self.empirical])
         witness = tuple({**w, "value": scale * float(w["value"])} for w in self.witness)
-        method = (f"{self.method}; scaled by uncertainty.scale = {scale:.17g}: the sound side is scale x the unscaled "
-                  "bound rounded up, the empirical side scale x the unscaled one")
+        method = (f"{self.method}; scaled by uncertainty.scale = {float(scale)!r}: the sound side is scale x the "
+                  "unscaled bound rounded up, the empirical side scale x the unscaled one")
         return UncertaintyBound(sound, empirical, method, assumed=self.assumed, witness=witness)
 
     def to_dict(self) -> dict:

@@ -1,0 +1,366 @@
+"""The certification frontier (deepmpc_verify/frontier.py) and the scale it searches (``uncertainty.scale``).
+
+- the scale's semantics: the simulated h, W_bar in the design and the adaptive law, the sound bound of sup|h|;
+- the search on a fake evaluator with a known threshold (brackets contain it, the grid, non-monotone flags);
+- frontier() end to end with an injected evaluator (frontier.json, frontier.png, the sensitivity table);
+- a real frontier of a tiny linear design, checked by proving at 0.9 s and 1.1 s.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from certificates.rounding import mul_up
+from controller.uncertainty import ScaledUncertainty
+from deepmpc_verify import frontier as fr
+from deepmpc_verify.build import make_controller, make_uncertainty, run_seeds
+from deepmpc_verify.config import (
+    Config,
+    ConfigError,
+    Design,
+    config_sha256,
+    config_text,
+    load_config,
+)
+from deepmpc_verify.montecarlo import Task, run_task
+from deepmpc_verify.pipeline import Reporter, design, prove
+from tests.conftest import EXAMPLES
+
+#: A small linear 2-state design: one controller, a 3-neuron network, short horizons (a proof takes ~1 s).
+TINY = {
+    "name": "tiny double integrator (frontier tests)",
+    "seed": 0,
+    "system": {"dt": 0.1, "states": ["p", "v"], "inputs": ["u"], "A": [[1, 0.1], [0, 1]], "B": [[0.005], [0.1]]},
+    "constraints": {"x_min": [-1, -1], "x_max": [1, 1], "u_max": 1},
+    "uncertainty": {"bound": "auto",
+                    "model": {"kind": "expression", "h": ["0.05*sin(p) + 0.02*v"], "noise_bound": 0.01}},
+    "mpc": {"horizon": 5, "Q": [1, 1], "R": [1], "governor": {"horizon": 30}},
+    "adaptive": {"theta": 0.5, "W_bar": [0.05]},
+    "network": {"layers": [2, 3], "activations": ["tanh"], "shallow_layers": [2, 3]},
+    "simulation": {"x0": [0.1, 0], "steps": 50, "controllers": ["deep"]},
+    "monte_carlo": {"runs": 2},
+}
+
+
+def _paper() -> dict:
+    return yaml.safe_load((EXAMPLES / "wing-rock.yaml").read_text())
+
+
+def _scaled(data: dict, scale: float, **uncertainty) -> Config:
+    data = copy.deepcopy(data)
+    data["uncertainty"].update(uncertainty)
+    data["uncertainty"]["scale"] = scale
+    return load_config(data)
+
+
+MODELS = {"expression": lambda: TINY, "wing_rock_paper": _paper}
+
+
+# --------------------------------------------------------------------------- the scale's semantics
+
+
+@pytest.mark.parametrize("kind", MODELS)
+def test_the_simulated_h_at_scale_s_is_s_times_h_with_the_same_seed(kind):
+    data, s = MODELS[kind](), 0.37
+    one, scaled = load_config(data), _scaled(data, s)
+    assert scaled.uncertainty.model.kind == kind
+    h1, hs = make_uncertainty(one, Design(one)), make_uncertainty(scaled, Design(scaled))
+    assert isinstance(hs, ScaledUncertainty) and not isinstance(h1, ScaledUncertainty)
+    h1.reset(np.random.default_rng(5), 120)
+    hs.reset(np.random.default_rng(5), 120)
+    dz = Design(one)
+    xs = np.random.default_rng(1).uniform(dz.x_min, dz.x_max, (120, dz.d))
+    noise = []
+    for t, x in enumerate(xs):
+        np.testing.assert_array_equal(hs(t, x), s * h1(t, x))
+        np.testing.assert_array_equal(hs.deterministic(t, x), s * h1.deterministic(t, x))
+        noise.append(hs(t, x) - hs.deterministic(t, x))
+    noise = np.abs(np.concatenate(noise))
+    bound = one.uncertainty.model.noise_bound
+    assert 0 < noise.max() <= s * bound * (1 + 1e-12)  # the noise is scaled too, and its bound with it
+    assert Design(scaled).noise_bound == pytest.approx(s * bound)
+
+
+@pytest.mark.parametrize("kind", MODELS)
+def test_a_closed_loop_run_at_scale_s_sees_s_times_the_unscaled_h(kind):
+    data, s = MODELS[kind](), 0.6
+    scaled = _scaled(data, s)
+    name = "deep" if kind == "expression" else "tube"
+    traj = run_task(config_text(scaled), (name,), Task(name, 0))
+    one = load_config(data)
+    inner = make_uncertainty(one, Design(one))
+    inner.reset(np.random.default_rng(run_seeds(scaled.seed, 0)["noise"]), len(traj.h))
+    expected = np.array([s * inner(t, traj.x[t]) for t in range(len(traj.h))])
+    np.testing.assert_array_equal(traj.h, expected)
+
+
+def test_W_bar_is_scaled_in_the_design_and_the_adaptive_law():
+    s = 0.5
+    base, half = design(load_config(TINY)), design(_scaled(TINY, s))
+    assert half.dz.W_bar == pytest.approx(s * base.dz.W_bar)
+    b1, bs = base.ingredients["deep"].bounds, half.ingredients["deep"].bounds
+    assert bs.ua_max_i == pytest.approx(s * b1.ua_max_i)
+    assert bs.ua_max_i[0] >= s * 0.05 * bs.sigma  # rounded up
+    np.testing.assert_allclose(half.ingredients["deep"].u_prime, 1.0 - bs.ua_max_i, rtol=1e-12)
+    law = make_controller(half, "deep", 0).learning.adaptive
+    assert law.W_bar == pytest.approx([s * 0.05])
+
+
+@pytest.mark.parametrize("kind", MODELS)
+def test_the_sound_bound_of_sup_h_at_scale_s_is_the_unscaled_one_times_s_rounded_up(kind):
+    data, s = MODELS[kind](), 0.3
+    plan1, plans = design(load_config(data), ["tube"]), design(_scaled(data, s), ["tube"])
+    h1, hs = plan1.h_bound, plans.h_bound
+    for i in range(len(h1.sound)):
+        assert hs.sound[i] == mul_up(s, float(h1.sound[i])) >= s * h1.sound[i]
+        assert hs.sound[i] >= s * h1.empirical[i]
+        assert hs.empirical[i] == s * h1.empirical[i]
+    assert "scaled by uncertainty.scale = 0.3" in hs.method and "rounded up" in hs.method
+    # A direct check on samples of s h: never above the sound side.
+    cfg = _scaled(data, s)
+    dz = Design(cfg)
+    h = make_uncertainty(cfg, dz)
+    xs = np.random.default_rng(2).uniform(dz.x_min, dz.x_max, (2000, dz.d))
+    sampled = max(float(np.abs(h.deterministic(0, x)).max()) for x in xs) + dz.noise_bound
+    assert sampled <= hs.sound.max()
+
+
+def test_a_stated_bound_is_scaled_and_stays_an_assumption():
+    plan = design(_scaled(TINY, 2.0, bound=0.3), ["tube"])
+    assert plan.h_bound.assumed
+    assert plan.h_bound.sound[0] == mul_up(2.0, 0.3)
+    assert "assumed" in plan.h_bound.method and "scaled" in plan.h_bound.method
+
+
+def test_scale_1_leaves_the_model_unwrapped_and_the_bounds_unchanged():
+    plain, written = load_config(TINY), _scaled(TINY, 1)
+    assert not isinstance(make_uncertainty(written, Design(written)), ScaledUncertainty)
+    a, b = design(plain, ["tube"]).h_bound, design(written, ["tube"]).h_bound
+    assert a.to_dict() == b.to_dict()
+    assert config_sha256(plain) != config_sha256(written)  # written, the key is part of the config
+
+
+# --------------------------------------------------------------------------- the search, on a fake evaluator
+
+
+def _fake(threshold: float, margins: bool = True, hole: tuple[float, float] | None = None,
+          fail_above: float | None = None, name: str = "a", others: dict | None = None):
+    """Certified iff ``s <= threshold`` (and not inside ``hole``); margin ``threshold - s`` or None."""
+    def verdict(t, s, h):
+        ok = s <= t and not (h is not None and h[0] < s < h[1])
+        return {"verdict": "certified" if ok else "refuted", "margin": (t - s) if margins else None}
+
+    def evaluate(s: float) -> fr.Evaluation:
+        if fail_above is not None and s > fail_above:
+            return fr.Evaluation(s, {}, failure="U' is empty")
+        conds = {name: verdict(threshold, s, hole)}
+        for n, t in (others or {}).items():
+            conds[n] = verdict(t, s, None)
+        return fr.Evaluation(s, conds)
+    return evaluate
+
+
+LOW, HIGH = 2.0 ** -14, 2.0 ** 4
+
+
+@pytest.mark.parametrize("margins", [True, False], ids=["margins", "verdicts-only"])
+@pytest.mark.parametrize("threshold", [1.0, 0.3, 0.0123, 3.7, 2.0 ** -10 * 1.5, 15.9])
+def test_the_bracket_contains_the_threshold(threshold, margins):
+    fronts, evs = fr.find_frontiers(_fake(threshold, margins), ["a"], rel_tol=1e-2)
+    f = fronts["a"]
+    assert f.present and f.non_monotone == []
+    assert f.lo <= threshold < f.hi
+    assert f.hi / f.lo <= 1.01
+    assert [e.scale for e in evs] == sorted(e.scale for e in evs)
+    assert 1.0 in {e.scale for e in evs}
+    # The grid: the powers of two evaluated are contiguous around 1, and nothing is evaluated outside them.
+    ks = sorted(round(math.log2(e.scale)) for e in evs if math.log2(e.scale) == round(math.log2(e.scale)))
+    assert ks == list(range(ks[0], ks[-1] + 1)) and ks[0] <= 0 <= ks[-1]
+    assert 2.0 ** ks[0] <= threshold <= 2.0 ** ks[-1] or threshold == 1.0
+    # Bisection on log s: at most ceil(log2(log 2 / log 1.01)) = 7 points inside the grid's bracket.
+    assert len(evs) - len(ks) <= (4 if margins else 7)
+
+
+def test_the_grid_stops_early_when_every_status_is_known():
+    _, evs = fr.find_frontiers(_fake(0.3), ["a"])
+    assert min(e.scale for e in evs) == 0.25 and max(e.scale for e in evs) == 1.0
+
+
+def test_a_threshold_beyond_the_grid_is_an_open_bracket():
+    low = fr.find_frontiers(_fake(1e-6), ["a"])[0]["a"]
+    assert (low.lo, low.hi) == (None, LOW)
+    high = fr.find_frontiers(_fake(100.0), ["a"])[0]["a"]
+    assert (high.lo, high.hi) == (HIGH, None)
+
+
+def test_several_conditions_share_the_evaluations():
+    fronts, evs = fr.find_frontiers(_fake(0.3, others={"b": 0.05, "c": 2.5}), ["a", "b", "c"])
+    for n, t in (("a", 0.3), ("b", 0.05), ("c", 2.5)):
+        assert fronts[n].lo <= t < fronts[n].hi and fronts[n].hi / fronts[n].lo <= 1.01
+    assert len(evs) <= 6 + 3 * 4
+
+
+@pytest.mark.parametrize("shape", ["cubic", "tanh", "step"])
+def test_interpolation_is_safeguarded_for_nonlinear_margins(shape):
+    t = 0.4137
+    f = {"cubic": lambda s: (t - s) ** 3, "tanh": lambda s: math.tanh(80 * (t - s)),
+         "step": lambda s: 1.0 if s <= t else -1e-9}[shape]
+
+    def evaluate(s):
+        return fr.Evaluation(s, {"a": {"verdict": "certified" if s <= t else "refuted", "margin": f(s)}})
+    fronts, evs = fr.find_frontiers(evaluate, ["a"], rel_tol=1e-2)
+    assert fronts["a"].lo <= t < fronts["a"].hi <= fronts["a"].lo * 1.01
+    assert len(evs) <= 3 + 2 * 7  # never worse than one bisection every other round
+
+
+def test_a_failed_design_is_not_certified_for_any_condition():
+    fronts, evs = fr.find_frontiers(_fake(3.0, fail_above=1.5), ["a"])
+    assert fronts["a"].lo <= 1.5 < fronts["a"].hi
+    failed = [e for e in evs if e.failure]
+    assert failed and all(e.certified("a") is False for e in failed)
+    assert failed[0].to_dict(["a"])["conditions"]["a"] == {"verdict": fr.DESIGN_FAILED, "margin": None}
+
+
+def test_a_condition_absent_from_the_certificate_is_skipped():
+    fronts, _ = fr.find_frontiers(_fake(0.3), ["a", "missing"])
+    assert not fronts["missing"].present and fronts["a"].present
+
+
+def test_a_non_monotone_verdict_is_flagged_and_the_frontier_is_conservative():
+    # "a" fails at 0.25 (a hole) yet holds at 0.5; "b" walks the grid down past the hole.
+    fronts, evs = fr.find_frontiers(_fake(0.6, hole=(0.2, 0.3), others={"b": 0.1}), ["a", "b"])
+    a = fronts["a"]
+    assert 0.25 in {e.scale for e in evs}
+    assert a.lo <= 0.2 < a.hi <= 0.25  # the first failure from below: the hole's edge, not 0.6
+    assert 0.5 in a.non_monotone
+
+
+# --------------------------------------------------------------------------- frontier() with an injected evaluator
+
+
+def fake_evaluator(config: Config, scale: float, names) -> fr.Evaluation:
+    """Thresholds that move with the knobs: proposition1 with u_max, direct_invariance with 1/W_bar; no tightening."""
+    u_max = float(np.max(config.constraints.u_max))
+    W_bar = float(np.max(config.adaptive.W_bar))
+    thresholds = {"proposition1": 0.3 * u_max / (math.pi / 4), "direct_invariance": 0.47 * 0.25 / W_bar}
+    conds = {n: {"verdict": "certified" if scale <= t else "refuted", "margin": t - scale}
+             for n, t in thresholds.items() if n in names}
+    return fr.Evaluation(scale, conds)
+
+
+class Notes(Reporter):
+    def __init__(self):
+        self.lines = []
+
+    def note(self, text):
+        self.lines.append(text)
+
+
+def test_frontier_json_png_and_the_sensitivity_table(tmp_path):
+    notes = Notes()
+    path = EXAMPLES / "wing-rock.yaml"
+    res = fr.frontier(path, out=tmp_path, reporter=notes, evaluator=fake_evaluator)
+    assert res["schema"] == "deepmpc-verify/frontier/v1"
+    assert res["config_sha256"] == config_sha256(load_config(path))
+    assert "W_bar" in res["scale"]["meaning"] and "noise" in res["scale"]["meaning"]
+    conds = res["scale"]["conditions"]
+    p1, di = conds["proposition1"], conds["direct_invariance"]
+    assert p1["bracket"][0] <= 0.3 < p1["bracket"][1] and p1["largest_certified"] == p1["bracket"][0]
+    assert di["bracket"][0] <= 0.47 < di["bracket"][1]
+    assert p1["verdict_at_1"] == "refuted" and p1["margin_at_1"] == pytest.approx(-0.7)
+    assert conds["tightening"]["skipped"] == "not in this certificate"
+    assert all(e["conditions"].keys() <= set(fr.CONDITIONS) for e in res["evaluations"])
+    assert res["headline"].startswith("this design is certified up to 46.")
+    assert "% of its disturbance by the direct route" in res["headline"]
+    assert "up to 29." in res["headline"] and "Proposition 1" in res["headline"]
+    table = res["sensitivity"]["knobs"]
+    assert table["constraints.u_max"]["proposition1"]["ratio"] == pytest.approx(1.1, rel=0.06)
+    assert table["adaptive.W_bar"]["direct_invariance"]["ratio"] == pytest.approx(1 / 0.9, rel=0.06)
+    assert table["mpc.R"]["proposition1"]["ratio"] == pytest.approx(1.0, rel=0.06)
+    most = res["sensitivity"]["most_sensitive"]
+    assert most["proposition1"]["knob"] == "constraints.u_max"
+    assert most["direct_invariance"]["knob"] == "adaptive.W_bar"
+    saved = json.loads((tmp_path / "frontier.json").read_text())
+    assert saved["scale"]["conditions"]["proposition1"]["bracket"] == p1["bracket"]
+    assert (tmp_path / "frontier.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    per_evaluation = [n for n in notes.lines if n.startswith("frontier [")]
+    assert len(per_evaluation) == res["timings"]["evaluations"]
+
+
+def test_frontier_without_sensitivity_writes_nothing_without_out(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = fr.frontier(TINY, sensitivity=False, evaluator=fake_evaluator)
+    assert res["sensitivity"] is None
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("kwargs,fragment", [
+    ({"workers": 0}, "workers: must be a positive integer"),
+    ({"rel_tol": 2.0}, "rel_tol: must lie in (0, 1)"),
+    ({"sensitivity_tol": 0}, "sensitivity_tol: must lie in (0, 1)"),
+    ({"conditions": "proposition1"}, "conditions: expected a non-empty list"),
+    ({"conditions": []}, "conditions: expected a non-empty list"),
+])
+def test_bad_arguments_are_one_line_config_errors(kwargs, fragment, tmp_path):
+    with pytest.raises(ConfigError, match=None) as exc:
+        fr.frontier(TINY, out=tmp_path / "out", evaluator=fake_evaluator, **kwargs)
+    assert fragment in str(exc.value)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_bad_config_is_a_config_error():
+    bad = copy.deepcopy(TINY)
+    bad["uncertainty"]["scale"] = -1
+    with pytest.raises(ConfigError, match="uncertainty.scale: must satisfy 0 < scale"):
+        fr.frontier(bad, evaluator=fake_evaluator)
+
+
+def test_scaled_config_writes_the_key_and_refuses_what_the_config_would():
+    cfg = load_config(TINY)
+    half = fr.scaled_config(cfg, 0.5)
+    assert half.uncertainty.scale == 0.5 and "scale: 0.5" in config_text(half)
+    with pytest.raises(ConfigError, match="uncertainty.scale"):
+        fr.scaled_config(cfg, 2e6)
+
+
+def test_a_pool_of_workers_finds_the_same_frontier():
+    one = fr.frontier(TINY, sensitivity=False, evaluator=fake_evaluator)
+    two = fr.frontier(TINY, sensitivity=False, evaluator=fake_evaluator, workers=2)
+    for n in ("proposition1", "direct_invariance"):
+        a, b = one["scale"]["conditions"][n]["bracket"], two["scale"]["conditions"][n]["bracket"]
+        assert a[0] <= b[1] and b[0] <= a[1]  # both contain the threshold
+
+
+# --------------------------------------------------------------------------- a real frontier
+
+
+def test_the_frontier_of_a_tiny_design_holds_at_0_9_s_and_fails_at_1_1_s():
+    names = ("proposition1", "direct_invariance")
+    res = fr.frontier(TINY, sensitivity=False, conditions=names, rel_tol=0.05)
+    cfg = load_config(TINY)
+    checked = 0
+    for n in names:
+        c = res["scale"]["conditions"][n]
+        if c.get("skipped"):
+            assert n == "direct_invariance"  # being added to the certificate; proposition1 is always there
+            continue
+        lo, hi = c["bracket"]
+        assert lo is not None and hi is not None, c
+        assert fr.evaluate_scale(cfg, 0.9 * lo, [n]).certified(n)
+        assert not fr.evaluate_scale(cfg, 1.1 * lo, [n]).certified(n)
+        checked += 1
+    assert checked >= 1
+    # The frontier's evaluation is certify's design and proof of the config with uncertainty.scale written.
+    s = res["scale"]["conditions"]["proposition1"]["largest_certified"]
+    text = config_text(fr.scaled_config(cfg, s))
+    assert f"scale: {s!r}" in text
+    direct = prove(design(yaml.safe_load(text)))
+    ev = next(e for e in res["evaluations"] if e["scale"] == s)
+    assert direct.data["conditions"]["proposition1"]["verdict"] == "certified"
+    assert direct.data["conditions"]["proposition1"]["margin"] == ev["conditions"]["proposition1"]["margin"]
