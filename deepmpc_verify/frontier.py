@@ -13,7 +13,10 @@ no Monte Carlo) give the verdict ``certified``:
    every condition fails somewhere, stopping early once each condition's
    status is known both ways;
 2. a bisection of each condition's bracket on ``log s`` to a relative
-   width ``rel_tol`` (1e-2), every evaluation serving every condition.
+   width ``rel_tol`` (1e-2), every evaluation serving every condition;
+   where the margins allow it, two points straddling the zero of their
+   secant replace the midpoint (safeguarded: a bracket this does not halve
+   is bisected next).
 
 Bisection assumes the verdict is monotone in ``s`` (certified below a
 threshold, not above); every evaluation is kept, and one that contradicts
@@ -402,6 +405,9 @@ def find_frontiers(evaluate: Callable[[float], Evaluation], names: Sequence[str]
                    rel_tol: float = 1e-2) -> tuple[dict[str, Frontier], list[Evaluation]]:
     """The frontier of each condition for one evaluation function (sequential; for tests and scripting).
 
+    The search of :func:`frontier` (grid, then brackets narrowed by
+    bisection or the margins' secant), without the files or a pool.
+
     Parameters
     ----------
     evaluate : callable
@@ -472,8 +478,8 @@ def _horizon_plus(fraction: float) -> Callable[[dict], dict]:
 
 
 #: The knobs of the sensitivity study, each changed as a user would edit it (a governor without its own Q, R,
-#: horizon follows the MPC's). R is halved, not doubled: on the paper's wing-rock config doubling it lowers
-#: every frontier (docs/FRONTIER.md).
+#: horizon follows the MPC's). R is halved, not doubled: on the paper's wing-rock config doubling it is worse
+#: for every condition (docs/FRONTIER.md).
 KNOBS = (
     Knob("constraints.u_max", "u_max x 1.1", _scaled_key("constraints", "u_max", 1.1)),
     Knob("adaptive.W_bar", "W_bar x 0.9", _scaled_key("adaptive", "W_bar", 0.9)),
