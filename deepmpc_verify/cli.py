@@ -303,6 +303,53 @@ def verdict_table(cert: dict) -> str:
     return "\n".join(lines)
 
 
+def cmd_frontier(args) -> int:
+    """The largest certified disturbance scale per condition (design and proof only): frontier.json, frontier.png."""
+    from .config import load_config_source
+    from .frontier import frontier
+
+    _positive("--workers", args.workers, MAX_WORKERS)
+    cfg, _ = load_config_source(args.config)
+    out = _out_folder(args.out, args.config)
+    result = frontier(cfg, out=out, reporter=_reporter(args.quiet), sensitivity=not args.no_sensitivity,
+                      workers=args.workers or 1)
+    if args.json:
+        sys.stdout.write(json.dumps({k: v for k, v in result.items() if k != "timings"}, indent=2) + "\n")
+    else:
+        sys.stdout.write(frontier_table(result) + "\n")
+        sys.stdout.write(f"results in {one_line(out)}/ (frontier.json, frontier.png)\n")
+    return 0
+
+
+def frontier_table(result: dict) -> str:
+    """The headline, per condition the largest certified scale and its bracket, then the sensitivity ratios."""
+    def fmt(v):
+        return "—" if v is None else f"{v:.4g}"
+
+    conds = result["scale"]["conditions"]
+    rows = [("condition", "largest certified s", "bracket", "verdict at s = 1", "margin at s = 1")]
+    for name, c in conds.items():
+        lo, hi = c["bracket"]
+        rows.append((name, fmt(c["largest_certified"]), f"[{fmt(lo)}, {fmt(hi)}]", str(c.get("verdict_at_1", "—")),
+                     fmt(c.get("margin_at_1"))))
+    parts = [result["headline"], "", _columns(rows)]
+    knobs = (result.get("sensitivity") or {}).get("knobs") or {}
+    if knobs:
+        sens = [("knob", "change", *(f"{n}: frontier x" for n in conds))]
+        for knob, entry in knobs.items():
+            sens.append((knob, entry.get("change", ""),
+                         *(fmt((entry.get(n) or {}).get("ratio")) for n in conds)))
+        parts += ["", _columns(sens)]
+    return "\n".join(parts)
+
+
+def _columns(rows: list[tuple[str, ...]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
 def cmd_report(args) -> int:
     """Re-render report.html and report.md from the saved results."""
     from .reporting import rerender
@@ -382,6 +429,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--confidence", type=float, default=0.99, metavar="P",
                    help="confidence of the Clopper-Pearson bounds on what is not proven, 0 < P < 1 (default 0.99)")
     c.set_defaults(func=cmd_certify)
+
+    f = sub.add_parser("frontier", help="largest certified disturbance scale per condition (no Monte Carlo)")
+    f.add_argument("config", type=Path, help="design config (YAML)")
+    f.add_argument("--out", default=None, help="output folder (default results/<config name>)")
+    f.add_argument("--workers", type=int, default=None, help=f"processes evaluating scales, 1 to {MAX_WORKERS} (default 1)")
+    f.add_argument("--no-sensitivity", action="store_true", help="skip the one-knob sensitivity study (u_max, W_bar, R, N)")
+    f.add_argument("--json", action="store_true", help="print frontier.json to stdout instead of the table")
+    f.add_argument("--quiet", action="store_true", help="no progress output")
+    f.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    f.set_defaults(func=cmd_frontier)
 
     s = sub.add_parser("simulate", help="closed-loop simulation and figures")
     common(s, False)

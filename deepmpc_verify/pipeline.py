@@ -625,11 +625,12 @@ def certified_controller(cfg: Config) -> str:
 def assumption3_evidence(cfg: Config) -> dict:
     """What the uncertainty model says about Assumption 3 before any simulation."""
     model = cfg.uncertainty.model
-    if model.noise_bound > 0:
+    noise = float(cfg.uncertainty.scale) * model.noise_bound  # the noise the plant sees
+    if noise > 0:
         return {
             "refuted": True,
             "reason": (
-                f"h contains the noise omega_t on [-{model.noise_bound:g}, {model.noise_bound:g}]: at x = 0, "
+                f"h contains the noise omega_t on [-{noise:g}, {noise:g}]: at x = 0, "
                 "eps_j(0) = h(0) - W*^T phi_j(0) is random and nonzero with positive probability for every W*, "
                 "while |eps_j(0)| <= beta |0|^2 = 0 is required"
             ),
@@ -678,8 +679,6 @@ def certificate_inputs(plan: Plan) -> CertificateInputs:
 def choices(plan: Plan) -> list[str]:
     """The values this design uses where the paper is silent (stated in every report)."""
     cfg, dz, n = plan.cfg, plan.dz, plan.cfg.network
-    model = cfg.uncertainty.model
-    std = model.noise_std if model.noise_std is not None else model.noise_bound / 3
     terminal, tightening = dz.prior.describe(cfg.mpc.terminal, cfg.mpc.tightening, cfg.mpc.disturbance_set)
     return [
         f"MPC horizon N = {dz.N}; governor horizon N_g = {dz.N_gov} (x^r_N = 0 needs it; the terminal cost is taken about x^r_(t+N) while the reference moves, and Proposition 1 and Theorem 1 are analysed from t = N_g on)",
@@ -690,7 +689,10 @@ def choices(plan: Plan) -> list[str]:
         f"buffer p_max = {n.buffer.p_max}, p0 = {n.buffer.p0}, selection {n.buffer.selection} on the {n.buffer.svd_on} vector",
         f"retraining every {n.retrain_every} steps, {n.trainer} trainer, weights applied {n.training_delay} steps later; {n.epochs} epochs of {('mini-batches of ' + str(n.batch_size)) if n.batch_size else ('the full batch of p0 = ' + str(n.buffer.p0))}, lr {n.lr:g}, momentum {n.momentum:g}; labels: {n.labels}",
         f"shallow network: layers {n.shallow_layers}, activations {n.shallow_activations}",
-        f"noise: truncated normal on [-{model.noise_bound:g}, {model.noise_bound:g}] with deviation {std:g}",
+        f"noise: truncated normal on [-{dz.noise_bound:g}, {dz.noise_bound:g}] with deviation {dz.noise_std:g}",
+        *([] if dz.scale == 1.0 else [
+            (f"uncertainty.scale = {dz.scale:g}: h (its deterministic part and its noise, or a stated bound) and "
+             "W_bar are multiplied by it")]),
         f"run length {cfg.simulation.steps} steps, {cfg.monte_carlo.runs} Monte Carlo runs (unless --runs), seed {cfg.seed}",
         tightening,
         "governor state constraints on x^r_1 .. x^r_(N-1) (x^r_0 = x_0 is given)",

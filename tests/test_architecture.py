@@ -209,7 +209,8 @@ def test_layering():
 CLI = "deepmpc_verify.cli"
 #: The stages (``pipeline``) and a few helpers; ``reporting`` and ``simulation`` are the modules of the
 #: ``report`` and ``simulate`` stages (renamed so that they do not shadow the package's stage functions).
-CLI_MAY_IMPORT = {f"deepmpc_verify.{m}" for m in ("pipeline", "progress", "config", "build", "reporting", "simulation")}
+CLI_MAY_IMPORT = {f"deepmpc_verify.{m}" for m in ("pipeline", "progress", "config", "build", "reporting", "simulation",
+                                                                 "frontier")}
 FROM_BUILD = {"DesignFailure"}
 
 

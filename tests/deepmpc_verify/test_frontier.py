@@ -347,15 +347,13 @@ def test_the_frontier_of_a_tiny_design_holds_at_0_9_s_and_fails_at_1_1_s():
     checked = 0
     for n in names:
         c = res["scale"]["conditions"][n]
-        if c.get("skipped"):
-            assert n == "direct_invariance"  # being added to the certificate; proposition1 is always there
-            continue
+        assert not c.get("skipped"), n
         lo, hi = c["bracket"]
         assert lo is not None and hi is not None, c
         assert fr.evaluate_scale(cfg, 0.9 * lo, [n]).certified(n)
         assert not fr.evaluate_scale(cfg, 1.1 * lo, [n]).certified(n)
         checked += 1
-    assert checked >= 1
+    assert checked == 2
     # The frontier's evaluation is certify's design and proof of the config with uncertainty.scale written.
     s = res["scale"]["conditions"]["proposition1"]["largest_certified"]
     text = config_text(fr.scaled_config(cfg, s))
