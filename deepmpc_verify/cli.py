@@ -32,7 +32,7 @@ from .build import DesignFailure
 from .config import MAX_RUNS as MAX_CONFIG_RUNS
 from .config import ConfigError
 
-EXAMPLES = ("wing-rock", "wing-rock-small", "pendulum", "wing-rock-nonlinear-g")
+EXAMPLES = ("wing-rock", "wing-rock-small", "wing-rock-direct", "pendulum", "wing-rock-nonlinear-g")
 
 #: Upper limits of ``--runs`` (the config's own limit of ``monte_carlo.runs``) and ``--workers`` (stated in ``--help``).
 MAX_RUNS = MAX_CONFIG_RUNS

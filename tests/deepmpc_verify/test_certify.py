@@ -86,6 +86,26 @@ def test_small_disturbance_example_certifies_proposition1(tmp_path):
     assert claims["x_in_X"]["certified"] and claims["x_in_X"]["violated"] == 0
 
 
+def test_the_direct_route_example_is_safety_certified_and_exits_0(tmp_path):
+    """The paper's plant at 40 % of its disturbance: inside the direct frontier (47 %), far outside Proposition 1's."""
+    out = tmp_path / "out"
+    code = main(["certify", str(short_config(tmp_path, "wing-rock-direct", steps=200)), "--out", str(out), "--runs", "2",
+                 "--workers", "1", "--quiet"])
+    cert = json.loads((out / "certificate.json").read_text())
+    cond = cert["conditions"]
+    assert cond["direct_invariance"]["verdict"] == "certified" and cond["tightening"]["verdict"] == "certified"
+    assert cond["proposition1"]["verdict"] == "refuted" and cond["theorem1"]["verdict"] == "refuted"
+    assert cert["require"]["spec"] == "safety" and cert["require"]["satisfied"] and code == 0
+    # Every run enters S at N_g and the route's claims hold at every certified step.
+    entries = cert["simulation"]["direct_invariance"]
+    assert entries["entered_runs"] == 2
+    for name in ("direct_in_S", "direct_ultimate_bound", "direct_linear_law"):
+        c = cert["simulation"]["claims"][name]
+        assert c["certified"] and c["certified_steps"] > 0 and c["violated"] == 0
+    assert main(["certify", str(short_config(tmp_path, "wing-rock-direct", steps=200)), "--out", str(tmp_path / "all"),
+                 "--runs", "1", "--workers", "1", "--quiet", "--require", "all"]) == 1
+
+
 def test_a_broken_controller_is_reported_as_a_defect(tmp_path, monkeypatch, capsys):
     """Inflate u^a beyond its bound on purpose: the certified claim is violated, certify exits 1."""
     from controller.adaptive import AdaptiveLaw
