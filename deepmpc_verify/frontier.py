@@ -780,6 +780,8 @@ def headline(conditions: Mapping[str, Mapping], low: float = 2.0 ** GRID_EXPONEN
         share = " of its disturbance" if not parts else ""
         if c.get("skipped"):
             parts.append(f"not {how} ({n} is not in this certificate)")
+        elif c["largest_certified"] is None and c.get("margin_at_1") is None and c.get("verdict_at_1") == "inconclusive":
+            parts.append(f"at no scale {how} (it does not apply to this design: no margin at any scale)")
         elif c["largest_certified"] is None:
             parts.append(f"at no scale tried {how} (down to {_percent(low)}{share})")
         elif c["bracket"][1] is None:
