@@ -280,6 +280,7 @@ def _claim_rows(cert: dict) -> list[list[str]]:
 
 
 REQUIRE_TITLE = "Required for exit 0"
+DIRECT_TITLE = "Direct invariance route (the closed loop where the MPC is linear)"
 STAT_TITLE = "Statistical bounds (not proven)"
 STAT_HEADER = ["claim", "controller", "runs", "violating runs", "confidence", "P(a run violates it) at most"]
 
@@ -382,6 +383,9 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
     req = _require_lines(cert)
     if req:
         lines += ["", f"## {REQUIRE_TITLE}", ""] + [f"- {line}" for line in req]
+    direct = _direct_lines(cert, sim)
+    if direct:
+        lines += ["", f"## {DIRECT_TITLE}", ""] + [f"- {line}" for line in direct]
     lines += ["", "## Verdicts", "", _md_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert))]
     lines += ["", "## Constants", "", "The best possible value of each constant lies between its empirical and its sound side; `gap` is their ratio.", "",
               _md_table(CONSTANT_HEADER, [r[:-1] + [f"[ledger]({r[-1]})"] for r in _constant_rows(cert)])]
@@ -434,9 +438,43 @@ def _assumption_items(cert: dict) -> list[str]:
     return out
 
 
+def _headline(cert: dict) -> str:
+    """One line first: does the design meet ``--require`` (the exit code it implies), and if not, why."""
+    req = cert.get("require")
+    if req is None:
+        return "**NOT JUDGED**: no simulation, no requirement evaluated."
+    if req["satisfied"]:
+        return f"**CERTIFIED ({req['spec']})**: every required condition is certified and there is no defect (exit 0)."
+    return f"**NOT CERTIFIED ({req['spec']})**: " + "; ".join(req["unmet"]) + " (exit 1)."
+
+
+def _direct_lines(cert: dict, sim: dict | None) -> list[str]:
+    """The direct invariance route: verdict, margin, S and Z per state, when each run entered S."""
+    d = cert["conditions"].get("direct_invariance")
+    if d is None:
+        return []
+    out = [f"verdict **{d['verdict']}**" + (f", margin {_fmt(d['margin'])} (relative slack of Z in the region where "
+                                             "the MPC law is linear)" if d.get("margin") is not None else "")
+           + (f": {d['reason']}" if d.get("reason") else ""), "argument and premises: docs/DIRECT_ROUTE.md"]
+    sets = cert["sets"].get("direct")
+    if sets and sets.get("S") and sets.get("Z"):
+        S, Z = sets["S"], sets["Z"]
+        names = (sim or {}).get("meta", {}).get("states") or [f"x{i + 1}" for i in range(len(S["support_plus_e_upper"]))]
+        for i, n in enumerate(names):
+            out.append(f"{n}: S within [-{_fmt(S['support_minus_e_upper'][i])}, {_fmt(S['support_plus_e_upper'][i])}], "
+                       f"ultimate bound Z within [-{_fmt(Z['h_Z_minus_e_upper'][i])}, {_fmt(Z['h_Z_plus_e_upper'][i])}]")
+    entry = cert.get("simulation", {}).get("direct_invariance")
+    if entry:
+        times = [t for t in entry["first_entry"] if t is not None]
+        out.append(f"{entry['entered_runs']} of {entry['runs']} runs of {entry['controller']} entered S"
+                   + (f" (first at t = {min(times)}, last at t = {max(times)})" if times else ""))
+    return out
+
+
 def _summary_lines(cert: dict, sim: dict | None) -> list[str]:
     v = cert["verdicts"]
-    out = [f"Controller certified: **{cert['controller']}**. Config sha256 `{cert['config_sha256'][:16]}…`.", ""]
+    out = [_headline(cert), "",
+           f"Controller certified: **{cert['controller']}**. Config sha256 `{cert['config_sha256'][:16]}…`.", ""]
     out.append("; ".join(f"{k}: **{val}**" for k, val in v.items()))
     if sim:
         comp = sim.get("comparison", {})
@@ -509,6 +547,9 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
     req = _require_lines(cert)
     if req:
         parts.append(f"<h2>{REQUIRE_TITLE}</h2><ul>" + "".join(f"<li>{_inline_html(line)}</li>" for line in req) + "</ul>")
+    direct = _direct_lines(cert, sim)
+    if direct:
+        parts.append(f"<h2>{DIRECT_TITLE}</h2><ul>" + "".join(f"<li>{_inline_html(line)}</li>" for line in direct) + "</ul>")
     parts += ["<h2>Verdicts</h2>", _html_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert), 1)]
     parts += ["<h2>Constants</h2><p>The best possible value of each constant lies between its empirical and its sound side; <code>gap</code> is their ratio.</p>",
               _html_table(CONSTANT_HEADER, _constant_rows(cert), link_col=7)]

@@ -102,8 +102,13 @@ def test_the_direct_route_example_is_safety_certified_and_exits_0(tmp_path):
     for name in ("direct_in_S", "direct_ultimate_bound", "direct_linear_law"):
         c = cert["simulation"]["claims"][name]
         assert c["certified"] and c["certified_steps"] > 0 and c["violated"] == 0
+    report = (out / "report.md").read_text()
+    assert report.splitlines()[2].startswith("**CERTIFIED (safety)**") and "(exit 0)" in report.splitlines()[2]
+    assert "## Direct invariance route" in report and "2 of 2 runs of deep entered S" in report
     assert main(["certify", str(short_config(tmp_path, "wing-rock-direct", steps=200)), "--out", str(tmp_path / "all"),
                  "--runs", "1", "--workers", "1", "--quiet", "--require", "all"]) == 1
+    headline = (tmp_path / "all" / "report.md").read_text().splitlines()[2]
+    assert headline.startswith("**NOT CERTIFIED (all)**") and "assumption3" in headline and "(exit 1)" in headline
 
 
 def test_a_broken_controller_is_reported_as_a_defect(tmp_path, monkeypatch, capsys):

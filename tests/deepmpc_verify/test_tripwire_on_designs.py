@@ -15,15 +15,15 @@ from deepmpc_verify.pipeline import prove
 from deepmpc_verify.config import load_config, load_config_text
 from tests.conftest import EXAMPLES
 
+PAPER = {"assumption1": "certified", "assumption2": "certified", "assumption3": "refuted", "theorem1": "refuted",
+         "theorem1_strengthened": "refuted"}
 SHIPPED = {
-    "wing-rock": {"assumption1": "certified", "assumption2": "certified", "assumption3": "refuted",
-                  "proposition1": "refuted", "theorem1": "refuted"},
-    "wing-rock-small": {"assumption1": "certified", "assumption2": "certified", "assumption3": "refuted",
-                        "proposition1": "certified", "theorem1": "refuted"},
-    "pendulum": {"assumption1": "certified", "assumption2": "certified", "assumption3": "refuted",
-                 "proposition1": "refuted", "theorem1": "refuted"},
-    "wing-rock-nonlinear-g": {"assumption1": "certified", "assumption2": "certified", "assumption3": "refuted",
-                              "proposition1": "refuted", "theorem1": "refuted"},
+    "wing-rock": {**PAPER, "proposition1": "refuted", "direct_invariance": "refuted", "tightening": "refuted"},
+    "wing-rock-small": {**PAPER, "proposition1": "certified", "direct_invariance": "certified", "tightening": "certified"},
+    "wing-rock-direct": {**PAPER, "proposition1": "refuted", "direct_invariance": "certified", "tightening": "certified"},
+    "pendulum": {**PAPER, "proposition1": "refuted", "direct_invariance": "inconclusive", "tightening": "inconclusive"},
+    "wing-rock-nonlinear-g": {**PAPER, "proposition1": "refuted", "direct_invariance": "inconclusive",
+                              "tightening": "inconclusive"},
 }
 
 DUFFING = """
