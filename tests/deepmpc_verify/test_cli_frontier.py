@@ -29,22 +29,28 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, fragment):
     assert not out.exists() and stdout == ""
 
 
-def test_a_study_prints_the_headline_and_writes_its_files(tmp_path):
+def test_a_study_prints_the_headline_and_writes_its_files(tmp_path, monkeypatch, capsys):
+    """The CLI's wiring with a fast evaluator (the real design and proof are tested in test_frontier.py)."""
+    import deepmpc_verify.frontier as fr
+    from deepmpc_verify.cli import main
+    from tests.deepmpc_verify.test_frontier import fake_evaluator
+
+    monkeypatch.setattr(fr, "evaluate_scale", fake_evaluator)
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(TINY))
     out = tmp_path / "out"
-    code, stdout, stderr = run_cli("frontier", cfg, "--out", out, "--no-sensitivity", "--quiet")
-    assert code == 0, stderr
+    assert main(["frontier", str(cfg), "--out", str(out), "--quiet"]) == 0
+    stdout = capsys.readouterr().out
     data = json.loads((out / "frontier.json").read_text())
     assert (out / "frontier.png").stat().st_size > 0
     assert stdout.splitlines()[0] == data["headline"] and data["headline"].startswith("this design is certified")
-    for name in ("proposition1", "direct_invariance", "tightening"):
-        c = data["scale"]["conditions"][name]
-        assert name in stdout
-        lo, hi = c["bracket"]
-        if lo is not None and hi is not None:
-            assert lo < hi <= lo * 1.0101  # the default relative tolerance 1e-2
-    assert data["sensitivity"] is None and "timings" not in data
+    for name in ("proposition1", "direct_invariance"):
+        lo, hi = data["scale"]["conditions"][name]["bracket"]
+        assert name in stdout and lo < hi <= lo * 1.0101  # the default relative tolerance 1e-2
+    assert "constraints.u_max" in stdout and data["sensitivity"]["knobs"] and "timings" not in data
+    assert main(["frontier", str(cfg), "--out", str(out), "--quiet", "--no-sensitivity", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["sensitivity"] is None and printed["scale"]["conditions"].keys() == data["scale"]["conditions"].keys()
 
 
 def test_the_table_has_one_row_per_condition_and_the_knob_ratios():
