@@ -67,11 +67,24 @@ class SimulationResult:
                    run_info=read_json(run) if run.exists() else {})
 
 
+def rms_tracking(tr: Trajectory) -> float:
+    """RMS over steps of the tracking error ``|x_t - x^r_t|_2`` (``t = 0 .. T-1``); infinite for a diverged run.
+
+    Unlike ``|x_t|``, which the governor's transient dominates (the same for every controller), this is what
+    the controllers differ in.
+    """
+    if tr.diverged_at is not None:
+        return float("inf")
+    e = tr.x[: tr.x_ref.shape[0]] - tr.x_ref
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
 def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: str) -> dict:
     cfg, dz = plan.cfg, plan.dz
     controllers = {}
     for name, trajs in trajectories.items():
         rms = np.array([tr.rms_state() for tr in trajs])
+        track = np.array([rms_tracking(tr) for tr in trajs])
         diverged = [r for r, tr in enumerate(trajs) if tr.diverged_at is not None]
         events = [e for tr in trajs for e in tr.events]
         controllers[name] = {
@@ -80,6 +93,9 @@ def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: s
             "rms_state": float(rms.mean()),
             "rms_state_std": float(rms.std(ddof=1)) if len(rms) > 1 else 0.0,
             "rms_state_per_run": [float(v) for v in rms],
+            "rms_tracking": float(track.mean()),
+            "rms_tracking_std": float(track.std(ddof=1)) if len(track) > 1 else 0.0,
+            "rms_tracking_per_run": [float(v) for v in track],
             "max_state_violation": max(state_violation(tr.x, dz.x_min, dz.x_max) for tr in trajs),
             "max_input_violation": max(input_violation(tr.u, dz.u_max) for tr in trajs),
             "max_abs_u_a": float(max(np.abs(tr.u_a).max() for tr in trajs)),
