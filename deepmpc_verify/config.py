@@ -222,6 +222,21 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
 
+def _doc(meaning: str, default: str | None = None, unit: str | None = None) -> str:
+    """A field's description in the JSON Schema: what it means, then ``Unit: ...`` and ``Default: ...`` (or ``Required.``).
+
+    :func:`schema_table` splits it back into the README's columns; every key
+    of the schema has one (``tests/deepmpc_verify/test_config.py`` walks the schema).
+    """
+    text = meaning.rstrip()
+    if not text.endswith("."):
+        text += "."
+    if unit:
+        text += f" Unit: {unit}."
+    text += f" Default: {default}." if default is not None else " Required."
+    return text
+
+
 # --------------------------------------------------------------------------- sections
 
 
@@ -229,25 +244,35 @@ Expr = Annotated[str, BeforeValidator(lambda v: str(v) if isinstance(v, (int, fl
 
 
 class System(Strict):
-    """The prior ``f``, ``g`` of ``e:system``: linear (``A``, ``B``) or expressions (``f``, ``g``).
+    """The known part of the plant, x+ = f(x) + g(x) (u + h(x)): linear (A, B) or expressions (f, g).
 
     With ``time: continuous`` the model is ``dx/dt = f(x) + g(x) u`` and is
     discretised by forward Euler with step ``dt`` (``x+ = x + dt f(x) +
     dt g(x) u``), which keeps it control-affine.
     """
 
-    dt: Num | None = Field(None, description=f"Sampling time (s), in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}]: "
-                                             "plots, pacing, continuous-time models.")
-    time: Literal["discrete", "continuous"] = Field("discrete", description="Whether A, B or f, g are discrete or continuous time.")
-    states: list[str] = Field(description=f"State names (identifiers); at most {MAX_LINEAR_STATES} "
-                                          f"({MAX_NONLINEAR_STATES} for a nonlinear prior).")
-    inputs: list[str] = Field(description=f"Input names (identifiers); at most {MAX_INPUTS}.")
-    A: Matrix | None = Field(None, description="d x d state matrix of a linear prior f(x) = A x.")
-    B: Matrix | None = Field(None, description="d x m input matrix of a linear prior (g(x) = B).")
-    f: list[Expr] | None = Field(None, description="d expressions of the states: the nonlinear prior f(x).",
-                                 max_length=MAX_LINEAR_STATES)
-    g: list[list[Expr]] | None = Field(None, description="d rows of m expressions of the states: g(x).",
-                                       max_length=MAX_LINEAR_STATES)
+    dt: Num | None = Field(None, description=_doc(
+        f"Sampling time, in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}]: the Euler step of a continuous-time model, the time "
+        "axis of the figures and the pace of simulation.realtime_factor", "none (required with time: continuous; "
+        "the figures then count steps)", "s"))
+    time: Literal["discrete", "continuous"] = Field("discrete", description=_doc(
+        "discrete: A, B (or f, g) give x+ directly; continuous: they give dx/dt, discretised by forward Euler with "
+        "step dt", "discrete"))
+    states: list[str] = Field(description=_doc(
+        f"State names: identifiers, distinct, not names of the expression language (pi, e, sin, ...); their number d "
+        f"is the state dimension, at most {MAX_LINEAR_STATES} ({MAX_NONLINEAR_STATES} for a nonlinear prior)"))
+    inputs: list[str] = Field(description=_doc(
+        f"Input names: identifiers, distinct; their number m is the input dimension, at most {MAX_INPUTS}"))
+    A: Matrix | None = Field(None, description=_doc(
+        "d x d state matrix of a linear prior f(x) = A x (give A and B, or f and g)", "none (a nonlinear prior)"))
+    B: Matrix | None = Field(None, description=_doc(
+        "d x m input matrix of a linear prior, g(x) = B, of full column rank m", "none (a nonlinear prior)"))
+    f: list[Expr] | None = Field(None, description=_doc(
+        "d expressions of the state names: the nonlinear prior f(x); f(0) = 0 exactly, continuous on X",
+        "none (a linear prior)"), max_length=MAX_LINEAR_STATES)
+    g: list[list[Expr]] | None = Field(None, description=_doc(
+        "d rows of m expressions of the state names: g(x), continuous and of full column rank on X",
+        "none (a linear prior)"), max_length=MAX_LINEAR_STATES)
 
     @model_validator(mode="after")
     def _one_model(self) -> "System":
@@ -298,21 +323,35 @@ class System(Strict):
 
 
 class Constraints(Strict):
-    x_min: Vector
-    x_max: Vector
-    u_max: Num | Vector = Field(description="Scalar or one value per input: U = {|u_i| <= u_max_i}.")
+    """The state box X = {x_min <= x <= x_max} and the input box U = {|u_i| <= u_max_i}."""
+
+    x_min: Vector = Field(description=_doc("Lower bound of each state in X, one per state, below x_max",
+                                           unit="the state's own"))
+    x_max: Vector = Field(description=_doc("Upper bound of each state in X, one per state", unit="the state's own"))
+    u_max: Num | Vector = Field(description=_doc("Input bound, positive: one value for every input or one per input; "
+                                                 "U = {|u_i| <= u_max_i}", unit="the input's own"))
 
 
 class WingRockModel(Strict):
-    """The paper's Section 4 uncertainty."""
+    """The paper's Section 4 uncertainty (2 states, 1 input): h(x_t) = v_t V0^T sat(varsigma'(x_t)) + omega_t."""
 
-    kind: Literal["wing_rock_paper"]
-    V0: Vector
-    amplitude: Num = 4.0
-    switch_period: Int = Field(50, ge=1, le=MAX_STEPS)
-    noise_bound: Num = Field(0.1523, ge=0)
-    saturation: Num = Field(0.1523 / 5, gt=0)
-    noise_std: Num | None = Field(None, ge=0, description="Std of the truncated normal noise; default noise_bound/3.")
+    kind: Literal["wing_rock_paper"] = Field(description=_doc(
+        "wing_rock_paper: the paper's Section 4 model, h(x_t) = v_t V0^T sat([1, x1, x2, |x1| x2, |x2| x2, x1^3]) "
+        "+ omega_t (2 states, 1 input)"))
+    V0: Vector = Field(description=_doc("The 6 coefficients V0 of the basis [1, x1, x2, |x1| x2, |x2| x2, x1^3]",
+                                        unit="the input's"))
+    amplitude: Num = Field(4.0, description=_doc(
+        "v_t on even switch periods (0 on odd ones): the size of the deterministic part", "4", "1 (a factor)"))
+    switch_period: Int = Field(50, ge=1, le=MAX_STEPS, description=_doc(
+        "Steps between switches of v_t between amplitude and 0", "50", "steps"))
+    noise_bound: Num = Field(0.1523, ge=0, description=_doc(
+        "Bound omega_bar of the truncated normal noise omega_t, |omega_t| <= omega_bar", "0.1523", "the input's"))
+    saturation: Num = Field(0.1523 / 5, gt=0, description=_doc(
+        "Threshold of the saturation sat of each basis term (the paper's omega_bar / 5)", "0.03046 (0.1523/5)",
+        "the basis term's"))
+    noise_std: Num | None = Field(None, ge=0, description=_doc(
+        "Standard deviation of the noise before truncation to [-noise_bound, noise_bound]", "noise_bound / 3",
+        "the input's"))
 
     @field_validator("V0")
     @classmethod
@@ -325,10 +364,16 @@ class WingRockModel(Strict):
 class ExpressionModel(Strict):
     """``h_i(x) = expression_i + noise``, expressions of the state names."""
 
-    kind: Literal["expression"]
-    h: list[str | Num] = Field(max_length=MAX_INPUTS)
-    noise_bound: Num = Field(0.0, ge=0)
-    noise_std: Num | None = Field(None, ge=0)
+    kind: Literal["expression"] = Field(description=_doc(
+        "expression: h_i(x) = the i-th expression of h + omega_i, bounded noise omega_i"))
+    h: list[str | Num] = Field(max_length=MAX_INPUTS, description=_doc(
+        "m expressions of the state names (or numbers), one per input: real and finite on X; seen by the simulator "
+        "only", unit="the input's"))
+    noise_bound: Num = Field(0.0, ge=0, description=_doc(
+        "Bound of the truncated normal noise, |omega_i| <= noise_bound", "0 (no noise)", "the input's"))
+    noise_std: Num | None = Field(None, ge=0, description=_doc(
+        "Standard deviation of the noise before truncation to [-noise_bound, noise_bound]", "noise_bound / 3",
+        "the input's"))
 
 
 class Uncertainty(Strict):
@@ -343,11 +388,16 @@ class Uncertainty(Strict):
     and the config (and its hash) is exactly what it was without the key.
     """
 
-    bound: Literal["auto"] | Num | Vector = "auto"
-    model: Annotated[Union[WingRockModel, ExpressionModel], Field(discriminator="kind")]
-    scale: Num = Field(1.0, description=f"Multiplies h (with its noise), a stated bound and adaptive.W_bar together; "
-                                        f"0 < scale <= {MAX_SCALE:g}. Default 1 (then left out of the config's hash).",
-                       json_schema_extra={"exclusiveMinimum": 0, "maximum": MAX_SCALE})
+    bound: Literal["auto"] | Num | Vector = Field("auto", description=_doc(
+        "sup |h_i(x)| over X that the certificate uses: auto (proven from the model over X: interval arithmetic for "
+        "an expression, the model's own bound for wing_rock_paper), or a number or one per input, which is then an "
+        "assumption, not a proof, and is labelled so", "auto", "the input's"))
+    model: Annotated[Union[WingRockModel, ExpressionModel], Field(discriminator="kind")] = Field(
+        description=_doc("The true h, seen by the simulator only (the controller learns it); kind selects the model"))
+    scale: Num = Field(1.0, description=_doc(
+        f"Multiplies h (with its noise), a stated bound and adaptive.W_bar together; 0 < scale <= {MAX_SCALE:g}; "
+        "deepmpc-verify frontier searches the largest certified one", "1 (then left out of the config's hash)",
+        "1 (a factor)"), json_schema_extra={"exclusiveMinimum": 0, "maximum": MAX_SCALE})
 
     @field_validator("scale")
     @classmethod
@@ -366,33 +416,59 @@ class Uncertainty(Strict):
 
 
 class Governor(Strict):
-    horizon: Int | None = Field(None, ge=1, le=MAX_GOVERNOR_HORIZON,
-                                description="Governor horizon N_g (default: the MPC horizon); "
-                                            f"N_g (d + m) <= {MAX_GOVERNOR_SIZE}.")
-    Q: Num | Vector | Matrix | None = None
-    R: Num | Vector | Matrix | None = None
+    """The reference governor: the reference trajectory from x0 to the origin that the tracking MPC follows."""
+
+    horizon: Int | None = Field(None, ge=1, le=MAX_GOVERNOR_HORIZON, description=_doc(
+        f"Governor horizon N_g, ending at x_N = 0 (a long one is needed from far away); N_g (d + m) <= "
+        f"{MAX_GOVERNOR_SIZE}", "mpc.horizon", "steps"))
+    Q: Num | Vector | Matrix | None = Field(None, description=_doc(
+        "State weight of the governor's cost: a d x d matrix, its diagonal, or a scalar times I", "mpc.Q"))
+    R: Num | Vector | Matrix | None = Field(None, description=_doc(
+        "Input weight of the governor's cost: an m x m matrix, its diagonal, or a scalar times I", "mpc.R"))
 
 
 class Margins(Strict):
-    x_margin: Vector
-    u_margin: Vector
+    """Stated constraint margins instead of a derived tube (an assumption: nothing proves they suffice)."""
+
+    x_margin: Vector = Field(description=_doc("Margin subtracted from each side of X, one per state",
+                                              unit="the state's own"))
+    u_margin: Vector = Field(description=_doc("Margin subtracted from u_max, one per input", unit="the input's own"))
 
 
 class MPC(Strict):
-    horizon: Int = Field(ge=1, le=MAX_HORIZON, description=f"MPC horizon N; N m + d <= {MAX_MPC_SIZE}.")
-    Q: Num | Vector | Matrix
-    R: Num | Vector | Matrix
-    terminal: Literal["dare", "lmi"] = "dare"
-    governor: Governor = Governor()
-    tightening: Literal["rpi", "none"] | Margins = "rpi"
-    disturbance_set: Literal["matched", "ball"] = "matched"
-    solver: Literal["daqp", "osqp"] = "daqp"
-    rpi_eps: Num = Field(1e-3, gt=0, description="Accuracy of the outer mRPI approximation.")
+    """The tracking MPC: horizon, weights, terminal ingredients, tube and QP solver."""
+
+    horizon: Int = Field(ge=1, le=MAX_HORIZON, description=_doc(
+        f"MPC horizon N; N m + d <= {MAX_MPC_SIZE}", unit="steps"))
+    Q: Num | Vector | Matrix = Field(description=_doc(
+        "State weight: a d x d symmetric positive semi-definite matrix, its diagonal, or a scalar times I; "
+        "(Q^(1/2), A) detectable"))
+    R: Num | Vector | Matrix = Field(description=_doc(
+        "Input weight: an m x m symmetric positive definite matrix, its diagonal, or a scalar times I"))
+    terminal: Literal["dare", "lmi"] = Field("dare", description=_doc(
+        "Terminal cost and set: dare (discrete Riccati equation, Q_f = (1 + 1e-6) P) or lmi (the largest-volume "
+        "ellipsoidal terminal set, an SDP; linear priors only)", "dare"))
+    governor: Governor = Field(Governor(), description=_doc("The reference governor's horizon and weights",
+                                                            "every key at its default"))
+    tightening: Literal["rpi", "none"] | Margins = Field("rpi", description=_doc(
+        "Constraint tightening for the tube: rpi (derived from an outer approximation of the minimal robust "
+        "positively invariant set), none, or stated margins {x_margin, u_margin}", "rpi"))
+    disturbance_set: Literal["matched", "ball"] = Field("matched", description=_doc(
+        "Set of the disturbance the tube is built for: matched ({B v : |v_i| <= bound_i}, sound for a constant g) "
+        "or ball (the paper's Euclidean ball W')", "matched"))
+    solver: Literal["daqp", "osqp"] = Field("daqp", description=_doc(
+        "QP solver of the tracking MPC (osqp is the fallback when it fails)", "daqp"))
+    rpi_eps: Num = Field(1e-3, gt=0, description=_doc(
+        "Accuracy epsilon of the outer approximation of the minimal RPI set", "0.001", "1 (relative)"))
 
 
 class Adaptive(Strict):
-    theta: Num
-    W_bar: Num | Vector
+    """The adaptive law of the output layer: u^a = -W^T phi(x), W projected on |W_i| <= W_bar_i."""
+
+    theta: Num = Field(description=_doc("Learning rate of the adaptive law, 0 < theta < 1", unit="1"))
+    W_bar: Num | Vector = Field(description=_doc(
+        "Projection radius W_bar_i of each column of the output weights: one value for every input or one per "
+        "input, positive; times uncertainty.scale", unit="the input's"))
 
     @field_validator("theta")
     @classmethod
@@ -403,10 +479,16 @@ class Adaptive(Strict):
 
 
 class Buffer(Strict):
-    p_max: Int = Field(100, ge=1, le=MAX_BUFFER)
-    p0: Int = Field(50, ge=1, le=MAX_BUFFER)
-    selection: Literal["svd", "fifo"] = "svd"
-    svd_on: Literal["pair", "label"] = "pair"
+    """The experience buffer the hidden layers are trained from."""
+
+    p_max: Int = Field(100, ge=1, le=MAX_BUFFER, description=_doc("Capacity of the buffer", "100", "samples"))
+    p0: Int = Field(50, ge=1, le=MAX_BUFFER, description=_doc(
+        "Samples drawn from the buffer for one training, at most p_max", "50", "samples"))
+    selection: Literal["svd", "fifo"] = Field("svd", description=_doc(
+        "Which sample a full buffer drops: svd (keep a new one only if it raises the smallest singular value of the "
+        "data matrix) or fifo (the oldest)", "svd"))
+    svd_on: Literal["pair", "label"] = Field("pair", description=_doc(
+        "The data vector of the svd selection: pair ([x; u^a]) or label (u^a, the paper's literal reading)", "pair"))
 
     @model_validator(mode="after")
     def _sizes(self):
@@ -415,33 +497,53 @@ class Buffer(Strict):
         return self
 
 
-LayerSize = Annotated[Int, Field(ge=1, le=MAX_LAYER_WIDTH)]
+LayerSize = Annotated[Int, Field(ge=1, le=MAX_LAYER_WIDTH),
+                      WithJsonSchema({"type": "integer", "minimum": 1, "maximum": MAX_LAYER_WIDTH})]
 #: The input size, then at most MAX_HIDDEN_LAYERS hidden layers (checked by Network).
 Layers = list[LayerSize]
 Activations = Annotated[list[str], Field(max_length=MAX_HIDDEN_LAYERS)]
 
 
+#: ``network.shallow_layers`` left out: the number of states, then one hidden layer of this many neurons.
+SHALLOW_WIDTH = 3
+
+
 class Network(Strict):
-    layers: Layers = Field(description=f"Input size d, then hidden widths (at most {MAX_HIDDEN_LAYERS} layers of at "
-                                       f"most {MAX_LAYER_WIDTH}, {MAX_NEURONS} neurons in all).")
-    activations: Activations
-    shallow_layers: Layers = [2, 3]
-    shallow_activations: Activations = ["tanh"]
-    lr: Num = Field(0.01, gt=0)
-    momentum: Num = Field(0.9, ge=0, lt=1)
-    epochs: Int = Field(100, ge=1, le=MAX_EPOCHS, description="Passes over the p0 samples of one training.")
-    batch_size: Int | None = Field(None, ge=1, le=MAX_BUFFER,
-                                   description="Mini-batch size; default p0 (the appendix's loss over D_k).")
-    buffer: Buffer = Buffer()
-    retrain_every: Int = Field(50, ge=1, le=MAX_STEPS)
-    training_delay: Int = Field(10, ge=0, le=MAX_STEPS)
-    trainer: Literal["deterministic", "background"] = "deterministic"
-    labels: Literal["adaptive", "measured"] = "adaptive"
+    """The deep (and shallow) network: hidden layers retrained from the buffer, output layer adapted online."""
+
+    layers: Layers = Field(description=_doc(
+        f"The deep network: the input size, which must be the number of states d, then the hidden widths (at most "
+        f"{MAX_HIDDEN_LAYERS} hidden layers of at most {MAX_LAYER_WIDTH}, {MAX_NEURONS} neurons in all)",
+        unit="neurons"))
+    activations: Activations = Field(description=_doc(
+        "One activation per hidden layer of layers (relu, tanh, sigmoid, ...); the last one bounded (tanh or "
+        "sigmoid)"))
+    shallow_layers: Layers | None = Field(None, description=_doc(
+        "The shallow network's layers, as layers: the input size d, then the hidden widths",
+        f"[d, {SHALLOW_WIDTH}] (the number of states, then one hidden layer of {SHALLOW_WIDTH})", "neurons"))
+    shallow_activations: Activations = Field(["tanh"], description=_doc(
+        "One activation per hidden layer of shallow_layers, the last one bounded", "[tanh]"))
+    lr: Num = Field(0.01, gt=0, description=_doc("SGD learning rate of the hidden-layer training", "0.01", "1"))
+    momentum: Num = Field(0.9, ge=0, lt=1, description=_doc("SGD momentum, 0 <= momentum < 1", "0.9", "1"))
+    epochs: Int = Field(100, ge=1, le=MAX_EPOCHS, description=_doc(
+        "Passes over the p0 samples of one training", "100", "passes"))
+    batch_size: Int | None = Field(None, ge=1, le=MAX_BUFFER, description=_doc(
+        "Mini-batch size of the training", "buffer.p0 (the appendix's loss over D_k, full batch)", "samples"))
+    buffer: Buffer = Field(Buffer(), description=_doc("The experience buffer", "every key at its default"))
+    retrain_every: Int = Field(50, ge=1, le=MAX_STEPS, description=_doc(
+        "Steps between the starts of two trainings of the hidden layers", "50", "steps"))
+    training_delay: Int = Field(10, ge=0, le=MAX_STEPS, description=_doc(
+        "Steps after its start at which a training's new hidden layers are applied", "10", "steps"))
+    trainer: Literal["deterministic", "background"] = Field("deterministic", description=_doc(
+        "deterministic (the loop waits for each training: reproducible) or background (a separate process trains "
+        "while the loop runs, paced in real time)", "deterministic"))
+    labels: Literal["adaptive", "measured"] = Field("adaptive", description=_doc(
+        "Training labels: adaptive (u^a_t, as the paper) or measured (-h(x_t) as measured)", "adaptive"))
 
     @field_validator("layers", "shallow_layers")
     @classmethod
-    def _depth(cls, v: list[int]) -> list[int]:
-        if len(v) > MAX_HIDDEN_LAYERS + 1:
+    def _depth(cls, v: list[int] | None) -> list[int] | None:
+        if v is not None and len(v) > MAX_HIDDEN_LAYERS + 1:
             raise ValueError(f"at most {MAX_HIDDEN_LAYERS} hidden layers (after the input size), got {len(v) - 1}")
         return v
 
@@ -450,15 +552,18 @@ Controller = Literal["tube", "shallow", "deep"]
 
 
 class Simulation(Strict):
-    x0: Vector
-    steps: Int = Field(ge=1, le=MAX_STEPS)
-    controllers: list[Controller] = Field(["tube", "shallow", "deep"], description="At least one, each at most once.")
-    realtime_factor: Num | None = Field(
-        None,
-        description="Pace the loop at dt / realtime_factor seconds per step (the plant's real time for 1), "
-                    f"in [{REALTIME_FACTOR_RANGE[0]:g}, {REALTIME_FACTOR_RANGE[1]:g}] and at most {MAX_PACE_S:g} s "
-                    "per step. Default: 1 with the background trainer (it trains while the loop runs), none otherwise.",
-    )
+    """The closed-loop runs: where they start, how long, which controllers."""
+
+    x0: Vector = Field(description=_doc("Initial state of run 0 (and of every run with monte_carlo.initial_state x0), "
+                                        "one per state, inside X", unit="the state's own"))
+    steps: Int = Field(ge=1, le=MAX_STEPS, description=_doc("Steps of one run", unit="steps"))
+    controllers: list[Controller] = Field(["tube", "shallow", "deep"], description=_doc(
+        "Controllers simulated, at least one, each at most once: tube (tube MPC), shallow and deep (learning MPC "
+        "with the shallow or the deep network)", "[tube, shallow, deep]"))
+    realtime_factor: Num | None = Field(None, description=_doc(
+        "Pace the loop at dt / realtime_factor seconds per step (the plant's real time for 1), "
+        f"in [{REALTIME_FACTOR_RANGE[0]:g}, {REALTIME_FACTOR_RANGE[1]:g}] and at most {MAX_PACE_S:g} s per step",
+        "1 with the background trainer (it trains while the loop runs), none (not paced) otherwise", "1 (a factor)"))
 
     @field_validator("controllers")
     @classmethod
@@ -479,32 +584,37 @@ class Simulation(Strict):
 
 
 class MonteCarlo(Strict):
-    runs: Int = Field(20, ge=1, le=MAX_RUNS)
-    initial_state: Literal["x0", "X_r", "tube"] = Field(
-        "x0",
-        description="Run 0 starts at simulation.x0; later runs at x0 (x0), at a state drawn uniformly from the "
-                    "governors' sets (X_r), or drawn from the invariant tube X_c(0) of the certified controller (tube).",
-    )
+    """The Monte Carlo runs of certify and simulate."""
+
+    runs: Int = Field(20, ge=1, le=MAX_RUNS, description=_doc(
+        "Runs per controller (--runs overrides it)", "20", "runs"))
+    initial_state: Literal["x0", "X_r", "tube"] = Field("x0", description=_doc(
+        "Run 0 starts at simulation.x0; later runs at x0 (x0), at a state drawn uniformly from the governors' sets "
+        "(X_r), or drawn from the invariant tube X_c(0) of the certified controller (tube)", "x0"))
 
 
 class Config(Strict):
-    """A Deep MPC design (DESIGN section 6).
+    """A Deep MPC design: the config of deepmpc-verify (README, section "The config"; `deepmpc-verify example NAME`).
 
-    Every number is finite with |v| <= 1e12 (expressions are evaluated first); integers are integers (not
-    booleans); the sizes are bounded by what the tool can do (see the limits of each field and
-    deepmpc_verify.config's docstring).
+    Every number is finite with |v| <= 1e12 and may be written as a safe expression (pi/6); integers are integers
+    (not booleans); the sizes are bounded by what the tool can do (the limits of each field, and the table of
+    limits in the docstring of the module deepmpc_verify.config). Unknown keys are errors.
     """
 
-    name: str = Field("design", max_length=MAX_NAME_LENGTH, description="One line of printable text.")
-    seed: Int = Field(0, description="In [0, 2**64).", json_schema_extra={"minimum": 0, "exclusiveMaximum": SEED_LIMIT})
-    system: System
-    constraints: Constraints
-    uncertainty: Uncertainty
-    mpc: MPC
-    adaptive: Adaptive
-    network: Network
-    simulation: Simulation
-    monte_carlo: MonteCarlo = MonteCarlo()
+    name: str = Field("design", max_length=MAX_NAME_LENGTH, description=_doc(
+        f"Name of the design in the report and the tables: one line of printable text, at most {MAX_NAME_LENGTH} "
+        "characters", "design"))
+    seed: Int = Field(0, description=_doc("Seed of every random draw (noise, initial states, trainings), in "
+                                          "[0, 2**64)", "0"),
+                      json_schema_extra={"minimum": 0, "exclusiveMaximum": SEED_LIMIT})
+    system: System = Field(description=_doc("The plant's known part (the prior)"))
+    constraints: Constraints = Field(description=_doc("The state and input constraints X and U"))
+    uncertainty: Uncertainty = Field(description=_doc("The matched uncertainty h"))
+    mpc: MPC = Field(description=_doc("The tracking MPC and its reference governor"))
+    adaptive: Adaptive = Field(description=_doc("The adaptive law of the network's output layer"))
+    network: Network = Field(description=_doc("The networks and their training"))
+    simulation: Simulation = Field(description=_doc("The closed-loop runs"))
+    monte_carlo: MonteCarlo = Field(MonteCarlo(), description=_doc("The Monte Carlo runs", "every key at its default"))
 
     @field_validator("name")
     @classmethod
@@ -524,6 +634,10 @@ class Config(Strict):
     @model_validator(mode="after")
     def _cross(self) -> "Config":
         d, m = len(self.system.states), len(self.system.inputs)
+        if self.network.shallow_layers is None:
+            # The default follows the plant: the input size is the number of states (written out in config_text).
+            net = self.network.model_copy(update={"shallow_layers": [d, SHALLOW_WIDTH]})
+            object.__setattr__(self, "network", net)
         _check_len(self.constraints.x_min, d, "constraints.x_min")
         _check_len(self.constraints.x_max, d, "constraints.x_max")
         _check_len(self.simulation.x0, d, "simulation.x0")
@@ -1006,8 +1120,7 @@ class _BoundedLoader(yaml.SafeLoader):
                     children.append((v, path))  # merged mappings: keys there may be overridden here
                     continue
                 if not isinstance(k, yaml.ScalarNode):
-                    raise ConfigError(f"{path}: a key must be a plain name, not a list or mapping "
-                                      f"(line {k.start_mark.line + 1})")
+                    raise _refusal(path, f"a key must be a plain name, not a list or mapping (line {k.start_mark.line + 1})")
                 _check_scalar(k, path)
                 key = self.construct_object(k)
                 where = _join(path, key)
@@ -1020,14 +1133,23 @@ class _BoundedLoader(yaml.SafeLoader):
             stack.extend(reversed(children))
 
 
+class _WholeDocument(ConfigError):
+    """An error of the YAML document as a whole (not of a key): :func:`load_config_text` names the source before it."""
+
+
+def _refusal(path: str, message: str) -> ConfigError:
+    """``path: message``, or for the document itself (``path`` "config") a :class:`_WholeDocument` named by its source."""
+    return _WholeDocument(message) if path == "config" else ConfigError(f"{path}: {message}")
+
+
 def _short_tag(tag: str) -> str:
     return "!!" + tag[len(_YAML):] if tag.startswith(_YAML) else tag
 
 
 def _refuse_tag(node, path: str) -> None:
     mark = node.start_mark
-    raise ConfigError(f"{path}: not valid YAML for a config (line {mark.line + 1}, column {mark.column + 1}): "
-                      f"the tag {_short_tag(node.tag)!r} is not allowed (plain numbers, strings, lists and mappings only)")
+    raise _refusal(path, f"not valid YAML for a config (line {mark.line + 1}, column {mark.column + 1}): the tag "
+                         f"{_short_tag(node.tag)!r} is not allowed (plain numbers, strings, lists and mappings only)")
 
 
 #: YAML 1.1 reads ``010`` as octal 8 and ``1:30`` as 90 (base 60): refused, not guessed.
@@ -1039,12 +1161,12 @@ def _check_scalar(node, path: str) -> None:
         _refuse_tag(node, path)
     line = node.start_mark.line + 1
     if node.tag == _YAML + "int" and len(node.value) > MAX_INT_CHARS:
-        raise ConfigError(f"{path}: an integer of {len(node.value)} characters (line {line}) is out "
-                          f"of range: numbers must be finite with |v| <= {MAX_MAGNITUDE:g} (a seed below 2**64)")
+        raise _refusal(path, f"an integer of {len(node.value)} characters (line {line}) is out of range: numbers "
+                             f"must be finite with |v| <= {MAX_MAGNITUDE:g} (a seed below 2**64)")
     if node.tag in (_YAML + "int", _YAML + "float") and node.style is None and _SURPRISING_NUMBER.fullmatch(node.value):
         how = "base 60" if ":" in node.value else "octal"
-        raise ConfigError(f"{path}: {node.value} (line {line}) is read by YAML 1.1 as a number in {how}; "
-                          "write it in decimal, or quote it")
+        raise _refusal(path, f"{node.value} (line {line}) is read by YAML 1.1 as a number in {how}; "
+                             "write it in decimal, or quote it")
 
 
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
@@ -1065,7 +1187,7 @@ def _count_nodes(root) -> None:
         node = stack.pop()
         seen += 1
         if seen > MAX_YAML_NODES:
-            raise ConfigError(f"config: YAML expands to more than {MAX_YAML_NODES} nodes (alias bomb?)")
+            raise _WholeDocument(f"YAML expands to more than {MAX_YAML_NODES} nodes (alias bomb?)")
         if isinstance(node, yaml.SequenceNode):
             stack.extend(node.value)
         elif isinstance(node, yaml.MappingNode):
@@ -1142,6 +1264,9 @@ def _first_error(exc: ValidationError) -> str:
         same = [x for x in errs if x["type"] != "extra_forbidden" and _format_loc(tuple(x["loc"])).startswith(base)]
         e = min(same, key=lambda x: (-len(_format_loc(tuple(x["loc"]))), x["type"] != "value_error"))
     loc = tuple(e["loc"])
+    if not loc and e["type"] not in ("extra_forbidden", "missing"):
+        # A check of the whole config (Config._cross): its message starts with the field it names.
+        return re.sub(r"^(Value error|Assertion failed), ", "", e["msg"])
     path = _format_loc(loc, user_key_last=e["type"] == "extra_forbidden")
     if e["type"] == "extra_forbidden":
         model = _model_for(loc)
@@ -1163,6 +1288,8 @@ def load_config_text(text: str, source: str = "config") -> Config:
         raise ConfigError(f"{source}: larger than {MAX_CONFIG_BYTES} bytes")
     try:
         data = yaml.load(text, Loader=_BoundedLoader)
+    except _WholeDocument as exc:
+        raise ConfigError(f"{source}: {exc}") from None
     except ConfigError:
         raise
     except yaml.YAMLError as exc:
@@ -1181,7 +1308,7 @@ def load_config_text(text: str, source: str = "config") -> Config:
     except ValidationError as exc:
         raise ConfigError(_first_error(exc)) from None
     except (ValueError, TypeError) as exc:  # pragma: no cover - defensive
-        raise ConfigError(f"config: {str(exc).splitlines()[0]}") from None
+        raise ConfigError(f"{source}: {str(exc).splitlines()[0]}") from None
     _check_numbers(cfg)
     return cfg
 
@@ -1338,4 +1465,66 @@ def config_sha256(cfg: Config) -> str:
 
 
 def json_schema() -> dict:
+    """The JSON Schema of the config (``deepmpc-verify schema``): every key with its meaning, unit and default."""
     return Config.model_json_schema()
+
+
+def schema_keys(schema: dict | None = None) -> list[tuple[str, str | None, dict]]:
+    """Every key of the config at every level: ``(dotted path, variant, property schema)``, in schema order.
+
+    ``variant`` is the ``kind`` of the uncertainty model a key belongs to (``wing_rock_paper`` or
+    ``expression``), else None; a key whose value may be a section (``mpc.tightening``: a word or
+    ``{x_margin, u_margin}``) is listed, then the keys of that section.
+    """
+    schema = json_schema() if schema is None else schema
+    defs = schema.get("$defs", {})
+
+    def resolve(node: dict) -> dict:
+        return defs[node["$ref"].rsplit("/", 1)[-1]] if "$ref" in node else node
+
+    def sections(node: dict) -> list[tuple[str | None, dict]]:
+        """The object schemas a property's value may be, with the variant (the const ``kind``) of each."""
+        members = node.get("oneOf") or node.get("anyOf") or [node]
+        out = []
+        for member in members:
+            target = resolve(member)
+            if target.get("type") == "object" and "properties" in target:
+                kind = target["properties"].get("kind", {}).get("const") if len(members) > 1 else None
+                out.append((kind, target))
+        return out
+
+    keys: list[tuple[str, str | None, dict]] = []
+
+    def walk(obj: dict, prefix: str, variant: str | None) -> None:
+        for name, prop in obj["properties"].items():
+            path = f"{prefix}{name}"
+            keys.append((path, variant, prop))
+            for kind, sub in sections(prop):
+                walk(sub, path + ".", kind or variant)
+
+    walk(schema, "", None)
+    return keys
+
+
+_DOC = re.compile(r"^(?P<meaning>.*?)(?: Unit: (?P<unit>.*?)\.)?(?: Default: (?P<default>.*)\.| Required\.)$", re.DOTALL)
+
+
+def describe_key(prop: dict) -> dict[str, str]:
+    """``{meaning, unit, default}`` of a property's description (written by ``_doc``); default ``required`` if none."""
+    m = _DOC.match(prop.get("description", ""))
+    if m is None:
+        return {"meaning": prop.get("description", ""), "unit": "", "default": ""}
+    return {"meaning": m["meaning"], "unit": m["unit"] or "", "default": m["default"] or "required"}
+
+
+def schema_table() -> str:
+    """The README's table of config keys (section "The config"), made from the schema's descriptions."""
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    rows = ["| key | meaning | default | unit |", "|---|---|---|---|"]
+    for path, variant, prop in schema_keys():
+        d = describe_key(prop)
+        meaning = f"(kind {variant}) {d['meaning']}" if variant and not path.endswith(".kind") else d["meaning"]
+        rows.append(f"| `{path}` | {cell(meaning)} | {cell(d['default'])} | {cell(d['unit']) or '—'} |")
+    return "\n".join(rows) + "\n"

@@ -16,66 +16,114 @@ def region_points(plan: Plan, name: str, arr: dict[str, np.ndarray], level: floa
     return runs, ts + Ng
 
 
-def empirical_beta(plan: Plan, name: str, arr: dict[str, np.ndarray], level: float) -> dict | None:
+def empirical_beta(plan: Plan, name: str, arr: dict[str, np.ndarray], level: float) -> dict:
     """Smallest ``beta`` consistent with the data: min over ``W*`` of max ``|h_t - W*^T phi_t| / |x_t|^2``.
 
     Over the simulated points in ``X_level(0)`` (``t >= N_g``); the true
-    ``beta`` of Assumption ``as:notation_small_gain`` must be at least this
-    for every fixed ``W*`` (an LP for one input, an SOCP otherwise).
-    """
-    import cvxpy as cp
-    from controller.cvx import solve
+    ``beta`` of Assumption 3 (small reconstruction error) must be at least
+    this for every fixed ``W*`` (an LP for one input, an SOCP otherwise).
 
+    Each constraint ``|h_t - W*^T phi_t| <= beta |x_t|^2`` is divided by
+    ``|x_t|``: near the origin ``|x_t|^2`` falls to 1e-12 and below, under
+    the solvers' smallest matrix entry (HiGHS drops entries below 1e-9 and
+    then calls a feasible LP infeasible), while ``|x_t|`` stays above it.
+
+    Returns a dict with ``value`` (None when there is no value) and
+    ``method``: what was computed, or, with ``value`` None, what failed and
+    why (no simulated point in the region, every such point at the origin,
+    or the solver's status with the range of ``|x_t|^2`` and the value a
+    feasible point, ``W* = 0``, gives). ``method`` is what
+    ``constants.beta.method`` states after ``empirical:``.
+    """
     runs, ts = region_points(plan, name, arr, level)
+    Ng = plan.references[name].horizon
+    T = arr["V"].shape[1]
+    where = f"X_c_hat(0) = {{V_m <= {level:.6g}}} at t >= N_g = {Ng}"
     if ts.size == 0:
-        return None
+        why = (f"the runs have {T} states each, none after N_g" if T <= Ng else
+               f"no state of the {arr['V'].shape[0]} simulated runs of {name} lies in {where}")
+        return _no_beta(f"none: nothing to fit, {why}")
     x = arr["x"][runs, ts]
     h = arr["h"][runs, ts]
     phi = arr["phi"][runs, ts]
     r2 = np.sum(x**2, axis=1)
     keep = r2 > 0
+    if not np.any(keep):
+        return _no_beta(f"none: all {ts.size} simulated states of {name} in {where} are the origin, where "
+                        "|h - W*^T phi| / |x|^2 is undefined")
     x, h, phi, r2 = x[keep], h[keep], phi[keep], r2[keep]
-    if r2.size == 0:
-        return None
-    m, p = h.shape[1], phi.shape[1]
-    W_val = beta_val = None
-    if m == 1:
-        # An LP: variables (W, beta); |h_t - phi_t^T W| <= beta |x_t|^2. HiGHS copes with the
-        # wide range of |x_t|^2 (from about 1e-10 to 1) where interior-point solvers stall.
-        from scipy.optimize import linprog
-
-        ones = r2[:, None]
-        A_ub = np.vstack([np.hstack([phi, -ones]), np.hstack([-phi, -ones])])
-        b_ub = np.concatenate([h[:, 0], -h[:, 0]])
-        c = np.zeros(p + 1)
-        c[-1] = 1.0
-        res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * p + [(0, None)], method="highs")
-        if res.status == 0:
-            W_val, beta_val = res.x[:p, None], float(res.x[-1])
-    else:
-        W = cp.Variable((p, m))
-        beta = cp.Variable(nonneg=True)
-        prob = cp.Problem(cp.Minimize(beta), [cp.norm(h - phi @ W, 2, axis=1) <= beta * r2])
-        for solver in (cp.CLARABEL, cp.SCS):
-            try:
-                solve(prob, solver)
-            except cp.error.SolverError:
-                continue
-            if beta.value is not None and prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                W_val, beta_val = np.asarray(W.value), float(beta.value)
-                break
-    if beta_val is None:
-        return None
+    fit = _fit_beta(h, phi, r2)
+    if fit["value"] is None:
+        # W* = 0 is always feasible: the problem has a solution; saying so points at the solver, not the data.
+        ratio0 = float(np.max(np.linalg.norm(h, axis=1) / r2))
+        return _no_beta(
+            f"none: the {fit['problem']} min beta s.t. |h_t - W*^T phi_t| <= beta |x_t|^2 over {r2.size} simulated "
+            f"points of {where} failed: {fit['failure']}. It is feasible (W* = 0 gives beta = {ratio0:.6g}), so "
+            f"this is a numerical failure of the solver; |x_t|^2 ranges over [{r2.min():.3g}, {r2.max():.3g}] "
+            f"and |h_t| over [{np.abs(h).min():.3g}, {np.abs(h).max():.3g}]",
+            points=int(r2.size), smallest_state_norm=float(np.sqrt(r2.min())))
+    W_val, beta_val = fit["W"], fit["value"]
     W_ls, *_ = np.linalg.lstsq(phi, h, rcond=None)
     eps_ls = h - phi @ W_ls
     return {
         "value": beta_val,
-        "method": f"min over W* of max |h - W*^T phi| / |x|^2 over {r2.size} simulated points of X_c_hat(0), t >= N_g (LP/SOCP)",
+        "method": f"min over W* of max |h - W*^T phi| / |x|^2 over {r2.size} simulated points of X_c_hat(0), t >= N_g "
+                  f"({fit['problem']}, {fit['solver']})",
         "points": int(r2.size),
         "W_star": [[float(v) for v in row] for row in W_val],
+        "max_ratio_at_W_star": float(np.max(np.linalg.norm(h - phi @ W_val, axis=1) / r2)),
         "least_squares_max_ratio": float(np.max(np.linalg.norm(eps_ls, axis=1) / r2)),
         "smallest_state_norm": float(np.sqrt(r2.min())),
     }
+
+
+def _no_beta(method: str, **details) -> dict:
+    return {"value": None, "method": method, **details}
+
+
+def _fit_beta(h: np.ndarray, phi: np.ndarray, r2: np.ndarray) -> dict:
+    """``{value, W, problem, solver}``, or ``{value: None, problem, failure}`` naming each solver's status."""
+    m, p = h.shape[1], phi.shape[1]
+    s = np.sqrt(r2)[:, None]
+    if m == 1:
+        # An LP in (W, beta): +-(phi_t W - h_t) / |x_t| <= beta |x_t|. HiGHS copes with the wide range of
+        # |x_t| (1e-6 to 1) where interior-point solvers stall.
+        from scipy.optimize import linprog
+
+        A_ub = np.vstack([np.hstack([phi / s, -s]), np.hstack([-phi / s, -s])])
+        b_ub = np.concatenate([h[:, 0] / s[:, 0], -h[:, 0] / s[:, 0]])
+        c = np.zeros(p + 1)
+        c[-1] = 1.0
+        failures = []
+        for method in ("highs", "highs-ipm"):
+            res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * p + [(0, None)], method=method)
+            if res.status == 0 and res.x is not None and np.all(np.isfinite(res.x)):
+                return {"value": float(res.x[-1]), "W": res.x[:p, None], "problem": "LP", "solver": f"HiGHS {method}"}
+            failures.append(f"HiGHS {method} reported {_linprog_status(res.status)} ({res.message})")
+        return {"value": None, "problem": "LP", "failure": "; ".join(failures)}
+    import cvxpy as cp
+
+    from controller.cvx import solve
+
+    W = cp.Variable((p, m))
+    beta = cp.Variable(nonneg=True)
+    prob = cp.Problem(cp.Minimize(beta), [cp.norm(h / s - (phi / s) @ W, 2, axis=1) <= beta * s[:, 0]])
+    failures = []
+    for solver in (cp.CLARABEL, cp.SCS):
+        try:
+            solve(prob, solver)
+        except cp.error.SolverError as exc:
+            failures.append(f"{solver} failed ({str(exc).splitlines()[0] if str(exc) else 'SolverError'})")
+            continue
+        if beta.value is not None and prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return {"value": float(beta.value), "W": np.asarray(W.value), "problem": "SOCP", "solver": solver}
+        failures.append(f"{solver} ended with status {prob.status}")
+    return {"value": None, "problem": "SOCP", "failure": "; ".join(failures)}
+
+
+def _linprog_status(status: int) -> str:
+    return {1: "the iteration limit", 2: "the problem infeasible", 3: "the problem unbounded",
+            4: "numerical difficulties"}.get(status, f"status {status}")
 
 
 def witnesses(plan: Plan, name: str, arr: dict[str, np.ndarray], level: float) -> dict:

@@ -1,5 +1,8 @@
 """Atomic result files: write to a temporary file in the same folder, then rename; and reading them back.
 
+A file is written with the permissions of any file the user creates (``0o666``
+less the process's umask), not the ``0o600`` of :func:`tempfile.mkstemp`.
+
 Reading a saved file that is damaged or not what the tool wrote (not
 JSON, a list instead of an object, ...) is a
 :class:`~deepmpc_verify.config.ConfigError` naming the file.
@@ -23,11 +26,35 @@ def dumps(obj) -> str:
     return json.dumps(_jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system says it (Linux), else set and restored."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """The mode a new result file gets: ``0o666`` less the umask (what ``open(path, "w")`` would give)."""
+    return 0o666 & ~current_umask()
+
+
 def write_bytes(path: Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (a temporary file in the same folder, then a rename), mode :func:`file_mode`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        try:
+            os.fchmod(fd, file_mode())
+        except OSError:  # a file system without modes (vfat): it keeps mkstemp's 0o600, the safe side
+            pass
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
