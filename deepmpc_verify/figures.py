@@ -1,13 +1,30 @@
-"""Figures of a simulation: the paper's roll-angle figure, inputs, learned disturbance."""
+"""Figures of a simulation: the paper's roll-angle figure, inputs, learned disturbance, phase plane, value.
+
+Everything here is drawn from saved data only (``certificate.json``, ``simulation.json``,
+``trajectories.npz``), so ``deepmpc-verify report DIR`` redraws it.
+
+The phase plane draws every set of the certificate (``X``, ``X_r``, ``Z``, the direct
+route's ``S`` and ``Z``, ``X_f``, ``X_c(0)``, ``X_c_bar(0)``) with exact 2-D projections
+(:func:`project_box`, :func:`project_ellipsoid`, :func:`project_polytope`) when the plant has
+more than two states, one row of panels per pair of states, a zoomed panel when a set is
+far smaller than ``X`` and an overview panel when one is far larger.
+"""
 
 from __future__ import annotations
 
+import math
+import textwrap
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 COLORS = {"tube": "#1f77b4", "shallow": "#ff7f0e", "deep": "#2ca02c"}
 LABELS = {"tube": "tube MPC", "shallow": "shallow MPC", "deep": "deep MPC"}
+#: Line styles per controller: shallow wide and dashed under a narrower solid deep, so neither hides the other.
+STYLES = {"tube": {"lw": 1.6, "ls": "-", "zorder": 3}, "shallow": {"lw": 2.8, "ls": (0, (5, 2)), "zorder": 2},
+          "deep": {"lw": 1.3, "ls": "-", "zorder": 4}}
 
 
 def _plt():
@@ -36,55 +53,259 @@ def _time(steps: int, dt: float | None) -> tuple[np.ndarray, str]:
     return (t * dt, "time (s)") if dt else (t, "step t")
 
 
-def _band(ax, t, data, color, label):
-    """Mean over runs with the 10-90 % band (data: runs x T; NaN after a divergence)."""
-    import warnings
-
+def _nanstats(data: np.ndarray):
+    """Mean and 10-90 % percentiles over runs (axis 0), NaN-aware and quiet on all-NaN columns."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns after a divergence
         mean = np.nanmean(data, axis=0) if np.isnan(data).any() else data.mean(axis=0)
-    ax.plot(t, mean, color=color, lw=1.6, label=label)
-    if data.shape[0] > 1:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
+        if data.shape[0] > 1:
             lo, hi = np.nanpercentile(data, [10, 90], axis=0)
-        ax.fill_between(t, lo, hi, color=color, alpha=0.2, lw=0)
+        else:
+            lo = hi = mean
+    return mean, lo, hi
 
 
-def _switch_lines(ax, switches, dt):
-    for s in switches:
-        ax.axvline(s * dt if dt else s, color="0.4", lw=0.8, ls=":", zorder=0)
+def _band(ax, t, data, color, label, **style):
+    """Mean over runs with the 10-90 % band (data: runs x T; NaN after a divergence)."""
+    mean, lo, hi = _nanstats(data)
+    kw = {"lw": 1.6, **style}
+    ax.plot(t, mean, color=color, label=label, **kw)
+    if data.shape[0] > 1:
+        ax.fill_between(t, lo, hi, color=color, alpha=0.2, lw=0, zorder=kw.get("zorder", 2) - 0.5)
+    return mean, lo, hi
+
+
+def _switch_lines(ax, switches, dt, t_end) -> int:
+    """Dotted vertical lines at the switch instants inside the time axis; returns how many were drawn."""
+    n = 0
+    for s in switches or []:
+        ts = s * dt if dt else s
+        if 0 < ts <= t_end:
+            ax.axvline(ts, color="0.4", lw=0.8, ls=":", zorder=0, gid="switch")
+            n += 1
+    return n
+
+
+def _finite_limits(*arrays, pad: float = 0.08, include: tuple[float, ...] = ()) -> tuple[float, float] | None:
+    vals = [np.asarray(a, dtype=float).ravel() for a in arrays] + [np.asarray(include, dtype=float)]
+    v = np.concatenate(vals)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    lo, hi = float(v.min()), float(v.max())
+    span = hi - lo if hi > lo else max(abs(hi), 1e-12)
+    return lo - pad * span, hi + pad * span
+
+
+# --------------------------------------------------------------------------- deep against shallow
+
+def _per_run_rms(arr: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per run: RMS over ``t = 0..T-1`` of ``|x_t - x^r_t|_2`` and RMS over ``t = 0..T`` of ``|x_t|_2``.
+
+    The same definitions as :func:`deepmpc_verify.simulation.rms_tracking` and
+    ``Trajectory.rms_state``; a run with a non-finite state (diverged) gets ``inf``.
+    """
+    x = np.asarray(arr["x"], dtype=float)
+    xr = np.asarray(arr["x_ref"], dtype=float)
+    T = xr.shape[1]
+    with np.errstate(invalid="ignore", over="ignore"):
+        track = np.sqrt(np.mean(np.sum((x[:, :T] - xr) ** 2, axis=2), axis=1))
+        state = np.sqrt(np.mean(np.sum(x**2, axis=2), axis=1))
+    bad = ~np.all(np.isfinite(x), axis=(1, 2))
+    track[bad] = np.inf
+    state[bad] = np.inf
+    return track, state
+
+
+def _mean_ci(v: np.ndarray, level: float = 0.95) -> tuple[float, float, list[float] | None]:
+    """Mean, sample std and the two-sided Student-t confidence interval of the mean (None for one value)."""
+    v = np.asarray(v, dtype=float)
+    n = v.size
+    if n == 0:
+        return float("nan"), float("nan"), None
+    mean = float(v.mean())
+    if n < 2:
+        return mean, 0.0, None
+    from scipy import stats
+
+    sd = float(v.std(ddof=1))
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / math.sqrt(n)
+    return mean, sd, [mean - half, mean + half]
+
+
+def deep_vs_shallow(arrays: dict, deep: str = "deep", shallow: str = "shallow", level: float = 0.95) -> dict:
+    """Deep against shallow MPC from the saved trajectories: RMS tracking error with a confidence interval.
+
+    Per run ``r`` the RMS tracking error ``e_r = sqrt(mean_t |x_t - x^r_t|_2^2)`` (``t = 0..T-1``, the
+    reference ``x^r`` is ``arrays[name]["x_ref"]``) and the RMS state ``sqrt(mean_t |x_t|_2^2)``.  Run
+    ``r`` of both controllers sees the same noise (the seeds depend on the run only), so the difference
+    is paired: ``deep_r - shallow_r``.  Intervals are two-sided Student-t intervals of the mean over runs
+    (None with one run).  Diverged runs (a non-finite state) are listed and left out of the means.
+
+    Returns ``{"available": False, "reason": ...}`` when a controller is missing, else::
+
+        {"available": True, "level": 0.95, "runs": n, "paired": True,
+         "metric": "...",
+         "deep" / "shallow": {"rms_tracking": mean, "std": s, "ci": [lo, hi] | None,
+                              "per_run": [...], "diverged_runs": [...],
+                              "rms_state": mean of the RMS state},
+         "difference": {"mean": m, "std": s, "ci": [lo, hi] | None, "relative": m / shallow mean,
+                        "runs_used": k, "excludes_zero": bool},
+         "verdict": "deep lower than shallow: ..." | "deep higher ..." | "no difference shown ...",
+         "table": {"header": [...], "rows": [[...], ...]}}   # strings, ready to print
+    """
+    missing = [n for n in (deep, shallow) if n not in arrays]
+    if missing:
+        return {"available": False, "reason": f"no {' and no '.join(missing)} controller in the trajectories"}
+    track, state = {}, {}
+    for n in (deep, shallow):
+        track[n], state[n] = _per_run_rms(arrays[n])
+    runs = min(track[deep].size, track[shallow].size)
+    out: dict = {"available": True, "level": level, "runs": int(runs), "paired": True,
+                 "metric": "per run: RMS over t of |x_t - x^r_t|_2 (tracking error of the governor's reference)"}
+    pct = f"{100 * level:g} %"
+    rows = []
+    for n in (deep, shallow):
+        ok = np.isfinite(track[n])
+        mean, sd, ci = _mean_ci(track[n][ok], level)
+        out[n] = {"rms_tracking": mean, "std": sd, "ci": ci, "per_run": [float(v) for v in track[n]],
+                  "diverged_runs": [int(r) for r in np.flatnonzero(~ok)],
+                  "rms_state": float(np.mean(state[n][ok])) if ok.any() else float("nan")}
+        rows.append([LABELS.get(n, n), _fmt(mean), _fmt_ci(ci), _fmt(out[n]["rms_state"]), str(int(ok.sum())),
+                     ", ".join(map(str, out[n]["diverged_runs"])) or "none"])
+    both = np.isfinite(track[deep][:runs]) & np.isfinite(track[shallow][:runs])
+    diff = track[deep][:runs][both] - track[shallow][:runs][both]
+    mean, sd, ci = _mean_ci(diff, level)
+    ref = out[shallow]["rms_tracking"]
+    excl = bool(ci is not None and (ci[0] > 0 or ci[1] < 0))
+    out["difference"] = {"mean": mean, "std": sd, "ci": ci, "relative": mean / ref if ref and np.isfinite(ref) else None,
+                         "runs_used": int(both.sum()), "excludes_zero": excl}
+    if ci is None:
+        verdict = f"no confidence interval from {int(both.sum())} run(s): deep - shallow = {_fmt(mean)}"
+    elif excl:
+        word = "lower" if mean < 0 else "higher"
+        verdict = (f"deep {word} than shallow: deep - shallow = {_fmt(mean)} ({pct} CI {_fmt_ci(ci)}, "
+                   f"{_fmt_pct(out['difference']['relative'])} of shallow)")
+    else:
+        verdict = f"no difference shown: deep - shallow = {_fmt(mean)}, {pct} CI {_fmt_ci(ci)} contains 0"
+    out["verdict"] = verdict
+    rows.append(["deep - shallow (paired)", _fmt(mean), _fmt_ci(ci),
+                 _fmt(out[deep]["rms_state"] - out[shallow]["rms_state"]), str(int(both.sum())), ""])
+    out["table"] = {"header": ["controller", "RMS |x - x^r| (mean over runs)", f"{pct} CI", "RMS |x|", "runs", "diverged runs"],
+                    "rows": rows}
+    return out
+
+
+def _fmt(v) -> str:
+    return "—" if v is None or not np.isfinite(v) else f"{v:.4g}"
+
+
+def _fmt_ci(ci) -> str:
+    return "—" if ci is None else f"[{ci[0]:.4g}, {ci[1]:.4g}]"
+
+
+def _fmt_pct(v) -> str:
+    return "—" if v is None or not np.isfinite(v) else f"{100 * v:+.1f} %"
+
+
+def _tracking_error(arr: dict) -> np.ndarray:
+    """``|x_t - x^r_t|_2`` per run and step (runs x T)."""
+    x = np.asarray(arr["x"], dtype=float)
+    xr = np.asarray(arr["x_ref"], dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.linalg.norm(x[:, : xr.shape[1]] - xr, axis=2)
 
 
 def paper_figure(arrays: dict, names: list[str], switches: list[int], dt: float | None,
                  state_name: str, x_bounds: tuple[float, float], path: Path, rms: dict[str, float]) -> Path:
-    """First state over time for each controller (the paper's Fig. 1)."""
+    """The paper's Fig. 1 (first state over time per controller), the tracking error, and deep - shallow.
+
+    Panels: (1) the first state, mean and 10-90 % band over runs; (2) the tracking error
+    ``|x_t - x^r_t|`` (the reference is the governor's, the same target for every controller,
+    so this is what the controllers differ in); (3), with both deep and shallow MPC, the paired
+    per-run difference deep - shallow of ``|x_t|`` with its band, and the RMS tracking-error
+    difference with a 95 % confidence interval (:func:`deep_vs_shallow`) in its title.
+    Limits follow the data; switch lines are drawn (and mentioned) only when there are switches.
+    """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    have_pair = "deep" in names and "shallow" in names and "x_ref" in arrays["deep"] and "x_ref" in arrays["shallow"]
+    has_ref = all("x_ref" in arrays[n] for n in names)
+    nrows = 1 + has_ref + have_pair
+    fig, axes = plt.subplots(nrows, 1, figsize=(8.4, 2.35 + 2.05 * nrows), sharex=True, squeeze=False,
+                             layout="constrained", height_ratios=[1.4] + [1.0] * (nrows - 1))
+    axes = axes[:, 0]
+    ax = axes[0]
+    track_rms = {n: _per_run_rms(arrays[n])[0] for n in names} if has_ref else {}
+    shown = []
+    t_end = 0.0
     for n in names:
-        x = arrays[n]["x"][:, :, 0]
+        x = np.asarray(arrays[n]["x"], dtype=float)[:, :, 0]
         t, tlabel = _time(x.shape[1], dt)
+        t_end = max(t_end, float(t[-1]))
         r = rms.get(n)
-        label = f"{LABELS.get(n, n)} (RMS |x| {r:.4f})" if (r is not None and np.isfinite(r)) else f"{LABELS.get(n, n)} (diverged)"
-        _band(ax, t, x, COLORS.get(n, None), label)
-    _switch_lines(ax, switches, dt)
+        parts = [f"RMS |x| {r:.4f}" if (r is not None and np.isfinite(r)) else "diverged"]
+        if has_ref:
+            tr = track_rms[n][np.isfinite(track_rms[n])]
+            if tr.size:
+                parts.append(f"RMS |x - x^r| {tr.mean():.4f}")
+        _, lo, hi = _band(ax, t, x, COLORS.get(n), f"{LABELS.get(n, n)} ({', '.join(parts)})", **STYLES.get(n, {}))
+        shown += [lo, hi]
+    lo_x, hi_x = x_bounds
+    lim = _finite_limits(*shown, include=(0.0,))
+    if lim:
+        ax.set_ylim(*lim)
+        for b in (lo_x, hi_x):
+            if lim[0] <= b <= lim[1]:
+                ax.axhline(b, color="r", lw=0.9, ls="--", gid="x_bound")
     ax.axhline(0, color="k", lw=0.6)
-    ax.set_xlabel(tlabel)
     ax.set_ylabel(f"{state_name} (rad)" if "angle" in state_name else state_name)
-    ax.set_title("Deep MPC against shallow and tube MPC: mean and 10-90 % band over runs")
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-    lo, hi = x_bounds
-    ymax = max(abs(v) for v in (ax.get_ylim()))
-    ymax = min(ymax, 3 * max(abs(lo), abs(hi)))  # a diverged run must not flatten the others
-    ax.set_ylim(-ymax, ymax)
-    ax.text(0.01, 0.02, f"X: [{lo:.3g}, {hi:.3g}]; dotted lines: switches of the uncertainty",
-            transform=ax.transAxes, fontsize=7, color="0.3")
-    fig.tight_layout()
+    nsw = 0
+    for a in axes:
+        nsw = _switch_lines(a, switches, dt, t_end)
+    note = f"X: [{lo_x:.3g}, {hi_x:.3g}] along {state_name}" + ("" if lim and lim[0] <= lo_x and hi_x <= lim[1]
+                                                                 else " (outside the axis: the runs stay well inside)")
+    if nsw:
+        note += f"; dotted lines: the {nsw} switches of the uncertainty"
+    ax.set_title(f"{state_name} over time: mean and 10-90 % band over {x.shape[0]} run(s)", fontsize=10)
+    ax.text(0.01, 0.03, note, transform=ax.transAxes, fontsize=7, color="0.3")
+    ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
+    k = 1
+    if has_ref:
+        ax = axes[k]
+        k += 1
+        shown = []
+        for n in names:
+            e = _tracking_error(arrays[n])
+            t, _ = _time(e.shape[1], dt)
+            _, lo, hi = _band(ax, t, e, COLORS.get(n), LABELS.get(n, n), **STYLES.get(n, {}))
+            shown += [lo, hi]
+        lim = _finite_limits(*shown, include=(0.0,))
+        if lim:
+            ax.set_ylim(max(lim[0], 0.0) if lim[0] < 0 < lim[1] else lim[0], lim[1])
+        ax.set_ylabel("|x_t - x^r_t|")
+        ax.set_title("Tracking error of the governor's reference x^r (what the controllers differ in)", fontsize=10)
+        ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
+    if have_pair:
+        ax = axes[k]
+        xd = np.linalg.norm(np.asarray(arrays["deep"]["x"], dtype=float), axis=2)
+        xs = np.linalg.norm(np.asarray(arrays["shallow"]["x"], dtype=float), axis=2)
+        runs = min(xd.shape[0], xs.shape[0])
+        diff = xd[:runs] - xs[:runs]
+        t, _ = _time(diff.shape[1], dt)
+        _, lo, hi = _band(ax, t, diff, "#6a3d9a", "deep - shallow, |x_t| (same noise per run)", lw=1.4)
+        ax.axhline(0, color="k", lw=0.7)
+        lim = _finite_limits(lo, hi, include=(0.0,))
+        if lim:
+            ax.set_ylim(*lim)
+        ds = deep_vs_shallow(arrays)
+        ax.set_title(textwrap.fill(f"Deep - shallow, paired by run: RMS tracking error {ds['verdict']}", 110), fontsize=9)
+        ax.set_ylabel("deep - shallow\n|x_t|")
+        ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
+    axes[-1].set_xlabel(tlabel)
+    fig.suptitle("Deep MPC against shallow and tube MPC", fontsize=11)
     _save(fig, path)
     plt.close(fig)
     return path
-
-
 def inputs_figure(arrays: dict, names: list[str], dt: float | None, u_max: np.ndarray,
                   ua_max: dict[str, np.ndarray], input_names: list[str], path: Path) -> Path:
     """Applied input ``u`` and adaptive input ``u^a`` per controller, with the bounds."""
@@ -144,105 +365,581 @@ def learned_figure(arrays: dict, names: list[str], dt: float | None, input_names
     return path
 
 
-def _ellipse(P: np.ndarray, level: float, n: int = 200) -> np.ndarray:
-    """Boundary of ``{x : x^T P x <= level}`` (2-D)."""
-    th = np.linspace(0, 2 * np.pi, n)
-    L = np.linalg.cholesky(np.linalg.inv(P) * level)
+# --------------------------------------------------------------------------- exact projections
+
+def project_box(lo, hi, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """The projection of the box ``[lo, hi]`` on coordinates ``(i, j)``: its sub-box."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    return lo[[i, j]], hi[[i, j]]
+
+
+def box_vertices(lo, hi) -> np.ndarray:
+    """The four corners of a 2-D box, counter-clockwise."""
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], dtype=float)
+
+
+def project_ellipsoid(P, i: int, j: int) -> np.ndarray:
+    """The 2x2 matrix ``M`` with ``proj_(i,j) {x : x^T P x <= c} = {y : y^T M y <= c}`` for every ``c >= 0``.
+
+    ``M = inv([P^-1]_(ij,ij))``, the Schur complement of the other coordinates' block of ``P``
+    (minimising ``x^T P x`` over the other coordinates with ``(x_i, x_j) = y`` fixed gives ``y^T M y``).
+    """
+    P = np.asarray(P, dtype=float)
+    S = np.linalg.inv(0.5 * (P + P.T))[np.ix_([i, j], [i, j])]
+    M = np.linalg.inv(S)
+    return 0.5 * (M + M.T)
+
+
+def ellipse_points(M, level: float, n: int = 256) -> np.ndarray:
+    """``n`` points on the boundary of ``{y : y^T M y <= level}`` (2-D), counter-clockwise."""
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    L = np.linalg.cholesky(np.linalg.inv(np.asarray(M, dtype=float)) * level)
     return (L @ np.vstack([np.cos(th), np.sin(th)])).T
 
 
-def _direct_sets(ax, direct: dict | None, verdict: str | None) -> None:
-    """The direct route's invariant set ``S`` and ultimate bound ``Z`` (2-D vertices, when computed)."""
-    import matplotlib.patches as mpatches
+def _ellipse(P: np.ndarray, level: float, n: int = 200) -> np.ndarray:
+    """Boundary of ``{x : x^T P x <= level}`` (2-D)."""
+    return ellipse_points(P, level, n)
 
-    if not direct:
-        return
-    tag = "" if verdict == "certified" else ", not proven"
-    S, Z = direct.get("S") or {}, direct.get("Z") or {}
-    if S.get("vertices"):
-        ax.add_patch(mpatches.Polygon(np.asarray(S["vertices"]), fill=False, ec="#2ca02c", lw=1.4, ls=":",
-                                      label=f"S (direct route: invariant{tag})"))
-    if Z.get("vertices"):
-        ax.add_patch(mpatches.Polygon(np.asarray(Z["vertices"]), fc="#2ca02c", alpha=0.18, ec="#2ca02c", lw=0.8,
-                                      label=f"Z of A_0 (direct route: ultimate bound{tag})"))
+
+def _is_box(A: np.ndarray) -> bool:
+    return bool(np.all(np.count_nonzero(A, axis=1) == 1))
+
+
+def _box_bounds(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    d = A.shape[1]
+    lo, hi = np.full(d, -np.inf), np.full(d, np.inf)
+    for a, bb in zip(A, b):
+        k = int(np.flatnonzero(a)[0])
+        if a[k] > 0:
+            hi[k] = min(hi[k], bb / a[k])
+        else:
+            lo[k] = max(lo[k], bb / a[k])
+    return lo, hi
+
+
+def _support_point(A: np.ndarray, b: np.ndarray, i: int, j: int, c: np.ndarray) -> np.ndarray | None:
+    """A maximiser of ``c_0 x_i + c_1 x_j`` over ``{A x <= b}`` (None when empty; ValueError when unbounded)."""
+    from scipy.optimize import linprog
+
+    obj = np.zeros(A.shape[1])
+    obj[i] -= c[0]
+    obj[j] -= c[1]
+    res = linprog(obj, A_ub=A, b_ub=b, bounds=[(None, None)] * A.shape[1], method="highs")
+    if res.status == 2:
+        return None
+    if res.status == 3:
+        raise ValueError("the polytope is unbounded")
+    if res.status != 0:
+        raise ValueError(f"LP failed: {res.message}")
+    return np.asarray(res.x)[[i, j]]
+
+
+def project_polytope(A, b, i: int, j: int, tol: float = 1e-9, max_lps: int = 2000) -> np.ndarray | None:
+    """Vertices (counter-clockwise) of the projection of ``{x : A x <= b}`` on coordinates ``(i, j)``.
+
+    Exact up to the LP tolerance (no sampling of directions): a box projects to its sub-box; otherwise
+    start from the LP maximisers in eight directions and, for every edge of the current polygon, ask
+    the LP for the support in the edge's outward normal: a maximiser beyond the edge is a new vertex
+    of the projection, and the loop stops when every edge supports the projection (is a facet of it).
+    None when the polytope is empty; fewer than three points when the projection is a segment or a point.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    A, b = np.asarray(A, dtype=float), np.asarray(b, dtype=float)
+    if _is_box(A):
+        lo, hi = _box_bounds(A, b)
+        lo2, hi2 = lo[[i, j]], hi[[i, j]]
+        if np.any(lo > hi):
+            return None
+        if not np.all(np.isfinite(np.r_[lo2, hi2])):
+            raise ValueError("the polytope is unbounded")
+        return box_vertices(lo2, hi2)
+    th = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    pts = []
+    for c in np.column_stack([np.cos(th), np.sin(th)]):
+        p = _support_point(A, b, i, j, c)
+        if p is None:
+            return None
+        pts.append(p)
+    pts = np.array(pts)
+    scale = max(1.0, float(np.abs(pts).max()))
+    checked: set = set()
+    lps = 8
+    while True:
+        uniq = np.unique(np.round(pts / (tol * scale * 10)) * (tol * scale * 10), axis=0)
+        try:
+            hull = ConvexHull(pts)
+        except (QhullError, ValueError):
+            return uniq  # a segment or a point
+        verts = pts[hull.vertices]  # counter-clockwise in 2-D
+        new = []
+        for k in range(len(verts)):
+            p, q = verts[k], verts[(k + 1) % len(verts)]
+            key = (tuple(np.round(p, 12)), tuple(np.round(q, 12)))
+            if key in checked:
+                continue
+            checked.add(key)
+            e = q - p
+            nrm = np.array([e[1], -e[0]])
+            nn = np.linalg.norm(nrm)
+            if nn == 0:
+                continue
+            nrm /= nn
+            s = _support_point(A, b, i, j, nrm)
+            lps += 1
+            if s is not None and nrm @ s > nrm @ p + tol * scale:
+                new.append(s)
+        if not new or lps > max_lps:
+            return verts
+        pts = np.vstack([verts] + new)
+
+
+def _interval(kind: str, entry, k: int) -> tuple[float, float] | None:
+    """1-D projection on coordinate ``k``: ``kind`` is box ``(lo, hi)``, ellipsoid ``(P, level)`` or polytope ``(A, b)``."""
+    if kind == "box":
+        lo, hi = entry
+        return float(lo[k]), float(hi[k])
+    if kind == "ellipsoid":
+        P, level = entry
+        h = math.sqrt(level * float(np.linalg.inv(np.asarray(P, dtype=float))[k, k]))
+        return -h, h
+    from scipy.optimize import linprog
+
+    A, b = (np.asarray(v, dtype=float) for v in entry)
+    out = []
+    for s in (1.0, -1.0):
+        obj = np.zeros(A.shape[1])
+        obj[k] = -s
+        res = linprog(obj, A_ub=A, b_ub=b, bounds=[(None, None)] * A.shape[1], method="highs")
+        if res.status != 0:
+            return None
+        out.append(float(res.x[k]))
+    return out[1], out[0]
+
+
+# --------------------------------------------------------------------------- phase plane
+
+#: Styles chosen so that two sets that coincide both stay visible: wide light lines under narrow dashed ones.
+SET_STYLES = {
+    "X": {"ec": "k", "lw": 2.6, "ls": "-", "zorder": 2},
+    "X_r": {"ec": "#9467bd", "lw": 1.4, "ls": (0, (5, 3)), "zorder": 5},
+    "Z": {"ec": "#9467bd", "fc": "#9467bd", "alpha_fill": 0.13, "lw": 2.4, "ls": "-", "zorder": 2},
+    "S_direct": {"ec": "#2ca02c", "lw": 1.7, "ls": ":", "zorder": 4},
+    "Z_direct": {"ec": "#2ca02c", "fc": "#2ca02c", "alpha_fill": 0.12, "lw": 1.1, "ls": (0, (4, 2)), "zorder": 5,
+                 "hatch": "////"},
+    "X_f": {"ec": "goldenrod", "lw": 3.8, "ls": "-", "alpha": 0.45, "zorder": 2},
+    "X_c": {"ec": "#17becf", "lw": 1.5, "ls": (0, (6, 2)), "zorder": 5},
+    "X_c_bar": {"ec": "#d62728", "lw": 1.5, "ls": "-.", "zorder": 5},
+}
+#: A set is drawn again in a zoomed panel when both its widths are below ``SMALL`` times X's; the panel
+#: around X shows every set that reaches beyond X by at most ``LARGE`` times X's width on each side,
+#: and an overview panel, every set, when one reaches farther.
+SMALL, LARGE = 0.1, 1.0
+#: Two boundaries closer than this (Hausdorff distance, relative to the larger set's size) "coincide".
+COINCIDE = 0.02
+
+
+@dataclass
+class _Set:
+    key: str
+    name: str
+    label: str
+    poly: np.ndarray  # (k, 2) boundary of the 2-D projection, not closed
+    fill: bool = False
+    same_as: str | None = None  # equal by construction (X_r = X when the tube does not fit)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def bbox(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.poly.min(axis=0), self.poly.max(axis=0)
+
+
+def _densify(poly: np.ndarray, n: int = 400) -> np.ndarray:
+    closed = np.vstack([poly, poly[:1]])
+    seg = np.diff(closed, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    total = length.sum()
+    if total == 0:
+        return poly
+    s = np.linspace(0, total, n, endpoint=False)
+    cum = np.r_[0, np.cumsum(length)]
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    frac = np.where(length[k] > 0, (s - cum[k]) / np.where(length[k] > 0, length[k], 1), 0)
+    return closed[k] + frac[:, None] * seg[k]
+
+
+def boundary_distance(p: np.ndarray, q: np.ndarray) -> float:
+    """Hausdorff distance between two closed polygonal boundaries, relative to the larger one's size.
+
+    Each coordinate is scaled by the larger width of the two sets along it (so that a flat axis counts).
+    """
+    from scipy.spatial import cKDTree
+
+    width = np.maximum(np.ptp(p, axis=0), np.ptp(q, axis=0))
+    width = np.where(width > 0, width, 1.0)
+    a, b = _densify(p) / width, _densify(q) / width
+    return float(max(cKDTree(b).query(a)[0].max(), cKDTree(a).query(b)[0].max()))
+
+
+def _poly_2d(entry: dict, d: int, i: int, j: int) -> np.ndarray | None:
+    if d == 2 and entry.get("vertices"):
+        return np.asarray(entry["vertices"], dtype=float)
+    if entry.get("A") is not None and entry.get("b") is not None:
+        return project_polytope(entry["A"], entry["b"], i, j)
+    return None
+
+
+def _verdict_tag(cert: dict, cond: str) -> str:
+    v = cert.get("conditions", {}).get(cond, {}).get("verdict")
+    return "" if v == "certified" else ", not proven"
+
+
+def _phase_sets(cert: dict, meta: dict, i: int, j: int) -> tuple[list[_Set], list[str]]:
+    """Every set of the certificate, projected on states ``(i, j)``, and notes on those that cannot be drawn."""
+    sets = cert["sets"]
+    d = len(meta["x_min"])
+    proj = "" if d == 2 else ", projected"
+    lo, hi = np.asarray(meta["x_min"], dtype=float), np.asarray(meta["x_max"], dtype=float)
+    xbox = box_vertices(*project_box(lo, hi, i, j))
+    out = [_Set("X", "X", "X (state constraints)", xbox)]
+    notes: list[str] = []
+    feasible = bool(sets.get("tightening", {}).get("feasible"))
+    if "X_r" in sets:
+        if not feasible:
+            out.append(_Set("X_r", "X_r", "X_r = X (no tube: the tube Z does not fit in X, so the governor uses X and U')",
+                            xbox, same_as="X"))
+        else:
+            v = _poly_2d(sets["X_r"], d, i, j)
+            if v is not None and len(v) >= 3:
+                out.append(_Set("X_r", "X_r", f"X_r (the governor's reference set: X shrunk by Z{proj})", v))
+    if sets.get("Z"):
+        v = _poly_2d(sets["Z"], d, i, j)
+        if v is not None and len(v) >= 3:
+            what = "" if d == 2 and sets["Z"].get("vertices") else ", outer polytope" + proj
+            out.append(_Set("Z", "Z", f"Z (tube cross-section around the nominal state, drawn at 0{what})", v, fill=True))
+    direct = sets.get("direct") or {}
+    tag = _verdict_tag(cert, "direct_invariance")
+    for key, sub, text in (("S_direct", "S", f"S (direct route: invariant set{tag}{proj})"),
+                           ("Z_direct", "Z", f"Z of A_0 (direct route: ultimate bound{tag}{proj})")):
+        if direct.get(sub):
+            v = _poly_2d(direct[sub], d, i, j)
+            if v is not None and len(v) >= 3:
+                out.append(_Set(key, "S" if sub == "S" else "Z of A_0", text, v, fill=sub == "Z"))
+    xf = sets.get("X_f") or {}
+    alpha = xf.get("alpha")
+    if xf.get("Q_f") is not None and alpha is not None and np.isfinite(alpha) and alpha > 0:
+        M = project_ellipsoid(xf["Q_f"], i, j)
+        out.append(_Set("X_f", "X_f", f"X_f (terminal set{proj}), level {alpha:.3g}", ellipse_points(M, alpha)))
+    elif "X_f" in sets:
+        notes.append("X_f: no positive level alpha, not drawn")
+    tag = _verdict_tag(cert, "proposition1")
+    for key, name, what in (("X_c", "X_c(0)", "invariant tube"), ("X_c_bar", "X_c_bar(0)", "attractive tube")):
+        e = sets.get(key)
+        if not e:
+            continue
+        level = e.get("level")
+        if level is None or not np.isfinite(level) or level <= 0:
+            notes.append(f"{name}: no sound level, not drawn")
+            continue
+        if d == 2 and e.get("boundary"):
+            v = np.asarray(e["boundary"], dtype=float)
+            few = f"; boundary through {len(v)} points found on rays" if len(v) < 100 else ""
+            out.append(_Set(key, name, f"{name} = {{V_m <= {level:.3g}}} ({what}{tag}{few})", v))
+        elif e.get("outer_ellipsoid") is not None:
+            M = project_ellipsoid(e["outer_ellipsoid"], i, j)
+            out.append(_Set(key, name, f"{name} inside {{x'Px <= {level:.3g}}} (outer ellipsoid{proj}; {what}{tag})",
+                            ellipse_points(M, level)))
+    return out, notes
+
+
+def _draw_set(ax, s: _Set):
+    import matplotlib.patches as mpatches
+    from matplotlib.colors import to_rgba
+
+    st = SET_STYLES[s.key]
+    kw = {"closed": True, "ec": st["ec"], "lw": st["lw"], "ls": st["ls"], "zorder": st["zorder"], "gid": f"set:{s.key}"}
+    if s.fill:
+        kw["fc"] = to_rgba(st["fc"], st["alpha_fill"])
+        kw["hatch"] = st.get("hatch")
+    else:
+        kw["fill"] = False
+    if "alpha" in st:
+        kw["ec"] = to_rgba(st["ec"], st["alpha"])
+    patch = mpatches.Polygon(s.poly, **kw)
+    ax.add_patch(patch)
+    return patch
+
+
+def _limits(boxes: list[tuple[np.ndarray, np.ndarray]], pad: float) -> tuple[np.ndarray, np.ndarray]:
+    mn = np.min([b[0] for b in boxes], axis=0)
+    mx = np.max([b[1] for b in boxes], axis=0)
+    w = np.where(mx > mn, mx - mn, np.maximum(np.abs(mx), 1e-9))
+    return mn - pad * w, mx + pad * w
+
+
+def _pairs(d: int) -> list[tuple[int, int]]:
+    """The pairs of states drawn: the plane for d = 2, all three pairs for d = 3, the first three consecutive pairs beyond."""
+    if d == 2:
+        return [(0, 1)]
+    if d == 3:
+        return [(0, 1), (1, 2), (0, 2)]
+    return [(k, k + 1) for k in range(min(3, d - 1))]
 
 
 def phase_figure(arrays: dict, names: list[str], cert: dict, meta: dict, path: Path) -> Path:
-    """Phase plane of the first two states: X, X_r, Z, the direct route's S and Z, X_f, X_c, X_c_bar, trajectories."""
-    import matplotlib.patches as mpatches
+    """Phase plane: X, X_r, Z, the direct route's S and Z, X_f, X_c(0), X_c_bar(0), and the trajectories.
 
+    One row per pair of states (exact projections when ``d > 2``); in each row a panel around
+    ``X``, a zoomed panel when a set is far smaller than ``X`` and an overview when one reaches far
+    beyond it, so that every set drawn lies inside the axes of at least one panel.  Sets whose
+    boundaries coincide are said to in the legend (which is outside the axes).
+    """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.8, 5.2))
-    lo, hi = np.asarray(meta["x_min"][:2]), np.asarray(meta["x_max"][:2])
-    ax.add_patch(mpatches.Rectangle(lo, *(hi - lo), fill=False, ec="k", lw=1.4, label="X"))
-    sets = cert["sets"]
-    d = len(meta["x_min"])
-    xr = sets.get("X_r", {})
-    if "vertices" in xr and sets["tightening"]["feasible"]:
-        v = np.asarray(xr["vertices"])
-        ax.add_patch(mpatches.Polygon(v, fill=False, ec="purple", ls="--", lw=1.1, label="X_r"))
-    if "Z" in sets and "vertices" in sets["Z"]:
-        v = np.asarray(sets["Z"]["vertices"])
-        ax.add_patch(mpatches.Polygon(v, fc="purple", alpha=0.12, ec="purple", lw=0.8, label="Z (tube section, drawn at 0)"))
-    _direct_sets(ax, sets.get("direct"), cert["conditions"].get("direct_invariance", {}).get("verdict"))
-    if d == 2:
-        Qf, alpha = np.asarray(sets["X_f"]["Q_f"]), sets["X_f"]["alpha"]
-        if alpha and np.isfinite(alpha):
-            e = _ellipse(Qf, alpha)
-            ax.plot(e[:, 0], e[:, 1], color="goldenrod", lw=1.2, ls="--", label=f"X_f, level {alpha:.3g}")
-        proven = cert["conditions"]["proposition1"]["verdict"] == "certified"
-        tag = "" if proven else ", not proven"
-        for key, color, lab in (("X_c", "#17becf", f"X_c(0) (invariant tube{tag})"),
-                                ("X_c_bar", "#d62728", f"X_c_bar(0) (attractive tube{tag})")):
-            b = sets.get(key, {}).get("boundary")
-            if b:
-                b = np.asarray(b)
-                b = np.vstack([b, b[:1]])
-                outside = bool(np.any(b < lo) or np.any(b > hi))
-                ax.plot(b[:, 0], b[:, 1], color=color, lw=1.6, ls="-." if key == "X_c_bar" else "-",
-                        label=f"{lab}, level {sets[key]['level']:.3g}" + (" (reaches outside X)" if outside else ""))
-    for n in names:
-        x = arrays[n]["x"]
-        for r in range(min(x.shape[0], 12)):
-            ax.plot(x[r, :, 0], x[r, :, 1], color=COLORS.get(n, "0.5"), lw=0.5, alpha=0.45,
-                    label=LABELS.get(n, n) if r == 0 else None)
-        ax.plot(x[0, 0, 0], x[0, 0, 1], "ko", ms=4)
-    ax.set_xlabel(meta["states"][0])
-    ax.set_ylabel(meta["states"][1] if len(meta["states"]) > 1 else "")
-    title = "Phase plane" + (" (projection on the first two states)" if d > 2 else "")
-    ax.set_title(title)
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
-    pad = 0.08 * (hi - lo)
-    ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
-    ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
-    fig.tight_layout()
+    fig = _phase(plt, arrays, names, cert, meta)
     _save(fig, path)
     plt.close(fig)
     return path
 
 
+def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
+    from matplotlib.ticker import MaxNLocator
+
+    d = len(meta["x_min"])
+    states = list(meta["states"])
+    if d == 1:
+        return _phase_1d(plt, arrays, names, cert, meta)
+    rows = []
+    for i, j in _pairs(d):
+        sets, notes = _phase_sets(cert, meta, i, j)
+        X = sets[0]
+        xlo, xhi = X.bbox
+        xw = xhi - xlo
+        large, small = [], []
+        for s in sets[1:]:
+            mn, mx = s.bbox
+            if np.any(mn < xlo - LARGE * xw) or np.any(mx > xhi + LARGE * xw):
+                large.append(s)
+            elif np.all(mx - mn < SMALL * xw):
+                small.append(s)
+        coincide: dict[str, list[tuple[str, float]]] = {}
+        for k, s in enumerate(sets):
+            for r in sets[:k]:
+                if s.same_as == r.key:
+                    continue
+                dist = boundary_distance(s.poly, r.poly)
+                if dist < COINCIDE:
+                    coincide.setdefault(s.key, []).append((r.name, dist))
+        rows.append({"pair": (i, j), "sets": sets, "notes": notes, "large": large, "small": small, "coincide": coincide})
+    ncols = 1 + any(r["small"] for r in rows) + any(r["large"] for r in rows)
+    fig, axes = plt.subplots(len(rows), ncols, figsize=(4.4 * ncols + 3.9, 3.9 * len(rows) + 0.5), squeeze=False,
+                             layout="constrained")
+    handles: dict[str, object] = {}
+    for rk, row in enumerate(rows):
+        i, j = row["pair"]
+        sets = row["sets"]
+        X = sets[0]
+        xlo, xhi = X.bbox
+        xw = xhi - xlo
+        large_keys = {s.key for s in row["large"]}
+        main_boxes = [s.bbox for s in sets if s.key not in large_keys]
+        traj = []
+        for n in names:
+            x = np.asarray(arrays[n]["x"], dtype=float)[:, :, [i, j]].reshape(-1, 2)
+            traj.append(x[np.all(np.isfinite(x), axis=1)])
+        traj = np.vstack(traj) if traj else np.zeros((0, 2))
+        if len(traj):
+            cap_lo, cap_hi = xlo - LARGE * xw, xhi + LARGE * xw
+            main_boxes.append((np.maximum(traj.min(axis=0), cap_lo), np.minimum(traj.max(axis=0), cap_hi)))
+        panels = [("main", _limits(main_boxes, 0.05), "around X")]
+        col_small = col_large = None
+        if ncols > 1 and any(r["small"] for r in rows):
+            col_small = 1
+        if any(r["large"] for r in rows):
+            col_large = ncols - 1
+        if row["small"] and col_small is not None:
+            lim = _limits([s.bbox for s in row["small"]], 0.2)
+            factor = float(np.min(xw / (lim[1] - lim[0])))
+            panels.append(("zoom", lim, f"zoom ({factor:.3g}x) on the small sets: {', '.join(s.name for s in row['small'])}"))
+        if row["large"] and col_large is not None:
+            lim = _limits([s.bbox for s in sets], 0.04)
+            factor = float(np.max((lim[1] - lim[0]) / xw))
+            beyond = ", ".join(s.name for s in row["large"])
+            verb = "reaches" if len(row["large"]) == 1 else "reach"
+            panels.append(("overview", lim, f"every set ({factor:.3g}x the width of X): {beyond} {verb} far beyond X"))
+        used = set()
+        for kind, (plo, phi), title in panels:
+            c = {"main": 0, "zoom": col_small, "overview": col_large}[kind]
+            used.add(c)
+            ax = axes[rk, c]
+            for s in sets:
+                art = _draw_set(ax, s)
+                handles.setdefault(s.key, art)
+            for n in names:
+                x = np.asarray(arrays[n]["x"], dtype=float)
+                for r in range(min(x.shape[0], 12)):
+                    line, = ax.plot(x[r, :, i], x[r, :, j], color=COLORS.get(n, "0.5"), lw=0.6, alpha=0.55, zorder=6)
+                    handles.setdefault(f"traj:{n}", line)
+                start, = ax.plot(x[0, 0, i], x[0, 0, j], "ko", ms=4, zorder=7)
+                handles.setdefault("x0", start)
+            ax.set_xlim(plo[0], phi[0])
+            ax.set_ylim(plo[1], phi[1])
+            ax.xaxis.set_major_locator(MaxNLocator(5))
+            ax.yaxis.set_major_locator(MaxNLocator(6))
+            ax.ticklabel_format(style="sci", scilimits=(-2, 3), useMathText=True)
+            ax.set_xlabel(states[i])
+            ax.set_ylabel(states[j])
+            prefix = f"({states[i]}, {states[j]}): " if d > 2 else ""
+            ax.set_title(textwrap.fill(prefix + title, 60), fontsize=9)
+            if kind == "overview" and np.max((phi - plo) / xw) > 30:
+                centre = (xlo + xhi) / 2
+                ax.annotate("X and the smaller sets\n(too small to see here)", centre, xytext=(12, 18),
+                            textcoords="offset points", fontsize=7, arrowprops={"arrowstyle": "->", "lw": 0.7})
+        for c in range(ncols):
+            if c not in used:
+                axes[rk, c].set_axis_off()
+    # Legend: one entry per set, with what it coincides with (in every pair, or in which ones).
+    labels = {}
+    pair_names = {r["pair"]: f"({states[r['pair'][0]]}, {states[r['pair'][1]]})" for r in rows}
+    for row in rows:
+        for s in row["sets"]:
+            labels.setdefault(s.key, s.label)
+    for key in list(labels):
+        withs: dict[str, list] = {}
+        for row in rows:
+            for other, dist in row["coincide"].get(key, []):
+                withs.setdefault(other, []).append((pair_names[row["pair"]], dist))
+        extra = []
+        for other, where in withs.items():
+            worst = max(dist for _, dist in where)
+            how = "" if worst < 1e-3 else f" to {100 * worst:.1f} % of its size"
+            extra.append(f"coincides with {other}{how}"
+                         + ("" if len(where) == len(rows) else " in " + ", ".join(w for w, _ in where)))
+        if extra:
+            labels[key] += "; " + "; ".join(extra)
+        if key == "X_c_bar":
+            for row in rows:
+                s = next((s for s in row["sets"] if s.key == key), None)
+                if s is not None and np.any(s.poly < row["sets"][0].bbox[0]) | np.any(s.poly > row["sets"][0].bbox[1]):
+                    labels[key] += " (reaches outside X)"
+                    break
+    order = [k for k in SET_STYLES if k in handles]
+    hs = [handles[k] for k in order]
+    ls = [labels[k] for k in order]
+    for n in names:
+        if f"traj:{n}" in handles:
+            runs = np.asarray(arrays[n]["x"]).shape[0]
+            hs.append(handles[f"traj:{n}"])
+            ls.append(f"{LABELS.get(n, n)} ({min(runs, 12)} of {runs} runs)" if runs > 12 else f"{LABELS.get(n, n)} ({runs} runs)")
+    if "x0" in handles:
+        hs.append(handles["x0"])
+        ls.append("x_0")
+    import matplotlib.patches as mpatches
+
+    for note in sorted({n for r in rows for n in r["notes"]}):
+        hs.append(mpatches.Patch(visible=False))
+        ls.append(note)
+    fig.legend(hs, [textwrap.fill(s, 46) for s in ls], loc="outside right upper", fontsize=7.2, framealpha=0.95)
+    title = "Phase plane" if d == 2 else f"Phase plane: exact projections of the {d}-state sets on pairs of states"
+    fig.suptitle(title, fontsize=11)
+    return fig
+
+
+def _phase_1d(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
+    """One state: the sets as intervals of x_1 (horizontal bands) over time, with the trajectories."""
+    sets = cert["sets"]
+    lo, hi = float(meta["x_min"][0]), float(meta["x_max"][0])
+    iv = [("X", "X", (lo, hi))]
+    if "X_r" in sets:
+        if sets.get("tightening", {}).get("feasible"):
+            r = _interval("polytope", (sets["X_r"]["A"], sets["X_r"]["b"]), 0)
+            if r:
+                iv.append(("X_r", "X_r", r))
+        else:
+            iv.append(("X_r", "X_r = X (no tube)", (lo, hi)))
+    for key, name, entry in (("Z", "Z (drawn at 0)", sets.get("Z")),
+                             ("S_direct", "S (direct)", (sets.get("direct") or {}).get("S")),
+                             ("Z_direct", "Z of A_0 (direct)", (sets.get("direct") or {}).get("Z"))):
+        if entry and entry.get("A") is not None:
+            r = _interval("polytope", (entry["A"], entry["b"]), 0)
+            if r:
+                iv.append((key, name, r))
+    xf = sets.get("X_f") or {}
+    if xf.get("alpha"):
+        iv.append(("X_f", f"X_f, level {xf['alpha']:.3g}", _interval("ellipsoid", (xf["Q_f"], xf["alpha"]), 0)))
+    for key in ("X_c", "X_c_bar"):
+        e = sets.get(key) or {}
+        if e.get("level") and e.get("outer_ellipsoid") is not None:
+            iv.append((key, f"{key}(0), level {e['level']:.3g}", _interval("ellipsoid", (e["outer_ellipsoid"], e["level"]), 0)))
+    fig, ax = plt.subplots(figsize=(9.5, 4.0), layout="constrained")
+    for n in names:
+        x = np.asarray(arrays[n]["x"], dtype=float)[:, :, 0]
+        t, tlabel = _time(x.shape[1], meta["dt"])
+        for r in range(min(x.shape[0], 12)):
+            ax.plot(t, x[r], color=COLORS.get(n, "0.5"), lw=0.6, alpha=0.55, label=LABELS.get(n, n) if r == 0 else None)
+    for key, name, (a, b) in iv:
+        st = SET_STYLES[key]
+        for v in (a, b):
+            ax.axhline(v, color=st["ec"], lw=min(st["lw"], 2.0), ls=st["ls"], gid=f"set:{key}",
+                       label=f"{name}: [{a:.3g}, {b:.3g}]" if v == a else None)
+    vals = [v for _, _, ab in iv for v in ab]
+    span = max(vals) - min(vals)
+    ax.set_ylim(min(vals) - 0.05 * span, max(vals) + 0.05 * span)
+    ax.set_xlabel(tlabel)
+    ax.set_ylabel(meta["states"][0])
+    ax.set_title("One state: the sets as intervals, the runs over time", fontsize=10)
+    fig.legend(loc="outside right upper", fontsize=7.2)
+    return fig
+
+
+# --------------------------------------------------------------------------- value function
+
 def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Path:
-    """``V_m(x_t)`` of the certified controller over time with the levels ``c`` and ``c_bar``."""
+    """``V_m(x_t)`` of the certified controller from ``t = 1`` on, with the levels ``c`` and ``c_bar``.
+
+    ``V_m(x_0)`` is ~0 (the governor's reference starts at ``x_0``), so step 0 is left out and the
+    log axis starts at the smallest later value (not below ``1e-6`` of the largest): the title says so.
+    A level far above the values (more than four decades) is named in the legend, not drawn.
+    """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 3.4))
-    V = arr["V"]
+    fig, ax = plt.subplots(figsize=(8.4, 3.7), layout="constrained")
+    V = np.asarray(arr["V"], dtype=float)
     t, tlabel = _time(V.shape[1], meta["dt"])
+    Vs, ts = V[:, 1:], t[1:]
+    ok = np.isfinite(Vs) & (Vs > 0)
+    vmax = float(Vs[ok].max()) if ok.any() else 1.0
+    floor = 1e-6 * vmax
+    vmin = max(float(Vs[ok].min()), floor) if ok.any() else floor
+    below = int(np.sum(np.isfinite(Vs) & (Vs < vmin)))
     for r in range(V.shape[0]):
-        ax.semilogy(t, np.maximum(V[r], 1e-12), color=COLORS.get(name, "C0"), lw=0.7, alpha=0.4)
+        ax.semilogy(ts, np.where(ok[r], Vs[r], np.nan), color=COLORS.get(name, "C0"), lw=0.7, alpha=0.45,
+                    label=f"V_m(x_t), {V.shape[0]} run(s)" if r == 0 else None)
     c = cert["constants"]["c"]["sound"]
     cbar = cert["constants"]["c_bar"]["sound"]
     p1 = cert["conditions"]["proposition1"]["verdict"]
     status = "proven" if p1 == "certified" else f"not proven: Proposition 1 {p1}"
-    ax.axhline(c, color="C2", lw=1.2, label=f"c = {c:.3g} (invariant tube, {status})")
-    if cbar:
-        ax.axhline(cbar, color="C3", lw=1.2, ls="-.", label=f"c_bar = {cbar:.3g} (attractive tube, {status})")
+    top = vmax
+    far = 1e4 * vmax
+    for level, color, ls, what, sym in ((c, "C2", "-", "invariant tube", "c"), (cbar, "C3", "-.", "attractive tube", "c_bar")):
+        if level is None or not np.isfinite(level):
+            ax.plot([], [], " ", label=f"{sym}: no sound value ({what})")
+        elif level <= far:
+            ax.axhline(level, color=color, lw=1.2, ls=ls, label=f"{sym} = {level:.3g} ({what}, {status})", gid=f"level:{sym}")
+            top = max(top, level)
+        else:
+            ax.plot([], [], " ", label=f"{sym} = {level:.3g} ({what}, {status}): "
+                                       f"{math.log10(level / vmax):.0f} decades above the values, not drawn")
     ng = meta["governor_horizon"]
     ax.axvline(ng * meta["dt"] if meta["dt"] else ng, color="0.4", ls=":", lw=0.9, label="reference reaches 0")
+    ax.set_ylim(vmin / 2, top * 3)
+    ax.set_xlim(t[0], t[-1])
     ax.set_xlabel(tlabel)
     ax.set_ylabel("V_m(x_t)")
-    ax.set_title(f"Value function along the runs ({LABELS.get(name, name)})")
-    ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
+    first = f"t = {ts[0]:.3g} s" if meta["dt"] else "step 1"
+    sub = (f"from {first} on: V_m(x_0) ~ 0 since the governor's reference starts at x_0"
+           + (f"; {below} value(s) below {vmin:.2g} (1e-6 of the largest) off the axis" if below else ""))
+    ax.set_title(f"Value function along the runs ({LABELS.get(name, name)})\n{sub}", fontsize=9.5)
+    ax.legend(fontsize=7, loc="best", framealpha=0.9)
     _save(fig, path)
     plt.close(fig)
     return path
