@@ -2,18 +2,29 @@
 
 Everything is rendered from the files in the results folder
 (``certificate.json``, ``simulation.json``, ``run.json``,
-``trajectories.npz``), so ``deepmpc-verify report DIR`` redraws it without
+``trajectories.npz`` and, when ``deepmpc-verify frontier`` wrote one
+there, ``frontier.json``), so ``deepmpc-verify report DIR`` redraws it without
 recomputing anything. Those files are checked first (:func:`load_results`):
 one that is damaged, or lacks what the report reads, is a
 :class:`~deepmpc_verify.config.ConfigError` naming the file, and nothing
 in the folder is changed.
+
+The text is written for a reviewer of the control design: a headline
+first (the verdict ``certify``'s exit code implies, and when not certified
+the reason and the knobs that would move it, from the numbers), what is
+proven and what is only observed, a legend, then the tables. Every text the
+report renders passes through :func:`paper_names`, which replaces the
+paper's cross-reference labels (``prop:main_tube``) by the names its reader
+knows ("Proposition 1 (invariant and attractive tubes)").
 """
 
 from __future__ import annotations
 
 import base64
 import html
+import math
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -66,7 +77,8 @@ CERT_SPEC = {
                                       "step_premises?": list, "statistical?": STAT_SPEC}},
                     "verdict_statistics?": {"*": STAT_SPEC},
                     "observed?": dict},
-    "require?": {"spec": str, "conditions": [str], "satisfied": bool, "unmet": [str], "notes?": [str]},
+    "require?": {"spec": str, "conditions": [str], "satisfied": bool, "unmet": [str], "notes?": [str],
+                 "status?": {"*": str}},
     "tripwire?": {"breaches?": {"*": {"role": str, "sound": _NUM, "empirical": _NUM}}, "not_certifiable?": list},
     "assumptions?": [{"name": str, "statement": str, "used_by": [str]}],
     "notes?": [str],
@@ -80,6 +92,15 @@ SIM_SPEC = {
     "design?": {"*": {"notes?": [str]}},
 }
 RUN_SPEC = {"choices?": [str]}
+#: What the report reads of ``frontier.json`` (``deepmpc-verify frontier``), when the folder has one.
+FRONTIER_SPEC = {
+    "config_sha256?": str, "headline?": str,
+    "scale": {"meaning?": str,
+              "conditions": {"*": {"largest_certified": _NUM, "bracket": [_NUM], "verdict_at_1?": (str, type(None)),
+                                   "margin_at_1?": _NUM, "status?": str, "skipped?": str,
+                                   "non_monotone?": list}}},
+    "sensitivity?": (dict, type(None)),
+}
 
 
 def _kind(value) -> str:
@@ -175,7 +196,7 @@ def _check_arrays(path: Path, arrays: dict, sim: dict, cert: dict | None) -> Non
 
 
 def load_results(directory: Path) -> dict:
-    """The saved results of ``directory``: ``{"dir", "cert", "sim", "run", "arrays"}`` (None for a missing file).
+    """The saved results of ``directory``: ``{"dir", "cert", "sim", "run", "frontier", "arrays"}`` (None for a missing file).
 
     Raises
     ------
@@ -185,7 +206,7 @@ def load_results(directory: Path) -> dict:
     d = Path(directory)
     out = {"dir": d}
     for key, name, spec in (("cert", "certificate.json", CERT_SPEC), ("sim", "simulation.json", SIM_SPEC),
-                            ("run", "run.json", RUN_SPEC)):
+                            ("run", "run.json", RUN_SPEC), ("frontier", "frontier.json", FRONTIER_SPEC)):
         p = d / name
         out[key] = _read(p, spec) if (p.exists() or p.is_symlink()) else None
     if out["sim"] is not None:
@@ -216,27 +237,606 @@ def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
     return figs
 
 
-# --------------------------------------------------------------------------- content
+# --------------------------------------------------------------------------- the paper's names
+
+#: The paper's cross-reference labels (``\\label{...}`` of its source) and the names its reader knows.
+PAPER_NAMES = {
+    "as:stability": "Assumption 1 (terminal ingredients)",
+    "as:bounds_uncertainty": "Assumption 2 (bounded uncertainty)",
+    "as:notation_small_gain": "Assumption 3 (small reconstruction error)",
+    "as: bounds_hg": "the bound on the matched uncertainty g h (setup, item c)",
+    "def:small_disturbance": "Definition 1 (small in the mean-square sense)",
+    "lem:adaptation": "Lemma 1 (the adaptive law)",
+    "lem:bound_Va": "Lemma 1 (i)",
+    "lem:drift_Va": "Lemma 1 (ii)",
+    "lem:small_tildeu": "Lemma 1 (iii)",
+    "lem:value_mpc": "Lemma 2 (the value function)",
+    "e:satisfaction_terminal_set": "Lemma 2 (i)",
+    "e:iss_Lyapunov1": "Lemma 2 (ii)",
+    "lem:stability": "Lemma 3 (tube MPC)",
+    "e:bound_on_predicted_next": "Lemma 3 (i)",
+    "e:inclusion_next_state": "Lemma 3 (ii)",
+    "e:actual_predicted": "Lemma 3 (iii)",
+    "e:ISS": "Lemma 3 (iv)",
+    "prop:main_tube": "Proposition 1 (invariant and attractive tubes)",
+    "prop:invariant_tube": "Proposition 1 (i)",
+    "th:asymptotic": "Theorem 1",
+    "e:system": "the system x+ = f(x) + g(x) (u + h(x))",
+    "e:constraints": "the constraints x in X, u in U",
+    "e:total_conrol": "the split u = u^a + u^m",
+    "e:nominal": "the nominal model f_bar(x, u) = f(x) + g(x) u",
+    "e:actual_agent": "the dynamics with the apparent disturbance g (u^a + h)",
+    "e:reference_signal": "the reference trajectory",
+    "e:reference_governor": "the reference governor",
+    "e:terminal_set": "the terminal set X_f",
+    "e:cost_function": "the MPC cost",
+    "e:constraint_initial": "the initial-state constraint",
+    "e:constraint_first_control": "the first-input constraint",
+    "e:constraint_dynamics": "the prediction-model constraint",
+    "e:constraint_remaining_control": "the later-input constraint",
+    "e:MPC": "the tracking MPC (eq. MPC)",
+    "e:intermediate_problem": "the intermediate problem V_hat",
+    "e:convention": "the convention on V_hat",
+    "e:tube": "the tubes X_c",
+    "e:Lipscitz_continuity_value_function": "the Lipschitz continuity of V_m",
+    "e:NN_structure": "the ideal network h = W*^T phi* + eps*",
+    "e:NN_structure_general": "the decomposition h = W*^T phi_j + eps_j",
+    "e:adaptive_control": "the adaptive input u^a = -K^T phi",
+    "e:update_law": "the adaptive update law",
+    "e:projection": "the projection of the adaptive law",
+    "e:effect_projection": "the property of the projection",
+    "e:overall_disturbance_bound": "the disturbance bound w'_max",
+    "eq:disc-sys": "the wing-rock model",
+    "fig:experiment2": "the paper's simulation figure",
+    "fig:block_dia": "the paper's block diagram",
+    "s:setup": "the section Problem setup",
+    "s:MPC": "the section Deep MPC",
+    "s:experiment": "the section Numerical experiment",
+    "s:epilogue": "the Conclusion",
+    "s:adaptive": "the appendix Deep Neural Network",
+    "s:outer layer training": "the appendix on learning W* (outer layer)",
+    "s:inner layer training": "the appendix on training phi (inner layers)",
+}
+#: Phrasings of the certificate whose label the generic rule would double ("the projection the projection ...").
+_PHRASES = {
+    "the projection e:projection of the adaptive law": "the projection of the adaptive law",
+    "projection e:projection": "the projection of the adaptive law",
+}
+#: A word before a label that its name already says ("Assumption as:stability"): dropped.
+_NAMED_BY = ("Assumption", "Lemma", "Proposition", "Theorem", "Definition", "Section", "appendix")
+_LABEL = re.compile(
+    r"(?:\b(?P<word>" + "|".join(_NAMED_BY) + r")\s+)?`{0,2}(?<![\w:])(?P<label>"
+    + "|".join(re.escape(k) for k in sorted(PAPER_NAMES, key=len, reverse=True))
+    + r")(?![\w-])`{0,2}(?:,\s*(?P<item>iv|v|i{1,3})\b)?")
+#: Any other label of the paper's kinds: named by its kind and words.
+_OTHER_LABEL = re.compile(r"(?<![\w:])(?P<kind>as|lem|prop|th|thm|e|eq|def|fig):(?P<rest>[A-Za-z_][\w-]*)")
+_KINDS = {"as": "assumption", "lem": "lemma", "prop": "proposition", "th": "theorem", "thm": "theorem",
+          "e": "equation", "eq": "equation", "def": "definition", "fig": "figure"}
 
 
-def _verdict_rows(cert: dict) -> list[list[str]]:
+def _named(m: re.Match) -> str:
+    name = PAPER_NAMES[m["label"]]
+    word, item = m["word"], m["item"]
+    if item:  # "Lemma lem:stability, iv" -> "Lemma 3 (iv)": the number, then the item
+        name = re.sub(r" \(.*\)$", "", name) + f" ({item})"
+    if word and word.lower() not in name.lower():
+        name = f"{word} {name}"
+    return name
+
+
+def paper_names(text: str) -> str:
+    """``text`` with the paper's cross-reference labels replaced by the names its reader knows.
+
+    ``"Assumption as:notation_small_gain"`` becomes "Assumption 3 (small
+    reconstruction error)", ``"Lemma lem:stability, iv"`` "Lemma 3 (iv)",
+    ``"of e:MPC"`` "of the tracking MPC (eq. MPC)" (:data:`PAPER_NAMES`); a
+    label not in the table is named by its kind ("the paper's equation
+    'foo bar'"). Applied to every text the report renders, never to the
+    certificate itself.
+    """
+    for phrase, name in _PHRASES.items():
+        text = text.replace(phrase, name)
+    text = _LABEL.sub(_named, text)
+    return _OTHER_LABEL.sub(lambda m: f"the paper's {_KINDS[m['kind']]} '{m['rest'].replace('_', ' ')}'", text)
+
+
+#: The conditions of the certificate, as the paper's reader knows them.
+CONDITION_NAMES = {
+    "assumption1": "Assumption 1 (terminal ingredients)",
+    "assumption2": "Assumption 2 (bounded uncertainty)",
+    "assumption3": "Assumption 3 (small reconstruction error)",
+    "proposition1": "Proposition 1 (invariant and attractive tubes)",
+    "theorem1": "Theorem 1",
+    "theorem1_strengthened": "Theorem 1 strengthened (Young's inequality, docs/THEOREM1_STRENGTHENED.md)",
+    "direct_invariance": "the direct invariance route (docs/DIRECT_ROUTE.md)",
+    "tightening": "the tube (tightening)",
+    "proposition1_condition": "Proposition 1's condition",
+    "gamma_squared": "Theorem 1's gamma^2 < 1/2",
+    "gamma_below_1": "gamma < 1",
+    "beta": "the bound on beta",
+}
+#: How the headline calls the routes to safety.
+ROUTES = {"direct_invariance": "by the direct route", "proposition1": "by Proposition 1",
+          "tightening": "for the tube (tightening)"}
+#: The left-hand sides of conditions, as the paper writes them.
+_LHS_NAMES = {"delta_g u^a_max + w_max": "w'_max = delta_g u^a_max + w_max"}
+#: What moves each condition, when there is no frontier.json to say by how much.
+_KNOBS = {
+    "proposition1": "a smaller w'_max (adaptive.W_bar, which sets u^a_max = W_bar sigma, or a smaller uncertainty) "
+                    "or a larger c1 c/(c2 c3) (mpc.Q, mpc.R, the terminal set)",
+    "proposition1_condition": "see proposition1",
+    "tightening": "a smaller disturbance (adaptive.W_bar, the uncertainty) or wider constraints (constraints.x_min, "
+                  "x_max, u_max)",
+    "direct_invariance": "a smaller disturbance (adaptive.W_bar, the uncertainty) or a larger constraints.u_max "
+                         "(a wider region where the MPC law is linear)",
+    "assumption3": "an uncertainty with no noise at x = 0 and |h(x)| <= beta |x|^2 near 0",
+    "gamma_squared": "c1/c2 > 1 - 1/sqrt(2) = 0.293 (gamma = 1 - c1/c2)",
+    "gamma_below_1": "c1/c2 > 0",
+    "beta": "a proven beta (nothing proves Assumption 3 here)",
+}
+
+
+# --------------------------------------------------------------------------- numbers and small phrases
+
+
+def _percent(s: float) -> str:
+    """``100 s`` in percent, rounded down to 3 significant digits (never more than is certified)."""
+    v = 100.0 * s
+    if not v > 0 or not math.isfinite(v):
+        return f"{v:g} %"
+    e = math.floor(math.log10(v)) - 2
+    return f"{math.floor(v / 10.0 ** e + 1e-9) * 10.0 ** e:.{max(0, -e)}f} %"
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _title(name: str) -> str:
+    return CONDITION_NAMES.get(name, name)
+
+
+def _head(c: dict) -> dict:
+    """The part of a conjunction whose numbers stand for it (its ``headline``), or the condition itself."""
+    return c.get("sub_conditions", {}).get(c.get("headline"), c)
+
+
+def _evaluated_with(c: dict) -> str | None:
+    """``"sound"`` or ``"empirical"``: the side whose numbers decided the verdict (None without both sides)."""
+    how = _head(c).get("evaluated_with")
+    return how.split()[0] if isinstance(how, str) else None
+
+
+def _ratio_phrase(lhs: float, rhs: float) -> str:
+    if lhs > 0 and rhs > 0:
+        return f"{lhs / rhs:.3g}x too large"
+    return f"short by {_fmt(lhs - rhs)}"
+
+
+def _decisive_side(c: dict) -> str | None:
+    """The side with both numbers: ``"sound"``, else ``"empirical"`` (None when neither has both)."""
+    return next((side for side in ("sound", "empirical")
+                 if _finite((c.get(side) or {}).get("lhs")) and _finite((c.get(side) or {}).get("rhs"))), None)
+
+
+def _inequality_reason(c: dict) -> str | None:
+    """``"w'_max = ... = 0.04306 must be below c1 c / (c2 c3) = 1.278e-04: 337x too large"`` (sound sides)."""
+    texts = str(c.get("condition", "")).split(" < ", 1)
+    for side in ("sound", "empirical"):
+        ev = c.get(side) or {}
+        lhs, rhs = ev.get("lhs"), ev.get("rhs")
+        if len(texts) == 2 and _finite(lhs) and _finite(rhs):
+            name = _LHS_NAMES.get(texts[0], texts[0])
+            where = "" if side == "sound" else " (empirical sides: no sound side exists)"
+            return f"{name} = {_fmt(lhs)} must be below {texts[1]} = {_fmt(rhs)}{where}: {_ratio_phrase(lhs, rhs)}"
+    return None
+
+
+def _constant_reason(cert: dict, name: str, side: str) -> str:
+    """Why ``name`` has no ``side`` value: the sound part of its method when it says "none; ..."."""
+    method = paper_names(str(cert["constants"].get(name, {}).get("method", "")))
+    m = re.match(r"sound: none; ([^.(]*)", method)
+    return f"no {side} {name} exists" + (f" ({m.group(1).strip()})" if (m and side == "sound") else "")
+
+
+def _bound_reason(parent: dict | None, side: str) -> str:
+    """Why a bound (the right-hand side of ``beta < ...``) does not exist, from its sibling conditions."""
+    parts = (parent or {}).get("sub_conditions", {})
+    for key, limit, text in (("gamma_squared", 0.5, "gamma^2 = {v} >= 1/2, no beta > 0 satisfies it"),
+                             ("gamma_below_1", 1.0, "gamma = {v} >= 1, no beta > 0 satisfies it")):
+        v = (parts.get(key, {}).get(side) or {}).get("lhs")
+        if _finite(v) and v >= limit:
+            return "-inf (" + text.format(v=_fmt(v)) + ")"
+    return "not computable from the constants on this side"
+
+
+def _side_cell(c: dict, side: str, cert: dict, parent: dict | None = None, name: str = "") -> str:
+    """One evaluation of a condition (``"0.04306 < 1.278e-04: fails"``), a missing side explained."""
+    head = _head(c)
+    ev = head.get(side)
+    if not isinstance(ev, dict):
+        if side == "sound":
+            return _proof_cell(name, c, cert)
+        if "beta" in str(c.get("condition", "")) and _finite(c.get("lhs")):
+            return f"smallest beta consistent with the simulated data: {_fmt(c['lhs'])}"
+        return "— (decided by a proof: no empirical side)"
+    lhs, rhs = ev.get("lhs"), ev.get("rhs")
+    holds = {True: "holds", False: "fails", None: "undecided"}[ev.get("holds")]
+    if _finite(lhs) and _finite(rhs):
+        return f"{_fmt(lhs)} < {_fmt(rhs)}: {holds}"
+    uses = head.get("uses") or []
+    right = _fmt(rhs) if _finite(rhs) else _bound_reason(parent or c, side)
+    if _finite(lhs):
+        return f"{_fmt(lhs)} < {right}: {holds}"
+    left = _constant_reason(cert, uses[0], side) if uses else "no left side"
+    return f"{left}; the bound is {right}"
+
+
+def _proof_cell(name: str, c: dict, cert: dict) -> str:
+    """The proven sides of a condition without a sound/empirical pair (assumptions, tube, direct route)."""
+    lhs, rhs, margin = c.get("lhs"), c.get("rhs"), c.get("margin")
+    if name in _ROOM and _finite(margin):
+        return f"relative slack {_fmt(margin)} (certified when > 0)"
+    if "beta" in str(c.get("condition", "")) and not _finite(rhs):
+        return _constant_reason(cert, "beta", "sound") if "beta" in cert["constants"] else "no sound beta exists"
+    if _finite(lhs) or _finite(rhs):
+        return f"{_fmt(lhs)} vs {_fmt(rhs)}"
+    return "— (no numbers: see the reason)"
+
+
+# --------------------------------------------------------------------------- verdicts
+
+VERDICT_HEADER = ["condition", "verdict", "statement", "sound evaluation", "empirical evaluation", "margin (side)",
+                  "decided by / reason"]
+
+
+def _shared(sub: str, part: dict, conds: dict, parent: str) -> str | None:
+    """The condition of the table a part of a conjunction repeats (same statement, same verdict), or None."""
+    top = sub.removesuffix("_condition")
+    c = conds.get(top)
+    if top == parent or c is None:
+        return None
+    return top if (c.get("verdict"), c.get("condition")) == (part.get("verdict"), part.get("condition")) else None
+
+
+def _shared_phrase(names: list[str]) -> str:
+    """``["proposition1", "assumption1", ...]`` as "Proposition 1's condition and Assumptions 1-3"."""
+    nums = sorted(int(n[len("assumption"):]) for n in names if re.fullmatch(r"assumption\d+", n))
+    words = [f"{_title(n).split(' (')[0]}'s condition" for n in names if not re.fullmatch(r"assumption\d+", n)]
+    if len(nums) > 2 and nums == list(range(nums[0], nums[-1] + 1)):
+        words.append(f"Assumptions {nums[0]}-{nums[-1]}")
+    elif len(nums) > 1:
+        words.append("Assumptions " + ", ".join(map(str, nums[:-1])) + f" and {nums[-1]}")
+    elif nums:
+        words.append(f"Assumption {nums[0]}")
+    return " and ".join(words)
+
+
+def _margin_cell(c: dict) -> str:
+    margin = c.get("margin")
+    if not _finite(margin):
+        return "— (a side is missing)" if "sound" in _head(c) else "—"
+    side = _evaluated_with(c)
+    of = f", of {c['headline']}" if c.get("headline") in c.get("sub_conditions", {}) else ""
+    return _fmt(margin) + (f" ({side}{of})" if side else "")
+
+
+def _reason_cell(name: str, c: dict, direct_section: bool) -> str:
+    """Why the verdict: the failing parts of a conjunction, the deciding constants, the certificate's reason."""
+    if c["verdict"] == "certified" and not c.get("reason"):
+        return c.get("note", "")
+    out = []
+    subs = c.get("sub_conditions", {})
+    if subs and c["verdict"] != "certified":
+        out.append(f"{c['verdict']} by its parts " + ", ".join(k for k, p in subs.items() if p["verdict"] == c["verdict"]))
+    side = _decisive_side(c) if not subs and c["verdict"] != "certified" else None
+    if side:
+        out.append(f"{_ratio_phrase(c[side]['lhs'], c[side]['rhs'])} ({side} sides)")
+    if c.get("decided_by"):
+        out.append("decided by the sound/empirical gap of " + ", ".join(c["decided_by"]))
+    if c.get("reason"):
+        direct = name == "direct_invariance" and direct_section
+        out.append(f"why: the section {DIRECT_TITLE} below" if direct else c["reason"])
+    return "; ".join(out)
+
+
+def _condition_row(name: str, c: dict, cert: dict, statement: str, parent: dict | None = None,
+                   direct_section: bool = False) -> list[str]:
+    label = name if parent is not None else f"{name}: {_title(name)}" if name in CONDITION_NAMES else name
+    return [("— " if parent is not None else "") + label, c["verdict"], statement,
+            _side_cell(c, "sound", cert, parent, name), _side_cell(c, "empirical", cert, parent, name), _margin_cell(c),
+            _reason_cell(name, c, direct_section)]
+
+
+def _verdict_rows(cert: dict, direct_section: bool = False) -> list[list[str]]:
+    """One row per condition; a conjunction's parts as sub-rows, except those the table has already."""
+    conds = cert["conditions"]
+    order = list(conds)
     rows = []
-    for name, c in cert["conditions"].items():
-        rows.append(_condition_row(name, c))
-        for sub, s in c.get("sub_conditions", {}).items():
-            rows.append(_condition_row(f"— {sub}", s))
+    for at, (name, c) in enumerate(conds.items()):
+        subs = c.get("sub_conditions", {})
+        shared = {sub: _shared(sub, part, conds, name) for sub, part in subs.items()}
+        own = [sub for sub, top in shared.items() if top is None]
+        statement = c.get("condition", "")
+        tops = [top for top in shared.values() if top is not None]
+        if subs:
+            where = "above" if all(order.index(t) < at for t in tops) else "their own rows"
+            statement += (f" — parts: {', '.join(own)} (below)" if own else " — parts:") + (
+                f"{' and' if own else ''} {_shared_phrase(tops)} ({where})" if tops else "")
+        rows.append(_condition_row(name, c, cert, statement, direct_section=direct_section))
+        rows += [_condition_row(sub, subs[sub], cert, subs[sub].get("condition", ""), parent=c) for sub in own]
     return rows
 
 
-def _condition_row(name: str, c: dict) -> list[str]:
-    snd, emp = c.get("sound", {}), c.get("empirical", {})
-    return [
-        name, c["verdict"], c.get("condition", ""),
-        f"{_fmt(snd.get('lhs'))} < {_fmt(snd.get('rhs'))}" if snd else f"{_fmt(c.get('lhs'))} vs {_fmt(c.get('rhs'))}",
-        f"{_fmt(emp.get('lhs'))} < {_fmt(emp.get('rhs'))}" if emp else "—",
-        _fmt(c.get("margin")),
-        ", ".join(c.get("decided_by", [])) or (c.get("reason") or ""),
-    ]
+# --------------------------------------------------------------------------- the headline and why
+
+#: What each route's relative margin measures the room of.
+_ROOM = {"tightening": ("the tube (tightening)", "Z (and K Z) must fit in X (and U')"),
+         "direct_invariance": ("the direct route",
+                               "its ultimate bound Z must fit in the region where the MPC law is linear")}
+
+
+def _headline(cert: dict) -> str:
+    """One line first: does the design meet ``--require`` (the exit code it implies), and if not, what is unmet."""
+    req = cert.get("require")
+    if req is None:
+        return "**NOT JUDGED**: no simulation, no requirement evaluated."
+    if req["satisfied"]:
+        conds = cert["conditions"]
+        by = [next((n for n in label.split(" or ") if conds.get(n, {}).get("verdict") == "certified"), label)
+              for label in req["conditions"]]
+        which = f" ({', '.join(by)})" if by else ""
+        return f"**CERTIFIED ({req['spec']})**: every required condition is certified{which} and there is no defect (exit 0)."
+    return f"**NOT CERTIFIED ({req['spec']})**: unmet: " + "; ".join(req["unmet"]) + " (exit 1)."
+
+
+def _unmet_conditions(cert: dict) -> list[str]:
+    """The conditions of the unmet items of ``--require`` (both of ``a or b``), in the requirement's order."""
+    req = cert.get("require") or {}
+    status = req.get("status") or {}
+    unmet_labels = {u.split(": ", 1)[0] for u in req.get("unmet", [])}
+    names = []
+    for label in req.get("conditions", []):
+        if status.get(label, "certified" if label not in unmet_labels else None) != "certified":
+            names += label.split(" or ")
+    return list(dict.fromkeys(names))
+
+
+def _part_reason(name: str, part: dict, parent: dict, cert: dict) -> str:
+    return _inequality_reason(part) or f"{name}: {_side_cell(part, 'sound', cert, parent)}"
+
+
+def _condition_reason(name: str, cert: dict) -> str:
+    """One clause: which number decides ``name`` and by how much."""
+    c = cert["conditions"].get(name)
+    title = _ROOM.get(name, (_title(name).split(" (")[0],))[0]
+    if c is None:
+        t = cert["sets"]["tightening"]
+        return f"{title}: {t.get('reason') or 'not proven'}" if name == "tightening" else f"{name} is not in the certificate"
+    if c.get("defect"):
+        return f"{title}: {c.get('reason', 'a defect')}"
+    verdict = "" if c["verdict"] == "refuted" else f" ({c['verdict']})"
+    margin = c.get("margin")
+    if name in _ROOM and _finite(margin) and margin < 0:
+        return f"{title}: {_ROOM[name][1]} and needs {1 - margin:.3g}x its room (relative margin {_fmt(margin)}){verdict}"
+    subs = c.get("sub_conditions", {})
+    if subs:
+        conds = cert["conditions"]
+        own = [k for k, p in subs.items() if p["verdict"] != "certified" and _shared(k, p, conds, name) is None]
+        shared = [t for k, p in subs.items() if p["verdict"] != "certified" and (t := _shared(k, p, conds, name))]
+        text = "; ".join(_part_reason(k, subs[k], c, cert) for k in own)
+        also = f"{'; and ' if text else ''}{_shared_phrase(shared)} not certified" if shared else ""
+        return f"{title}{verdict}: {text}{also}"
+    reason = _inequality_reason(c) or c.get("reason") or f"margin {_fmt(margin)}"
+    return f"{reason}{verdict}" if reason.startswith(title) else f"{title}{verdict}: {reason}"
+
+
+def _defect_reasons(cert: dict) -> list[str]:
+    req = cert.get("require") or {}
+    checks = ("no defect", "no tripwire breach", "no diverged run")
+    return [f"{u.split(': ', 1)[1]} (see DEFECTS)" for u in req.get("unmet", []) if u.split(": ", 1)[0] in checks
+            and ": " in u]
+
+
+def _frontier_conditions(cert: dict, frontier: dict | None) -> dict | None:
+    """``frontier.json``'s conditions when it is of this certificate's config, else None."""
+    if not frontier:
+        return None
+    sha = frontier.get("config_sha256")
+    if sha is not None and sha != cert["config_sha256"]:
+        return None
+    return frontier["scale"]["conditions"]
+
+
+def _frontier_shares(conditions: dict, names: list[str]) -> str:
+    """"up to 47.2 % of this disturbance by the direct route, up to 0.899 % by Proposition 1" (routes first)."""
+    names = sorted(names, key=lambda n: list(ROUTES).index(n) if n in ROUTES else len(ROUTES))
+    shares = [_frontier_share(n, conditions[n]) for n in names]
+    if shares:
+        shares[0] = re.sub(r"( %| tried)", r"\1 of this disturbance", shares[0], count=1)
+    return ", ".join(shares)
+
+
+def _frontier_share(name: str, entry: dict) -> str:
+    route = ROUTES.get(name, f"for {name}")
+    if entry.get("skipped"):
+        return f"not {route} ({entry['skipped']})"
+    if entry.get("largest_certified") is None:
+        return f"at no scale tried {route}"
+    bracket = entry.get("bracket") or [None, None]
+    least = "at least " if len(bracket) > 1 and bracket[1] is None else ""
+    return f"{least}up to {_percent(entry['largest_certified'])} {route}"
+
+
+def _knobs(names: list[str], cert: dict, frontier: dict | None) -> str:
+    """What would move the unmet conditions: by how much from ``frontier.json``, else which config keys."""
+    fr = _frontier_conditions(cert, frontier)
+    parts = []
+    measured = [n for n in names if fr and n in fr]
+    if measured:
+        parts.append(f"a smaller disturbance: certified {_frontier_shares(fr, measured)} (frontier.json)")
+        most = ((frontier.get("sensitivity") or {}).get("most_sensitive") or {})
+        parts += [f"the knob that moves the frontier of {n} most: {most[n]['change']} (x{most[n]['ratio']:.3g})"
+                  for n in measured if isinstance(most.get(n), dict) and _finite(most[n].get("ratio"))]
+    applies = {n for n in names if n not in _ROOM or _finite(cert["conditions"].get(n, {}).get("margin"))}
+    rest = [n for n in names if n not in measured and n in _KNOBS and n in applies]
+    parts += [f"for {n}, {_KNOBS[n]}" for n in rest]
+    if not fr and any(n in ROUTES for n in names):
+        parts.append("`deepmpc-verify frontier CONFIG` measures how much smaller the disturbance must be "
+                     "(with its frontier.json in this folder, the report says it here)")
+    return "; ".join(parts)
+
+
+def _why_lines(cert: dict, frontier: dict | None) -> list[str]:
+    """When not certified: the reason (which number decides, by how much) and what would move it."""
+    req = cert.get("require")
+    if not req or req["satisfied"]:
+        return []
+    names = _unmet_conditions(cert)
+    reasons = [_condition_reason(n, cert) for n in names] + _defect_reasons(cert)
+    out = ["**Why**: " + "; ".join(reasons) + "."] if reasons else []
+    knobs = _knobs(names, cert, frontier)
+    return out + ([f"**What would move it**: {knobs}."] if knobs else [])
+
+
+def _controller_line(cert: dict) -> str:
+    others = [n for n in cert.get("controllers", {}) if n != cert["controller"]]
+    also = f"; {', '.join(others)} {'is' if len(others) == 1 else 'are'} simulated for comparison" if others else ""
+    return (f"Certificate for controller: **{cert['controller']}** (every verdict and certified claim below is about "
+            f"this controller's design{also}). Config sha256 `{cert['config_sha256'][:16]}…`.")
+
+
+# --------------------------------------------------------------------------- what is proven, what is observed
+
+SUMMARY_TITLE = "What is proven and what is only observed"
+
+
+def _summary_items(cert: dict, frontier: dict | None) -> list[str]:
+    conds = cert["conditions"]
+    claims = cert.get("simulation", {}).get("claims", {})
+    proven = [n for n, c in conds.items() if c["verdict"] == "certified"]
+    items = ["**Proven** (sound: for every run the assumptions allow): " + (", ".join(proven) or "no condition")
+             + (f"; {sum(c['certified'] for c in claims.values())} of {len(claims)} claims along the trajectories, at "
+                "the steps their premises hold (see Claims along the trajectories)" if claims else "") + "."]
+    refused = [f"{n} ({c['verdict']})" for n, c in conds.items() if c["verdict"] != "certified"]
+    if refused:
+        items.append("**Not proven**: " + ", ".join(refused) + " (see Verdicts).")
+    items += _route_items(cert, frontier)
+    observed = _observed_item(cert)
+    if observed:
+        items.append(observed)
+    return items
+
+
+def _route_items(cert: dict, frontier: dict | None) -> list[str]:
+    """The direct route, the tube and the frontier, one item each."""
+    conds, out = cert["conditions"], []
+    d = conds.get("direct_invariance")
+    if d is not None:
+        entry = cert.get("simulation", {}).get("direct_invariance")
+        ran = f"; {entry['entered_runs']} of {entry['runs']} runs of {entry['controller']} entered S" if entry else ""
+        what = (": once x_t enters S it stays in S inside X, the MPC law is linear there, and x_t converges to Z"
+                if d["verdict"] == "certified" else "")
+        margin = f", margin {_fmt(d['margin'])}" if _finite(d.get("margin")) else ""
+        out.append(f"**Direct invariance route**: {d['verdict']}{margin}{what}{ran} (see Direct invariance route).")
+    t = cert["sets"]["tightening"]
+    tv = conds.get("tightening", {}).get("verdict") or ("feasible" if t["feasible"] else "infeasible")
+    out.append(f"**Tube** ({t['method']}): {tv}; the governor uses {cert['sets']['governor_uses']} (see Sets).")
+    fr = _frontier_conditions(cert, frontier)
+    if fr is not None:
+        out.append(f"**Frontier**: certified {_frontier_shares(fr, list(fr))} (see Frontier).")
+    elif frontier is not None:
+        out.append("**Frontier**: the frontier.json in this folder is of another config (its config_sha256 differs): "
+                   "not used.")
+    else:
+        out.append("**Frontier**: not computed (no frontier.json in this folder; `deepmpc-verify frontier CONFIG` "
+                   "computes it).")
+    return out
+
+
+def _observed_item(cert: dict) -> str | None:
+    sim = cert.get("simulation", {})
+    claims = {n: c for n, c in sim.get("claims", {}).items() if not c["certified"]}
+    if not claims:
+        return None
+    runs = sim.get("runs")
+    listed = ", ".join(f"{n} ({c['violated']} violations in {c['checked']} steps)" for n, c in sorted(claims.items()))
+    bounds = [f"{n}: P(a run violates it) at most {_stat_bound(c['statistical'])}"
+              for n, c in sorted(claims.items()) if c.get("statistical")]
+    return (f"**Only observed** (simulation{f' of {runs} runs per controller' if runs else ''}, not a proof): {listed}"
+            + (f"; statistical bounds, not proven: {'; '.join(bounds)} (see {STAT_TITLE})" if bounds else "") + ".")
+
+
+def _stat_bound(st: dict) -> str:
+    from .statistics import format_percent, format_up
+
+    upper = st["violation_probability_upper"]
+    if upper is None:
+        return "— (not checked on these runs)"
+    return f"{format_up(upper)} at {format_percent(st['confidence'])} confidence"
+
+
+# --------------------------------------------------------------------------- the frontier
+
+FRONTIER_TITLE = "Frontier (largest certified disturbance scale, frontier.json)"
+FRONTIER_HEADER = ["condition", "largest certified s", "bracket", "verdict at s = 1", "margin at s = 1", "status"]
+
+
+def _frontier_lines(cert: dict, frontier: dict) -> list[str]:
+    out = []
+    if _frontier_conditions(cert, frontier) is None:
+        out.append(f"computed for another config (config_sha256 `{frontier.get('config_sha256', '')[:16]}…`, this "
+                   f"certificate `{cert['config_sha256'][:16]}…`): not used in the headline")
+    if frontier.get("headline"):
+        out.append(frontier["headline"])
+    meaning = frontier["scale"].get("meaning")
+    if meaning:
+        out.append(f"s: {meaning}")
+    most = (frontier.get("sensitivity") or {}).get("most_sensitive") or {}
+    out += [f"{n}: the knob that moves its frontier most is {m['change']} (x{m['ratio']:.3g})"
+            for n, m in most.items() if isinstance(m, dict) and _finite(m.get("ratio"))]
+    return out
+
+
+def _frontier_rows(frontier: dict) -> list[list[str]]:
+    rows = []
+    for name, e in frontier["scale"]["conditions"].items():
+        status = e.get("skipped") or e.get("status") or ""
+        if e.get("non_monotone"):
+            status += f"; verdict not monotone in s at {_fmt(e['non_monotone'])} (the frontier is conservative)"
+        rows.append([name, _fmt(e["largest_certified"]), _fmt(e["bracket"]), _fmt(e.get("verdict_at_1")),
+                     _fmt(e.get("margin_at_1")), status])
+    return rows
+
+
+# --------------------------------------------------------------------------- legend
+
+LEGEND_TITLE = "Legend"
+LEGEND = [
+    ("**sound**: a value proven to bound the true constant (exact or outward-rounded arithmetic); a condition is "
+     "certified only with every constant at its sound side."),
+    ("**empirical**: a value attained by a witness (samples, simulated states): the true constant lies between the "
+     "empirical and the sound side."),
+    ("**gap**: sound / empirical, the conservatism of a constant (1: tight)."),
+    ("**margin**: right side minus left side of a condition, on the side that decided its verdict (positive: holds); "
+     "for the tube and the direct route the relative slack (room - need) / room of the tightest face (-3 means four "
+     "times the room is needed)."),
+    ("**—**: not available; the cell or the reason column says why (no sound value exists, a bound that does not "
+     "exist, a condition decided by a proof alone)."),
+    ("**certified**: holds with every constant at its sound side (a proof). **refuted**: fails even at the empirical "
+     "sides (no constants valid for this design satisfy it: the condition is false here, not only unproven). "
+     "**inconclusive**: neither; \"decided by\" names the constant whose sound/empirical gap decides."),
+    ("**defect**: a certified claim violated in simulation, or a sound side beaten by its own witness (tripwire): a "
+     "bug or a false stated assumption; any defect makes certify exit 1."),
+    ("**tolerance**: the slack a claim's inequality is checked with (solver and float rounding); a negative min slack "
+     "within it is not a violation."),
+    ("**claim**: an inequality checked at every simulated step; certified where all its premises are proven, only "
+     "observed elsewhere. **statistical bound**: an upper bound on the probability that a run violates a claim, over "
+     "the sampled initial states and noise (not proven, not a worst case)."),
+]
+
+
+# --------------------------------------------------------------------------- constants, claims, statistics
 
 
 #: The soundness ledger: every sound quantity, its proof, premises and the test that guards it.
@@ -250,19 +850,42 @@ def ledger_link(name: str) -> str:
     return f"{base}#{anchor}"
 
 
+CONSTANTS_INTRO = "The best possible value of each constant lies between its empirical and its sound side; `gap` is their ratio."
+CONSTANT_HEADER = ["constant", "sound", "empirical", "paper", "gap", "role", "method", "proof"]
+
+
 def _constant_rows(cert: dict) -> list[list[str]]:
     rows = []
     bad = set(cert.get("tripwire", {}).get("not_certifiable", []))
     for name, k in cert["constants"].items():
         sound = _fmt(k["sound"]) + (" (BREACHED)" if name in bad else "")
+        if k["sound"] is None:
+            sound = "—: " + _constant_reason(cert, name, "sound")
         rows.append([name, sound, _fmt(k["empirical"]), _fmt(k["paper"]), _fmt(k.get("gap")), k["role"], k["method"],
                      ledger_link(name)])
     return rows
 
 
-CONSTANT_HEADER = ["constant", "sound", "empirical", "paper", "gap", "role", "method", "proof"]
-CLAIM_HEADER = ["claim", "premises proven", "checked", "checked as certified", "violated", "min slack", "status",
-                "statement", "premises"]
+CLAIM_HEADER = ["claim", "certified (why not)", "checked", "checked as certified", "violated", "min slack",
+                "tolerance", "status", "statement", "premises"]
+
+
+def _claim_certified(c: dict) -> str:
+    if c["certified"]:
+        return "yes"
+    failing = [p["premise"] for p in c.get("premises", []) if not p["holds"]]
+    return "no: premise not proven: " + "; ".join(failing) if failing else "no: a premise is not proven"
+
+
+def _claim_status(c: dict) -> str:
+    if c.get("defect"):
+        return "DEFECT"
+    if c["violated"]:
+        return "violated where not certified"
+    slack = c["min_slack"]
+    if _finite(slack) and slack < 0:
+        return f"ok: within tolerance (min slack {_fmt(slack)} >= -tolerance)"
+    return "ok" if c["checked"] else "not checked"
 
 
 def _claim_rows(cert: dict) -> list[list[str]]:
@@ -271,11 +894,11 @@ def _claim_rows(cert: dict) -> list[list[str]]:
     order = sorted(claims, key=lambda n: (not claims[n].get("defect"), not claims[n]["certified"], n))
     for name in order:
         c = claims[name]
-        status = "DEFECT" if c.get("defect") else ("ok" if c["violated"] == 0 else "violated where not certified")
         premises = "; ".join([p["premise"] + ("" if p["holds"] else " (NOT proven)") for p in c.get("premises", [])]
                              + [f"per step: {p}" for p in c.get("step_premises", [])])
-        rows.append([name, "yes" if c["certified"] else "no", str(c["checked"]), str(c.get("certified_steps", "—")),
-                     str(c["violated"]), _fmt(c["min_slack"]), status, c["statement"], premises])
+        rows.append([name, _claim_certified(c), str(c["checked"]), str(c.get("certified_steps", "—")),
+                     str(c["violated"]), _fmt(c["min_slack"]), c.get("tolerance") or "— (not recorded)",
+                     _claim_status(c), c["statement"], premises])
     return rows
 
 
@@ -313,15 +936,39 @@ def _stat_row(label: str, ctrl: str, st: dict) -> list[str]:
     from .statistics import format_percent, format_up
 
     upper = st["violation_probability_upper"]
-    bound = "not checked on these runs" if upper is None else format_up(upper)
+    bound = "— (not checked on these runs)" if upper is None else format_up(upper)
     return [label, ctrl, str(st["runs"]), _fmt(st["violating_runs"]), format_percent(st["confidence"]), bound]
 
 
 def _stat_intro(cert: dict) -> str:
-    return (f"Exact one-sided Clopper-Pearson bounds over the independent Monte Carlo runs of {cert['controller']}, "
-            "for the claims the certificate does not prove at every step they are checked at: statements about the "
-            "sampled distribution of initial states and noise, not worst cases. Per controller: "
+    return (f"Not proofs: exact one-sided Clopper-Pearson upper bounds, over the independent Monte Carlo runs of "
+            f"{cert['controller']}, on the probability that a run violates a claim the certificate does not prove at "
+            "every step it is checked at. They are statements about the sampled distribution of initial states and "
+            "noise, not worst cases. Per controller: "
             "`simulation.claims.<name>.per_controller.<controller>.statistical` in certificate.json.")
+
+
+def _observed_rows(cert: dict) -> list[list[str]]:
+    ob = cert.get("simulation", {}).get("observed", {})
+    ub = ob.get("ultimate_bounds")
+    rows = []
+    if ub:
+        why = ub.get("not_proven")
+        proven_V = _fmt(ub["certified_V"]) if ub["certified_V"] is not None else f"not proven ({why})"
+        proven_x = _fmt(ub["certified_state_norm"]) if ub["certified_state_norm"] is not None else "not proven"
+        rows.append([f"max V_m(x_t), t >= {ub['from_step']}", _fmt(ub["observed_V"]), proven_V, _fmt(ub["conservatism_V"])])
+        rows.append([f"max |x_t|, t >= {ub['from_step']}", _fmt(ub["observed_state_norm"]), proven_x, _fmt(ub["conservatism_state_norm"])])
+        w_cert = ub["certified_w_prime"]
+        rows.append(["|g (u^a + h)|", _fmt(ub["observed_w_prime"]),
+                     f"{_fmt(w_cert)} ({ub.get('w_prime_basis', 'proven')})" if w_cert is not None else f"not proven ({ub.get('w_prime_basis')})",
+                     _fmt(w_cert / ub["observed_w_prime"] if (w_cert is not None and ub["observed_w_prime"]) else None)])
+    beta = ob.get("beta")
+    if beta:
+        sound = cert["constants"].get("beta", {}).get("sound")
+        proven = _fmt(sound) if sound is not None else "—: " + _constant_reason(cert, "beta", "sound")
+        rows.append(["beta (smallest consistent with the data)", _fmt(beta["value"]), proven,
+                     _fmt(sound / beta["value"]) if (sound is not None and beta["value"]) else "—"])
+    return rows
 
 
 def _sim_rows(sim: dict) -> list[list[str]]:
@@ -334,83 +981,43 @@ def _sim_rows(sim: dict) -> list[list[str]]:
             faults.append(f"trainer died in runs {c['trainer_died_runs']} (last weights kept)")
         if c.get("qp_fallbacks"):
             faults.append(f"{c['qp_fallbacks']} QP solves by the fallback solver")
-        rms = "—" if c["rms_state"] is None else f"{c['rms_state']:.4g} ± {_fmt(c['rms_state_std'], 2)}"
+        rms = "— (not finite)" if c["rms_state"] is None else f"{c['rms_state']:.4g} ± {_fmt(c['rms_state_std'], 2)}"
         rows.append([name, str(c["runs"]), rms, _fmt(c["max_state_violation"]),
                      _fmt(c["max_input_violation"]), _fmt(c["max_abs_u_a"]), str(c["retrainings_applied"]), "; ".join(faults) or "none"])
     return rows
+
+
+SIM_HEADER = ["controller", "runs", "RMS |x|", "max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"]
+#: Where the tightening's reason is printed (once); elsewhere a reference to it.
+TIGHTENING_REF = "why: the tightening row of Verdicts"
+
+
+def _tightening_reason(cert: dict) -> str | None:
+    """The tightening's reason when the verdicts table prints it (then nothing else does)."""
+    c = cert["conditions"].get("tightening")
+    return c.get("reason") if c else None
+
+
+def _sets_items(cert: dict) -> list[str]:
+    t = cert["sets"]["tightening"]
+    why = ""
+    if t.get("reason"):
+        why = f" ({TIGHTENING_REF})" if t["reason"] == _tightening_reason(cert) else f": {t['reason']}"
+    return [f"tightening ({t['method']}, {t.get('disturbance_set')}): **{'feasible' if t['feasible'] else 'infeasible'}**"
+            + why, f"the governor uses {cert['sets']['governor_uses']}"]
 
 
 def _choices(cert: dict, sim: dict | None, run: dict | None) -> list[str]:
     out = list((run or {}).get("choices", []))
     out += cert.get("notes", [])
     if sim:
-        for name, dsg in sim.get("design", {}).items():
+        for dsg in sim.get("design", {}).values():
             for note in dsg.get("notes", []):
                 out.append(note)
+    reason = _tightening_reason(cert)
+    if reason:
+        out = [note.replace(reason, TIGHTENING_REF) for note in out]
     return list(dict.fromkeys(out))
-
-
-def _observed_rows(cert: dict) -> list[list[str]]:
-    ob = cert.get("simulation", {}).get("observed", {})
-    ub = ob.get("ultimate_bounds")
-    rows = []
-    if ub:
-        why = ub.get("not_proven")
-        proven_V = _fmt(ub["certified_V"]) if ub["certified_V"] is not None else f"not proven ({why})"
-        proven_x = _fmt(ub["certified_state_norm"]) if ub["certified_state_norm"] is not None else "not proven"
-        rows.append(["max V_m(x_t), t >= %d" % ub["from_step"], _fmt(ub["observed_V"]), proven_V, _fmt(ub["conservatism_V"])])
-        rows.append(["max |x_t|, t >= %d" % ub["from_step"], _fmt(ub["observed_state_norm"]), proven_x, _fmt(ub["conservatism_state_norm"])])
-        w_cert = ub["certified_w_prime"]
-        rows.append(["|g (u^a + h)|", _fmt(ub["observed_w_prime"]),
-                     f"{_fmt(w_cert)} ({ub.get('w_prime_basis', 'proven')})" if w_cert is not None else f"not proven ({ub.get('w_prime_basis')})",
-                     _fmt(w_cert / ub["observed_w_prime"] if (w_cert is not None and ub["observed_w_prime"]) else None)])
-    beta = ob.get("beta")
-    if beta:
-        rows.append(["beta (smallest consistent with the data)", _fmt(beta["value"]), "—", "—"])
-    return rows
-
-
-def markdown(res: dict, figs: dict[str, Path]) -> str:
-    cert, sim, run = res["cert"], res["sim"], res["run"]
-    lines = [f"# Design report: {cert['name']}", ""]
-    lines += _summary_lines(cert, sim)
-    items = _defect_items(cert)
-    if items:
-        lines += ["", "## DEFECTS", ""] + [f"- {i}" for i in items]
-    assumed = _assumption_items(cert)
-    if assumed:
-        lines += ["", "## Assumptions (stated in the config, not proven)", ""] + [f"- {a}" for a in assumed]
-    req = _require_lines(cert)
-    if req:
-        lines += ["", f"## {REQUIRE_TITLE}", ""] + [f"- {line}" for line in req]
-    direct = _direct_lines(cert, sim)
-    if direct:
-        lines += ["", f"## {DIRECT_TITLE}", ""] + [f"- {line}" for line in direct]
-    lines += ["", "## Verdicts", "", _md_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert))]
-    lines += ["", "## Constants", "", "The best possible value of each constant lies between its empirical and its sound side; `gap` is their ratio.", "",
-              _md_table(CONSTANT_HEADER, [r[:-1] + [f"[ledger]({r[-1]})"] for r in _constant_rows(cert)])]
-    t = cert["sets"]["tightening"]
-    lines += ["", "## Sets", "", f"- tightening ({t['method']}, {t.get('disturbance_set')}): **{'feasible' if t['feasible'] else 'infeasible'}**"
-              + (f": {t['reason']}" if t.get("reason") else ""), f"- the governor uses {cert['sets']['governor_uses']}"]
-    if cert.get("simulation", {}).get("claims"):
-        lines += ["", "## Claims along the trajectories", "",
-                  _md_table(CLAIM_HEADER, _claim_rows(cert))]
-    stats = _stat_rows(cert)
-    if stats:
-        lines += ["", f"## {STAT_TITLE}", "", _stat_intro(cert), "", _md_table(STAT_HEADER, stats)]
-    ob = _observed_rows(cert)
-    if ob:
-        lines += ["", "## Observed against certified", "", _md_table(["quantity", "observed", "proven", "conservatism"], ob)]
-    if sim:
-        lines += ["", "## Closed loop", "", _md_table(["controller", "runs", "RMS |x|", "max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"], _sim_rows(sim))]
-    for key, title in (("fig_states", "The paper's figure"), ("fig_phase", "Phase plane"), ("fig_value", "Value function"),
-                       ("fig_inputs", "Inputs and adaptive inputs"), ("fig_learned", "Learned uncertainty")):
-        if key in figs:
-            lines += ["", f"## {title}", "", f"![{title}]({figs[key].name})"]
-    choices = _choices(cert, sim, run)
-    if choices:
-        lines += ["", "## Choices made where the paper is silent", ""] + [f"- {c}" for c in choices]
-    return "\n".join(lines) + "\n"
 
 
 def _defect_items(cert: dict) -> list[str]:
@@ -438,16 +1045,6 @@ def _assumption_items(cert: dict) -> list[str]:
     return out
 
 
-def _headline(cert: dict) -> str:
-    """One line first: does the design meet ``--require`` (the exit code it implies), and if not, why."""
-    req = cert.get("require")
-    if req is None:
-        return "**NOT JUDGED**: no simulation, no requirement evaluated."
-    if req["satisfied"]:
-        return f"**CERTIFIED ({req['spec']})**: every required condition is certified and there is no defect (exit 0)."
-    return f"**NOT CERTIFIED ({req['spec']})**: " + "; ".join(req["unmet"]) + " (exit 1)."
-
-
 def _direct_lines(cert: dict, sim: dict | None) -> list[str]:
     """The direct invariance route: verdict, margin, S and Z per state, when each run entered S."""
     d = cert["conditions"].get("direct_invariance")
@@ -471,32 +1068,147 @@ def _direct_lines(cert: dict, sim: dict | None) -> list[str]:
     return out
 
 
-def _summary_lines(cert: dict, sim: dict | None) -> list[str]:
-    v = cert["verdicts"]
-    out = [_headline(cert), "",
-           f"Controller certified: **{cert['controller']}**. Config sha256 `{cert['config_sha256'][:16]}…`.", ""]
-    out.append("; ".join(f"{k}: **{val}**" for k, val in v.items()))
-    if sim:
-        comp = sim.get("comparison", {})
-        if comp:
-            out += ["", "; ".join(f"{k.replace('_', ' ')}: " + (f"{100 * val:.1f} %" if val is not None else "not finite")
-                                  for k, val in comp.items())]
+# --------------------------------------------------------------------------- the document
+
+#: The figures, in the report's order.
+FIGURES = (("fig_states", "The paper's figure"), ("fig_phase", "Phase plane"), ("fig_value", "Value function"),
+           ("fig_inputs", "Inputs and adaptive inputs"), ("fig_learned", "Learned uncertainty"))
+
+
+def _section(title: str, *blocks) -> list[tuple]:
+    return [("h2", title), *blocks]
+
+
+def _top_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[tuple]:
+    """The headline area: the verdict and its exit code, why and what would move it, then the summary."""
+    out = [("h1", f"Design report: {cert['name']}"), ("p", _headline(cert))]
+    out += [("p", line) for line in _why_lines(cert, frontier)]
+    out += [("p", _controller_line(cert)), ("p", "; ".join(f"{k}: **{v}**" for k, v in cert["verdicts"].items()))]
+    comp = (sim or {}).get("comparison", {})
+    if comp:
+        out.append(("p", "; ".join(f"{k.replace('_', ' ')}: " + (f"{100 * v:.1f} %" if v is not None else "not finite")
+                                   for k, v in comp.items())))
+    return out + _section(SUMMARY_TITLE, ("ul", _summary_items(cert, frontier)))
+
+
+def _route_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[tuple]:
+    """Defects, stated assumptions, the requirement, the direct route and the frontier: what the headline rests on."""
+    out = []
+    items = _defect_items(cert)
+    if items:
+        out.append(("defects", items))
+    assumed = _assumption_items(cert)
+    if assumed:
+        out += _section("Assumptions (stated in the config, not proven)", ("ul", assumed))
+    req = _require_lines(cert)
+    if req:
+        out += _section(REQUIRE_TITLE, ("ul", req))
+    direct = _direct_lines(cert, sim)
+    if direct:
+        out += _section(DIRECT_TITLE, ("ul", direct))
+    if frontier:
+        out += _section(FRONTIER_TITLE, ("ul", _frontier_lines(cert, frontier)),
+                        ("table", FRONTIER_HEADER, _frontier_rows(frontier), {}))
     return out
 
 
-def _md_table(header: list[str], rows: list[list[str]]) -> str:
-    esc = lambda s: str(s).replace("|", "\\|").replace("\n", " ")  # noqa: E731
+def _table_blocks(cert: dict, sim: dict | None) -> list[tuple]:
+    direct = "direct_invariance" in cert["conditions"]
+    out = _section(LEGEND_TITLE, ("ul", LEGEND))
+    out += _section("Verdicts", ("table", VERDICT_HEADER, _verdict_rows(cert, direct), {"verdict_col": 1}))
+    out += _section("Constants", ("p", CONSTANTS_INTRO),
+                    ("table", CONSTANT_HEADER, _constant_rows(cert), {"link_col": 7}))
+    out += _section("Sets", ("ul", _sets_items(cert)))
+    if cert.get("simulation", {}).get("claims"):
+        out += _section("Claims along the trajectories", ("table", CLAIM_HEADER, _claim_rows(cert), {}))
+    stats = _stat_rows(cert)
+    if stats:
+        out += _section(STAT_TITLE, ("p", _stat_intro(cert)), ("table", STAT_HEADER, stats, {}))
+    ob = _observed_rows(cert)
+    if ob:
+        out += _section("Observed against certified",
+                        ("table", ["quantity", "observed", "proven", "conservatism"], ob, {}))
+    if sim:
+        out += _section("Closed loop", ("table", SIM_HEADER, _sim_rows(sim), {}))
+    return out
+
+
+def report_blocks(res: dict, figs: dict[str, Path]) -> list[tuple]:
+    """The report as blocks (``("h1"|"h2"|"p", text)``, ``("ul", items)``, ``("table", header, rows, opts)``,
+    ``("defects", items)``, ``("img", title, path)``), rendered by :func:`markdown` and :func:`html_report`."""
+    cert, sim, run, frontier = res["cert"], res["sim"], res["run"], res.get("frontier")
+    out = _top_blocks(cert, sim, frontier) + _route_blocks(cert, sim, frontier) + _table_blocks(cert, sim)
+    for key, title in FIGURES:
+        if key in figs:
+            out += _section(title, ("img", title, figs[key]))
+    choices = _choices(cert, sim, run)
+    if choices:
+        out += _section("Choices made where the paper is silent", ("ul", choices))
+    return out
+
+
+def _md_cell(s) -> str:
+    return paper_names(str(s)).replace("|", "\\|").replace("\n", " ")
+
+
+def _md_table(header: list[str], rows: list[list[str]], link_col: int | None = None) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(esc(c) for c in r) + " |" for r in rows]
+    out += ["| " + " | ".join(f"[ledger]({c})" if i == link_col else _md_cell(c) for i, c in enumerate(r)) + " |"
+            for r in rows]
     return "\n".join(out)
 
 
+def _md_block(b: tuple) -> str:
+    kind = b[0]
+    if kind == "h1":
+        return f"# {paper_names(b[1])}"
+    if kind == "h2":
+        return f"## {paper_names(b[1])}"
+    if kind == "p":
+        return paper_names(b[1])
+    if kind == "ul":
+        return "\n".join(f"- {paper_names(i)}" for i in b[1])
+    if kind == "defects":
+        return "## DEFECTS\n\n" + "\n".join(f"- {paper_names(i)}" for i in b[1])
+    if kind == "img":
+        return f"![{b[1]}]({b[2].name})"
+    return _md_table(b[1], b[2], b[3].get("link_col"))
+
+
+def markdown(res: dict, figs: dict[str, Path]) -> str:
+    """``report.md``: the blocks of :func:`report_blocks`, every text through :func:`paper_names`."""
+    return "\n\n".join(_md_block(b) for b in report_blocks(res, figs)) + "\n"
+
+
+#: A number in a text: kept on one line in HTML (``1.000e-06`` never wraps after its ``-``).
+_NUMBER = re.compile(r"(?<![\w.#&])-?\d+(?:\.\d+)?(?:e[-+]?\d+)?(?:x(?!\w)| ?%)?(?!\w|\.\d)")
+
+
+def _numbers(escaped: str) -> str:
+    return _NUMBER.sub(lambda m: f'<span class="num">{m.group(0)}</span>', escaped)
+
+
+def _h(text) -> str:
+    """Plain text as HTML: the paper's names, escaped, numbers unbreakable."""
+    return _numbers(html.escape(paper_names(str(text))))
+
+
+def _inline_html(line: str) -> str:
+    """A line of the markdown report in HTML: escaped, ``**bold**`` as ``<b>``, backticks as ``<code>``."""
+    esc = html.escape(paper_names(line))
+    while esc.count("**") >= 2:
+        esc = esc.replace("**", "<b>", 1).replace("**", "</b>", 1)
+    while esc.count("`") >= 2:
+        esc = esc.replace("`", "<code>", 1).replace("`", "</code>", 1)
+    return _numbers(esc)
+
+
 def _html_table(header: list[str], rows: list[list[str]], verdict_col: int | None = None, link_col: int | None = None) -> str:
-    out = ["<table><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr></thead><tbody>"]
+    out = ["<table><thead><tr>" + "".join(f"<th>{_h(h)}</th>" for h in header) + "</tr></thead><tbody>"]
     for r in rows:
         cells = []
         for i, c in enumerate(r):
-            text = html.escape(str(c))
+            text = _h(c)
             if i == verdict_col and c in VERDICT_COLORS:
                 text = f'<span class="badge" style="background:{VERDICT_COLORS[c]}">{text}</span>'
             if c == "DEFECT":
@@ -515,66 +1227,32 @@ h1{font-size:1.6em}h2{font-size:1.25em;margin-top:1.8em;border-bottom:1px solid 
 table{border-collapse:collapse;font-size:.82em;width:100%;margin:.5em 0}th,td{border:1px solid #d0d7de;padding:3px 6px;vertical-align:top;text-align:left}
 th{background:#f6f8fa}.badge{color:#fff;border-radius:4px;padding:1px 6px;font-weight:600}
 img{max-width:100%;border:1px solid #d0d7de;margin:.4em 0}.defect{background:#ffebe9;border:2px solid #cf222e;padding:.6em 1em}
-code{background:#f6f8fa;padding:0 3px}
+code{background:#f6f8fa;padding:0 3px}.num{white-space:nowrap}
 """
 
 
-def _inline_html(line: str) -> str:
-    """A line of the markdown report in HTML: escaped, ``**bold**`` as ``<b>``, backticks as ``<code>``."""
-    esc = html.escape(line)
-    while esc.count("**") >= 2:
-        esc = esc.replace("**", "<b>", 1).replace("**", "</b>", 1)
-    while esc.count("`") >= 2:
-        esc = esc.replace("`", "<code>", 1).replace("`", "</code>", 1)
-    return esc
+def _html_block(b: tuple) -> str:
+    kind = b[0]
+    if kind in ("h1", "h2"):
+        return f"<{kind}>{_h(b[1])}</{kind}>"
+    if kind == "p":
+        return f"<p>{_inline_html(b[1])}</p>"
+    if kind == "ul":
+        return "<ul>" + "".join(f"<li>{_inline_html(i)}</li>" for i in b[1]) + "</ul>"
+    if kind == "defects":
+        return "<div class='defect'><h2>DEFECTS</h2><ul>" + "".join(f"<li>{_h(i)}</li>" for i in b[1]) + "</ul></div>"
+    if kind == "img":
+        data = base64.b64encode(b[2].read_bytes()).decode()
+        return f"<img alt='{html.escape(b[1], quote=True)}' src='data:image/png;base64,{data}'>"
+    return _html_table(b[1], b[2], b[3].get("verdict_col"), b[3].get("link_col"))
 
 
 def html_report(res: dict, figs: dict[str, Path]) -> str:
-    cert, sim, run = res["cert"], res["sim"], res["run"]
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Design report: {html.escape(cert['name'])}</title>",
-             f"<style>{CSS}</style></head><body>", f"<h1>Design report: {html.escape(cert['name'])}</h1>"]
-    for line in _summary_lines(cert, sim):
-        if line:
-            parts.append(f"<p>{_inline_html(line)}</p>")
-    claims = cert.get("simulation", {}).get("claims", {})
-    items = _defect_items(cert)
-    if items:
-        parts.append("<div class='defect'><h2>DEFECTS</h2><ul>" + "".join(f"<li>{html.escape(i)}</li>" for i in items) + "</ul></div>")
-    assumed = _assumption_items(cert)
-    if assumed:
-        parts.append("<h2>Assumptions (stated in the config, not proven)</h2><ul>"
-                     + "".join(f"<li>{html.escape(a)}</li>" for a in assumed) + "</ul>")
-    req = _require_lines(cert)
-    if req:
-        parts.append(f"<h2>{REQUIRE_TITLE}</h2><ul>" + "".join(f"<li>{_inline_html(line)}</li>" for line in req) + "</ul>")
-    direct = _direct_lines(cert, sim)
-    if direct:
-        parts.append(f"<h2>{DIRECT_TITLE}</h2><ul>" + "".join(f"<li>{_inline_html(line)}</li>" for line in direct) + "</ul>")
-    parts += ["<h2>Verdicts</h2>", _html_table(["condition", "verdict", "statement", "sound sides", "empirical sides", "margin", "decided by / reason"], _verdict_rows(cert), 1)]
-    parts += ["<h2>Constants</h2><p>The best possible value of each constant lies between its empirical and its sound side; <code>gap</code> is their ratio.</p>",
-              _html_table(CONSTANT_HEADER, _constant_rows(cert), link_col=7)]
-    t = cert["sets"]["tightening"]
-    parts.append(f"<h2>Sets</h2><p>Tightening ({html.escape(t['method'])}, {html.escape(str(t.get('disturbance_set')))}): "
-                 f"<b>{'feasible' if t['feasible'] else 'infeasible'}</b>{': ' + html.escape(t['reason']) if t.get('reason') else ''}. "
-                 f"The governor uses {html.escape(cert['sets']['governor_uses'])}.</p>")
-    if claims:
-        parts += ["<h2>Claims along the trajectories</h2>", _html_table(CLAIM_HEADER, _claim_rows(cert))]
-    stats = _stat_rows(cert)
-    if stats:
-        parts += [f"<h2>{STAT_TITLE}</h2>", f"<p>{_inline_html(_stat_intro(cert))}</p>", _html_table(STAT_HEADER, stats)]
-    ob = _observed_rows(cert)
-    if ob:
-        parts += ["<h2>Observed against certified</h2>", _html_table(["quantity", "observed", "proven", "conservatism"], ob)]
-    if sim:
-        parts += ["<h2>Closed loop</h2>", _html_table(["controller", "runs", "RMS |x|", "max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"], _sim_rows(sim))]
-    for key, title in (("fig_states", "The paper's figure"), ("fig_phase", "Phase plane"), ("fig_value", "Value function"),
-                       ("fig_inputs", "Inputs and adaptive inputs"), ("fig_learned", "Learned uncertainty")):
-        if key in figs:
-            data = base64.b64encode(figs[key].read_bytes()).decode()
-            parts.append(f"<h2>{title}</h2><img alt='{title}' src='data:image/png;base64,{data}'>")
-    choices = _choices(cert, sim, run)
-    if choices:
-        parts.append("<h2>Choices made where the paper is silent</h2><ul>" + "".join(f"<li>{html.escape(c)}</li>" for c in choices) + "</ul>")
+    """``report.html``, self-contained (figures inline): the same blocks as :func:`markdown`."""
+    title = html.escape(f"Design report: {res['cert']['name']}")
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{title}</title>",
+             f"<style>{CSS}</style></head><body>"]
+    parts += [_html_block(b) for b in report_blocks(res, figs)]
     parts.append("</body></html>")
     return "\n".join(parts)
 
