@@ -86,6 +86,14 @@ def _switch_lines(ax, switches, dt, t_end) -> int:
     return n
 
 
+def _title(ax, head: str, sub: str = "", width: int = 100) -> None:
+    """A panel title, the second part wrapped below the first (no number split from its unit)."""
+    text = textwrap.fill(head, width)
+    if sub:
+        text += "\n" + textwrap.fill(sub.replace(" %", "\u00a0%"), width + 20)
+    ax.set_title(text, fontsize=9)
+
+
 def _finite_limits(*arrays, pad: float = 0.08, include: tuple[float, ...] = ()) -> tuple[float, float] | None:
     vals = [np.asarray(a, dtype=float).ravel() for a in arrays] + [np.asarray(include, dtype=float)]
     v = np.concatenate(vals)
@@ -228,6 +236,14 @@ def paper_figure(arrays: dict, names: list[str], switches: list[int], dt: float 
     Limits follow the data; switch lines are drawn (and mentioned) only when there are switches.
     """
     plt = _plt()
+    fig = _paper(plt, arrays, names, switches, dt, state_name, x_bounds, rms)
+    _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float | None,
+           state_name: str, x_bounds: tuple[float, float], rms: dict[str, float]):
     have_pair = "deep" in names and "shallow" in names and "x_ref" in arrays["deep"] and "x_ref" in arrays["shallow"]
     has_ref = all("x_ref" in arrays[n] for n in names)
     nrows = 1 + has_ref + have_pair
@@ -243,11 +259,11 @@ def paper_figure(arrays: dict, names: list[str], switches: list[int], dt: float 
         t, tlabel = _time(x.shape[1], dt)
         t_end = max(t_end, float(t[-1]))
         r = rms.get(n)
-        parts = [f"RMS |x| {r:.4f}" if (r is not None and np.isfinite(r)) else "diverged"]
+        parts = [f"RMS |x| {r:.3g}" if (r is not None and np.isfinite(r)) else "diverged"]
         if has_ref:
             tr = track_rms[n][np.isfinite(track_rms[n])]
             if tr.size:
-                parts.append(f"RMS |x - x^r| {tr.mean():.4f}")
+                parts.append(f"RMS |x - x^r| {tr.mean():.3g}")
         _, lo, hi = _band(ax, t, x, COLORS.get(n), f"{LABELS.get(n, n)} ({', '.join(parts)})", **STYLES.get(n, {}))
         shown += [lo, hi]
     lo_x, hi_x = x_bounds
@@ -266,8 +282,7 @@ def paper_figure(arrays: dict, names: list[str], switches: list[int], dt: float 
                                                                  else " (outside the axis: the runs stay well inside)")
     if nsw:
         note += f"; dotted lines: the {nsw} switches of the uncertainty"
-    ax.set_title(f"{state_name} over time: mean and 10-90 % band over {x.shape[0]} run(s)", fontsize=10)
-    ax.text(0.01, 0.03, note, transform=ax.transAxes, fontsize=7, color="0.3")
+    _title(ax, f"{state_name} over time: mean and 10-90 % band over {x.shape[0]} run(s)", note)
     ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
     k = 1
     if has_ref:
@@ -279,11 +294,20 @@ def paper_figure(arrays: dict, names: list[str], switches: list[int], dt: float 
             t, _ = _time(e.shape[1], dt)
             _, lo, hi = _band(ax, t, e, COLORS.get(n), LABELS.get(n, n), **STYLES.get(n, {}))
             shown += [lo, hi]
-        lim = _finite_limits(*shown, include=(0.0,))
-        if lim:
-            ax.set_ylim(max(lim[0], 0.0) if lim[0] < 0 < lim[1] else lim[0], lim[1])
+        pos = np.concatenate([np.ravel(v)[1:] for v in shown])
+        pos = pos[np.isfinite(pos) & (pos > 0)]
+        means = [float(np.mean(v[np.isfinite(v)])) for v in track_rms.values() if np.isfinite(v).any()]
+        logscale = pos.size > 0 and len(means) > 1 and min(means) > 0 and max(means) > 5 * min(means)
+        if logscale:  # tube's error far above the learners': a log axis shows both
+            ax.set_yscale("log")
+            ax.set_ylim(max(pos.min(), 1e-3 * pos.max()) / 1.5, pos.max() * 1.5)
+        else:
+            lim = _finite_limits(*shown, include=(0.0,))
+            if lim:
+                ax.set_ylim(max(lim[0], 0.0), lim[1])
         ax.set_ylabel("|x_t - x^r_t|")
-        ax.set_title("Tracking error of the governor's reference x^r (what the controllers differ in)", fontsize=10)
+        _title(ax, "Tracking error |x_t - x^r_t| of the governor's reference x^r" + (" (log axis)" if logscale else ""),
+               "what the controllers differ in: |x_t| is dominated by the governor's transient, the same for all")
         ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
     if have_pair:
         ax = axes[k]
@@ -298,14 +322,13 @@ def paper_figure(arrays: dict, names: list[str], switches: list[int], dt: float 
         if lim:
             ax.set_ylim(*lim)
         ds = deep_vs_shallow(arrays)
-        ax.set_title(textwrap.fill(f"Deep - shallow, paired by run: RMS tracking error {ds['verdict']}", 110), fontsize=9)
+        _title(ax, "Deep - shallow of |x_t|, paired by run (run r of both sees the same noise)",
+               f"RMS tracking error: {ds['verdict']}")
         ax.set_ylabel("deep - shallow\n|x_t|")
         ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
     axes[-1].set_xlabel(tlabel)
     fig.suptitle("Deep MPC against shallow and tube MPC", fontsize=11)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return fig
 def inputs_figure(arrays: dict, names: list[str], dt: float | None, u_max: np.ndarray,
                   ua_max: dict[str, np.ndarray], input_names: list[str], path: Path) -> Path:
     """Applied input ``u`` and adaptive input ``u^a`` per controller, with the bounds."""
@@ -902,7 +925,14 @@ def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Pa
     A level far above the values (more than four decades) is named in the legend, not drawn.
     """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(8.4, 3.7), layout="constrained")
+    fig = _value(plt, arr, name, cert, meta)
+    _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def _value(plt, arr: dict, name: str, cert: dict, meta: dict):
+    fig, ax = plt.subplots(figsize=(9.6, 3.9), layout="constrained")
     V = np.asarray(arr["V"], dtype=float)
     t, tlabel = _time(V.shape[1], meta["dt"])
     Vs, ts = V[:, 1:], t[1:]
@@ -919,7 +949,7 @@ def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Pa
     p1 = cert["conditions"]["proposition1"]["verdict"]
     status = "proven" if p1 == "certified" else f"not proven: Proposition 1 {p1}"
     top = vmax
-    far = 1e4 * vmax
+    far = 1e4 * max(vmax, c if c is not None and np.isfinite(c) else 0.0)
     for level, color, ls, what, sym in ((c, "C2", "-", "invariant tube", "c"), (cbar, "C3", "-.", "attractive tube", "c_bar")):
         if level is None or not np.isfinite(level):
             ax.plot([], [], " ", label=f"{sym}: no sound value ({what})")
@@ -928,7 +958,7 @@ def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Pa
             top = max(top, level)
         else:
             ax.plot([], [], " ", label=f"{sym} = {level:.3g} ({what}, {status}): "
-                                       f"{math.log10(level / vmax):.0f} decades above the values, not drawn")
+                                       f"{math.log10(level / vmax):.0f} decades above the largest value, not drawn")
     ng = meta["governor_horizon"]
     ax.axvline(ng * meta["dt"] if meta["dt"] else ng, color="0.4", ls=":", lw=0.9, label="reference reaches 0")
     ax.set_ylim(vmin / 2, top * 3)
@@ -937,9 +967,8 @@ def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Pa
     ax.set_ylabel("V_m(x_t)")
     first = f"t = {ts[0]:.3g} s" if meta["dt"] else "step 1"
     sub = (f"from {first} on: V_m(x_0) ~ 0 since the governor's reference starts at x_0"
-           + (f"; {below} value(s) below {vmin:.2g} (1e-6 of the largest) off the axis" if below else ""))
-    ax.set_title(f"Value function along the runs ({LABELS.get(name, name)})\n{sub}", fontsize=9.5)
-    ax.legend(fontsize=7, loc="best", framealpha=0.9)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+           + (f"; {below} value(s) below {vmin:.2g} (1e-6 of the largest) are off the axis" if below else ""))
+    _title(ax, f"Value function along the runs ({LABELS.get(name, name)})", sub, width=80)
+    h, lab = ax.get_legend_handles_labels()
+    fig.legend(h, [textwrap.fill(v, 40) for v in lab], fontsize=7, loc="outside right upper", framealpha=0.9)
+    return fig
