@@ -90,7 +90,7 @@ def _title(ax, head: str, sub: str = "", width: int = 100) -> None:
     """A panel title, the second part wrapped below the first (no number split from its unit)."""
     text = textwrap.fill(head, width)
     if sub:
-        text += "\n" + textwrap.fill(sub.replace(" %", "\u00a0%"), width + 20)
+        text += "\n" + textwrap.fill(sub.replace(" %", "\u00a0%"), width + 5)
     ax.set_title(text, fontsize=9)
 
 
