@@ -459,7 +459,7 @@ def _side_cell(c: dict, side: str, cert: dict, parent: dict | None = None, name:
             return _proof_cell(name, c, cert)
         if "beta" in str(c.get("condition", "")) and _finite(c.get("lhs")):
             return f"smallest beta consistent with the simulated data: {_fmt(c['lhs'])}"
-        return "— (decided by a proof: no empirical side)"
+        return "— (proof only)"
     lhs, rhs = ev.get("lhs"), ev.get("rhs")
     holds = {True: "holds", False: "fails", None: "undecided"}[ev.get("holds")]
     if _finite(lhs) and _finite(rhs):
@@ -888,6 +888,20 @@ def _claim_status(c: dict) -> str:
     return "ok" if c["checked"] else "not checked"
 
 
+def _short_tolerance(tol: str | None) -> str:
+    """``"1e-07 relative (max(1, |scale|))"`` as ``"1e-07 relative"`` (:func:`_claims_intro` spells it out)."""
+    return tol.split(" (", 1)[0] if tol else "— (not recorded)"
+
+
+def _claims_intro(cert: dict) -> str:
+    """The tolerances of the claims, spelled out once."""
+    tols = sorted({c["tolerance"] for c in cert.get("simulation", {}).get("claims", {}).values() if c.get("tolerance")})
+    spelled = "; ".join(f"`{_short_tolerance(t)}` is {t}" for t in tols)
+    return ("Each claim is an inequality checked at every simulated step of every controller, with the tolerance of "
+            "its row (solver and float rounding): a slack above -tolerance is not a violation"
+            + (f" ({spelled}, with scale the claim's bound, e.g. u_max)" if spelled else "") + ".")
+
+
 def _claim_rows(cert: dict) -> list[list[str]]:
     claims = cert.get("simulation", {}).get("claims", {})
     rows = []
@@ -897,7 +911,7 @@ def _claim_rows(cert: dict) -> list[list[str]]:
         premises = "; ".join([p["premise"] + ("" if p["holds"] else " (NOT proven)") for p in c.get("premises", [])]
                              + [f"per step: {p}" for p in c.get("step_premises", [])])
         rows.append([name, _claim_certified(c), str(c["checked"]), str(c.get("certified_steps", "—")),
-                     str(c["violated"]), _fmt(c["min_slack"]), c.get("tolerance") or "— (not recorded)",
+                     str(c["violated"]), _fmt(c["min_slack"]), _short_tolerance(c.get("tolerance")),
                      _claim_status(c), c["statement"], premises])
     return rows
 
@@ -1120,7 +1134,8 @@ def _table_blocks(cert: dict, sim: dict | None) -> list[tuple]:
                     ("table", CONSTANT_HEADER, _constant_rows(cert), {"link_col": 7}))
     out += _section("Sets", ("ul", _sets_items(cert)))
     if cert.get("simulation", {}).get("claims"):
-        out += _section("Claims along the trajectories", ("table", CLAIM_HEADER, _claim_rows(cert), {}))
+        out += _section("Claims along the trajectories", ("p", _claims_intro(cert)),
+                        ("table", CLAIM_HEADER, _claim_rows(cert), {}))
     stats = _stat_rows(cert)
     if stats:
         out += _section(STAT_TITLE, ("p", _stat_intro(cert)), ("table", STAT_HEADER, stats, {}))
@@ -1181,7 +1196,7 @@ def markdown(res: dict, figs: dict[str, Path]) -> str:
 
 
 #: A number in a text: kept on one line in HTML (``1.000e-06`` never wraps after its ``-``).
-_NUMBER = re.compile(r"(?<![\w.#&])-?\d+(?:\.\d+)?(?:e[-+]?\d+)?(?:x(?!\w)| ?%)?(?!\w|\.\d)")
+_NUMBER = re.compile(r"(?<![\w.#&])(?:-?\d+(?:\.\d+)?(?:e[-+]?\d+)?(?:x(?!\w)| ?%)?|-inf)(?!\w|\.\d)")
 
 
 def _numbers(escaped: str) -> str:

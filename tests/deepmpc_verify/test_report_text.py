@@ -204,8 +204,9 @@ def test_claims_state_their_tolerance_and_why_one_is_not_certified(res):
     header = table.split("\n| ", 2)[1]
     assert "tolerance" in header and "certified (why not)" in header
     later = next(ln for ln in table.splitlines() if ln.startswith("| later_inputs |"))
-    tol = res["cert"]["simulation"]["claims"]["later_inputs"]["tolerance"].replace("|", "\\|")
-    assert tol in later and "ok: within tolerance (min slack -4.400e-16" in later
+    tol = res["cert"]["simulation"]["claims"]["later_inputs"]["tolerance"]
+    assert f"| {tol.split(' (')[0]} |" in later and "ok: within tolerance (min slack -4.400e-16" in later
+    assert f"is {tol}" in table.split("\n| ", 1)[0]  # spelled out once, above the table
     x = next(ln for ln in table.splitlines() if ln.startswith("| x_in_X |"))
     failing = [p["premise"] for p in res["cert"]["simulation"]["claims"]["x_in_X"]["premises"] if not p["holds"]]
     assert failing and f"no: premise not proven: {failing[0]}" in x
