@@ -985,6 +985,21 @@ def _observed_rows(cert: dict) -> list[list[str]]:
     return rows
 
 
+def _rms(c: dict, key: str) -> str:
+    if key not in c:
+        return "— (not recorded)"
+    return "— (not finite)" if c[key] is None else f"{c[key]:.4g} ± {_fmt(c.get(key + '_std'), 2)}"
+
+
+def _tracking(sim: dict) -> bool:
+    return any("rms_tracking" in c for c in sim["controllers"].values())
+
+
+def _sim_header(sim: dict) -> list[str]:
+    head = ["controller", "runs", "RMS |x|"] + (["RMS |x - x^r|"] if _tracking(sim) else [])
+    return head + ["max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"]
+
+
 def _sim_rows(sim: dict) -> list[list[str]]:
     rows = []
     for name, c in sim["controllers"].items():
@@ -995,13 +1010,19 @@ def _sim_rows(sim: dict) -> list[list[str]]:
             faults.append(f"trainer died in runs {c['trainer_died_runs']} (last weights kept)")
         if c.get("qp_fallbacks"):
             faults.append(f"{c['qp_fallbacks']} QP solves by the fallback solver")
-        rms = "— (not finite)" if c["rms_state"] is None else f"{c['rms_state']:.4g} ± {_fmt(c['rms_state_std'], 2)}"
-        rows.append([name, str(c["runs"]), rms, _fmt(c["max_state_violation"]),
-                     _fmt(c["max_input_violation"]), _fmt(c["max_abs_u_a"]), str(c["retrainings_applied"]), "; ".join(faults) or "none"])
+        rms = [_rms(c, "rms_state")] + ([_rms(c, "rms_tracking")] if _tracking(sim) else [])
+        rows.append([name, str(c["runs"]), *rms, _fmt(c["max_state_violation"]),
+                     _fmt(c["max_input_violation"]), _fmt(c["max_abs_u_a"]), str(c["retrainings_applied"]),
+                     "; ".join(faults) or "none"])
     return rows
 
 
-SIM_HEADER = ["controller", "runs", "RMS |x|", "max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"]
+#: What the closed-loop table's RMS columns measure.
+SIM_INTRO = ("RMS over the steps of each run, mean ± standard deviation over the runs. RMS |x| includes the "
+             "transient the reference governor plans (x^r starts at x_0); RMS |x - x^r| is the error of tracking that "
+             "reference.")
+
+
 #: Where the tightening's reason is printed (once); elsewhere a reference to it.
 TIGHTENING_REF = "why: the tightening row of Verdicts"
 
@@ -1144,7 +1165,8 @@ def _table_blocks(cert: dict, sim: dict | None) -> list[tuple]:
         out += _section("Observed against certified",
                         ("table", ["quantity", "observed", "proven", "conservatism"], ob, {}))
     if sim:
-        out += _section("Closed loop", ("table", SIM_HEADER, _sim_rows(sim), {}))
+        out += _section("Closed loop", *((("p", SIM_INTRO),) if _tracking(sim) else ()),
+                        ("table", _sim_header(sim), _sim_rows(sim), {}))
     return out
 
 
@@ -1167,7 +1189,7 @@ def _md_cell(s) -> str:
 
 
 def _md_table(header: list[str], rows: list[list[str]], link_col: int | None = None) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out = ["| " + " | ".join(_md_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
     out += ["| " + " | ".join(f"[ledger]({c})" if i == link_col else _md_cell(c) for i, c in enumerate(r)) + " |"
             for r in rows]
     return "\n".join(out)

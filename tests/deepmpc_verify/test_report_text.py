@@ -278,3 +278,20 @@ def test_a_certificate_without_the_newer_optional_keys_still_renders(res):
     md, html = _text(_with_cert(res, older))
     assert md.splitlines()[2].startswith("**NOT CERTIFIED (safety)**") and "**Why**" in md
     assert "— (not recorded)" in _section(md, "Claims along the trajectories") and "</html>" in html
+
+
+def test_every_markdown_table_row_has_the_columns_of_its_header(res):
+    md, _ = _text(res)
+    cells = lambda line: len(re.split(r"(?<!\\)\|", line)) - 2
+    for table in re.findall(r"(?:^\|.*\n)+", md, re.MULTILINE):
+        lines = table.splitlines()
+        assert {cells(ln) for ln in lines[2:]} <= {cells(lines[0])}, lines[0]
+
+
+def test_the_closed_loop_table_has_the_tracking_error_when_the_simulation_recorded_it(res):
+    md, _ = _text(res)
+    assert "RMS \\|x - x^r\\|" in _section(md, "Closed loop")
+    older = {**res, "sim": copy.deepcopy(res["sim"])}
+    for c in older["sim"]["controllers"].values():
+        c.pop("rms_tracking", None)
+    assert "x^r" not in _section(reporting.markdown(older, {}), "Closed loop")
