@@ -71,7 +71,7 @@ CERT_SPEC = {
                          "decided_by?": [str], "sub_conditions?": {"*": {"verdict": str}}}},
     "constants": {"*": {"sound": _ANY, "empirical": _ANY, "paper": _ANY, "role": str, "method": str}},
     "sets": {"tightening": {"method": str, "feasible": bool}, "governor_uses": str, "X_r?": dict, "Z?": dict,
-             "X_f?": dict, "X_c?": dict, "X_c_bar?": dict},
+             "X_f?": {"Q_f": [[_NUM]], "alpha": _NUM}, "X_c?": dict, "X_c_bar?": dict},
     "simulation?": {"claims?": {"*": {"certified": bool, "checked": int, "violated": int, "min_slack": _ANY,
                                       "statement": str, "premises?": [{"premise": str, "holds": bool}],
                                       "step_premises?": list, "statistical?": STAT_SPEC}},
