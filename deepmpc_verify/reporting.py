@@ -917,6 +917,7 @@ def _claim_rows(cert: dict) -> list[list[str]]:
 
 
 REQUIRE_TITLE = "Required for exit 0"
+DEEP_VS_SHALLOW_TITLE = "Deep against shallow MPC"
 DIRECT_TITLE = "Direct invariance route (the closed loop where the MPC is linear)"
 STAT_TITLE = "Statistical bounds (not proven)"
 STAT_HEADER = ["claim", "controller", "runs", "violating runs", "confidence", "P(a run violates it) at most"]
@@ -1147,7 +1148,20 @@ def _route_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[t
     return out
 
 
-def _table_blocks(cert: dict, sim: dict | None) -> list[tuple]:
+def _deep_vs_shallow_blocks(arrays: dict | None) -> list[tuple]:
+    """Deep against shallow MPC: the paired RMS tracking error over runs with its confidence interval."""
+    from .figures import deep_vs_shallow
+
+    if not arrays:
+        return []
+    cmp = deep_vs_shallow(arrays)
+    if not cmp.get("available"):
+        return []
+    return _section(DEEP_VS_SHALLOW_TITLE, ("p", "RMS tracking error |x - x^r|, paired by run (the same noise): " + cmp["verdict"]),
+                    ("table", cmp["table"]["header"], cmp["table"]["rows"], {}))
+
+
+def _table_blocks(cert: dict, sim: dict | None, arrays: dict | None = None) -> list[tuple]:
     direct = "direct_invariance" in cert["conditions"]
     out = _section(LEGEND_TITLE, ("ul", LEGEND))
     out += _section("Verdicts", ("table", VERDICT_HEADER, _verdict_rows(cert, direct), {"verdict_col": 1}))
@@ -1167,14 +1181,14 @@ def _table_blocks(cert: dict, sim: dict | None) -> list[tuple]:
     if sim:
         out += _section("Closed loop", *((("p", SIM_INTRO),) if _tracking(sim) else ()),
                         ("table", _sim_header(sim), _sim_rows(sim), {}))
-    return out
+    return out + _deep_vs_shallow_blocks(arrays)
 
 
 def report_blocks(res: dict, figs: dict[str, Path]) -> list[tuple]:
     """The report as blocks (``("h1"|"h2"|"p", text)``, ``("ul", items)``, ``("table", header, rows, opts)``,
     ``("defects", items)``, ``("img", title, path)``), rendered by :func:`markdown` and :func:`html_report`."""
     cert, sim, run, frontier = res["cert"], res["sim"], res["run"], res.get("frontier")
-    out = _top_blocks(cert, sim, frontier) + _route_blocks(cert, sim, frontier) + _table_blocks(cert, sim)
+    out = _top_blocks(cert, sim, frontier) + _route_blocks(cert, sim, frontier) + _table_blocks(cert, sim, res.get("arrays"))
     for key, title in FIGURES:
         if key in figs:
             out += _section(title, ("img", title, figs[key]))

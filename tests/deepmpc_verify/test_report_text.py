@@ -295,3 +295,26 @@ def test_the_closed_loop_table_has_the_tracking_error_when_the_simulation_record
     for c in older["sim"]["controllers"].values():
         c.pop("rms_tracking", None)
     assert "x^r" not in _section(reporting.markdown(older, {}), "Closed loop")
+
+
+def test_deep_against_shallow_has_its_own_section_with_the_paired_interval(res):
+    import numpy as np
+    from scipy import stats
+
+    md, _ = _text(res)
+    section = _section(md, "Deep against shallow MPC")
+    arrays = res["arrays"]
+
+    def rms_tracking(name):
+        x, xr = arrays[name]["x"], arrays[name]["x_ref"]
+        return np.sqrt(np.mean(np.sum((x[:, : xr.shape[1]] - xr) ** 2, axis=2), axis=1))
+
+    diff = rms_tracking("deep") - rms_tracking("shallow")
+    n = diff.size
+    half = stats.t.ppf(0.975, n - 1) * diff.std(ddof=1) / np.sqrt(n)
+    row = next(ln for ln in section.splitlines() if ln.startswith("| deep - shallow"))
+    cells = [c.strip() for c in re.split(r"(?<!\\)\|", row)[1:-1]]
+    assert float(cells[1]) == pytest.approx(diff.mean(), rel=1e-3)
+    lo, hi = (float(v) for v in cells[2].strip("[]").split(","))
+    assert lo == pytest.approx(diff.mean() - half, rel=1e-3) and hi == pytest.approx(diff.mean() + half, rel=1e-3)
+    assert "paired by run" in section
