@@ -13,8 +13,14 @@ machines are shared and noisy), or a wall time quoted as a median:
     config (targets: under 10 s and under 30 s on 2 cores);
 (c) Monte Carlo throughput with 1 and 2 workers (target: >= 1.7x);
 (d) growth of the step latency and the certificate time with the horizon
-    N in {10, 20, 40, 80} and the state dimension d in {2, 4, 8}, with the
-    fitted growth exponents and a plot.
+    N in {10, 20, 40, 80} and the state dimension d in {2, 3, 4, 6, 8}
+    (``--quick``: N in {10, 20, 30, 40}, d in {2, 3, 4, 6}), with the growth
+    exponents fitted by least squares on log-log axes over all those sizes
+    (at least four each) and a plot.
+
+The table has a header (measure, value, target, status); a line without a
+target is a measurement shown for context. The command exits 1 when any
+target is missed (and says which), 0 when all are met.
 """
 
 from __future__ import annotations
@@ -230,6 +236,23 @@ def growth_config(d: int, N: int, seed: int = 0) -> str:
     return yaml.safe_dump(cfg)
 
 
+#: Sizes of the growth study: every fit uses at least four (a line through two points says nothing of its fit).
+GROWTH_N, GROWTH_D = (10, 20, 40, 80), (2, 3, 4, 6, 8)
+QUICK_GROWTH_N, QUICK_GROWTH_D = (10, 20, 30, 40), (2, 3, 4, 6)
+MIN_FIT_POINTS = 4
+
+
+def fit_exponent(xs, ys) -> dict:
+    """The exponent ``k`` of ``y ~ x^k`` by least squares on log-log axes, with its residual and the sizes used."""
+    if len(xs) < MIN_FIT_POINTS:
+        raise ValueError(f"a growth fit needs at least {MIN_FIT_POINTS} sizes, got {len(xs)}")
+    lx, ly = np.log(np.asarray(xs, float)), np.log(np.asarray(ys, float))
+    (k, _), res, *_ = np.polyfit(lx, ly, 1, full=True)
+    ss = float(np.sum((ly - ly.mean()) ** 2))
+    r2 = 1.0 - float(res[0]) / ss if (len(res) and ss > 0) else 1.0
+    return {"exponent": float(k), "r_squared": r2, "sizes": [float(x) for x in xs]}
+
+
 def growth(Ns, ds) -> dict:
     from deepmpc_verify.build import make_plan
     from deepmpc_verify.pipeline import prove
@@ -238,6 +261,8 @@ def growth(Ns, ds) -> dict:
 
     rows = []
     cases = [(2, N) for N in Ns] + [(d, 20) for d in ds if d != 2]
+    if 20 not in Ns:  # the d study is at N = 20, d = 2 included
+        cases.append((2, 20))
     for d, N in cases:
         text = growth_config(d, N) if d != 2 else PAPER.read_text().replace("horizon: 20", f"horizon: {N}")
         if d == 2:
@@ -252,17 +277,15 @@ def growth(Ns, ds) -> dict:
         tube = np.concatenate([run_task(text, ("tube", "deep"), Task("tube", r)).step_us for r in range(3)])
         rows.append({"d": d, "N": N, "deep_step_median_us": _median(deep), "tube_step_median_us": _median(tube),
                      "certificate_s": cert_s})
-    def slope(xs, ys):
-        return float(np.polyfit(np.log(xs), np.log(ys), 1)[0])
     byN = [r for r in rows if r["d"] == 2]
     byd = [r for r in rows if r["N"] == 20]
     fits = {
-        "step_vs_N": slope([r["N"] for r in byN], [r["deep_step_median_us"] for r in byN]),
-        "certificate_vs_N": slope([r["N"] for r in byN], [r["certificate_s"] for r in byN]),
-        "step_vs_d": slope([r["d"] for r in byd], [r["deep_step_median_us"] for r in byd]),
-        "certificate_vs_d": slope([r["d"] for r in byd], [r["certificate_s"] for r in byd]),
+        "step_vs_N": fit_exponent([r["N"] for r in byN], [r["deep_step_median_us"] for r in byN]),
+        "certificate_vs_N": fit_exponent([r["N"] for r in byN], [r["certificate_s"] for r in byN]),
+        "step_vs_d": fit_exponent([r["d"] for r in byd], [r["deep_step_median_us"] for r in byd]),
+        "certificate_vs_d": fit_exponent([r["d"] for r in byd], [r["certificate_s"] for r in byd]),
     }
-    return {"rows": rows, "exponents": fits}
+    return {"rows": rows, "exponents": {k: f["exponent"] for k, f in fits.items()}, "fits": fits}
 
 
 def growth_plot(g: dict, path: Path) -> Path:
@@ -303,10 +326,13 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     text = PAPER.read_text()
     res: dict = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d")}}
-    lines = []
+    lines = [table_header()]
+    missed: list[str] = []
 
     def row(what, value, target, ok):
-        lines.append(f"{what:<58} {value:>22}   {target:<22} {'MET' if ok else 'MISSED'}")
+        lines.append(table_row(what, value, target, ok))
+        if not ok:
+            missed.append(what)
 
     if "a" not in skip:
         # Controller steps and the bare solver alternate, three times: the ratio of each
@@ -323,8 +349,10 @@ def main(argv=None) -> int:
         bare = base["bare_daqp_us"]["median"]
         for name in ("tube", "shallow", "deep"):
             st = steps[name]
-            lines.append(f"{name + ' step median / p99 (us)':<58} {st['median_us']:>10.2f} / {st['p99_us']:<10.0f}")
-        lines.append(f"{'bare DAQP / cvxpy Parameter / cvxpy rebuild (us, median)':<58} {bare:>8.2f} / {base['cvxpy_parameter_us']['median']:.0f} / {base['cvxpy_rebuild_us']['median']:.0f}")
+            lines.append(table_row(f"{name} step median / p99 (us)", f"{st['median_us']:.2f} / {st['p99_us']:.0f}"))
+        lines.append(table_row("bare DAQP / cvxpy Parameter / cvxpy rebuild (us, median)",
+                               f"{bare:.2f} / {base['cvxpy_parameter_us']['median']:.0f} / "
+                               f"{base['cvxpy_rebuild_us']['median']:.0f}"))
         r = ratios[k]
         row("deep step / bare DAQP solve (median of repetitions)", f"{r:.2f}x", "<= 5x", r <= 5)
         r2 = base["cvxpy_rebuild_us"]["median"] / steps["deep"]["median_us"]
@@ -340,19 +368,47 @@ def main(argv=None) -> int:
         tp = throughput(text, 6 if args.quick else 16)
         res["throughput"] = tp
         row("Monte Carlo throughput, 2 workers / 1 worker", f"{tp['speedup']:.2f}x", ">= 1.7x", tp["speedup"] >= 1.7)
-        lines.append(f"{'  (with the pool start-up of ' + format(tp['2_workers_startup_s'], '.1f') + ' s included)':<58} {tp['speedup_with_startup']:>21.2f}x")
+        lines.append(table_row(f"  (with the pool start-up of {tp['2_workers_startup_s']:.1f} s included)",
+                               f"{tp['speedup_with_startup']:.2f}x"))
     if "d" not in skip:
-        g = growth([10, 20, 40, 80] if not args.quick else [10, 20, 40], [2, 4, 8] if not args.quick else [2, 4])
+        g = growth(QUICK_GROWTH_N if args.quick else GROWTH_N, QUICK_GROWTH_D if args.quick else GROWTH_D)
         res["growth"] = g
         growth_plot(g, args.out / "growth.png")
-        for r in g["rows"]:
-            lines.append(f"  d={r['d']:<2} N={r['N']:<3} deep step {r['deep_step_median_us']:7.1f} us  tube step {r['tube_step_median_us']:6.1f} us  certificate {r['certificate_s']:6.2f} s")
-        e = g["exponents"]
-        lines.append(f"  fitted exponents: step ~ N^{e['step_vs_N']:.2f}, d^{e['step_vs_d']:.2f}; certificate ~ N^{e['certificate_vs_N']:.2f}, d^{e['certificate_vs_d']:.2f}")
+        for r in sorted(g["rows"], key=lambda r: (r["d"], r["N"])):
+            lines.append(table_row(f"  growth d = {r['d']}, N = {r['N']}: deep / tube step (us), certificate (s)",
+                                   f"{r['deep_step_median_us']:.1f} / {r['tube_step_median_us']:.1f}, "
+                                   f"{r['certificate_s']:.2f}"))
+        for key, f in g["fits"].items():
+            what, var = key.split("_vs_")
+            sizes = ", ".join(f"{v:g}" for v in f["sizes"])
+            lines.append(table_row(f"  fitted: {what} ~ {var}^k over {var} in {{{sizes}}}",
+                                   f"k = {f['exponent']:.2f} (R^2 {f['r_squared']:.2f})"))
+    res["targets"] = {"missed": missed, "all_met": not missed}
     (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     print("\n".join(lines))
     print(f"\nwritten: {args.out / 'results.json'}" + (f", {args.out / 'growth.png'}" if "d" not in skip else ""))
+    if missed:
+        print(f"targets missed ({len(missed)}): " + "; ".join(missed), file=sys.stderr)
+        return 1
     return 0
+
+
+#: Column widths of the table: measure, value, target, status.
+WIDTHS = (66, 24, 10)
+
+
+def table_header() -> str:
+    """The table's header and a rule under it."""
+    w0, w1, w2 = WIDTHS
+    head = f"{'measure':<{w0}} {'value':>{w1}}   {'target':<{w2}} status"
+    return head + "\n" + "-" * len(head)
+
+
+def table_row(what: str, value: str, target: str = "", ok: bool | None = None) -> str:
+    """One line: a target's row (status MET or MISSED), or a measurement without a target (no status)."""
+    w0, w1, w2 = WIDTHS
+    status = "" if ok is None else ("MET" if ok else "MISSED")
+    return f"{what:<{w0}} {value:>{w1}}   {target:<{w2}} {status}".rstrip()
 
 
 if __name__ == "__main__":

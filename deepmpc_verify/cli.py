@@ -7,11 +7,22 @@ condition is not certified, there is a defect, or a valid design fails; 2
 bad input (one line on stderr, no traceback, nothing written); 3 internal
 or numerical failure.
 
+Streams (DESIGN section 6): results go to stdout (the verdict table, the
+requirement line, the claims summary, defects, the paths written;
+``simulate``'s table; ``frontier``'s table; ``report``'s files; the list of
+``example``); progress bars and diagnostics go to stderr (errors, the
+notice about an existing ``--out``, and a one-line summary of any defect, so
+that ``certify ... > log`` still shows it). ``--quiet`` silences the
+progress only. ``--json`` makes stdout the JSON document alone; the
+human-readable results then go to stderr (none with ``--quiet``, but the
+defect summary).
+
 Every error line is one line: user text echoed in it (paths, names) has
 its control characters escaped. Output folders are checked before any
 work (``_check_out``); a folder created for the check is removed again
-if the job fails. Python warnings (numpy's RuntimeWarnings) are not shown
-unless ``--debug``.
+if the job fails. Reusing an existing folder prints a notice naming the
+result files the command overwrites and the other files it keeps. Python
+warnings (numpy's RuntimeWarnings) are not shown unless ``--debug``.
 """
 
 from __future__ import annotations
@@ -41,6 +52,14 @@ MAX_WORKERS = 256
 #: The files a results folder gets (none of them may be a folder).
 RESULT_FILES = ("config.yaml", "certificate.json", "simulation.json", "trajectories.npz", "run.json", "report.md",
                 "report.html", "fig_states.png", "fig_inputs.png", "fig_learned.png", "fig_phase.png", "fig_value.png")
+#: What each command writes into its folder (besides the hidden ``.runs``); a ``fig_*.png`` is a figure of the
+#: report, redrawn by ``certify`` (and ``report``).
+WRITES = {
+    "certify": RESULT_FILES,
+    "simulate": ("simulation.json", "trajectories.npz", "run.json", "fig_states.png", "fig_inputs.png",
+                 "fig_learned.png"),
+    "frontier": ("frontier.json", "frontier.png"),
+}
 
 #: Folders this invocation created for its output, top first (removed again if it fails).
 _CREATED: list[Path] = []
@@ -76,11 +95,49 @@ def _default_out(config: Path) -> Path:
     return Path("results") / config.stem
 
 
-def _out_folder(text: str | None, config: Path) -> Path:
-    """The output folder of ``--out`` (default ``results/<config name>``), checked and created."""
+def _out_folder(text: str | None, config: Path, command: str) -> Path:
+    """The output folder of ``--out`` (default ``results/<config name>``), checked and created.
+
+    A folder that exists and holds files gets a notice on stderr (:func:`reuse_notice`).
+    """
     out = _default_out(config) if text is None else _path_argument("--out", text)
+    existed = out.is_dir()
     _check_out(out)
+    if existed:
+        notice = reuse_notice(out, command)
+        if notice:
+            _err(notice)
     return out
+
+
+def _listing(names: list[str], limit: int = 12) -> str:
+    shown = ", ".join(one_line(n) for n in names[:limit])
+    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
+def reuse_notice(out: Path, command: str) -> str | None:
+    """One line for an existing ``--out``: the result files ``command`` overwrites and the other files it keeps.
+
+    Hidden entries (``.runs``, where interrupted runs wait to be resumed) are not listed; None for an empty folder.
+    """
+    try:
+        names = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    except OSError:
+        return None
+    if not names:
+        return None
+    own = set(WRITES[command])
+    redrawn = command == "certify"
+    overwritten = [n for n in names if n in own or (redrawn and n.startswith("fig_") and n.endswith(".png"))]
+    kept = [n for n in names if n not in overwritten]
+    parts = [f"note: {one_line(out)} exists"]
+    if overwritten:
+        parts.append(f"{command} overwrites {len(overwritten)} result file{'s' if len(overwritten) != 1 else ''} "
+                     f"of an earlier run ({_listing(overwritten)})")
+    if kept:
+        parts.append(f"keeps {len(kept)} other entr{'ies' if len(kept) != 1 else 'y'} it does not write "
+                     f"({_listing(kept)})")
+    return "; ".join(parts)
 
 
 def _path_argument(option: str, text: str) -> Path:
@@ -200,30 +257,36 @@ def cmd_simulate(args) -> int:
     cfg, text = load_config_source(args.config)
     check_runs(cfg, args.runs)
     names = _parse_controllers(args.controllers, cfg.simulation.controllers)
-    out = _out_folder(args.out, args.config)
+    out = _out_folder(args.out, args.config, "simulate")
     plan = pipeline.design(cfg, names, text=text)
     result = pipeline.simulate(plan, args.runs, controllers=names, workers=args.workers,
                                reporter=_reporter(args.quiet), resume=out, label="simulating")
     pipeline.write_simulation(plan, result, out)
-    if not args.quiet:
-        _print_simulation(result.summary, out)
+    _print_simulation(result.summary, out)
     return 0
 
 
 def _print_simulation(summary: dict, out: Path) -> None:
-    """The closed-loop table on stderr; user text (the config's name, the path) is ``Text``, never rich markup."""
+    """The closed-loop table on stdout; user text (the config's name, the path) is ``Text``, never rich markup."""
     from rich.console import Console
     from rich.table import Table
     from rich.text import Text
 
+    tracking = all("rms_tracking" in c for c in summary["controllers"].values())
     table = Table(title=Text(f"{one_line(summary['name'])}: closed loop over runs"))
-    for col in ("controller", "runs", "RMS |x|", "max dist. outside X", "max excess of |u|", "retrainings"):
+    cols = ["controller", "runs", "RMS |x|"] + (["RMS |x - x^r|"] if tracking else []) + [
+        "max dist. outside X", "max excess of |u|", "retrainings"]
+    for col in cols:
         table.add_column(Text(col))
     for name, c in summary["controllers"].items():
-        table.add_row(*(Text(v) for v in (one_line(name), str(c["runs"]), f"{c['rms_state']:.4f} ± {c['rms_state_std']:.4f}",
-                                          f"{c['max_state_violation']:.3g}", f"{c['max_input_violation']:.3g}",
-                                          str(c["retrainings_applied"]))))
-    console = Console(stderr=True)
+        cells = [one_line(name), str(c["runs"]), f"{c['rms_state']:.4f} ± {c['rms_state_std']:.4f}"]
+        if tracking:
+            cells.append(f"{c['rms_tracking']:.4f} ± {c.get('rms_tracking_std', 0.0):.4f}")
+        cells += [f"{c['max_state_violation']:.3g}", f"{c['max_input_violation']:.3g}", str(c["retrainings_applied"])]
+        table.add_row(*(Text(v) for v in cells))
+    console = Console()
+    if not console.is_terminal and "COLUMNS" not in os.environ:
+        console = Console(width=160)  # a file or a pipe: no wrapping inside the cells at 80 columns
     console.print(table)
     console.print(Text(f"results in {one_line(out)}/"))
 
@@ -239,21 +302,54 @@ def cmd_certify(args) -> int:
     require = pipeline.check_require(args.require)
     cfg, text = load_config_source(args.config)
     check_runs(cfg, args.runs)
-    out = _out_folder(args.out, args.config)
+    out = _out_folder(args.out, args.config, "certify")
     cert = pipeline.certify(cfg, runs=args.runs, out=out, workers=args.workers, scheduler=args.scheduler,
                             reporter=_reporter(args.quiet), text=text, confidence=confidence, require=require)
-    if args.json:
-        sys.stdout.write(cert.to_json())
-    _print_certificate(cert, out, args.quiet)
+    _print_certificate(cert, out, quiet=args.quiet, as_json=args.json)
     return cert.exit_code
 
 
-def _print_certificate(cert, out: Path, quiet: bool) -> None:
-    """Defects first, then (unless quiet) the verdict table and where the results are."""
+def _print_certificate(cert, out: Path, quiet: bool = False, as_json: bool = False) -> None:
+    """The results: defects first, then the verdict table, the claims, the requirement and where the results are.
+
+    On stdout, and a one-line summary of any defect on stderr. With ``as_json`` stdout holds the certificate
+    alone and the results go to stderr (unless ``quiet``: then only the defect summary).
+    """
+    lines = certificate_lines(cert, out)
+    summary = defect_summary(cert, out)
+    if as_json:
+        sys.stdout.write(cert.to_json())
+        sys.stdout.flush()
+        if not quiet:
+            sys.stderr.write("\n".join(lines) + "\n")
+        elif summary:
+            _err(summary)
+        return
+    sys.stdout.write("\n".join(lines) + "\n")
+    sys.stdout.flush()
+    if summary:
+        _err(summary)
+
+
+def defect_summary(cert, out: Path) -> str | None:
+    """One line naming every defect and diverged run (None without any), for stderr."""
+    breached, diverged, bad = cert.breaches, cert.diverged, cert.defects
+    parts = []
+    if breached:
+        parts.append("sound sides beaten by their own witnesses: " + ", ".join(breached))
+    if bad:
+        parts.append("certified claims violated in simulation: " + ", ".join(bad))
+    text = ("DEFECT: " + "; ".join(parts)) if parts else ""
+    if diverged:
+        div = "DIVERGED: " + "; ".join(f"{n} runs {r}" for n, r in diverged.items())
+        text = f"{text}; {div}" if text else div
+    return f"{text} (details on stdout and in {one_line(out)}/report.html)" if text else None
+
+
+def certificate_lines(cert, out: Path) -> list[str]:
+    """The lines of ``certify``'s results: defects, the verdict table, tightening, claims, requirement, paths."""
     data, claims = cert.data, cert.claims
     breached, diverged, bad = cert.breaches, cert.diverged, cert.defects
-    if quiet and not (bad or diverged or breached):
-        return
     lines = []
     if breached:
         lines.append("DEFECT: sound sides beaten by their own witnesses (tripwire; nothing that uses them is "
@@ -267,16 +363,15 @@ def _print_certificate(cert, out: Path, quiet: bool) -> None:
         lines.append("DEFECT: certified claims violated in simulation: " + ", ".join(
             f"{n} ({claims[n].certified_violated} of {claims[n].certified_steps} certified steps, worst slack "
             f"{claims[n].min_slack:.3g} at {claims[n].worst})" for n in bad))
-    if not quiet:
-        lines.append(verdict_table(data))
-        if not data["sets"]["tightening"]["feasible"]:
-            lines.append(f"tightening: infeasible: {data['sets']['tightening']['reason']}")
-        unc = [n for n, c in claims.items() if c.violated > c.certified_violated]
-        lines.append(f"claims: {sum(c.checked for c in claims.values())} checks of {len(claims)} claims; "
-                     f"defects: {len(bad)}; uncertified claims violated: {', '.join(unc) or 'none'}")
-        lines.append(requirement_line(cert.requirement))
-        lines.append(f"results and report in {one_line(out)}/ (report.html)")
-    sys.stderr.write("\n".join(lines) + "\n")
+    lines.append(verdict_table(data))
+    if not data["sets"]["tightening"]["feasible"]:
+        lines.append(f"tightening: infeasible: {data['sets']['tightening']['reason']}")
+    unc = [n for n, c in claims.items() if c.violated > c.certified_violated]
+    lines.append(f"claims: {sum(c.checked for c in claims.values())} checks of {len(claims)} claims; "
+                 f"defects: {len(bad)}; uncertified claims violated: {', '.join(unc) or 'none'}")
+    lines.append(requirement_line(cert.requirement))
+    lines.append(f"results and report in {one_line(out)}/ (report.html)")
+    return lines
 
 
 def requirement_line(req: dict) -> str:
@@ -310,7 +405,7 @@ def cmd_frontier(args) -> int:
 
     _positive("--workers", args.workers, MAX_WORKERS)
     cfg, _ = load_config_source(args.config)
-    out = _out_folder(args.out, args.config)
+    out = _out_folder(args.out, args.config, "frontier")
     result = frontier(cfg, out=out, reporter=_reporter(args.quiet), sensitivity=not args.no_sensitivity,
                       workers=args.workers or 1)
     if args.json:
@@ -370,14 +465,35 @@ def cmd_report(args) -> int:
         if (directory / name).is_dir():
             raise ConfigError(f"report: {one_line(directory / name)} is a folder; the report needs that name for a file")
     rerender(directory)
+    for name in ("report.html", "report.md"):
+        sys.stdout.write(f"{one_line(directory / name)}\n")
     return 0
 
 
+def _example_text(name: str) -> str:
+    return resources.files("deepmpc_verify").joinpath("examples", f"{name}.yaml").read_text()
+
+
+def example_list() -> str:
+    """The shipped examples, one a line: the name to give ``example`` and the config's own ``name``."""
+    import yaml
+
+    width = max(map(len, EXAMPLES))
+    lines = []
+    for name in EXAMPLES:
+        title = yaml.safe_load(_example_text(name)).get("name", "")
+        lines.append(f"{name:<{width}}  {one_line(title)}")
+    return "\n".join(lines) + "\n"
+
+
 def cmd_example(args) -> int:
-    """Print a shipped example config."""
+    """Print a shipped example config; without a name, the list of them."""
+    if args.name is None:
+        sys.stdout.write(example_list())
+        return 0
     if args.name not in EXAMPLES:
         raise ConfigError(f"example: unknown example {args.name!r}; shipped: {', '.join(EXAMPLES)}")
-    sys.stdout.write(resources.files("deepmpc_verify").joinpath("examples", f"{args.name}.yaml").read_text())
+    sys.stdout.write(_example_text(args.name))
     return 0
 
 
@@ -415,13 +531,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"Monte Carlo runs per controller, 1 to {MAX_RUNS} (default monte_carlo.runs)")
         sp.add_argument("--workers", type=int, default=None,
                         help=f"local worker processes, 1 to {MAX_WORKERS} (default: the cores)")
-        sp.add_argument("--quiet", action="store_true", help="no progress output")
+        sp.add_argument("--quiet", action="store_true", help="no progress bars (the results still go to stdout)")
         sp.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
 
     c = sub.add_parser("certify", help="certificate, Monte Carlo, claims along trajectories, report")
     common(c, True)
     c.add_argument("--scheduler", default=None, help="Dask scheduler address for the Monte Carlo runs")
-    c.add_argument("--json", action="store_true", help="print the certificate JSON to stdout")
+    c.add_argument("--json", action="store_true",
+                   help="print the certificate JSON to stdout, and nothing else there (the verdict table goes to "
+                        "stderr, unless --quiet)")
     c.add_argument("--require", default="safety", metavar="safety|all|NAME,...",
                    help="what must be certified for exit 0: safety (default: assumption1, assumption2, the tightening "
                         "when a tube is derived, proposition1 or direct_invariance), all (the paper's assumption1-3, "
@@ -436,7 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--workers", type=int, default=None, help=f"processes evaluating scales, 1 to {MAX_WORKERS} (default 1)")
     f.add_argument("--no-sensitivity", action="store_true", help="skip the one-knob sensitivity study (u_max, W_bar, R, N)")
     f.add_argument("--json", action="store_true", help="print frontier.json to stdout instead of the table")
-    f.add_argument("--quiet", action="store_true", help="no progress output")
+    f.add_argument("--quiet", action="store_true", help="no progress output (the results still go to stdout)")
     f.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     f.set_defaults(func=cmd_frontier)
 
@@ -445,13 +563,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controllers", default=None, help="comma-separated subset of tube,shallow,deep")
     s.set_defaults(func=cmd_simulate)
 
-    r = sub.add_parser("report", help="re-render the report of a results folder")
+    r = sub.add_parser("report", help="re-render the report of a results folder (prints the files written)")
     r.add_argument("directory", help="a results folder (of certify or simulate)")
     r.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_report)
 
-    e = sub.add_parser("example", help="print a shipped example config")
-    e.add_argument("name", nargs="?", default="wing-rock", help=f"one of: {', '.join(EXAMPLES)}")
+    e = sub.add_parser("example", help="print a shipped example config (without NAME: list them)")
+    e.add_argument("name", nargs="?", default=None, metavar="NAME",
+                   help=f"one of: {', '.join(EXAMPLES)}; without it, the list of examples")
     e.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     e.set_defaults(func=cmd_example)
 
@@ -492,6 +611,10 @@ def _warnings_hidden(hide: bool):
 
 
 def _run(args_list: list[str], debug: bool) -> int:
+    if not [a for a in args_list if a != "--debug"]:
+        # No command: the usage and the commands (on stderr, exit 2, as argparse does for a usage error).
+        sys.stderr.write(build_parser().format_help())
+        return 2
     try:
         args = build_parser().parse_args(args_list)
         return int(args.func(args))

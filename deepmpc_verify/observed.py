@@ -23,10 +23,12 @@ def empirical_beta(plan: Plan, name: str, arr: dict[str, np.ndarray], level: flo
     ``beta`` of Assumption 3 (small reconstruction error) must be at least
     this for every fixed ``W*`` (an LP for one input, an SOCP otherwise).
 
-    Each constraint ``|h_t - W*^T phi_t| <= beta |x_t|^2`` is divided by
-    ``|x_t|``: near the origin ``|x_t|^2`` falls to 1e-12 and below, under
-    the solvers' smallest matrix entry (HiGHS drops entries below 1e-9 and
-    then calls a feasible LP infeasible), while ``|x_t|`` stays above it.
+    Solved in an orthonormal basis of the range of the ``phi_t`` and with
+    each constraint ``|h_t - W*^T phi_t| <= beta |x_t|^2`` divided by
+    ``|x_t|`` (:func:`_fit_beta`): a noise-free loop converges to the origin
+    along one direction, so ``|x_t|^2`` falls under the solvers' smallest
+    matrix entry and the ``phi_t`` are nearly collinear; the plain LP in
+    ``W*`` was then reported infeasible or numerically failed.
 
     Returns a dict with ``value`` (None when there is no value) and
     ``method``: what was computed, or, with ``value`` None, what failed and
@@ -68,10 +70,10 @@ def empirical_beta(plan: Plan, name: str, arr: dict[str, np.ndarray], level: flo
     return {
         "value": beta_val,
         "method": f"min over W* of max |h - W*^T phi| / |x|^2 over {r2.size} simulated points of X_c_hat(0), t >= N_g "
-                  f"({fit['problem']}, {fit['solver']})",
+                  f"({fit['problem']} in an orthonormal basis of the range of phi, {fit['solver']})",
         "points": int(r2.size),
         "W_star": [[float(v) for v in row] for row in W_val],
-        "max_ratio_at_W_star": float(np.max(np.linalg.norm(h - phi @ W_val, axis=1) / r2)),
+        "max_ratio_at_W_star": float(np.max(np.linalg.norm(fit["residual"], axis=1) / r2)),
         "least_squares_max_ratio": float(np.max(np.linalg.norm(eps_ls, axis=1) / r2)),
         "smallest_state_norm": float(np.sqrt(r2.min())),
     }
@@ -82,15 +84,32 @@ def _no_beta(method: str, **details) -> dict:
 
 
 def _fit_beta(h: np.ndarray, phi: np.ndarray, r2: np.ndarray) -> dict:
-    """``{value, W, problem, solver}``, or ``{value: None, problem, failure}`` naming each solver's status."""
-    m, p = h.shape[1], phi.shape[1]
+    """``{value, W, residual, problem, solver}``, or ``{value: None, problem, failure}`` naming each solver's status.
+
+    Solved in an orthonormal basis of the range of ``phi``: with ``phi = U S V^T`` (thin SVD, ``S > 0``),
+    ``phi W`` ranges over ``U w`` exactly, so min over ``W`` equals min over ``w``, and ``U`` is perfectly
+    conditioned where ``phi`` is not (a noise-free loop converges along one direction, so that the singular
+    values of ``phi`` span twelve decades and the LP in ``W`` stalls). ``W = V S^-1 w``; ``residual`` is
+    ``h - U w``, computed without forming that ``W``.
+    """
+    m = h.shape[1]
+    U, S, Vt = np.linalg.svd(phi, full_matrices=False)
+    keep = S > 0
+    U, S, Vt = U[:, keep], S[keep], Vt[keep]
+    p = U.shape[1]
     s = np.sqrt(r2)[:, None]
+
+    def result(w: np.ndarray, value: float, problem: str, solver: str) -> dict:
+        return {"value": value, "W": Vt.T @ (w / S[:, None]), "residual": h - U @ w, "problem": problem,
+                "solver": solver}
+
     if m == 1:
-        # An LP in (W, beta): +-(phi_t W - h_t) / |x_t| <= beta |x_t|. HiGHS copes with the wide range of
-        # |x_t| (1e-6 to 1) where interior-point solvers stall.
+        # An LP in (w, beta): +-(U_t w - h_t) / |x_t| <= beta |x_t|. Each row is divided by |x_t|: near the
+        # origin |x_t|^2 falls below HiGHS's smallest matrix entry (1e-9; it drops such entries and then
+        # calls a feasible LP infeasible) while |x_t| stays above it.
         from scipy.optimize import linprog
 
-        A_ub = np.vstack([np.hstack([phi / s, -s]), np.hstack([-phi / s, -s])])
+        A_ub = np.vstack([np.hstack([U / s, -s]), np.hstack([-U / s, -s])])
         b_ub = np.concatenate([h[:, 0] / s[:, 0], -h[:, 0] / s[:, 0]])
         c = np.zeros(p + 1)
         c[-1] = 1.0
@@ -98,16 +117,16 @@ def _fit_beta(h: np.ndarray, phi: np.ndarray, r2: np.ndarray) -> dict:
         for method in ("highs", "highs-ipm"):
             res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * p + [(0, None)], method=method)
             if res.status == 0 and res.x is not None and np.all(np.isfinite(res.x)):
-                return {"value": float(res.x[-1]), "W": res.x[:p, None], "problem": "LP", "solver": f"HiGHS {method}"}
+                return result(res.x[:p, None], float(res.x[-1]), "LP", f"HiGHS {method}")
             failures.append(f"HiGHS {method} reported {_linprog_status(res.status)} ({res.message})")
         return {"value": None, "problem": "LP", "failure": "; ".join(failures)}
     import cvxpy as cp
 
     from controller.cvx import solve
 
-    W = cp.Variable((p, m))
+    w = cp.Variable((p, m))
     beta = cp.Variable(nonneg=True)
-    prob = cp.Problem(cp.Minimize(beta), [cp.norm(h / s - (phi / s) @ W, 2, axis=1) <= beta * s[:, 0]])
+    prob = cp.Problem(cp.Minimize(beta), [cp.norm(h / s - (U / s) @ w, 2, axis=1) <= beta * s[:, 0]])
     failures = []
     for solver in (cp.CLARABEL, cp.SCS):
         try:
@@ -116,7 +135,7 @@ def _fit_beta(h: np.ndarray, phi: np.ndarray, r2: np.ndarray) -> dict:
             failures.append(f"{solver} failed ({str(exc).splitlines()[0] if str(exc) else 'SolverError'})")
             continue
         if beta.value is not None and prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return {"value": float(beta.value), "W": np.asarray(W.value), "problem": "SOCP", "solver": solver}
+            return result(np.asarray(w.value), float(beta.value), "SOCP", solver)
         failures.append(f"{solver} ended with status {prob.status}")
     return {"value": None, "problem": "SOCP", "failure": "; ".join(failures)}
 

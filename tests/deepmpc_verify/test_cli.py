@@ -63,8 +63,11 @@ def test_simulate_writes_the_contract_files(tmp_path, wing_rock_path):
     path = tmp_path / "short.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "out"
-    code, _, stderr = run_cli("simulate", path, "--out", out, "--runs", "2", "--workers", "1", "--controllers", "tube,deep", "--quiet")
+    code, stdout, stderr = run_cli("simulate", path, "--out", out, "--runs", "2", "--workers", "1", "--controllers", "tube,deep", "--quiet")
     assert code == 0, stderr
+    # --quiet silences the progress only: the table and the folder are results, on stdout (issue 14).
+    assert stderr == ""
+    assert "closed loop over runs" in stdout and stdout.rstrip().endswith(f"results in {out}/")
     sim = json.loads((out / "simulation.json").read_text())
     for name in ("tube", "deep"):
         c = sim["controllers"][name]

@@ -238,8 +238,8 @@ def test_the_config_name_is_printed_as_text_not_rich_markup(capsys, monkeypatch,
                                                       "max_state_violation": 0.0, "max_input_violation": 0.0,
                                                       "retrainings_applied": 0}}}
     cli._print_simulation(summary, Path("out[/x]"))
-    err = capsys.readouterr().err
-    assert f"{name}: closed loop over runs" in err and "results in out[/x]/" in err
+    out = capsys.readouterr().out  # results go to stdout (issue 14)
+    assert f"{name}: closed loop over runs" in out and "results in out[/x]/" in out
 
 
 def test_simulate_with_a_markup_name_completes(tmp_path):
@@ -253,7 +253,7 @@ def test_simulate_with_a_markup_name_completes(tmp_path):
                            "--runs", "1", "--workers", "1"], check=False, capture_output=True, text=True, timeout=300, cwd=ROOT,
                           env={**os.environ, "COLUMNS": "200"})
     assert proc.returncode == 0, proc.stderr
-    assert "[/x] wing [bold]rock: closed loop over runs" in proc.stderr
+    assert "[/x] wing [bold]rock: closed loop over runs" in proc.stdout
     assert (out / "simulation.json").exists()
 
 
@@ -386,7 +386,7 @@ DAMAGE = {
     "cert claim without statement": (_json_edit("certificate.json", lambda c: next(iter(c["simulation"]["claims"].values())).pop("statement")),
                                      "missing key 'statement'"),
     "cert X_f without Q_f": (_json_edit("certificate.json", lambda c: c["sets"]["X_f"].pop("Q_f")),
-                             "do not fit together or lack what the report draws (KeyError: 'Q_f')"),
+                             "wrong structure: sets.X_f: missing key 'Q_f'"),
     "cert missing": (lambda d: (d / "certificate.json").unlink(), "no certificate.json (run certify first)"),
     # simulation.json, run.json
     "sim not json": (_write("simulation.json", b"nan nan"), "simulation.json: not valid JSON"),

@@ -8,6 +8,7 @@ import pickle
 import stat
 import time
 import typing
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -622,3 +623,113 @@ def test_uncertainty_scale_is_in_the_json_schema():
     prop = json_schema()["$defs"]["Uncertainty"]["properties"]["scale"]
     assert prop["default"] == 1.0 and prop["exclusiveMinimum"] == 0 and prop["maximum"] == MAX_SCALE
     assert "uncertainty.scale" in config_module.__doc__
+
+
+# Issue 14: defaults that follow the plant, the schema describes every key, errors without a stray prefix.
+
+@pytest.mark.parametrize("d", [2, 3, 5])
+def test_the_shallow_network_default_follows_the_plant(d):
+    """A plant with d states needs no network.shallow_layers: the default is [d, 3] (it was [2, 3] for every plant)."""
+    from deepmpc_verify.config import config_sha256, config_text
+
+    cfg = _chain(d)
+    cfg["network"].pop("shallow_layers")
+    loaded = load_config(cfg)
+    assert loaded.network.shallow_layers == [d, 3]
+    assert loaded.network.shallow_activations == ["tanh"]
+    again = load_config_text(config_text(loaded))  # written out in the config that ran: the same config
+    assert again.network.shallow_layers == [d, 3] and config_sha256(again) == config_sha256(loaded)
+    # Written by the user, the same values give the same config and hash.
+    written = copy.deepcopy(cfg)
+    written["network"]["shallow_layers"] = [d, 3]
+    assert config_sha256(load_config(written)) == config_sha256(loaded)
+
+
+def test_a_shallow_default_of_an_unwritten_key_leaves_the_paper_hash_unchanged():
+    from deepmpc_verify.config import config_sha256
+
+    cfg = _example()
+    assert cfg["network"]["shallow_layers"] == [2, 3]
+    implicit = copy.deepcopy(cfg)
+    implicit["network"].pop("shallow_layers")
+    assert config_sha256(load_config(implicit)) == config_sha256(load_config(cfg))
+
+
+def _schema_default_shown(default) -> str:
+    """A default as the descriptions write it: lists without quotes, numbers as %g."""
+    if isinstance(default, bool):
+        return str(default).lower()
+    if isinstance(default, (int, float)):
+        return f"{default:g}"
+    if isinstance(default, list):
+        return "[" + ", ".join(_schema_default_shown(v) for v in default) + "]"
+    return str(default)
+
+
+def test_every_key_of_the_schema_is_described_with_its_default():
+    from deepmpc_verify.config import describe_key, schema_keys
+
+    keys = schema_keys()
+    assert len(keys) >= 70
+    paths = {p for p, _, _ in keys}
+    assert {"network.shallow_layers", "mpc.governor.horizon", "network.buffer.p0", "uncertainty.model.V0",
+            "uncertainty.model.h", "mpc.tightening.x_margin", "monte_carlo.initial_state"} <= paths
+    for path, variant, prop in keys:
+        desc = prop.get("description", "")
+        assert len(desc) > 20, path
+        parts = describe_key(prop)
+        assert parts["meaning"] and not parts["meaning"].startswith(("Default", "Unit")), path
+        if "default" in prop:
+            assert " Default: " in desc, f"{path}: the description does not state its default"
+            default = prop["default"]
+            if default is None or isinstance(default, dict):
+                continue  # a default that is computed (from the plant, another key) or a whole section
+            shown = _schema_default_shown(default)
+            assert parts["default"].startswith(shown), f"{path}: default {shown!r}, described as {parts['default']!r}"
+        else:
+            assert desc.endswith(" Required."), f"{path}: no default, so it must say it is required"
+
+
+def test_the_schema_points_only_to_what_is_shipped():
+    """No repository file (docs/*.md, DESIGN), no paper label: the installed package has neither."""
+    import json
+    import re
+
+    from deepmpc_verify.config import json_schema
+
+    text = json.dumps(json_schema())
+    for fragment in (".md", "docs/", "DESIGN", "README.md"):
+        assert fragment not in text, fragment
+    assert not re.search(r"\b(e|as|lem|prop|thm|s):[a-z_]", text), re.search(r"\b(e|as|lem|prop|thm|s):[a-z_]", text)
+    assert 'README, section \\"The config\\"' in text and "deepmpc-verify example NAME" in text
+    # every $defs entry is described too
+    for name, sub in json_schema()["$defs"].items():
+        assert sub.get("description"), name
+
+
+def test_the_readme_describes_every_key_of_the_schema():
+    """The README's table is the schema's: regenerate it with deepmpc_verify.config.schema_table() when this fails."""
+    from deepmpc_verify.config import schema_keys, schema_table
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme[readme.index("## The config"):readme.index("\n## ", readme.index("## The config") + 1)]
+    assert schema_table() in section, "README 'The config' table differs from schema_table()"
+    for path, _, _ in schema_keys():
+        assert f"| `{path}` |" in section, path
+
+
+def test_no_error_of_the_corpus_has_a_stray_config_prefix():
+    """A check of the whole config names its field (simulation.x0: ...), a YAML problem of the document its file."""
+    corpus = sorted((Path(__file__).parent / "bad_configs").glob("*.yaml"))
+    assert corpus
+    for path in corpus:
+        with pytest.raises(ConfigError) as exc:
+            load_config(path)
+        assert not str(exc.value).startswith("config:"), (path.name, str(exc.value))
+    with pytest.raises(ConfigError, match=r"^simulation\.x0: needs 2 entries, got 1$"):
+        load_config(_set(_example(), "simulation.x0", [0.1]))
+    with pytest.raises(ConfigError, match=r"^f\.yaml: not valid YAML for a config \(line 1, column 1\): the tag '!!set'"):
+        load_config_text("!!set {a, b}", "f.yaml")
+    bomb = next(p for p in corpus if "billion" in p.name)
+    with pytest.raises(ConfigError, match=rf"^{bomb}: YAML expands to more than"):
+        load_config(bomb)

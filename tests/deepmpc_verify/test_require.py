@@ -205,8 +205,8 @@ def test_cli_require_all_exits_1_and_records_what_is_unmet(tmp_path, capsys):
     assert cert["require"]["spec"] == "all" and not cert["require"]["satisfied"]
     assert any(u.startswith("theorem1: ") for u in cert["require"]["unmet"])
     assert cert["simulation"]["statistics"]["confidence"] == 0.9
-    err = capsys.readouterr().err
-    assert "required for exit 0 (all): NOT met: " in err
+    printed = capsys.readouterr().out  # the results go to stdout (issue 14)
+    assert "required for exit 0 (all): NOT met: " in printed
     assert "## Required for exit 0" in (out / "report.md").read_text()
 
 
