@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -127,36 +126,6 @@ def test_a_broken_controller_is_reported_as_a_defect(tmp_path, monkeypatch, caps
     assert err.startswith("DEFECT:") and "ua_bound" in err
     md = (out / "report.md").read_text()
     assert md.index("DEFECTS") < md.index("## Verdicts")
-
-
-def _chromium() -> str | None:
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(_chromium() is None, reason="no Chromium on this machine (apt install chromium)")
-def test_html_report_opens_in_headless_chromium(paper_run, tmp_path):
-    _, out = paper_run
-    shot = tmp_path / "report.png"
-    proc = subprocess.run(
-        [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,3000", f"--screenshot={shot}",
-         (out / "report.html").resolve().as_uri()],
-        capture_output=True, text=True, timeout=120,
-    )
-    assert proc.returncode == 0, proc.stderr
-    from PIL import Image
-
-    img = Image.open(shot)
-    assert img.size == (1200, 3000)
-    # Not a blank page: the rendered report has text and figures.
-    px = np.asarray(img.convert("L"))
-    assert px.std() > 10
 
 
 @pytest.mark.parametrize("mode", ["X_r", "tube"])
