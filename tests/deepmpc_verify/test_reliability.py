@@ -190,9 +190,11 @@ def test_a_diverging_closed_loop_is_reported_not_a_crash(tmp_path, capsys):
     path = tmp_path / "cfg.yaml"
     path.write_text(yaml.safe_dump(cfg))
     code = main(["certify", str(path), "--out", str(tmp_path / "out"), "--quiet"])
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
     assert code == 1, err
-    assert err.startswith("DIVERGED: the closed loop left every bound in tube runs [0]")
+    # The result on stdout, a one-line summary on stderr (seen even when stdout goes to a file).
+    assert out.startswith("DIVERGED: the closed loop left every bound in tube runs [0]")
+    assert err.startswith("DIVERGED: tube runs [0]") and len(err.strip().splitlines()) == 1
     assert "Traceback" not in err and "Warning" not in err
     sim = json.loads((tmp_path / "out" / "simulation.json").read_text())
     assert sim["controllers"]["tube"]["diverged_runs"] == [0]
