@@ -11,7 +11,7 @@ from controller.network import FeatureNetwork, init_weights
 from controller.trainer import BackgroundTrainer, DeterministicTrainer, TrainingEvent, TrainingJob, TrainingSettings, train_hidden_layers
 
 
-def _job(epochs=100, seed=0):
+def _job(epochs=100, seed=0, **settings):
     rng = np.random.default_rng(seed)
     weights = init_weights([2, 5, 5, 3], rng)
     acts = ("relu", "relu", "tanh")
@@ -19,7 +19,7 @@ def _job(epochs=100, seed=0):
     X = rng.uniform(-0.5, 0.5, (50, 2))
     # Labels the current features cannot reproduce: training has something to learn.
     U = 0.2 * np.sin(3 * X[:, :1]) + 0.1 * X[:, 1:]
-    return TrainingJob(weights, acts, K, X, U, TrainingSettings(lr=0.01, momentum=0.9, epochs=epochs, batch_size=10), seed)
+    return TrainingJob(weights, acts, K, X, U, TrainingSettings(lr=0.01, momentum=0.9, epochs=epochs, batch_size=10, **settings), seed)
 
 
 def _loss(weights, acts, K, X, U):
@@ -29,7 +29,7 @@ def _loss(weights, acts, K, X, U):
 
 
 def test_training_lowers_the_appendix_loss_and_keeps_the_output_layer():
-    job = _job()
+    job = _job(holdout=0.0)
     res = train_hidden_layers(job)
     assert res.loss_before == pytest.approx(_loss(job.weights, job.activations, job.K, job.X, job.U), rel=1e-10)
     assert res.loss_after == pytest.approx(_loss(res.weights, job.activations, job.K, job.X, job.U), rel=1e-10)
@@ -59,7 +59,7 @@ def test_background_trainer_never_blocks_and_its_weights_arrive():
     tr = BackgroundTrainer()
     try:
         ev = TrainingEvent(t_start=0)
-        tr.submit(0, _job(epochs=600), ev)  # about a second of work in the child
+        tr.submit(0, _job(epochs=600, patience=None, backend="torch"), ev)  # about a second of work in the child
         polls, longest = 0, 0.0
         loop_start = time.perf_counter()
         while time.perf_counter() - loop_start < 120:
@@ -88,7 +88,7 @@ def test_background_trainer_survives_a_killed_process():
     tr = BackgroundTrainer()
     try:
         ev = TrainingEvent(t_start=0)
-        tr.submit(0, _job(epochs=100000), ev)
+        tr.submit(0, _job(epochs=100000, patience=None, backend="torch"), ev)
         time.sleep(0.5)
         tr.process.kill()
         tr.process.join(5)
@@ -104,7 +104,8 @@ def test_written_out_momentum_sgd_equals_torch_optim_sgd():
     """The trainer's SGD update against torch.optim.SGD on the same batches (independent implementation)."""
     import torch
 
-    job = _job(epochs=5, seed=4)
+    # The unscaled, unsplit, never stopped training is the appendix's SGD itself.
+    job = _job(epochs=5, seed=4, holdout=0.0, patience=None, scale=False, backend="torch")
     res = train_hidden_layers(job)
     params = []
     for W, b in job.weights:
