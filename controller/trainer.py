@@ -205,6 +205,12 @@ class _TorchModel:
 
 def smooth_floor(X: np.ndarray, U: np.ndarray, X_held: np.ndarray | None = None, U_held: np.ndarray | None = None,
                  clip: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float | None, float | None, dict | None]:
+    """One floor (see :func:`smooth_floors`)."""
+    return smooth_floors(X, U, X_held, U_held, (clip,))[0]
+
+
+def smooth_floors(X: np.ndarray, U: np.ndarray, X_held: np.ndarray | None, U_held: np.ndarray | None,
+                  clips: tuple) -> list[tuple[float | None, float | None, dict | None]]:
     """The loss a flexible smooth fit of ``u(x)`` reaches: Gaussian kernel ridge regression.
 
     The kernel width and the ridge are chosen by leave-one-out
@@ -215,17 +221,19 @@ def smooth_floor(X: np.ndarray, U: np.ndarray, X_held: np.ndarray | None = None,
     the loss of the fit on ``(X, U)`` at the held-out samples, and the
     chosen ``{"width", "ridge"}``. Inputs should be scaled alike (the caller
     passes scaled states). ``clip``: bounds ``(lo, hi)`` per label entry the
-    predictions are clipped to (the range a frozen output layer can produce).
+    predictions are clipped to (the range a frozen output layer can produce);
+    one result per entry of ``clips`` (None: no clipping), each with its own
+    choice of width and ridge, from one eigendecomposition per width.
     """
     n = X.shape[0]
     if n < 3:
-        return None, None, None
+        return [(None, None, None) for _ in clips]
     D = ((X[:, None, :] - X[None, :, :]) ** 2).sum(axis=2)
     med = float(np.median(D[np.triu_indices(n, 1)]))
     med = med if med > 0 else 1.0
     mu = U.mean(axis=0)
     Y = U - mu
-    best = (np.inf, None, None, None)
+    best = [(np.inf, None, None, None) for _ in clips]
     for w in np.sqrt(med) * np.array([0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.5, 5.0]):
         G = np.exp(-D / (2.0 * w * w))
         lam_G, V = np.linalg.eigh(G)
@@ -235,22 +243,23 @@ def smooth_floor(X: np.ndarray, U: np.ndarray, X_held: np.ndarray | None = None,
             f = lam_G / (lam_G + ridge)
             fit = V @ (f[:, None] * VY)
             h = (V * V) @ f
-            loo_pred = Y - (Y - fit) / np.maximum(1.0 - h, 1e-12)[:, None] + mu
+            loo = Y - (Y - fit) / np.maximum(1.0 - h, 1e-12)[:, None] + mu
+            for c, clip in enumerate(clips):
+                pred = loo if clip is None else np.clip(loo, clip[0], clip[1])
+                err = float(((pred - U) ** 2).sum(axis=1).mean())
+                if err < best[c][0]:
+                    best[c] = (err, w, ridge, V @ (VY / (lam_G + ridge)[:, None]))
+    out = []
+    for (err, w, ridge, alpha), clip in zip(best, clips):
+        held = None
+        if X_held is not None and X_held.shape[0]:
+            Dh = ((X_held[:, None, :] - X[None, :, :]) ** 2).sum(axis=2)
+            ph = np.exp(-Dh / (2.0 * w * w)) @ alpha + mu
             if clip is not None:
-                loo_pred = np.clip(loo_pred, clip[0], clip[1])
-            err = float(((loo_pred - U) ** 2).sum(axis=1).mean())
-            if err < best[0]:
-                alpha = V @ (VY / (lam_G + ridge)[:, None])
-                best = (err, w, ridge, alpha)
-    err, w, ridge, alpha = best
-    held = None
-    if X_held is not None and X_held.shape[0]:
-        Dh = ((X_held[:, None, :] - X[None, :, :]) ** 2).sum(axis=2)
-        ph = np.exp(-Dh / (2.0 * w * w)) @ alpha + mu
-        if clip is not None:
-            ph = np.clip(ph, clip[0], clip[1])
-        held = float(((ph - U_held) ** 2).sum(axis=1).mean())
-    return err, held, {"width": float(w), "ridge": float(ridge)}
+                ph = np.clip(ph, clip[0], clip[1])
+            held = float(((ph - U_held) ** 2).sum(axis=1).mean())
+        out.append((err, held, {"width": float(w), "ridge": float(ridge)}))
+    return out
 
 
 def _reachable_labels(K: np.ndarray, last_activation: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -357,12 +366,9 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
         params = best_params
     loss_after = model.loss(params, Xs, U)
     held_after = model.loss(params, Xhs, Uh) if has_held else None
-    floor, held_floor, _ = smooth_floor(Xs, U, Xhs, Uh)
     reach = _reachable_labels(job.K, job.activations[-1])
-    if reach is not None:
-        r_floor, r_held, _ = smooth_floor(Xs, U, Xhs, Uh, clip=reach)
-    else:
-        r_floor, r_held = floor, held_floor
+    floors = smooth_floors(Xs, U, Xhs, Uh, (None, reach))
+    (floor, held_floor, _), (r_floor, r_held, _) = floors[0], floors[1]
 
     new = tuple(
         (params[2 * k] / c[None, :] if k == 0 else params[2 * k], params[2 * k + 1])
