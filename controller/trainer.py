@@ -62,7 +62,7 @@ class TrainingSettings:
     epochs: int = 100
     batch_size: int = 10
     holdout: float = 0.2
-    patience: int | None = 20
+    patience: int | None = 50
     scale: bool = True
     backend: str = "auto"
 
