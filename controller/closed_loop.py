@@ -51,6 +51,8 @@ class Trajectory:
     #: The step at which the state became non-finite or left every sensible bound
     #: (the run stops there; later entries are NaN), or None.
     diverged_at: int | None = None
+    #: Wall time of the whole run in seconds (controller set-up, steps, training), set by the Monte Carlo worker.
+    run_s: float | None = None
 
     def rms_state(self) -> float:
         """RMS over steps of ``|x_t|_2`` (``t = 0 .. T``); infinite for a diverged run."""

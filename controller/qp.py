@@ -89,10 +89,16 @@ class OsqpBoxQP:
         self._solver = None
 
     def setup(self, H: np.ndarray, n: int) -> None:
+        """Keep ``H``; the OSQP workspace is built at the first solve (a fallback is rare)."""
+        self._H = H
+        self._n = n
+        self._solver = None
+
+    def _build(self) -> None:
         import osqp
         import scipy.sparse as sp
 
-        self._n = n
+        H, n = self._H, self._n
         self._solver = osqp.OSQP()
         self._solver.setup(
             P=sp.csc_matrix(np.triu(H)),
@@ -108,6 +114,8 @@ class OsqpBoxQP:
         )
 
     def solve(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> QPResult:
+        if self._solver is None:
+            self._build()
         self._solver.update(q=f, l=lb, u=ub)
         res = self._solver.solve(raise_error=False)
         status = str(res.info.status).lower()

@@ -251,7 +251,11 @@ class TrackingMPC:
         ts = np.asarray(ts)
         rows = np.minimum(ts, self._last_row)
         Xr, Ur = self._Xr[rows], self._Ur[rows]
-        X0r = np.array([self.reference.states(int(t), 1)[0] for t in ts]) if ts.size else np.zeros((0, self.d))
+        # x^r_t (zero once the reference has ended), the same rows as reference.states(t, 1).
+        ref_x = self.reference.x
+        X0r = np.zeros((ts.size, self.d))
+        inside = ts < ref_x.shape[0]
+        X0r[inside] = ref_x[ts[inside]]
         E = xs @ self.Phi.T + Z @ self.Gamma.T - Xr
         dU = Z - Ur
         dx0 = xs - X0r

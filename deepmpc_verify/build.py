@@ -96,6 +96,14 @@ class Plan:
     text: str = field(default="", repr=False)
     #: References and sets of runs that start elsewhere than x0, computed on demand.
     _run_refs: dict = field(default_factory=dict, repr=False)
+    #: Per controller, the tracking MPC of the runs that start at x0, set up once per process
+    #: (each run gets a :meth:`~controller.tracking_mpc.TrackingMPC.clone`); not pickled.
+    _mpcs: dict = field(default_factory=dict, repr=False)
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_mpcs"] = {}
+        return state
 
     def initial_state(self, run: int) -> np.ndarray:
         """The initial state of a run (``monte_carlo.initial_state``); run 0 starts at ``x0``."""
@@ -267,12 +275,35 @@ def run_seeds(seed: int, run: int) -> dict[str, int]:
     }
 
 
+#: Share the set-up of the tracking MPC between the runs that start at x0 (a clone per run).
+#: The results are the same either way (tested); off, every run builds its own.
+MPC_CACHE = True
+
+
 def make_mpc(plan: Plan, name: str, run: int = 0) -> TrackingMPC:
-    """The tracking MPC of controller ``name`` in ``run`` (its ``Q_f``, ``U'`` and reference)."""
+    """The tracking MPC of controller ``name`` in ``run`` (its ``Q_f``, ``U'`` and reference).
+
+    The condensed QP of a linear prior depends on the run only through the
+    reference; runs that share the reference of ``x0`` get a clone (its own
+    solver workspaces) of one MPC built once per plan and process.
+    """
     cfg, dz = plan.cfg, plan.dz
     ing = plan.ingredients[name]
-    return dz.prior.tracking_mpc(dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime, plan.reference(name, run),
-                                 solver=cfg.mpc.solver)
+    ref = plan.reference(name, run)
+
+    def build():
+        return dz.prior.tracking_mpc(dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime, ref,
+                                     solver=cfg.mpc.solver)
+
+    if not MPC_CACHE or ref is not plan.references.get(name):
+        return build()
+    proto = plan._mpcs.get(name)
+    if proto is None:
+        proto = build()
+        if not isinstance(proto, TrackingMPC):  # another prior's MPC: built per run as before
+            return proto
+        plan._mpcs[name] = proto
+    return proto.clone()
 
 
 def make_controller(plan: Plan, name: str, run: int, trainer_mode: str | None = None) -> DeepMPCController:

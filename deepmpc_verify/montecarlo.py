@@ -55,9 +55,12 @@ def install_plan(text: str, controllers: tuple[str, ...], plan: Plan) -> None:
 
 def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: str | None = None) -> Trajectory:
     """Simulate one run of one controller (what a worker executes)."""
+    import time
+
     import torch
 
     torch.set_num_threads(1)
+    start = time.perf_counter()
     plan = _plan_from_text(text, controllers)
     seeds = run_seeds(plan.cfg.seed, task.run)
     ctrl = make_controller(plan, task.controller, task.run, trainer_mode=trainer_mode)
@@ -66,8 +69,10 @@ def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: 
     mode = trainer_mode or plan.cfg.network.trainer
     factor = sim.realtime_factor if sim.realtime_factor is not None else (1.0 if mode == "background" else None)
     pace = (plan.dz.dt or 0.05) / factor if factor else 0.0
-    return simulate(plan.prior.model, unc, ctrl, plan.initial_state(task.run), sim.steps,
-                    np.random.default_rng(seeds["noise"]), pace_s=pace)
+    tr = simulate(plan.prior.model, unc, ctrl, plan.initial_state(task.run), sim.steps,
+                  np.random.default_rng(seeds["noise"]), pace_s=pace)
+    tr.run_s = time.perf_counter() - start
+    return tr
 
 
 class Executor(Protocol):
@@ -168,6 +173,30 @@ def _die_with_parent(main_pid: int | None) -> None:  # pragma: no cover - runs i
     threading.Thread(target=watch, name="deepmpc-verify-parent-watchdog", daemon=True).start()
 
 
+#: What the forkserver imports once, before it forks the workers.
+FORKSERVER_PRELOAD = ("deepmpc_verify.montecarlo", "controller.trainer", "torch")
+
+
+def start_forkserver() -> bool:
+    """Start the forkserver now, in the background (its imports, torch's included, take seconds).
+
+    Returns at once; the server imports :data:`FORKSERVER_PRELOAD` in its own
+    process while the caller goes on (``certify`` proves meanwhile), and a
+    pool made later forks its workers from it. False where there is no
+    forkserver (not Linux). The workers and their results are the same
+    either way.
+    """
+    import multiprocessing as mp
+
+    if "forkserver" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
+        return False
+    from multiprocessing import forkserver
+
+    mp.get_context("forkserver").set_forkserver_preload(list(FORKSERVER_PRELOAD))
+    forkserver.ensure_running()
+    return True
+
+
 class LocalProcesses:
     """A pool of local worker processes.
 
@@ -186,7 +215,7 @@ class LocalProcesses:
 
         if "forkserver" in mp.get_all_start_methods():
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["deepmpc_verify.montecarlo", "controller.trainer", "torch"])
+            ctx.set_forkserver_preload(list(FORKSERVER_PRELOAD))
         else:  # pragma: no cover - not Linux
             ctx = mp.get_context("spawn")
         plans = [(t, c, p) for (t, c), p in _PLANS.items()]
@@ -433,7 +462,8 @@ class RunCache:
         stem = self._stem(task)
         arrays = {f: getattr(tr, f) for f in _ARRAY_FIELDS}
         write_npz(stem.with_suffix(".npz"), arrays)
-        write_json(stem.with_suffix(".json"), {"events": tr.events, "qp_fallbacks": tr.qp_fallbacks, "diverged_at": tr.diverged_at})
+        write_json(stem.with_suffix(".json"), {"events": tr.events, "qp_fallbacks": tr.qp_fallbacks, "diverged_at": tr.diverged_at,
+                                                "run_s": tr.run_s})
 
     def saved(self, controllers: list[str], runs: int) -> int:
         """How many of these runs are saved (both files present)."""

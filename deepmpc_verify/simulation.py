@@ -172,7 +172,17 @@ def run_simulation(
     timings = {"total_s": total, "controllers": {}}
     for name, ts in trajs.items():
         us = np.concatenate([tr.step_us for tr in ts])
-        timings["controllers"][name] = {"step_us": {"median": float(np.median(us)), "p99": float(np.percentile(us, 99))}}
+        entry = {"step_us": {"median": float(np.median(us)), "p99": float(np.percentile(us, 99))}}
+        # Wall time of one run (set-up, steps and training; per worker), and how it compares with
+        # its steps at the median step time (runs loaded from the run cache have none).
+        run_s = [tr.run_s for tr in ts if tr.run_s is not None]
+        if run_s:
+            med = float(np.median(run_s))
+            steps = float(np.median([tr.step_us.size for tr in ts]))
+            entry["run_s"] = {"median": med, "p99": float(np.percentile(run_s, 99)), "runs": len(run_s)}
+            step_s = steps * entry["step_us"]["median"] * 1e-6
+            entry["run_over_steps"] = med / step_s if step_s > 0 else None
+        timings["controllers"][name] = entry
     run_info = {
         "schema": "deepmpc-verify/run/v1",
         "timings": timings,

@@ -1,0 +1,118 @@
+"""Monte Carlo throughput: the per-plan MPC cache changes no result; run.json records the run wall time."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import yaml
+
+from controller.closed_loop import Trajectory
+from controller.qp import FallbackBoxQP
+from deepmpc_verify import build
+from deepmpc_verify.build import make_mpc, make_plan
+from deepmpc_verify.config import load_config_text
+from deepmpc_verify.montecarlo import InProcess, RunCache, Task, _PLANS, run_monte_carlo, run_task
+from deepmpc_verify.simulation import run_simulation
+from tests.conftest import EXAMPLES
+
+ARRAYS = ("x", "u", "u_a", "u_m", "h", "h_det", "x_ref", "u_ref", "V", "K_norms", "predicted_next", "terminal",
+          "mpc_inputs", "phi")
+
+
+def _text(steps=60, **mc):
+    cfg = yaml.safe_load((EXAMPLES / "wing-rock.yaml").read_text())
+    cfg["simulation"]["steps"] = steps
+    cfg.setdefault("monte_carlo", {}).update(mc)
+    return yaml.safe_dump(cfg)
+
+
+def _runs(text, cached, monkeypatch):
+    monkeypatch.setattr(build, "MPC_CACHE", cached)
+    _PLANS.clear()
+    try:
+        return {(c, r): run_task(text, ("tube", "shallow", "deep"), Task(c, r))
+                for c in ("tube", "shallow", "deep") for r in range(3)}
+    finally:
+        _PLANS.clear()
+
+
+@pytest.mark.parametrize("mc", [{}, {"initial_state": "X_r"}], ids=["x0", "X_r"])
+def test_mpc_cache_changes_no_result(mc, monkeypatch):
+    text = _text(**mc)
+    with_cache, without = _runs(text, True, monkeypatch), _runs(text, False, monkeypatch)
+    for key, tr in with_cache.items():
+        for f in ARRAYS:
+            assert np.array_equal(getattr(tr, f), getattr(without[key], f), equal_nan=True), (key, f)
+        assert tr.qp_fallbacks == without[key].qp_fallbacks
+        assert [{**e, "seconds": 0} for e in tr.events] == [{**e, "seconds": 0} for e in without[key].events]
+
+
+def test_cached_mpc_is_a_fresh_clone_and_the_plan_pickles_without_it():
+    plan = make_plan(load_config_text(_text()), ["tube", "deep"])
+    a, b = make_mpc(plan, "tube", 0), make_mpc(plan, "tube", 1)
+    assert a is not b and a.qp_v is not b.qp_v and a.H is b.H  # shared data, own workspaces
+    assert "tube" in plan._mpcs
+    z1 = a.solve_applied(0, plan.dz.x0, np.zeros(plan.dz.m)).copy()
+    fresh = build.MPC_CACHE
+    try:
+        build.MPC_CACHE = False
+        c = make_mpc(plan, "tube", 0)
+    finally:
+        build.MPC_CACHE = fresh
+    assert np.array_equal(z1, c.solve_applied(0, plan.dz.x0, np.zeros(plan.dz.m)))
+    again = pickle.loads(pickle.dumps(plan))
+    assert again._mpcs == {} and "tube" in plan._mpcs
+
+
+def test_osqp_workspace_is_built_at_the_first_solve():
+    H = np.array([[2.0, 0.5], [0.5, 1.0]])
+    qp = FallbackBoxQP("osqp", "daqp")
+    qp.setup(H, 2)
+    assert qp.primary._solver is None
+    z = qp.solve(np.array([1.0, -1.0]), -np.ones(2), np.ones(2)).z
+    ref = FallbackBoxQP("daqp", None)
+    ref.setup(H, 2)
+    assert np.allclose(z, ref.solve(np.array([1.0, -1.0]), -np.ones(2), np.ones(2)).z, atol=1e-7)
+
+
+def test_run_json_records_run_wall_time_and_ratio(tmp_path):
+    text = _text(steps=50)
+    cfg = load_config_text(text)
+    plan = make_plan(cfg, ["tube", "shallow"])
+    res = run_simulation(cfg, text, plan, ["tube", "shallow"], 2, InProcess())
+    for name in ("tube", "shallow"):
+        entry = res.run_info["timings"]["controllers"][name]
+        assert entry["run_s"]["runs"] == 2
+        assert entry["run_s"]["p99"] >= entry["run_s"]["median"] > 0
+        steps_s = 50 * entry["step_us"]["median"] * 1e-6
+        assert entry["run_over_steps"] == pytest.approx(entry["run_s"]["median"] / steps_s)
+        assert all(tr.run_s > 0 for tr in res.trajectories[name])
+    # The wall time survives the run cache; a run saved without one loads with None.
+    cache = RunCache(tmp_path / "cache", "k" * 16)
+    tr = res.trajectories["tube"][0]
+    cache.put(Task("tube", 0), tr)
+    assert cache.get(Task("tube", 0)).run_s == tr.run_s
+    old = Trajectory(**{f: getattr(tr, f) for f in (*ARRAYS, "step_us")})
+    assert old.run_s is None
+
+
+def test_benchmark_long_section_times_a_thousand_runs(tmp_path, monkeypatch, capsys):
+    from benchmarks import run as bench
+
+    calls = []
+    monkeypatch.setattr(bench, "certify_wall", lambda runs, workers, repeat, tmp: calls.append((runs, workers)) or {
+        "median_s": 75.0, "runs": runs, "workers": workers, "repeat": repeat})
+    assert bench.main(["--skip", "a,b,c,d", "--long", "--out", str(tmp_path)]) == 1  # 75 s misses the minute
+    out = capsys.readouterr().out
+    assert calls == [(1000, 2)]
+    assert "certify --runs 1000, paper config, 2 workers (s)" in out and "75 s" in out and "MISSED" in out
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--long", "--out", str(tmp_path)])
+
+
+def test_forkserver_starts_in_the_background():
+    from deepmpc_verify.montecarlo import start_forkserver
+
+    assert start_forkserver() in (True, False)
