@@ -11,12 +11,16 @@ machines are shared and noisy), or a wall time quoted as a median:
     cvxpy with Parameters, and cvxpy rebuilt every step (target: >= 300x);
 (b) the certificate alone, and ``certify`` with 20 runs on the paper's
     config (targets: under 10 s and under 30 s on 2 cores);
-(c) Monte Carlo throughput with 1 and 2 workers (target: >= 1.7x);
+(c) Monte Carlo throughput with 1 and 2 workers (target: >= 1.7x), the
+    pool's start-up, and one run's wall time against its steps per
+    controller, ``run_s / (steps x median step_us)`` (target: <= 5x);
 (d) growth of the step latency and the certificate time with the horizon
     N in {10, 20, 40, 80} and the state dimension d in {2, 3, 4, 6, 8}
     (``--quick``: N in {10, 20, 30, 40}, d in {2, 3, 4, 6}), with the growth
     exponents fitted by least squares on log-log axes over all those sizes
-    (at least four each) and a plot.
+    (at least four each) and a plot;
+(e) with ``--long`` only: the wall time of ``certify --runs 1000`` on the
+    paper's config with 2 workers (minutes; aim: a minute).
 
 The table has a header (measure, value, target, status); a line without a
 target is a measurement shown for context. The command exits 1 when any
@@ -192,8 +196,20 @@ def throughput(text: str, runs: int) -> dict:
     out = {}
     run_monte_carlo(text, ctrls, 1, InProcess())  # warm: imports and torch's first call
     t0 = time.perf_counter()
-    run_monte_carlo(text, ctrls, runs, InProcess())
+    trajs = run_monte_carlo(text, ctrls, runs, InProcess())
     out["1_worker_s"] = time.perf_counter() - t0
+    # One run's wall time (set-up, steps, training) against its steps at the median step time.
+    out["run_over_steps"] = {}
+    for name, ts in trajs.items():
+        run_s = _median([tr.run_s for tr in ts])
+        steps_s = ts[0].step_us.size * _median(np.concatenate([tr.step_us for tr in ts])) * 1e-6
+        out["run_over_steps"][name] = {"run_s_median": run_s, "steps_s": steps_s, "ratio": run_s / steps_s}
+    # The pool's start-up alone: a cold forkserver (its imports), two workers forked, each given a 0.3 s sleep.
+    with LocalProcesses(2) as pool:
+        t0 = time.perf_counter()
+        for f in [pool._pool.submit(time.sleep, 0.3) for _ in range(2)]:
+            f.result()
+        out["pool_startup_s"] = time.perf_counter() - t0 - 0.3
     with LocalProcesses(2) as pool:
         t0 = time.perf_counter()
         run_monte_carlo(text, ctrls, 2, pool)  # start-up: the forkserver and the workers' imports
@@ -321,7 +337,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="smaller samples (a quick look, not for the record)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--skip", default="", help="comma-separated sections to skip: a,b,c,d")
+    ap.add_argument("--long", action="store_true",
+                    help="also time certify --runs 1000 on the paper's config with 2 workers (minutes; not with --quick)")
     args = ap.parse_args(argv)
+    if args.long and args.quick:
+        ap.error("--long is not for --quick")
     skip = set(filter(None, args.skip.split(",")))
     args.out.mkdir(parents=True, exist_ok=True)
     text = PAPER.read_text()
@@ -370,6 +390,14 @@ def main(argv=None) -> int:
         row("Monte Carlo throughput, 2 workers / 1 worker", f"{tp['speedup']:.2f}x", ">= 1.7x", tp["speedup"] >= 1.7)
         lines.append(table_row(f"  (with the pool start-up of {tp['2_workers_startup_s']:.1f} s included)",
                                f"{tp['speedup_with_startup']:.2f}x"))
+        lines.append(table_row("  pool start-up alone: forkserver and 2 workers (s)", f"{tp['pool_startup_s']:.2f} s"))
+        for name, r in tp["run_over_steps"].items():
+            row(f"{name}: one run / (steps x median step), 1 worker", f"{r['ratio']:.1f}x "
+                f"({1e3 * r['run_s_median']:.0f} ms)", "<= 5x", r["ratio"] <= 5)
+    if args.long:
+        cl = certify_wall(1000, 2, 1, args.out)
+        res["certify_1000_runs"] = cl
+        row("certify --runs 1000, paper config, 2 workers (s)", f"{cl['median_s']:.0f} s", "< 60 s", cl["median_s"] < 60)
     if "d" not in skip:
         g = growth(QUICK_GROWTH_N if args.quick else GROWTH_N, QUICK_GROWTH_D if args.quick else GROWTH_D)
         res["growth"] = g
