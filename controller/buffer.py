@@ -129,3 +129,16 @@ class ExperienceBuffer:
         n = self.p0 if n is None else n
         idx = rng.choice(self.count, size=min(n, self.count), replace=False)
         return self.X[idx].copy(), self.U[idx].copy()
+
+    def sample_split(self, rng: np.random.Generator, n: int | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``D_k`` as :meth:`sample` (the same draw from the same generator), and the stored pairs left out.
+
+        The left-out pairs are held-out buffer samples for the training's
+        early stopping and its held-out losses (``TrainingJob.X_held``).
+        """
+        self.flush()
+        n = self.p0 if n is None else n
+        idx = rng.choice(self.count, size=min(n, self.count), replace=False)
+        rest = np.setdiff1d(np.arange(self.count), idx)
+        return self.X[idx].copy(), self.U[idx].copy(), self.X[rest].copy(), self.U[rest].copy()

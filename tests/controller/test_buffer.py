@@ -64,3 +64,17 @@ def test_fifo_keeps_the_latest_pairs():
     assert sorted(buf.X[:, 0]) == [4.0, 5.0, 6.0]
     X, U = buf.sample(np.random.default_rng(0))
     assert X.shape == (2, 1) and np.all(X[:, 0] == -U[:, 0])
+
+
+def test_sample_split_draws_what_sample_draws_and_holds_out_the_rest():
+    rng = np.random.default_rng(3)
+    buf = ExperienceBuffer(2, 1, p_max=30, p0=12)
+    for z in rng.standard_normal((30, 3)):
+        buf.push(z[:2], z[2:])
+    X, U = buf.sample(np.random.default_rng(7))
+    Xs, Us, Xh, Uh = buf.sample_split(np.random.default_rng(7))
+    assert np.array_equal(X, Xs) and np.array_equal(U, Us)
+    assert Xh.shape == (18, 2) and Uh.shape == (18, 1)
+    together = np.vstack([np.hstack([Xs, Us]), np.hstack([Xh, Uh])])
+    stored = np.hstack([buf.X, buf.U])
+    assert sorted(map(tuple, together)) == sorted(map(tuple, stored))
