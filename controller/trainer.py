@@ -140,24 +140,27 @@ class _NumpyModel:
         r = U + self.K0 + z @ self.K1
         return float((r * r).sum(axis=1).mean())
 
-    def grads(self, params, X, U, weight):
+    def grads(self, params, X, U, weight, out):
+        """Gradients of ``weight`` times the loss on ``(X, U)``, written into the arrays ``out``."""
         zs, pre = [X], []
         z = X
         for k, (f, _) in enumerate(self.acts):
-            a = z @ params[2 * k].T + params[2 * k + 1]
+            a = z @ params[2 * k].T
+            a += params[2 * k + 1]
             z = f(a)
             pre.append(a)
             zs.append(z)
-        r = U + self.K0 + z @ self.K1
-        g = (2.0 * weight / X.shape[0]) * (r @ self.K1.T)  # dL/dz_L
-        out = [None] * len(params)
+        r = z @ self.K1
+        r += U
+        r += self.K0
+        g = r @ self.K1.T
+        g *= 2.0 * weight / X.shape[0]  # dL/dz_L
         for k in range(len(self.acts) - 1, -1, -1):
-            g = g * self.acts[k][1](pre[k], zs[k + 1])
-            out[2 * k] = g.T @ zs[k]
-            out[2 * k + 1] = g.sum(axis=0)
+            g *= self.acts[k][1](pre[k], zs[k + 1])
+            np.matmul(g.T, zs[k], out=out[2 * k])
+            np.sum(g, axis=0, out=out[2 * k + 1])
             if k:
                 g = g @ params[2 * k]
-        return out
 
 
 # --------------------------------------------------------------------------- torch path
@@ -194,11 +197,12 @@ class _TorchModel:
         with t.no_grad():
             return float(self._loss([t.from_numpy(p) for p in params], t.from_numpy(X), t.from_numpy(U)))
 
-    def grads(self, params, X, U, weight):
+    def grads(self, params, X, U, weight, out):
         t = self.torch
         ps = [t.from_numpy(p).requires_grad_(True) for p in params]
         gs = t.autograd.grad(self._loss(ps, t.from_numpy(X), t.from_numpy(U)) * weight, ps)
-        return [g.numpy() for g in gs]
+        for o, g in zip(out, gs):
+            o[...] = g.numpy()
 
 
 # --------------------------------------------------------------------------- floor
@@ -324,31 +328,44 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
     backend = s.backend if s.backend != "auto" else ("numpy" if neurons <= NUMPY_MAX_NEURONS else "torch")
     model = _NumpyModel(job.activations, job.K) if backend == "numpy" else _TorchModel(job.activations, job.K)
 
-    params = []
+    # All parameters (and their gradients) are views of one flat vector: the
+    # momentum update is three vector operations, whatever the depth.
+    init = []
     for k, (W, b) in enumerate(job.weights):
         W = np.array(W, dtype=float)
         if k == 0:
             W = W * c[None, :]
-        params += [W, np.array(b, dtype=float)]
+        init += [W, np.array(b, dtype=float)]
+    flat = np.concatenate([p.ravel() for p in init])
+    gflat = np.zeros_like(flat)
+
+    def views(v):
+        out, o = [], 0
+        for p in init:
+            out.append(v[o : o + p.size].reshape(p.shape))
+            o += p.size
+        return out
+
+    params, gviews = views(flat), views(gflat)
 
     loss_before = model.loss(params, Xs, U)
     held_before = model.loss(params, Xhs, Uh) if has_held else None
     lr, mom = s.lr, s.momentum
-    bufs = [np.zeros_like(p) for p in params]
+    buf = np.zeros_like(flat)
     n = Xs.shape[0]
     bs = max(1, min(s.batch_size, n))
-    best_params, best_val, since = [p.copy() for p in params], (held_before if has_held else loss_before), 0
+    best_flat, best_val, since = flat.copy(), (held_before if has_held else loss_before), 0
     best_epoch, epochs = 0, 0
     diverged = False
     for epoch in range(1, s.epochs + 1):
         order = rng.permutation(n)
         for st in range(0, n, bs):
             idx = order[st : st + bs]
-            grads = model.grads(params, Xs[idx], U[idx], weight)
-            for p, g, buf in zip(params, grads, bufs):
-                buf *= mom
-                buf += g
-                p -= lr * buf
+            model.grads(params, Xs[idx], U[idx], weight, gviews)
+            # SGD with momentum (torch.optim.SGD, dampening 0, no Nesterov).
+            buf *= mom
+            buf += gflat
+            flat -= lr * buf
         epochs = epoch
         if s.patience is None:
             continue
@@ -357,13 +374,14 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
             diverged = True
             break
         if val < best_val:
-            best_val, best_params, best_epoch, since = val, [p.copy() for p in params], epoch, 0
+            best_val, best_epoch, since = val, epoch, 0
+            best_flat[:] = flat
         else:
             since += 1
             if since >= s.patience:
                 break
     if s.patience is not None:
-        params = best_params
+        flat[:] = best_flat
     loss_after = model.loss(params, Xs, U)
     held_after = model.loss(params, Xhs, Uh) if has_held else None
     reach = _reachable_labels(job.K, job.activations[-1])
@@ -371,7 +389,7 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
     (floor, held_floor, _), (r_floor, r_held, _) = floors[0], floors[1]
 
     new = tuple(
-        (params[2 * k] / c[None, :] if k == 0 else params[2 * k], params[2 * k + 1])
+        (params[2 * k] / c[None, :] if k == 0 else params[2 * k].copy(), params[2 * k + 1].copy())
         for k in range(len(job.weights))
     )
     if diverged or not all(np.all(np.isfinite(W)) and np.all(np.isfinite(b)) for W, b in new):
