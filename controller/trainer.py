@@ -5,7 +5,23 @@ layers minimise, over ``p0`` buffer pairs ``(x_i, u^a_i)``::
 
     L = 1/p0 sum_i | u^a_i + K_{T_k}^T phi(x_i) |^2
 
-with SGD and momentum (the paper: lr 0.01, momentum 0.9). Two modes:
+with SGD and momentum (the paper: lr 0.01, momentum 0.9), in scaled
+coordinates, on mini-batches, with early stopping on held-out samples (see
+:class:`TrainingSettings`). Each training also fits a flexible smooth
+function of ``x`` to the same samples (:func:`smooth_floors`): ``loss_floor``
+says how much of the loss a function of the state could remove at all, and
+``loss_floor_reachable`` how much with the output layer frozen to ``K``
+(``|K^T phi|`` is bounded by ``|K|`` with a tanh last layer).
+
+Measured on the paper's config (wing-rock.yaml, deep, 4 runs, 28
+retrainings): the median retraining closes 3.8 % of the gap to
+``loss_floor`` with the config's defaults (100 epochs, full batch), 27 % with
+``batch_size: 10, epochs: 500`` (the paper's lr and momentum in both; a
+larger lr or more epochs do not raise it). Reaching ``loss_floor_reachable``
+would close only 34 % (defaults) or 49 % of that gap in the median: the
+frozen output layer, not the optimiser, caps what the hidden layers can learn.
+
+Two modes:
 
 ``deterministic``
     training runs at ``T_k`` in the calling process and its result is
