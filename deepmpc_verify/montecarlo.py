@@ -173,6 +173,9 @@ def _die_with_parent(main_pid: int | None) -> None:  # pragma: no cover - runs i
     threading.Thread(target=watch, name="deepmpc-verify-parent-watchdog", daemon=True).start()
 
 
+#: Thread limits of the worker processes (unless set already).
+WORKER_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
 #: What the forkserver imports once, before it forks the workers.
 FORKSERVER_PRELOAD = ("deepmpc_verify.montecarlo", "controller.trainer", "torch")
 
@@ -193,7 +196,20 @@ def start_forkserver() -> bool:
     from multiprocessing import forkserver
 
     mp.get_context("forkserver").set_forkserver_preload(list(FORKSERVER_PRELOAD))
-    forkserver.ensure_running()
+    # One BLAS/OpenMP thread per worker: the server imports numpy and torch, so the limits must be in
+    # its environment when it starts (setting them in a worker comes too late). Without them two
+    # workers, each with a thread per core, ran the paper's Monte Carlo 5x slower than one.
+    saved = {k: os.environ.get(k) for k in WORKER_THREAD_VARS}
+    for k in WORKER_THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return True
 
 
@@ -215,7 +231,7 @@ class LocalProcesses:
 
         if "forkserver" in mp.get_all_start_methods():
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(list(FORKSERVER_PRELOAD))
+            start_forkserver()
         else:  # pragma: no cover - not Linux
             ctx = mp.get_context("spawn")
         plans = [(t, c, p) for (t, c), p in _PLANS.items()]

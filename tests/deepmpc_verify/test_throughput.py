@@ -116,3 +116,15 @@ def test_forkserver_starts_in_the_background():
     from deepmpc_verify.montecarlo import start_forkserver
 
     assert start_forkserver() in (True, False)
+
+
+def test_workers_run_one_blas_thread_and_the_parent_keeps_its_environment():
+    import os
+
+    from deepmpc_verify.montecarlo import WORKER_THREAD_VARS, LocalProcesses
+
+    before = {k: os.environ.get(k) for k in WORKER_THREAD_VARS}
+    with LocalProcesses(2) as pool:
+        seen = {k: pool._pool.submit(os.getenv, k).result() for k in WORKER_THREAD_VARS}
+    assert seen == {k: before[k] or "1" for k in WORKER_THREAD_VARS}
+    assert {k: os.environ.get(k) for k in WORKER_THREAD_VARS} == before
