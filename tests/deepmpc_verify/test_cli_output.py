@@ -268,10 +268,26 @@ def test_the_empirical_beta_of_a_noise_free_plant_is_computed(run):
     assert observed["value"] is not None and observed["value"] > 0
     assert beta["empirical"] == observed["value"]
     assert "empirical: min over W* of max |h - W*^T phi| / |x|^2 over" in beta["method"]
-    # The noise-free loop reaches states with |x|^2 far below HiGHS's smallest matrix entry (1e-9), which made
-    # the unscaled LP "infeasible"; the returned W* attains the value.
-    assert observed["smallest_state_norm"] ** 2 < 1e-9
+    # The returned W* attains the value.
     assert observed["max_ratio_at_W_star"] == pytest.approx(observed["value"], rel=1e-6)
+
+
+def test_the_beta_lp_is_solved_where_x_squared_is_below_highs_smallest_entry():
+    """States with |x|^2 down to 1e-14 (HiGHS drops entries below 1e-9 and called the unscaled LP infeasible).
+
+    phi = [1] (the bias feature only) and h_t = +-b0 |x_t|^2 in pairs at the same |x_t|: any W* other than 0
+    raises one of a pair, so the exact minimum of max |h_t - W^T phi_t| / |x_t|^2 is b0.
+    """
+    import numpy as np
+
+    from deepmpc_verify.observed import _fit_beta
+
+    b0 = 3.7
+    r2 = np.repeat(np.logspace(-14, -2, 13), 2)
+    h = (b0 * r2 * np.tile([1.0, -1.0], 13))[:, None]
+    fit = _fit_beta(h, np.ones((r2.size, 1)), r2)
+    assert fit["value"] == pytest.approx(b0, rel=1e-6)
+    assert np.max(np.abs(fit["residual"][:, 0]) / r2) == pytest.approx(b0, rel=1e-6)
 
 
 def test_a_failed_beta_lp_says_what_failed(run, monkeypatch):
