@@ -286,8 +286,9 @@ def test_the_beta_lp_is_solved_where_x_squared_is_below_highs_smallest_entry():
     r2 = np.repeat(np.logspace(-14, -2, 13), 2)
     h = (b0 * r2 * np.tile([1.0, -1.0], 13))[:, None]
     fit = _fit_beta(h, np.ones((r2.size, 1)), r2)
-    assert fit["value"] == pytest.approx(b0, rel=1e-6)
-    assert np.max(np.abs(fit["residual"][:, 0]) / r2) == pytest.approx(b0, rel=1e-6)
+    # Rows divided by |x_t|: exact to rounding (the unscaled LP is off by about 1e-7 relative here).
+    assert fit["value"] == pytest.approx(b0, rel=1e-9)
+    assert np.max(np.abs(fit["residual"][:, 0]) / r2) == pytest.approx(b0, rel=1e-9)
 
 
 def test_a_failed_beta_lp_says_what_failed(run, monkeypatch):
