@@ -437,14 +437,15 @@ class TrainingEvent:
     n_train: int | None = None
     n_held: int | None = None
 
-    FIELDS = ("t_start", "t_applied", "loss_before", "loss_after", "loss_floor", "loss_floor_reachable",
-              "held_loss_before", "held_loss_after", "held_loss_floor", "held_loss_floor_reachable", "epochs", "n_train", "n_held", "seconds", "status")
+    #: What a finished training contributes (the fields of :class:`TrainingResult` the event keeps).
+    RECORDED = ("loss_before", "loss_after", "loss_floor", "loss_floor_reachable", "held_loss_before",
+                "held_loss_after", "held_loss_floor", "held_loss_floor_reachable", "epochs", "n_train", "n_held",
+                "seconds")
+    FIELDS = ("t_start", "t_applied", *RECORDED, "status")
 
     def record(self, result: TrainingResult) -> None:
         """Copy a finished training's losses, epochs and wall time into the event."""
-        for k in ("loss_before", "loss_after", "loss_floor", "held_loss_before", "held_loss_after",
-                  "held_loss_floor", "loss_floor_reachable", "held_loss_floor_reachable", "epochs", "n_train",
-                  "n_held", "seconds"):
+        for k in self.RECORDED:
             setattr(self, k, getattr(result, k))
 
     def to_dict(self) -> dict:
