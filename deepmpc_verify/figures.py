@@ -20,11 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-COLORS = {"tube": "#1f77b4", "shallow": "#ff7f0e", "deep": "#2ca02c"}
-LABELS = {"tube": "tube MPC", "shallow": "shallow MPC", "deep": "deep MPC"}
-#: Line styles per controller: shallow wide and dashed under a narrower solid deep, so neither hides the other.
+COLORS = {"tube": "#1f77b4", "shallow": "#ff7f0e", "deep": "#2ca02c", "deep_frozen": "#8c564b"}
+LABELS = {"tube": "tube MPC", "shallow": "shallow MPC", "deep": "deep MPC", "deep_frozen": "deep MPC, frozen features"}
+#: Line styles per controller: shallow wide and dashed under a narrower solid deep, so neither hides the other;
+#: deep with frozen features (the ablation: its hidden layers never retrained) dash-dotted between them.
 STYLES = {"tube": {"lw": 1.6, "ls": "-", "zorder": 3}, "shallow": {"lw": 2.8, "ls": (0, (5, 2)), "zorder": 2},
-          "deep": {"lw": 1.3, "ls": "-", "zorder": 4}}
+          "deep": {"lw": 1.3, "ls": "-", "zorder": 4}, "deep_frozen": {"lw": 1.8, "ls": "-.", "zorder": 3.5}}
 
 
 def _plt():
@@ -327,7 +328,10 @@ def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float |
         ax.set_ylabel("deep - shallow\n|x_t|")
         ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
     axes[-1].set_xlabel(tlabel)
-    fig.suptitle("Deep MPC against shallow and tube MPC", fontsize=11)
+    others = [LABELS.get(n, n) for n in names if n != "deep"]
+    head = "Deep MPC against " + ("; ".join(others) or "nothing else")
+    fig.suptitle("Deep MPC against shallow and tube MPC" if set(names) == {"deep", "shallow", "tube"} else head,
+                 fontsize=11)
     return fig
 def inputs_figure(arrays: dict, names: list[str], dt: float | None, u_max: np.ndarray,
                   ua_max: dict[str, np.ndarray], input_names: list[str], path: Path) -> Path:
@@ -383,6 +387,204 @@ def learned_figure(arrays: dict, names: list[str], dt: float | None, input_names
                 ax.set_xlabel(tlabel)
     fig.suptitle("What the network learned: -u^a against the true uncertainty", fontsize=9)
     fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- training of the hidden layers
+
+#: The losses of a retraining (``run.json: training_events``), drawn by :func:`training_figure`.
+TRAINING_LOSSES = ("loss_before", "loss_after", "loss_floor", "loss_floor_reachable")
+#: The issue's target: the median retraining closes at least this fraction of the gap to ``loss_floor``.
+GAP_TARGET = 0.5
+#: The fractions of :func:`training_summary`: name, then (numerator, denominator) as differences of losses.
+GAP_FRACTIONS = {
+    "gap_closed": (("loss_before", "loss_after"), ("loss_before", "loss_floor")),
+    "reachable_gap_closed": (("loss_before", "loss_after"), ("loss_before", "loss_floor_reachable")),
+    "reachable_share": (("loss_before", "loss_floor_reachable"), ("loss_before", "loss_floor")),
+}
+
+
+def _num(v) -> float:
+    """A recorded value as a float: NaN for None, a non-number or a non-finite value."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return float("nan")
+    v = float(v)
+    return v if math.isfinite(v) else float("nan")
+
+
+def _median(values) -> float | None:
+    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
+    return float(np.median(v)) if v.size else None
+
+
+def _event_list(runs) -> list[list[dict]]:
+    """The runs of one controller's events, each a list of event dicts (None or damaged entries dropped)."""
+    return [[e for e in (run or []) if isinstance(e, dict)] for run in (runs or []) if isinstance(run, (list, type(None)))]
+
+
+def _fraction(events: list[dict], prefix: str, num: tuple[str, str], den: tuple[str, str]) -> dict:
+    """Median over events of ``(num[0] - num[1]) / (den[0] - den[1])`` (losses with ``prefix``).
+
+    Events missing one of the values are not counted; events whose denominator (the gap) is ``<= 0``
+    (nothing left to learn, or a floor above the loss) are left out and counted in ``left_out``.
+    """
+    vals, left = [], 0
+    for e in events:
+        a, b, c, d = (_num(e.get(prefix + k)) for k in (*num, *den))
+        if not all(math.isfinite(v) for v in (a, b, c, d)):
+            continue
+        gap = c - d
+        if gap <= 0:
+            left += 1
+            continue
+        vals.append((a - b) / gap)
+    return {"median": _median(vals), "events": len(vals), "left_out": left}
+
+
+def _pct(v: float | None) -> str:
+    return "—" if v is None else f"{100 * v:.1f} %"
+
+
+def _training_reading(c: dict) -> str:
+    tr = c["training"]
+    closed, share = tr["gap_closed"]["median"], tr["reachable_share"]["median"]
+    if closed is None:
+        return "no retraining has its losses and the smooth fit's floor recorded: the gap closed is not known"
+    out = (f"the median retraining closes {_pct(closed)} of the gap between the loss before training and what a smooth "
+           "function of x reaches")
+    if share is not None:
+        out += f"; with the output layer frozen as in the paper at most {_pct(share)} can be closed"
+    met = "met" if closed >= GAP_TARGET else "not met"
+    return out + f" (the target, at least {100 * GAP_TARGET:g} % of the gap closed, is {met})"
+
+
+def training_summary(events: dict) -> dict:
+    """What the retrainings of the hidden layers achieved, per learning controller.
+
+    ``events`` is ``run.json: training_events``: ``{controller: [per run: [event dicts]]}``, each event
+    with ``t_start, status, loss_before, loss_after, loss_floor, loss_floor_reachable``, the same with
+    ``held_`` (held-out samples), ``epochs, n_train, n_held, seconds`` (values may be None).  Every event
+    with the values a quantity needs counts, whatever its status.  Medians over the events:
+
+    - ``gap_closed``: ``(before - after) / (before - floor)``, the share of what a smooth function of x
+      could learn (``loss_floor``) that the retraining learned;
+    - ``reachable_gap_closed``: ``(before - after) / (before - floor_reachable)``, the same against the
+      floor reachable with the output layer frozen to ``-K`` (the paper's training);
+    - ``reachable_share``: ``(before - floor_reachable) / (before - floor)``, the most of the gap a
+      retraining with the output layer frozen can close.
+
+    An event whose denominator is ``<= 0`` is left out of that median and counted (``left_out``).
+
+    Returns ``{"target": GAP_TARGET, "controllers": {name: {"runs", "retrainings", "status": {status: n},
+    "with_losses", "training" / "held_out": {"loss_before", "loss_after", "loss_floor",
+    "loss_floor_reachable", "gap_closed" / "reachable_gap_closed" / "reachable_share": {"median",
+    "events", "left_out"}}, "epochs", "seconds", "n_train", "n_held", "target_met", "reading"}}}``;
+    medians are None when no event has the value.
+    """
+    out: dict = {"target": GAP_TARGET, "controllers": {}}
+    for name, runs in (events or {}).items():
+        runs = _event_list(runs)
+        flat = [e for run in runs for e in run]
+        status: dict[str, int] = {}
+        for e in flat:
+            st = str(e.get("status"))
+            status[st] = status.get(st, 0) + 1
+        c: dict = {"runs": len(runs), "retrainings": len(flat), "status": status,
+                   "with_losses": sum(1 for e in flat if math.isfinite(_num(e.get("loss_before")))
+                                      and math.isfinite(_num(e.get("loss_after"))))}
+        for key, prefix in (("training", ""), ("held_out", "held_")):
+            part = {q: _median(_num(e.get(prefix + q)) for e in flat) for q in TRAINING_LOSSES}
+            for f, (num, den) in GAP_FRACTIONS.items():
+                part[f] = _fraction(flat, prefix, num, den)
+            c[key] = part
+        for q in ("epochs", "seconds", "n_train", "n_held"):
+            c[q] = _median(_num(e.get(q)) for e in flat)
+        closed = c["training"]["gap_closed"]["median"]
+        c["target_met"] = None if closed is None else bool(closed >= GAP_TARGET)
+        c["reading"] = _training_reading(c)
+        out["controllers"][name] = c
+    return out
+
+
+def _training_series(runs: list[list[dict]], dt: float | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Per retraining index ``k``: the median ``t_start`` over runs (times ``dt``) and each loss (runs x K).
+
+    Losses that are missing, not finite or ``<= 0`` are NaN (the axis is logarithmic).
+    """
+    K = max((len(r) for r in runs), default=0)
+    t = np.full((len(runs), K), np.nan)
+    data = {q: np.full((len(runs), K), np.nan) for q in TRAINING_LOSSES}
+    for i, run in enumerate(runs):
+        for k, e in enumerate(run):
+            t[i, k] = _num(e.get("t_start"))
+            for q in TRAINING_LOSSES:
+                v = _num(e.get(q))
+                data[q][i, k] = v if v > 0 else np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        tk = np.nanmedian(t, axis=0) if K else np.zeros(0)
+    if np.isnan(tk).any():  # no t_start recorded: the retraining index
+        tk = np.where(np.isnan(tk), np.arange(K, dtype=float), tk)
+    elif dt:
+        tk = tk * dt
+    return tk, data
+
+
+#: How each loss is drawn: colour (None: the controller's), line style, legend label.
+_LOSS_STYLES = {
+    "loss_before": ("0.45", "-", "loss before retraining"),
+    "loss_after": (None, "-", "loss after retraining"),
+    "loss_floor": ("k", "--", "floor: smooth fit of the labels in x (kernel ridge, leave-one-out)"),
+    "loss_floor_reachable": ("#d62728", ":", "reachable floor: the same, output layer frozen"),
+}
+
+
+def training_figure(events: dict, path: Path, dt: float | None = None) -> Path | None:
+    """The training loss before and after each retraining of the hidden layers, and its two floors.
+
+    One panel per learning controller of ``events`` (``run.json: training_events``): over the time of
+    the retraining (``t_start``), the median over runs and the quartile band of ``loss_before``,
+    ``loss_after``, ``loss_floor`` and ``loss_floor_reachable`` on a log axis; the title gives the
+    median share of the gap closed (:func:`training_summary`). None when no event has a loss.
+    """
+    summary = training_summary(events)["controllers"]
+    panels = []
+    for name, runs in (events or {}).items():
+        tk, data = _training_series(_event_list(runs), dt)
+        if any(np.isfinite(d).any() for d in data.values()):
+            panels.append((name, tk, data))
+    if not panels:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8.4, 0.8 + 2.9 * len(panels)), squeeze=False,
+                             layout="constrained")
+    for ax, (name, tk, data) in zip(axes[:, 0], panels):
+        for q, (color, ls, label) in _LOSS_STYLES.items():
+            d = data[q]
+            if not np.isfinite(d).any():
+                continue
+            col = color or COLORS.get(name, "C2")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = np.nanmedian(d, axis=0)
+                lo, hi = np.nanpercentile(d, [25, 75], axis=0)
+            ax.plot(tk, med, color=col, ls=ls, lw=1.5, marker="o", ms=3, label=label)
+            if d.shape[0] > 1:
+                ax.fill_between(tk, lo, hi, color=col, alpha=0.15, lw=0)
+        ax.set_yscale("log")
+        ax.set_ylabel("training loss")
+        ax.set_xlabel("time of the retraining t_start (s)" if dt else "step t_start of the retraining")
+        c = summary[name]
+        tr = c["training"]
+        sub = (f"median gap closed {_pct(tr['gap_closed']['median'])}; at most {_pct(tr['reachable_share']['median'])} "
+               f"reachable with the output layer frozen (target >= {100 * GAP_TARGET:g} %)")
+        _title(ax, f"{LABELS.get(name, name)}: median and quartiles over {c['runs']} run(s) of {c['retrainings']} "
+                   "retrainings", sub)
+        ax.legend(loc="best", fontsize=7, framealpha=0.9)
+    fig.suptitle("Training of the hidden layers: loss before and after each retraining, and what could be learned",
+                 fontsize=10)
     _save(fig, path)
     plt.close(fig)
     return path

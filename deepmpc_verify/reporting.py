@@ -90,8 +90,10 @@ SIM_SPEC = {
              "switch_instants": [int], "ua_max": {"*": [_NUM]}, "governor_horizon?": int},
     "comparison?": {"*": _NUM},  # null when a run's rms is not finite (a diverged run)
     "design?": {"*": {"notes?": [str]}},
+    "ablation?": {"available": bool},  # deepmpc_verify.ablation; absent in older results
 }
-RUN_SPEC = {"choices?": [str]}
+#: ``training_events``: per learning controller, per run, the retrainings' event dicts (absent in older runs).
+RUN_SPEC = {"choices?": [str], "training_events?": {"*": [(list, type(None))]}}
 #: What the report reads of ``frontier.json`` (``deepmpc-verify frontier``), when the folder has one.
 FRONTIER_SPEC = {
     "config_sha256?": str, "headline?": str,
@@ -234,6 +236,12 @@ def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
             ctrl = cert["controller"]
             if ctrl in arrays:
                 figs["fig_value"] = figures.value_figure(arrays[ctrl], ctrl, cert, sim["meta"], d / "fig_value.png")
+    events = (res.get("run") or {}).get("training_events")
+    if events:
+        dt = (sim or {}).get("meta", {}).get("dt")
+        p = figures.training_figure(events, d / "fig_training.png", dt)
+        if p is not None:
+            figs["fig_training"] = p
     return figs
 
 
@@ -1161,6 +1169,154 @@ def _deep_vs_shallow_blocks(arrays: dict | None) -> list[tuple]:
                     ("table", cmp["table"]["header"], cmp["table"]["rows"], {}))
 
 
+ABLATION_TITLE = "Ablation: does the learned network help?"
+
+
+def _ablation_intro(ab: dict) -> str:
+    from .figures import LABELS
+
+    level = ab.get("level")
+    pct = f"{100 * level:g} %" if isinstance(level, (int, float)) else "the"
+    ctrls = ab.get("controllers") or {}
+    others = [LABELS.get(n, n) + (" (its hidden layers never retrained: the random initial features kept)"
+                                  if n == "deep_frozen" else "") for n in ctrls if n != "deep"]
+    out = f"Deep MPC against {'; '.join(others) or 'nothing else'}; over {_fmt(ab.get('runs'))} runs"
+    if ab.get("paired"):
+        out += ", paired by run (run r of every controller sees the same noise"
+        out += (", and deep MPC with frozen features starts from run r's initial network of deep MPC)"
+                if "deep_frozen" in ctrls else ")")
+    out += f"; {pct} confidence intervals of the mean over the runs."
+    metrics = ab.get("metrics") or {}
+    if metrics:
+        out += " " + "; ".join(f"`{k}`: {v}" for k, v in metrics.items()) + "."
+    if ab.get("switches"):
+        out += (f" Switches of the uncertainty at t = {', '.join(_fmt(t) for t in ab['switches'])}"
+                + (f", window {_fmt(ab['window'])} steps." if ab.get("window") is not None else "."))
+    retrained = [n for n, c in ctrls.items() if c.get("retraining")]
+    kept = [n for n, c in ctrls.items() if c.get("retraining") is False]
+    if retrained or kept:
+        out += (f" Hidden layers retrained: {', '.join(retrained) or 'none'}; not retrained: {', '.join(kept) or 'none'}.")
+    return out
+
+
+def _mean_cell(m: dict | None) -> str:
+    if not m:
+        return "—"
+    return f"{_fmt(m.get('mean'))} ± {_fmt(m.get('std'), 2)}"
+
+
+def _ci_cell(m: dict | None) -> str:
+    ci = (m or {}).get("ci")
+    return "—" if not ci else f"[{_fmt(ci[0])}, {_fmt(ci[1])}]"
+
+
+def _ablation_table(ab: dict) -> tuple[list[str], list[list[str]]]:
+    """The table of ``ab["table"]`` when it has one that fits, else built from ``ab["controllers"]``."""
+    from .figures import LABELS
+
+    t = ab.get("table") or {}
+    header, rows = t.get("header"), t.get("rows")
+    if header and isinstance(rows, list) and all(isinstance(r, list) and len(r) == len(header) for r in rows):
+        return [str(h) for h in header], [[str(c) for c in r] for r in rows]
+    header = ["controller", "RMS tracking (mean ± std)", "CI", "tracking after switches (mean ± std)", "CI",
+              "runs used", "diverged runs", "hidden layers retrained"]
+    rows = [[LABELS.get(n, n), _mean_cell(c.get("rms_tracking")), _ci_cell(c.get("rms_tracking")),
+             _mean_cell(c.get("switch_tracking")), _ci_cell(c.get("switch_tracking")), _fmt(c.get("runs_used")),
+             ", ".join(map(str, c.get("diverged_runs") or [])) or "none", _fmt(c.get("retraining"))]
+            for n, c in (ab.get("controllers") or {}).items()]
+    return header, rows
+
+
+def _episode_blocks(ab: dict) -> list[tuple]:
+    from .figures import LABELS
+
+    ep = ab.get("episodes") or {}
+    per = ep.get("rms_tracking") or {}
+    if not per:
+        return []
+    count = ep.get("count") or max(len(v) for v in per.values())
+    header = ["controller"] + [f"episode {k + 1}" for k in range(count)]
+    rows = [[LABELS.get(n, n)] + [_fmt(v[k]) if k < len(v) else "—" for k in range(count)] for n, v in per.items()]
+    return [("p", f"RMS tracking error per episode of the uncertainty (between its switches; {count} episodes), "
+                  "mean over the runs: does the network learn from one episode to the next?"),
+            ("table", header, rows, {})]
+
+
+def _ablation_blocks(sim: dict | None, arrays: dict | None) -> list[tuple]:
+    """The ablation of ``simulation.json: ablation``; without it the older deep against shallow section."""
+    ab = (sim or {}).get("ablation")
+    if not ab:
+        return _deep_vs_shallow_blocks(arrays)
+    if not ab.get("available"):
+        return (_section(ABLATION_TITLE, ("p", f"Not available: {ab.get('reason') or 'no reason recorded'}."))
+                + _deep_vs_shallow_blocks(arrays))
+    header, rows = _ablation_table(ab)
+    blocks = [("p", _ablation_intro(ab)), ("table", header, rows, {})]
+    verdicts = [str(d["verdict"]) for d in ab.get("differences") or [] if d.get("verdict")]
+    if verdicts:
+        blocks.append(("ul", verdicts))
+    return _section(ABLATION_TITLE, *blocks, *_episode_blocks(ab))
+
+
+TRAINING_TITLE = "Training of the hidden layers"
+#: What the training section's numbers are.
+TRAINING_INTRO = (
+    "At each retraining the hidden layers are trained on the buffer's samples D_k (part of them held out) with the "
+    "output layer frozen to -K, as in the paper. `loss before` / `loss after`: the training loss before and after; "
+    "`floor`: the leave-one-out loss of a flexible smooth fit of the labels as a function of x (kernel ridge), what a "
+    "function of the state could learn at all; `reachable floor`: the same with its predictions clipped to the range "
+    "the frozen output layer can produce. `gap closed` = (before - after) / (before - floor), `reachable gap closed` "
+    "= (before - after) / (before - reachable floor), `most that can be closed` = (before - reachable floor) / "
+    "(before - floor); a retraining whose denominator is <= 0 (nothing left to learn) is left out of that median "
+    "and counted. Medians over every retraining with the values recorded, whatever its status.")
+
+
+def _gap_cell(f: dict) -> str:
+    if f["median"] is None:
+        return "— (not recorded)" if not f["left_out"] else f"— ({f['left_out']} left out: gap <= 0)"
+    left = f"; {f['left_out']} left out: gap <= 0" if f["left_out"] else ""
+    return f"{100 * f['median']:.1f} % ({f['events']} retrainings{left})"
+
+
+def _training_rows(c: dict) -> list[list[str]]:
+    tr, ho = c["training"], c["held_out"]
+    status = ", ".join(f"{k} {v}" for k, v in sorted(c["status"].items(), key=lambda kv: (kv[0] != "applied", kv[0])))
+    rows = [["retrainings", f"{c['retrainings']} over {c['runs']} runs ({status or 'none'})", ""],
+            ["median samples", _fmt(c["n_train"]), _fmt(c["n_held"])]]
+    for key, label in (("loss_before", "median loss before retraining"), ("loss_after", "median loss after retraining"),
+                       ("loss_floor", "median floor (smooth function of x)"),
+                       ("loss_floor_reachable", "median reachable floor (output layer frozen)")):
+        rows.append([label, _fmt(tr[key]), _fmt(ho[key])])
+    for key, label in (("gap_closed", "median gap closed"), ("reachable_gap_closed", "median reachable gap closed"),
+                       ("reachable_share", "median most that can be closed")):
+        rows.append([label, _gap_cell(tr[key]), _gap_cell(ho[key])])
+    rows += [["median epochs", _fmt(c["epochs"]), ""], ["median seconds per retraining", _fmt(c["seconds"]), ""]]
+    return rows
+
+
+def _training_blocks(run: dict | None, figs: dict[str, Path]) -> list[tuple]:
+    """Per learning controller: what the retrainings of the hidden layers learned, against the two floors."""
+    from .figures import LABELS, training_summary
+
+    events = (run or {}).get("training_events")
+    if not events:
+        return []
+    summary = training_summary(events)["controllers"]
+    blocks: list[tuple] = [("p", TRAINING_INTRO)]
+    idle = [LABELS.get(n, n) for n, c in summary.items() if not c["retrainings"]]
+    for name, c in summary.items():
+        if not c["retrainings"]:
+            continue
+        blocks += [("p", f"**{LABELS.get(name, name)}**: {c['reading']}."),
+                   ("table", ["quantity", "training samples", "held-out samples"],
+                    _training_rows(c), {})]
+    if idle:
+        blocks.append(("p", f"No retraining recorded for {', '.join(idle)}."))
+    if "fig_training" in figs:
+        blocks.append(("img", TRAINING_TITLE, figs["fig_training"]))
+    return _section(TRAINING_TITLE, *blocks)
+
+
 def _table_blocks(cert: dict, sim: dict | None, arrays: dict | None = None) -> list[tuple]:
     direct = "direct_invariance" in cert["conditions"]
     out = _section(LEGEND_TITLE, ("ul", LEGEND))
@@ -1181,7 +1337,7 @@ def _table_blocks(cert: dict, sim: dict | None, arrays: dict | None = None) -> l
     if sim:
         out += _section("Closed loop", *((("p", SIM_INTRO),) if _tracking(sim) else ()),
                         ("table", _sim_header(sim), _sim_rows(sim), {}))
-    return out + _deep_vs_shallow_blocks(arrays)
+    return out + _ablation_blocks(sim, arrays)
 
 
 def report_blocks(res: dict, figs: dict[str, Path]) -> list[tuple]:
@@ -1189,6 +1345,7 @@ def report_blocks(res: dict, figs: dict[str, Path]) -> list[tuple]:
     ``("defects", items)``, ``("img", title, path)``), rendered by :func:`markdown` and :func:`html_report`."""
     cert, sim, run, frontier = res["cert"], res["sim"], res["run"], res.get("frontier")
     out = _top_blocks(cert, sim, frontier) + _route_blocks(cert, sim, frontier) + _table_blocks(cert, sim, res.get("arrays"))
+    out += _training_blocks(run, figs)
     for key, title in FIGURES:
         if key in figs:
             out += _section(title, ("img", title, figs[key]))

@@ -341,3 +341,22 @@ def test_deep_vs_shallow_one_run_a_diverged_run_and_a_missing_controller():
     del arrays["shallow"]
     out = F.deep_vs_shallow(arrays)
     assert out == {"available": False, "reason": "no shallow controller in the trajectories"}
+
+
+def test_deep_mpc_with_frozen_features_has_its_colour_label_and_style_in_every_figure(tmp_path):
+    arrays, cert, meta = _results(2)
+    arrays["deep_frozen"] = {k: v * 1.3 for k, v in arrays["deep"].items()}
+    assert {"tube", "shallow", "deep", "deep_frozen"} <= set(F.COLORS) & set(F.LABELS) & set(F.STYLES)
+    assert F.LABELS["deep_frozen"] == "deep MPC, frozen features"
+    assert len(set(F.COLORS.values())) == len(F.COLORS)
+    names = list(arrays)
+    fig = F._paper(F._plt(), arrays, names, [], meta["dt"], "x1", (-1.0, 1.0), {n: 0.1 for n in names})
+    try:
+        texts = _texts(fig)
+        assert "deep MPC, frozen features (RMS |x| 0.1" in texts
+        assert "deep MPC, frozen features" in fig._suptitle.get_text()
+        styles = {ln.get_label().split(" (")[0]: ln.get_linestyle() for ln in fig.axes[0].get_lines()}
+        assert styles["deep MPC, frozen features"] == "-." and styles["deep MPC"] == "-"
+    finally:
+        plt.close(fig)
+    _nonblank_png(F.phase_figure(arrays, names, cert, meta, tmp_path / "p.png"))
