@@ -301,6 +301,7 @@ def test_deep_against_shallow_has_its_own_section_with_the_paired_interval(res):
     import numpy as np
     from scipy import stats
 
+    res = {**res, "sim": {k: v for k, v in res["sim"].items() if k != "ablation"}}  # results older than the ablation
     md, _ = _text(res)
     section = _section(md, "Deep against shallow MPC")
     arrays = res["arrays"]
@@ -318,3 +319,98 @@ def test_deep_against_shallow_has_its_own_section_with_the_paired_interval(res):
     lo, hi = (float(v) for v in cells[2].strip("[]").split(","))
     assert lo == pytest.approx(diff.mean() - half, rel=1e-3) and hi == pytest.approx(diff.mean() + half, rel=1e-3)
     assert "paired by run" in section
+
+
+# --------------------------------------------------------------------------- the ablation and the training
+
+#: ``simulation.json: ablation`` as ``deepmpc_verify.ablation`` writes it, by hand.
+ABLATION = {
+    "available": True, "level": 0.95, "runs": 6, "paired": True, "switches": [200, 400], "window": 50,
+    "metrics": {"rms_tracking": "per run: RMS over t of |x_t - x^r_t|_2",
+                "switch_tracking": "per run: RMS of |x_t - x^r_t|_2 over the 50 steps after each switch"},
+    "controllers": {
+        "deep": {"rms_tracking": {"mean": 0.0123, "std": 0.002, "ci": [0.0102, 0.0144]},
+                 "switch_tracking": {"mean": 0.02, "std": 0.004, "ci": [0.016, 0.024]},
+                 "runs_used": 6, "diverged_runs": [], "retraining": True},
+        "deep_frozen": {"rms_tracking": {"mean": 0.0131, "std": 0.002, "ci": [0.011, 0.0152]},
+                        "switch_tracking": None, "runs_used": 5, "diverged_runs": [3], "retraining": False},
+        "shallow": {"rms_tracking": {"mean": 0.0127, "std": 0.002, "ci": None},
+                    "switch_tracking": {"mean": 0.021, "std": 0.004, "ci": [0.017, 0.025]},
+                    "runs_used": 6, "diverged_runs": [], "retraining": True}},
+    "differences": [
+        {"a": "deep", "b": "shallow", "metric": "rms_tracking", "mean": -4e-4, "std": 1e-3, "ci": [-1.4e-3, 6e-4],
+         "relative": -0.031, "runs_used": 6, "excludes_zero": False,
+         "verdict": "deep - shallow: no difference shown (95 % CI [-0.0014, 0.0006] contains 0)"},
+        {"a": "deep", "b": "deep_frozen", "metric": "rms_tracking", "mean": -8e-4, "std": 5e-4,
+         "ci": [-1.3e-3, -3e-4], "relative": -0.061, "runs_used": 5, "excludes_zero": True,
+         "verdict": "deep lower than deep_frozen: -0.0008 (95 % CI [-0.0013, -0.0003])"}],
+    "episodes": {"count": 3, "rms_tracking": {"deep": [0.015, 0.011, 0.010], "deep_frozen": [0.015, 0.013],
+                                              "shallow": [0.015, 0.012, 0.011]}},
+    "table": {"header": ["controller", "RMS |x - x^r|", "95 % CI", "runs"],
+              "rows": [["deep MPC", "0.0123", "[0.0102, 0.0144]", "6"],
+                       ["deep MPC, frozen features", "0.0131", "[0.011, 0.0152]", "5"],
+                       ["shallow MPC", "0.0127", "—", "6"]]},
+}
+
+
+def _with_sim(res: dict, **changes) -> dict:
+    sim = copy.deepcopy(res["sim"])
+    sim.update(changes)
+    return {**res, "sim": sim}
+
+
+def test_the_ablation_replaces_deep_against_shallow_with_its_table_verdicts_and_episodes(res):
+    md, html = _text(_with_sim(res, ablation=copy.deepcopy(ABLATION)))
+    assert "## Deep against shallow MPC" not in md
+    section = _section(md, "Ablation: does the learned network help?")
+    assert "over 6 runs, paired by run" in section and "95 % confidence intervals" in section
+    assert "`switch_tracking`: per run: RMS of" in section and "window 50 steps" in section
+    assert "Hidden layers retrained: deep, shallow; not retrained: deep_frozen." in section
+    assert "| deep MPC, frozen features | 0.0131 | [0.011, 0.0152] | 5 |" in section
+    assert "- deep lower than deep_frozen: -0.0008 (95 % CI [-0.0013, -0.0003])" in section
+    assert "| controller | episode 1 | episode 2 | episode 3 |" in section
+    assert "| deep MPC, frozen features | 0.015 | 0.013 | — |" in section  # a missing episode
+    assert "<h2>Ablation: does the learned network help?</h2>" in html
+
+
+def test_an_ablation_without_its_table_builds_one_and_an_unavailable_one_says_why(res):
+    ab = copy.deepcopy(ABLATION)
+    del ab["table"], ab["episodes"]
+    section = _section(reporting.markdown(_with_sim(res, ablation=ab), {}), "Ablation: does the learned network help?")
+    assert "| deep MPC, frozen features | 0.0131 ± 0.002 | [0.0131, 0.0152] |" not in section
+    assert "| deep MPC, frozen features | 0.0131 ± 0.002 | [0.011, 0.0152] | — | — | 5 | 3 | no |" in section
+    assert "| shallow MPC | 0.0127 ± 0.002 | — | 0.021 ± 0.004 | [0.017, 0.025] | 6 | none | yes |" in section
+    assert "episode" not in section
+    md = reporting.markdown(_with_sim(res, ablation={"available": False, "reason": "no deep_frozen controller"}), {})
+    assert "Not available: no deep_frozen controller." in _section(md, "Ablation: does the learned network help?")
+    assert "## Deep against shallow MPC" in md  # what the trajectories still give
+
+
+def test_simulation_json_with_or_without_an_ablation_passes_the_structure_check(res):
+    sim = {k: v for k, v in res["sim"].items() if k != "ablation"}
+    assert reporting.structure_problem(sim, reporting.SIM_SPEC) is None
+    assert reporting.structure_problem({**sim, "ablation": ABLATION}, reporting.SIM_SPEC) is None
+    assert reporting.structure_problem({**sim, "ablation": {"available": False, "reason": "x"}}, reporting.SIM_SPEC) is None
+    assert "ablation" in reporting.structure_problem({**sim, "ablation": [1]}, reporting.SIM_SPEC)
+
+
+def test_the_report_of_the_run_shows_the_training_of_the_hidden_layers(folder, res):
+    md, html = _text(res)
+    section = _section(md, "Training of the hidden layers")
+    assert "**deep MPC**: " in section and "**shallow MPC**: " in section
+    assert "| median gap closed |" in section and "| median reachable floor (output layer frozen) |" in section
+    assert "the median retraining closes" in section
+    assert "<h2>Training of the hidden layers</h2>" in html
+    figs = reporting.make_report_figures(res, folder / "figs")
+    assert figs["fig_training"].exists()
+    # older run.json: no training events; no run.json at all; losses all None
+    for run in ({"choices": []}, None):
+        assert "Training of the hidden layers" not in reporting.markdown({**res, "run": run}, {})
+    blank = copy.deepcopy(res["run"])
+    for runs in blank["training_events"].values():
+        for events in runs:
+            for e in events:
+                e.update({k: None for k in e if "loss" in k})
+    section = _section(reporting.markdown({**res, "run": blank}, {}), "Training of the hidden layers")
+    assert "the gap closed is not known" in section
+    assert "fig_training" not in reporting.make_report_figures({**res, "run": blank}, folder / "figs2")
