@@ -28,7 +28,12 @@ class Trajectory:
     terminal : (T, d) ``x_{t+N|t}``.
     phi : (T, n_L + 1) features ``phi_j(x_t)`` used at ``t`` (ones (T, 1) for tube MPC).
     step_us : (T,) wall time of one controller step (``act`` + ``learn``).
-    events : retraining events.
+    events : retraining events (``t_start``, ``t_applied`` on the learning's clock, which runs on across
+        episodes; ``episode`` the episode it started in).
+
+    With several episodes the arrays are those of the last one (or of the
+    one that diverged); ``episode_rms_tracking`` has every episode's RMS
+    tracking error.
     """
 
     x: np.ndarray
@@ -53,6 +58,11 @@ class Trajectory:
     diverged_at: int | None = None
     #: Wall time of the whole run in seconds (controller set-up, steps, training), set by the Monte Carlo worker.
     run_s: float | None = None
+    #: Episodes simulated (the arrays are of the last one); RMS tracking error of each (inf: diverged).
+    episodes: int = 1
+    episode_rms_tracking: list = field(default_factory=list)
+    #: Seconds spent on diagnostics after the timed run (the training events' loss floors), set by the worker.
+    diagnostics_s: float | None = None
 
     def rms_state(self) -> float:
         """RMS over steps of ``|x_t|_2`` (``t = 0 .. T``); infinite for a diverged run."""
@@ -69,12 +79,16 @@ def simulate(
     steps: int,
     rng: np.random.Generator,
     pace_s: float = 0.0,
+    episodes: int = 1,
 ) -> Trajectory:
-    """Run ``steps`` steps from ``x0``; ``rng`` draws the noise of ``h``.
+    """Run ``episodes`` episodes of ``steps`` steps from ``x0``; ``rng`` draws the noise of ``h``.
 
     ``pace_s > 0`` paces the loop in wall-clock time (one step per
     ``pace_s`` seconds, as on the real plant), which is what lets a
-    background trainer work while the loop runs.
+    background trainer work while the loop runs. Each episode starts again
+    at ``x0`` and time 0 with fresh noise; the controller keeps what it
+    learned (:meth:`~controller.controllers.DeepMPCController.new_episode`).
+    A diverged episode ends the run.
     """
     d, m = prior.d, prior.m
     N = controller.mpc.N
@@ -93,43 +107,52 @@ def simulate(
     ref = controller.mpc.reference
     x_ref = ref.states(0, T)
     u_ref = ref.inputs(0, T)
-    uncertainty.reset(rng, T)
-    x[0] = x0
     clock = time.perf_counter
     learning = controller.learning is not None
     act, learn, step = controller.act, controller.learn, prior.step
-    start = clock()
     limit = 1e9
-    diverged_at = None
-    for t in range(T):
-        if pace_s > 0:
-            wait = start + t * pace_s - clock()
-            if wait > 0:
-                time.sleep(wait)
-        xt = x[t]
-        K_norms[t] = controller.K_norms()
-        t0 = clock()
-        ut = act(t, xt)
-        t1 = clock()
-        ht = uncertainty(t, xt)
-        x_next = step(xt, ut, ht)
-        t2 = clock()
-        learn(t, xt, x_next)
-        t3 = clock()
-        step_us[t] = 1e6 * ((t1 - t0) + (t3 - t2))
-        x[t + 1] = x_next
-        if not (np.abs(x_next).max() < limit):  # also catches NaN
-            diverged_at = t + 1
-        u[t], u_a[t], u_m[t], h[t] = ut, controller.u_a, controller.u_m, ht
-        h_det[t] = uncertainty.deterministic(t, xt)
-        seqs[t] = controller.inputs.reshape(N, m)
-        if learning:
-            phi[t] = controller.last_features
+    episode_rms, episode_of_event = [], []
+    for episode in range(int(episodes)):
+        if episode:
+            controller.new_episode(T)
+        uncertainty.reset(rng, T)
+        x[0] = x0
+        start = clock()
+        diverged_at = None
+        for t in range(T):
+            if pace_s > 0:
+                wait = start + t * pace_s - clock()
+                if wait > 0:
+                    time.sleep(wait)
+            xt = x[t]
+            K_norms[t] = controller.K_norms()
+            t0 = clock()
+            ut = act(t, xt)
+            t1 = clock()
+            ht = uncertainty(t, xt)
+            x_next = step(xt, ut, ht)
+            t2 = clock()
+            learn(t, xt, x_next)
+            t3 = clock()
+            step_us[t] = 1e6 * ((t1 - t0) + (t3 - t2))
+            x[t + 1] = x_next
+            if not (np.abs(x_next).max() < limit):  # also catches NaN
+                diverged_at = t + 1
+            u[t], u_a[t], u_m[t], h[t] = ut, controller.u_a, controller.u_m, ht
+            h_det[t] = uncertainty.deterministic(t, xt)
+            seqs[t] = controller.inputs.reshape(N, m)
+            if learning:
+                phi[t] = controller.last_features
+            if diverged_at is not None:
+                for a in (x[t + 2:], u[t + 1:], u_a[t + 1:], u_m[t + 1:], h[t + 1:], h_det[t + 1:], seqs[t + 1:], phi[t + 1:], K_norms[t + 1:]):
+                    a[...] = np.nan
+                break
+        episode_of_event += [episode] * (len(controller.events) - len(episode_of_event))
+        episode_rms.append(float("inf") if diverged_at is not None
+                           else float(np.sqrt(np.mean(np.sum((x[:T] - x_ref) ** 2, axis=1)))))
         if diverged_at is not None:
-            for a in (x[t + 2:], u[t + 1:], u_a[t + 1:], u_m[t + 1:], h[t + 1:], h_det[t + 1:], seqs[t + 1:], phi[t + 1:], K_norms[t + 1:]):
-                a[...] = np.nan
             break
-    # Values and predictions of the whole run at once (not in the loop).
+    # Values and predictions of the whole (last) episode at once (not in the loop).
     with np.errstate(invalid="ignore", over="ignore"):
         V, predicted = controller.mpc.evaluate(np.arange(T), x[:T], seqs.reshape(T, N * m))
     pred = predicted[:, 1]
@@ -138,6 +161,7 @@ def simulate(
     return Trajectory(
         x=x, u=u, u_a=u_a, u_m=u_m, h=h, h_det=h_det, x_ref=x_ref, u_ref=u_ref, V=V,
         K_norms=K_norms, predicted_next=pred, terminal=term, mpc_inputs=seqs, phi=phi, step_us=step_us,
-        events=[e.to_dict() for e in controller.events], qp_fallbacks=controller.mpc.fallbacks,
-        diverged_at=diverged_at,
+        events=[e.to_dict() | ({"episode": k} if episodes > 1 else {}) for e, k in zip(controller.events, episode_of_event)],
+        qp_fallbacks=controller.mpc.fallbacks, diverged_at=diverged_at,
+        episodes=len(episode_rms), episode_rms_tracking=episode_rms,
     )

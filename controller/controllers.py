@@ -8,6 +8,15 @@
     Deep MPC: the tracking MPC (``e:MPC``), the adaptive output layer
     (``e:update_law``, ``e:projection``) on the features of a network whose
     hidden layers are retrained from the experience buffer.
+``deep_frozen``
+    Deep MPC without retraining (``retrain=False``): the adaptive output
+    layer on the random initial features of the deep network, the ablation
+    that says what the training of the hidden layers adds.
+
+A controller can run several episodes (:meth:`DeepMPCController.new_episode`):
+the reference and the plant's time start again at 0, while what it has
+learned (network, adaptive weights, buffer, a training in flight) carries
+over, on a time that keeps counting (``t_start`` of the training events).
 
 One step of a controller (``act`` then ``learn``) is what the paper's main
 machine does at time ``t``: features, adaptive input, MPC solve, then the
@@ -41,6 +50,8 @@ class LearningParts:
     retrain_every: int
     seed: int
     labels: str = "adaptive"  # adaptive: (x_t, u^a_t) as the paper; measured: (x_t, -h(x_t))
+    #: False: the hidden layers keep their initial weights (no buffer, no training).
+    retrain: bool = True
 
 
 class DeepMPCController:
@@ -54,6 +65,8 @@ class DeepMPCController:
         self.events: list[TrainingEvent] = []
         self._rng = np.random.default_rng(learning.seed if learning else 0)
         self._n_trainings = 0
+        #: Steps of the episodes before the current one (the learning's clock runs on across episodes).
+        self._t_offset = 0
         m = prior.m
         self._phi: np.ndarray | None = None
         self._zero_u = np.zeros(m)
@@ -96,8 +109,11 @@ class DeepMPCController:
         # Labels: the paper's (x_t, u^a_t), or the measured -h(x_t) = u^a_t - u_tilde_t.
         label = self.u_a if L.labels == "adaptive" else self.u_a - u_tilde
         L.adaptive.update(self._phi, u_tilde)
+        if not L.retrain:
+            return
         L.buffer.push(x, label)
 
+        t = t + self._t_offset
         if t > 0 and t % L.retrain_every == 0 and L.buffer.size >= L.buffer.p0:
             self._start_training(t)
 
@@ -109,6 +125,11 @@ class DeepMPCController:
                 L.network = L.network.copy_with(result.weights)
                 event.t_applied = t + 1
                 event.status = "applied"
+
+    def new_episode(self, steps: int) -> None:
+        """Start another episode after one of ``steps`` steps: the plant's time starts again at 0, the
+        learning's clock (retraining schedule, training delay) goes on from ``t_offset + steps``."""
+        self._t_offset += int(steps)
 
     def _start_training(self, t: int) -> None:
         L = self.learning

@@ -31,7 +31,7 @@ from controller.uncertainty import (
 from .config import Config, Design, Margins
 from .expressions import state_function
 
-CONTROLLERS = ("tube", "shallow", "deep")
+CONTROLLERS = ("tube", "shallow", "deep", "deep_frozen")
 
 
 class DesignFailure(RuntimeError):
@@ -73,9 +73,15 @@ def switch_instants(cfg: Config, steps: int) -> list[int]:
 
 def network_spec(cfg: Config, name: str) -> tuple[list[int], list[str]]:
     net = cfg.network
-    if name == "deep":
+    if name in ("deep", "deep_frozen"):
         return list(net.layers), list(net.activations)
     return list(net.shallow_layers), list(net.shallow_activations)
+
+
+def network_stream(name: str) -> int:
+    """The stream of a controller's initial weights: deep_frozen draws deep's (run r of both starts
+    from the same network), the others their own."""
+    return CONTROLLERS.index("deep" if name == "deep_frozen" else name)
 
 
 @dataclass
@@ -314,7 +320,7 @@ def make_controller(plan: Plan, name: str, run: int, trainer_mode: str | None = 
     seeds = run_seeds(cfg.seed, run)
     layers, acts = network_spec(cfg, name)
     # Deep and shallow draw their initial weights from their own streams.
-    net_rng = np.random.default_rng([seeds["network"], CONTROLLERS.index(name)])
+    net_rng = np.random.default_rng([seeds["network"], network_stream(name)])
     net = FeatureNetwork(init_weights(layers, net_rng), tuple(acts))
     n = cfg.network
     mode = trainer_mode or n.trainer
@@ -328,5 +334,6 @@ def make_controller(plan: Plan, name: str, run: int, trainer_mode: str | None = 
         retrain_every=n.retrain_every,
         seed=seeds["training"] % (2**31) + CONTROLLERS.index(name),
         labels=n.labels,
+        retrain=name != "deep_frozen",
     )
     return DeepMPCController(name, plan.prior.model, mpc, learning)

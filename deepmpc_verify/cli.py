@@ -39,11 +39,11 @@ from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
-from .build import DesignFailure
+from .build import CONTROLLERS, DesignFailure
 from .config import MAX_RUNS as MAX_CONFIG_RUNS
 from .config import ConfigError
 
-EXAMPLES = ("wing-rock", "wing-rock-small", "wing-rock-direct", "pendulum", "wing-rock-nonlinear-g")
+EXAMPLES = ("wing-rock", "wing-rock-small", "wing-rock-direct", "wing-rock-episodes", "pendulum", "wing-rock-nonlinear-g")
 
 #: Upper limits of ``--runs`` (the config's own limit of ``monte_carlo.runs``) and ``--workers`` (stated in ``--help``).
 MAX_RUNS = MAX_CONFIG_RUNS
@@ -85,9 +85,9 @@ def _parse_controllers(text: str | None, default: list[str]) -> list[str]:
     if text is None:
         return list(default)
     names = [c.strip() for c in text.split(",") if c.strip()]
-    bad = [c for c in names if c not in ("tube", "shallow", "deep")]
+    bad = [c for c in names if c not in CONTROLLERS]
     if bad or not names:
-        raise ConfigError(f"--controllers: unknown controller(s) {bad or text!r}; choose from tube, shallow, deep")
+        raise ConfigError(f"--controllers: unknown controller(s) {bad or text!r}; choose from {', '.join(CONTROLLERS)}")
     return list(dict.fromkeys(names))
 
 
@@ -560,7 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="closed-loop simulation and figures")
     common(s, False)
-    s.add_argument("--controllers", default=None, help="comma-separated subset of tube,shallow,deep")
+    s.add_argument("--controllers", default=None, help="comma-separated subset of tube,shallow,deep,deep_frozen")
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("report", help="re-render the report of a results folder (prints the files written)")

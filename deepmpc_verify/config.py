@@ -40,7 +40,8 @@ everything else is refused at validation, before any work, naming the limit.
   hidden layer width; neurons; layers    64; 100; 8   LipSDP: 99 neurons 70 s, 1.5 GB; 131: 225 s, 4.1 GB
   ``network.epochs``                     200000       and per training: epochs ceil(p0 / batch) <= 2e5 SGD steps
                                                       (about 80 s), epochs p0 <= 1e7 samples
-  SGD steps of the whole Monte Carlo     1e7          deterministic trainer: about an hour on one core
+  SGD steps of the whole Monte Carlo     3e7          deterministic trainer: about 30 min on one core (numpy path
+                                                      of tiny networks, about 60 us a step; torch is slower)
   ``buffer.p_max``, ``batch_size``       10000
   ``simulation.steps``, ``runs``         100000 each  and steps x runs x controllers <= 1e7 closed-loop steps
   ``realtime_factor``                    [1e-3, 1e6]  and the pace dt / factor <= 60 s per step, a day in all
@@ -101,7 +102,7 @@ MAX_SGD_STEPS_PER_TRAINING = 200_000
 MAX_SAMPLES_PER_TRAINING = 10_000_000
 #: SGD steps over all trainings of the Monte Carlo with the deterministic trainer (the loop waits for each;
 #: the background trainer trains while the loop runs and skips an instant that finds it busy).
-MAX_SGD_STEPS = 10_000_000
+MAX_SGD_STEPS = 30_000_000
 #: Closed-loop steps of the Monte Carlo: steps x runs x controllers.
 MAX_SIMULATED_STEPS = 10_000_000
 REALTIME_FACTOR_RANGE = (1e-3, 1e6)
@@ -525,10 +526,12 @@ class Network(Strict):
         "One activation per hidden layer of shallow_layers, the last one bounded", "[tanh]"))
     lr: Num = Field(0.01, gt=0, description=_doc("SGD learning rate of the hidden-layer training", "0.01", "1"))
     momentum: Num = Field(0.9, ge=0, lt=1, description=_doc("SGD momentum, 0 <= momentum < 1", "0.9", "1"))
-    epochs: Int = Field(100, ge=1, le=MAX_EPOCHS, description=_doc(
-        "Passes over the p0 samples of one training", "100", "passes"))
-    batch_size: Int | None = Field(None, ge=1, le=MAX_BUFFER, description=_doc(
-        "Mini-batch size of the training", "buffer.p0 (the appendix's loss over D_k, full batch)", "samples"))
+    epochs: Int = Field(200, ge=1, le=MAX_EPOCHS, description=_doc(
+        "Passes over the p0 samples of one training, at most (it stops early when the held-out loss has not "
+        "improved for 50 passes)", "200", "passes"))
+    batch_size: Int | None = Field(10, ge=1, le=MAX_BUFFER, description=_doc(
+        "Mini-batch size of the stochastic gradient descent (null: the full batch of p0 samples, one step a pass)",
+        "10", "samples"))
     buffer: Buffer = Field(Buffer(), description=_doc("The experience buffer", "every key at its default"))
     retrain_every: Int = Field(50, ge=1, le=MAX_STEPS, description=_doc(
         "Steps between the starts of two trainings of the hidden layers", "50", "steps"))
@@ -548,7 +551,9 @@ class Network(Strict):
         return v
 
 
-Controller = Literal["tube", "shallow", "deep"]
+Controller = Literal["tube", "shallow", "deep", "deep_frozen"]
+#: Episodes of one run at most (simulation.episodes).
+MAX_EPISODES = 1000
 
 
 class Simulation(Strict):
@@ -559,7 +564,13 @@ class Simulation(Strict):
     steps: Int = Field(ge=1, le=MAX_STEPS, description=_doc("Steps of one run", unit="steps"))
     controllers: list[Controller] = Field(["tube", "shallow", "deep"], description=_doc(
         "Controllers simulated, at least one, each at most once: tube (tube MPC), shallow and deep (learning MPC "
-        "with the shallow or the deep network)", "[tube, shallow, deep]"))
+        "with the shallow or the deep network), deep_frozen (deep MPC whose hidden layers are never retrained: "
+        "the random initial features of deep, for the ablation)", "[tube, shallow, deep]"))
+    episodes: Int = Field(1, ge=1, le=MAX_EPISODES, description=_doc(
+        "Episodes of one run: each starts again at the run's initial state with the same reference and fresh "
+        "noise, the controller keeping what it learned (network, adaptive weights, buffer); the claims, the "
+        "figures and the statistics are about the last episode, the tracking error is also given per episode",
+        "1", "episodes"))
     realtime_factor: Num | None = Field(None, description=_doc(
         "Pace the loop at dt / realtime_factor seconds per step (the plant's real time for 1), "
         f"in [{REALTIME_FACTOR_RANGE[0]:g}, {REALTIME_FACTOR_RANGE[1]:g}] and at most {MAX_PACE_S:g} s per step",
@@ -569,7 +580,7 @@ class Simulation(Strict):
     @classmethod
     def _distinct(cls, v):
         if not v:
-            raise ValueError("must list at least one controller (tube, shallow, deep)")
+            raise ValueError("must list at least one controller (tube, shallow, deep, deep_frozen)")
         if len(set(v)) != len(v):
             raise ValueError("controllers must be distinct")
         return v
@@ -837,10 +848,11 @@ def work_estimate(cfg: Config) -> dict[str, int | float | None]:
     governor's QP); ``neurons`` and ``shallow_neurons`` (hidden, in all);
     ``sgd_steps_per_training`` ``epochs ceil(p0 / batch)`` and
     ``samples_per_training`` ``epochs p0``; ``trainings_per_run`` (at most
-    ``(steps - 1) // retrain_every``) and ``sgd_steps`` over the Monte Carlo
-    (deterministic trainer; None for the background one, which skips an
-    instant that finds it busy); ``simulated_steps`` ``steps runs
-    controllers``; ``pace_s``, the seconds slept per step (None: not paced).
+    ``episodes ((steps - 1) // retrain_every)``) and ``sgd_steps`` over the
+    Monte Carlo (the controllers that train, deterministic trainer; None for
+    the background one, which skips an instant that finds it busy);
+    ``simulated_steps`` ``steps episodes runs controllers``; ``pace_s``, the
+    seconds slept per step (None: not paced).
     """
     d, m = len(cfg.system.states), len(cfg.system.inputs)
     N = cfg.mpc.horizon
@@ -849,8 +861,8 @@ def work_estimate(cfg: Config) -> dict[str, int | float | None]:
     p0 = net.buffer.p0
     batch = min(net.batch_size or p0, p0)
     sgd_per_training = net.epochs * -(-p0 // batch)
-    learning = [c for c in sim.controllers if c != "tube"]
-    trainings = max(0, (sim.steps - 1) // net.retrain_every)
+    training = [c for c in sim.controllers if c in ("shallow", "deep")]
+    trainings = sim.episodes * max(0, (sim.steps - 1) // net.retrain_every)
     factor = sim.realtime_factor if sim.realtime_factor is not None else (1.0 if net.trainer == "background" else None)
     return {
         "states": d,
@@ -862,9 +874,9 @@ def work_estimate(cfg: Config) -> dict[str, int | float | None]:
         "sgd_steps_per_training": sgd_per_training,
         "samples_per_training": net.epochs * p0,
         "trainings_per_run": trainings,
-        "sgd_steps": cfg.monte_carlo.runs * len(learning) * trainings * sgd_per_training
+        "sgd_steps": cfg.monte_carlo.runs * len(training) * trainings * sgd_per_training
         if net.trainer == "deterministic" else None,
-        "simulated_steps": sim.steps * cfg.monte_carlo.runs * len(sim.controllers),
+        "simulated_steps": sim.steps * sim.episodes * cfg.monte_carlo.runs * len(sim.controllers),
         "pace_s": None if factor is None else (cfg.system.dt or 0.05) / factor,
     }
 
@@ -907,11 +919,12 @@ def _check_work(cfg: Config) -> None:
         raise ConfigError(f"network.epochs: one training processes epochs x p0 = {w['samples_per_training']} samples, "
                           f"more than {MAX_SAMPLES_PER_TRAINING}")
     if w["simulated_steps"] > MAX_SIMULATED_STEPS:
-        raise ConfigError(f"monte_carlo.runs: steps x runs x controllers = {cfg.simulation.steps} x {cfg.monte_carlo.runs}"
-                          f" x {len(cfg.simulation.controllers)} = {w['simulated_steps']} closed-loop steps exceed "
-                          f"{MAX_SIMULATED_STEPS} (lower simulation.steps or monte_carlo.runs)")
+        eps = "" if cfg.simulation.episodes == 1 else f" x {cfg.simulation.episodes} episodes"
+        raise ConfigError(f"monte_carlo.runs: steps x runs x controllers = {cfg.simulation.steps}{eps} x "
+                          f"{cfg.monte_carlo.runs} x {len(cfg.simulation.controllers)} = {w['simulated_steps']} "
+                          f"closed-loop steps exceed {MAX_SIMULATED_STEPS} (lower simulation.steps or monte_carlo.runs)")
     if w["sgd_steps"] is not None and w["sgd_steps"] > MAX_SGD_STEPS:
-        raise ConfigError(f"network: the Monte Carlo would train for {w['sgd_steps']} SGD steps (runs x learning "
+        raise ConfigError(f"network: the Monte Carlo would train for {w['sgd_steps']} SGD steps (runs x trained "
                           f"controllers x {w['trainings_per_run']} trainings per run x {w['sgd_steps_per_training']}), "
                           f"more than {MAX_SGD_STEPS} (lower monte_carlo.runs or network.epochs, or raise "
                           "network.retrain_every)")

@@ -70,8 +70,9 @@ def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: 
     factor = sim.realtime_factor if sim.realtime_factor is not None else (1.0 if mode == "background" else None)
     pace = (plan.dz.dt or 0.05) / factor if factor else 0.0
     tr = simulate(plan.prior.model, unc, ctrl, plan.initial_state(task.run), sim.steps,
-                  np.random.default_rng(seeds["noise"]), pace_s=pace)
-    tr.run_s = time.perf_counter() - start
+                  np.random.default_rng(seeds["noise"]), pace_s=pace, episodes=sim.episodes)
+    # The run's wall time: set-up, steps and training, not the diagnostics measured after it (loss floors).
+    tr.run_s = time.perf_counter() - start - (tr.diagnostics_s or 0.0)
     return tr
 
 
@@ -466,6 +467,9 @@ class RunCache:
             return None
         try:
             info = json.loads(meta.read_text())
+            # Diverged episodes (an infinite tracking error) are saved as null.
+            info["episode_rms_tracking"] = [float("inf") if v is None else float(v)
+                                            for v in info.get("episode_rms_tracking", [])]
             with np.load(npz, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
             return Trajectory(**arrays, **info)
@@ -479,7 +483,9 @@ class RunCache:
         arrays = {f: getattr(tr, f) for f in _ARRAY_FIELDS}
         write_npz(stem.with_suffix(".npz"), arrays)
         write_json(stem.with_suffix(".json"), {"events": tr.events, "qp_fallbacks": tr.qp_fallbacks, "diverged_at": tr.diverged_at,
-                                                "run_s": tr.run_s})
+                                                "run_s": tr.run_s, "episodes": tr.episodes,
+                                                "episode_rms_tracking": tr.episode_rms_tracking,
+                                                "diagnostics_s": tr.diagnostics_s})
 
     def saved(self, controllers: list[str], runs: int) -> int:
         """How many of these runs are saved (both files present)."""

@@ -39,7 +39,7 @@ from certificates.certificate import prove as prove_inputs
 from certificates.constants import Constant
 from controller.network import init_weights
 
-from .build import CONTROLLERS, DesignFailure, Plan, make_plan, network_spec, run_seeds
+from .build import DesignFailure, Plan, make_plan, network_spec, network_stream, run_seeds
 from .config import (
     Config,
     ConfigError,
@@ -610,13 +610,13 @@ def expected_trainings(cfg: Config, names: list[str], runs: int) -> int:
     n = cfg.network
     per_run = len([t for t in range(1, cfg.simulation.steps)
                    if t % n.retrain_every == 0 and min(t + 1, n.buffer.p_max) >= n.buffer.p0])
-    return per_run * runs * sum(1 for c in names if c != "tube")
+    return per_run * cfg.simulation.episodes * runs * sum(1 for c in names if c in ("shallow", "deep"))
 
 
 def certified_controller(cfg: Config) -> str:
-    """The controller the certificate is about: deep, else shallow, else tube."""
+    """The controller the certificate is about: deep, else shallow, else deep_frozen, else tube."""
     names = cfg.simulation.controllers
-    for n in ("deep", "shallow", "tube"):
+    for n in ("deep", "shallow", "deep_frozen", "tube"):
         if n in names:
             return n
     return names[0]
@@ -650,7 +650,7 @@ def initial_network(cfg: Config, name: str):
         return None
     layers, acts = network_spec(cfg, name)
     seeds = run_seeds(cfg.seed, 0)
-    rng = np.random.default_rng([seeds["network"], CONTROLLERS.index(name)])
+    rng = np.random.default_rng([seeds["network"], network_stream(name)])
     return init_weights(layers, rng), tuple(acts), f"the initial {name} network of run 0 (layers {layers})"
 
 

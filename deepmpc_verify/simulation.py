@@ -12,6 +12,7 @@ import numpy as np
 
 from controller.closed_loop import Trajectory
 
+from .ablation import ablation, episode_means
 from .build import Plan, switch_instants
 from .config import Config, config_sha256
 from .montecarlo import Executor, Task, run_monte_carlo
@@ -106,6 +107,8 @@ def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: s
             "diverged_runs": diverged,
             "trainer_died_runs": [r for r, tr in enumerate(trajs) if any(e["status"] == "trainer_died" for e in tr.events)],
         }
+        if cfg.simulation.episodes > 1:
+            controllers[name]["rms_tracking_per_episode"] = episode_means([tr.episode_rms_tracking for tr in trajs])
     comparison = {}
     if "tube" in controllers:
         base = controllers["tube"]["rms_state"]
@@ -138,6 +141,9 @@ def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: s
         "horizon": dz.N,
         "ua_max": {n: [float(v) for v in i.bounds.ua_max_i] for n, i in plan.ingredients.items()},
     }
+    steps = cfg.simulation.steps
+    runs = {name: [{"x": tr.x, "x_ref": tr.x_ref, "episode_rms_tracking": tr.episode_rms_tracking} for tr in trajs]
+            for name, trajs in trajectories.items()}
     return {
         "schema": "deepmpc-verify/simulation/v1",
         "config_sha256": text_sha,
@@ -148,7 +154,9 @@ def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: s
         "controllers": controllers,
         "comparison": comparison,
         "design": design,
+        "ablation": ablation(runs, switch_instants(cfg, steps), steps),
     }
+
 
 
 def run_simulation(
@@ -178,7 +186,7 @@ def run_simulation(
         run_s = [tr.run_s for tr in ts if tr.run_s is not None]
         if run_s:
             med = float(np.median(run_s))
-            steps = float(np.median([tr.step_us.size for tr in ts]))
+            steps = float(np.median([tr.step_us.size * tr.episodes for tr in ts]))
             entry["run_s"] = {"median": med, "p99": float(np.percentile(run_s, 99)), "runs": len(run_s)}
             step_s = steps * entry["step_us"]["median"] * 1e-6
             entry["run_over_steps"] = med / step_s if step_s > 0 else None

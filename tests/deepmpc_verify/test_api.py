@@ -257,7 +257,7 @@ def test_runs_past_the_limits_or_the_work_budget_are_refused_before_any_work(run
 
 
 def test_runs_within_the_budget_pass_the_check():
-    pipeline.check_runs(deepmpc_verify.load_config(PATH), 5000)  # 6e6 closed-loop steps, 7e6 SGD steps: within 1e7
+    pipeline.check_runs(deepmpc_verify.load_config(PATH), 2000)  # 2.4e6 closed-loop steps, 2.8e7 SGD steps: within 1e7 and 3e7
 
 
 def test_a_saved_proof_keeps_non_finite_numbers():

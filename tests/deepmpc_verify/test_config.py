@@ -122,6 +122,7 @@ INT_FIELDS = {  # path -> (largest valid, what a value above it says)
     "network.buffer.p_max": (10_000, "less than or equal to 10000"),
     "network.buffer.p0": (10_000, "less than or equal to 10000"),
     "simulation.steps": (100_000, "less than or equal to 100000"),
+    "simulation.episodes": (1000, "less than or equal to 1000"),
     "monte_carlo.runs": (100_000, "less than or equal to 100000"),
 }
 
@@ -285,10 +286,10 @@ def test_states_and_inputs_are_bounded(d, m, nonlinear, fragment):
     ({"network.layers": [2] + [3] * 9}, "network.layers: at most 8 hidden layers (after the input size), got 9"),
     ({"network.activations": ["relu"] * 9}, "network.activations: List should have at most 8 items"),
     ({"network.batch_size": 1, "network.buffer": {"p_max": 5000, "p0": 5000}},
-     "network.epochs: one training takes epochs x ceil(p0 / batch_size) = 500000 SGD steps, more than 200000"),
-    ({"network.epochs": 200_000, "network.buffer": {"p_max": 100, "p0": 100}},
+     "network.epochs: one training takes epochs x ceil(p0 / batch_size) = 1000000 SGD steps, more than 200000"),
+    ({"network.epochs": 200_000, "network.batch_size": None, "network.buffer": {"p_max": 100, "p0": 100}},
      "network.epochs: one training processes epochs x p0 = 20000000 samples, more than 10000000"),
-    ({"network.epochs": 100_000}, "network: the Monte Carlo would train for 28000000 SGD steps"),
+    ({"network.epochs": 40_000, "monte_carlo.runs": 30}, "network: the Monte Carlo would train for 84000000 SGD steps"),
     ({"simulation.steps": 100_000, "monte_carlo.runs": 100}, "monte_carlo.runs: steps x runs x controllers = 100000 x 100 x 3"),
 ])
 def test_work_budgets(changes, fragment):
@@ -306,9 +307,22 @@ def test_work_budgets(changes, fragment):
     assert time.perf_counter() - t0 < HANG_S
 
 
+def test_only_the_controllers_that_train_count_in_the_training_budget_and_episodes_multiply_it():
+    """deep_frozen never trains; each episode repeats the retraining schedule and the closed-loop steps."""
+    base = _set(_set(_example(), "network.epochs", 40_000), "monte_carlo.runs", 20)
+    w = work_estimate(load_config(_set(base, "simulation.controllers", ["tube", "deep_frozen"])))
+    assert w["sgd_steps"] == 0
+    w1 = work_estimate(load_config(_set(base, "simulation.controllers", ["deep", "deep_frozen"])))
+    assert w1["sgd_steps"] == 20 * 1 * 7 * 40_000 * 5  # runs x one trained controller x trainings x epochs ceil(50/10)
+    w3 = work_estimate(load_config(_set(_set(base, "simulation.controllers", ["deep_frozen"]), "simulation.episodes", 3)))
+    assert w3["trainings_per_run"] == 3 * 7 and w3["simulated_steps"] == 400 * 3 * 20
+    _refused(_set(_set(base, "simulation.episodes", 1000), "simulation.controllers", ["tube", "deep_frozen"]),
+             "monte_carlo.runs: steps x runs x controllers = 400 x 1000 episodes x 20 x 2 = 16000000")
+
+
 def test_the_background_trainer_is_not_held_to_the_monte_carlo_training_budget():
     """It trains while the loop runs and skips an instant that finds it busy: bounded by the run's time."""
-    cfg = _set(_set(_example(), "network.epochs", 200_000), "network.trainer", "background")
+    cfg = _set(_set(_set(_example(), "network.epochs", 200_000), "network.trainer", "background"), "network.batch_size", None)
     assert work_estimate(load_config(cfg))["sgd_steps"] is None
     _refused(_set(cfg, "network.trainer", "deterministic"), "network: the Monte Carlo would train for")
 
@@ -425,7 +439,7 @@ def test_config_error_is_one_line_whoever_raises_it():
 @pytest.mark.parametrize("controllers,fragment", [
     ([], "simulation.controllers: must list at least one controller"),
     (["tube", "tube"], "simulation.controllers: controllers must be distinct"),
-    (["tube", "deeper"], "simulation.controllers[1]: Input should be 'tube', 'shallow' or 'deep'"),
+    (["tube", "deeper"], "simulation.controllers[1]: Input should be 'tube', 'shallow', 'deep' or 'deep_frozen'"),
 ])
 def test_controllers(controllers, fragment):
     _refused(_set(_example(), "simulation.controllers", controllers), fragment)
