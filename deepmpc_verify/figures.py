@@ -535,7 +535,7 @@ def _training_series(runs: list[list[dict]], dt: float | None) -> tuple[np.ndarr
 #: How each loss is drawn: colour (None: the controller's), line style, legend label.
 _LOSS_STYLES = {
     "loss_before": ("0.45", "-", "loss before retraining"),
-    "loss_after": (None, "-", "loss after retraining"),
+    "loss_after": (None, "-", "loss after retraining (the controller's colour)"),
     "loss_floor": ("k", "--", "floor: smooth fit of the labels in x (kernel ridge, leave-one-out)"),
     "loss_floor_reachable": ("#d62728", ":", "reachable floor: the same, output layer frozen"),
 }
@@ -580,9 +580,13 @@ def training_figure(events: dict, path: Path, dt: float | None = None) -> Path |
         tr = c["training"]
         sub = (f"median gap closed {_pct(tr['gap_closed']['median'])}; at most {_pct(tr['reachable_share']['median'])} "
                f"reachable with the output layer frozen (target >= {100 * GAP_TARGET:g} %)")
-        _title(ax, f"{LABELS.get(name, name)}: median and quartiles over {c['runs']} run(s) of {c['retrainings']} "
-                   "retrainings", sub)
-        ax.legend(loc="best", fontsize=7, framealpha=0.9)
+        _title(ax, f"{LABELS.get(name, name)}: {c['retrainings']} retrainings over {c['runs']} run(s), median and "
+                   "quartile band over the runs", sub)
+    handles: dict = {}
+    for ax in axes[:, 0]:  # one legend for all panels, below them (it would hide the curves inside a panel)
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=2, fontsize=7.5)
     fig.suptitle("Training of the hidden layers: loss before and after each retraining, and what could be learned",
                  fontsize=10)
     _save(fig, path)

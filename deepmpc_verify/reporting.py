@@ -1178,15 +1178,16 @@ def _ablation_intro(ab: dict) -> str:
     level = ab.get("level")
     pct = f"{100 * level:g} %" if isinstance(level, (int, float)) else "the"
     ctrls = ab.get("controllers") or {}
-    others = [LABELS.get(n, n) + (" (its hidden layers never retrained: the random initial features kept)"
-                                  if n == "deep_frozen" else "") for n in ctrls if n != "deep"]
-    out = f"Deep MPC against {'; '.join(others) or 'nothing else'}; over {_fmt(ab.get('runs'))} runs"
+    others = [("deep MPC with frozen features (its hidden layers never retrained: the random initial features kept)"
+               if n == "deep_frozen" else LABELS.get(n, n)) for n in ctrls if n != "deep"]
+    against = " and ".join([", ".join(others[:-1]), others[-1]]) if len(others) > 1 else "".join(others)
+    out = f"Deep MPC against {against or 'nothing else'}, over {_fmt(ab.get('runs'))} runs"
     if ab.get("paired"):
         out += ", paired by run (run r of every controller sees the same noise"
         out += (", and deep MPC with frozen features starts from run r's initial network of deep MPC)"
                 if "deep_frozen" in ctrls else ")")
     out += f"; {pct} confidence intervals of the mean over the runs."
-    metrics = ab.get("metrics") or {}
+    metrics = {k: v for k, v in (ab.get("metrics") or {}).items() if v}
     if metrics:
         out += " " + "; ".join(f"`{k}`: {v}" for k, v in metrics.items()) + "."
     if ab.get("switches"):
@@ -1195,7 +1196,7 @@ def _ablation_intro(ab: dict) -> str:
     retrained = [n for n, c in ctrls.items() if c.get("retraining")]
     kept = [n for n, c in ctrls.items() if c.get("retraining") is False]
     if retrained or kept:
-        out += (f" Hidden layers retrained: {', '.join(retrained) or 'none'}; not retrained: {', '.join(kept) or 'none'}.")
+        out += f" Hidden layers retrained: {', '.join(retrained) or 'none'}; never retrained: {', '.join(kept) or 'none'}."
     return out
 
 
@@ -1237,8 +1238,8 @@ def _episode_blocks(ab: dict) -> list[tuple]:
     count = ep.get("count") or max(len(v) for v in per.values())
     header = ["controller"] + [f"episode {k + 1}" for k in range(count)]
     rows = [[LABELS.get(n, n)] + [_fmt(v[k]) if k < len(v) else "—" for k in range(count)] for n, v in per.items()]
-    return [("p", f"RMS tracking error per episode of the uncertainty (between its switches; {count} episodes), "
-                  "mean over the runs: does the network learn from one episode to the next?"),
+    return [("p", f"RMS tracking error |x - x^r| per episode ({count} episodes per run), mean over the runs: does "
+                  "a controller keep what it learned from one episode to the next?"),
             ("table", header, rows, {})]
 
 

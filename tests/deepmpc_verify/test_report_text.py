@@ -365,7 +365,7 @@ def test_the_ablation_replaces_deep_against_shallow_with_its_table_verdicts_and_
     section = _section(md, "Ablation: does the learned network help?")
     assert "over 6 runs, paired by run" in section and "95 % confidence intervals" in section
     assert "`switch_tracking`: per run: RMS of" in section and "window 50 steps" in section
-    assert "Hidden layers retrained: deep, shallow; not retrained: deep_frozen." in section
+    assert "Hidden layers retrained: deep, shallow; never retrained: deep_frozen." in section
     assert "| deep MPC, frozen features | 0.0131 | [0.011, 0.0152] | 5 |" in section
     assert "- deep lower than deep_frozen: -0.0008 (95 % CI [-0.0013, -0.0003])" in section
     assert "| controller | episode 1 | episode 2 | episode 3 |" in section
