@@ -14,6 +14,11 @@ then a scalar and the rule only prefers large labels. By default the data
 vector is the pair ``[x; u^a]`` (``svd_on: pair``), which keeps the buffer
 spread over the states as well as the labels; ``svd_on: label`` is the
 literal reading.
+
+The rule is evaluated without decomposing every replacement: a Rayleigh
+bound along the weakest direction of the current matrix discards the slots
+whose replacement cannot improve on it (see :meth:`ExperienceBuffer._offer_svd`),
+which leaves the decisions those of decomposing all of them.
 """
 
 from __future__ import annotations
@@ -49,6 +54,9 @@ class ExperienceBuffer:
         k = d + m if svd_on == "pair" else m
         self._G = np.zeros((k, k))
         self.replacements = 0
+        # (lambda_min(G), its eigenvector v, slack, (v.t_i)^2 per slot) until the
+        # buffer changes; after a replacement only lambda_min(G) is known.
+        self._svd: tuple | None = None
         self.rejections = 0
         # Pairs pushed by the control loop and not yet offered to the selection.
         self._pending_X = np.zeros((p_max, d))
@@ -106,22 +114,52 @@ class ExperienceBuffer:
             old = self._vector(self.X[i], self.U[i])
             self._G -= np.outer(old, old)
         else:
-            T = self.data_matrix().T  # (p_max, k)
-            zz = np.outer(z, z)
-            # G_i = G - t_i t_i^T + z z^T for every slot i at once.
-            cand = self._G[None] - T[:, :, None] * T[:, None, :] + zz[None]
-            lam = np.linalg.eigvalsh(cand)[:, 0]
-            i = int(np.argmax(lam))
-            if lam[i] <= np.linalg.eigvalsh(self._G)[0]:
-                self.rejections += 1
-                return False
-            self._G = cand[i]
-            self.X[i], self.U[i] = x, u
-            self.replacements += 1
-            return True
+            return self._offer_svd(x, u, z)
         self.X[i], self.U[i] = x, u
         self._G += np.outer(z, z)
+        self._svd = None
         return True
+
+    def _offer_svd(self, x: np.ndarray, u: np.ndarray, z: np.ndarray) -> bool:
+        """The ``svd`` rule once full: put ``z`` in the slot that maximises ``lambda_min`` if that beats the current one.
+
+        ``G_i = G - t_i t_i^T + z z^T`` for every slot ``i``. For a unit
+        vector ``v`` (the eigenvector of ``lambda_min(G)``), ``lambda_min(G_i)
+        <= v^T G_i v = v^T G v - (v.t_i)^2 + (v.z)^2``: a slot with ``(v.t_i)^2
+        >= (v.z)^2 + v^T G v - lambda_min(G) + tol`` cannot beat ``G`` and is
+        not decomposed (most offers of a settled loop are rejected on this
+        test alone). ``tol`` (``1e-12 tr G``, far above the rounding of the
+        eigenvalues) keeps every slot rounding could decide, so the decisions
+        are those of decomposing every ``G_i``. ``lambda_min(G)``, ``v``, the
+        slack and ``(v.t_i)^2`` change only when a pair is stored.
+        """
+        if self._svd is None or self._svd[1] is None:
+            G = self._G
+            v = np.linalg.eigh(G)[1][:, 0]
+            lam_G = np.linalg.eigvalsh(G)[0] if self._svd is None else self._svd[0]
+            slack = float(v @ G @ v) - lam_G + 1e-12 * float(np.trace(G))
+            self._svd = (lam_G, v, slack, (self._data_vectors() @ v) ** 2)
+        lam_G, v, slack, tv2 = self._svd
+        slots = np.flatnonzero(tv2 < float(z @ v) ** 2 + slack)
+        if slots.size:
+            T = self._data_vectors()[slots]
+            cand = self._G[None] - T[:, :, None] * T[:, None, :] + np.outer(z, z)[None]
+            lam = np.linalg.eigvalsh(cand)[:, 0]
+            j = int(np.argmax(lam))
+            if lam[j] > lam_G:
+                i = int(slots[j])
+                self._G = cand[j]
+                self.X[i], self.U[i] = x, u
+                # lambda_min of the new G is known (the same decomposition of the same matrix).
+                self._svd = (lam[j], None, None, None)
+                self.replacements += 1
+                return True
+        self.rejections += 1
+        return False
+
+    def _data_vectors(self) -> np.ndarray:
+        """``T^T``: the stored data vectors as rows, shape ``(count, k)``."""
+        return self.data_matrix().T
 
     def sample(self, rng: np.random.Generator, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``n`` (default ``p0``) distinct stored pairs, drawn at random."""
