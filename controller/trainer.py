@@ -11,7 +11,16 @@ coordinates, on mini-batches, with early stopping on held-out samples (see
 function of ``x`` to the same samples (:func:`smooth_floors`): ``loss_floor``
 says how much of the loss a function of the state could remove at all, and
 ``loss_floor_reachable`` how much with the output layer frozen to ``K``
-(``|K^T phi|`` is bounded by ``|K|`` with a tanh last layer).
+(``|K^T phi|`` is bounded by ``|K|`` with a tanh last layer). The floors
+are a measurement for the report, not work of the controller: with
+``TrainingSettings.defer_floors`` the training leaves them out (and out of
+its wall time) and :meth:`TrainingEvent.fill_floors` (or :func:`fill_floors`
+for a list of events) computes the same values after the timed run.
+
+Tiny networks train in numpy (:class:`_NumpyModel`): one forward/backward
+pass per mini-batch into preallocated arrays, samples as columns, biases
+folded into the products by a row of ones; it equals the torch reference
+path (:class:`_TorchModel`) to rounding.
 
 Measured on the paper's config (wing-rock.yaml, deep, 4 runs, 28
 retrainings): the median retraining closes 3.8 % of the gap to
@@ -35,6 +44,8 @@ Two modes:
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import multiprocessing as mp
 import queue
 import time
@@ -70,7 +81,11 @@ class TrainingSettings:
     ``|x|`` per state of the sample; the loss divided by the labels'
     variance, or by ``|K_1|^2`` when larger), undone in the returned weights. ``backend``: ``numpy`` (the
     fast path for tiny networks), ``torch``, or ``auto`` (numpy up to
-    :data:`NUMPY_MAX_NEURONS` hidden neurons).
+    :data:`NUMPY_MAX_NEURONS` hidden neurons). ``defer_floors``: leave the
+    loss floors (:func:`smooth_floors`, a diagnostic of the report, not work
+    of the controller) out of the training and its wall time; the result
+    keeps what they need and :meth:`TrainingEvent.fill_floors` computes them
+    later (a :class:`BackgroundTrainer` computes them in its process).
     """
 
     lr: float = 0.01
@@ -81,6 +96,7 @@ class TrainingSettings:
     patience: int | None = 50
     scale: bool = True
     backend: str = "auto"
+    defer_floors: bool = False
 
 
 #: Hidden neurons up to which ``backend: auto`` trains in numpy.
@@ -120,69 +136,204 @@ class TrainingResult:
     n_held: int = 0
     backend: str = ""
 
+    #: With ``settings.defer_floors``: the inputs of the floors (scaled train
+    #: and held-out samples, reachable label box), else None. Not a field.
+    _floor_inputs = None
+
+
+# --------------------------------------------------------------------------- parameter layout
+
+def _blocks(v: np.ndarray, shapes) -> list[np.ndarray]:
+    """Views of the flat vector ``v``: one block ``P_k = [W_k  b_k]`` of shape ``(n_k, n_{k-1} + 1)`` per layer."""
+    out, o = [], 0
+    for n_out, n_in in shapes:
+        out.append(v[o : o + n_out * (n_in + 1)].reshape(n_out, n_in + 1))
+        o += n_out * (n_in + 1)
+    return out
+
 
 # --------------------------------------------------------------------------- numpy path
 
-def _np_act(name):
-    """(activation, derivative from pre-activation a and output z)."""
-    if name == "relu":
-        return (lambda a: np.maximum(a, 0.0)), (lambda a, z: (a > 0.0).astype(float))
-    if name == "tanh":
-        return np.tanh, (lambda a, z: 1.0 - z * z)
-    if name == "sigmoid":
-        return (lambda a: 1.0 / (1.0 + np.exp(-a))), (lambda a, z: z * (1.0 - z))
-    if name == "softplus":
-        return (lambda a: np.logaddexp(0.0, a)), (lambda a, z: 1.0 / (1.0 + np.exp(-a)))
-    if name == "elu":
-        return (lambda a: np.where(a > 0.0, a, np.expm1(np.minimum(a, 0.0)))), \
-            (lambda a, z: np.where(a > 0.0, 1.0, z + 1.0))
-    if name == "leaky_relu":
+class _Activation:
+    """An activation computed in place, for the numpy path.
+
+    ``forward(a, z, mask)`` writes ``z = f(a)``; ``backward(g, a, z, tmp,
+    mask)`` multiplies ``g`` by ``f'(a)`` in place. ``tmp`` (float) and
+    ``mask`` (bool) are scratch arrays of the shape of ``a``.
+    """
+
+    def __init__(self, name: str) -> None:
         from .network import LEAKY_SLOPE
-        return (lambda a: np.where(a > 0.0, a, LEAKY_SLOPE * a)), (lambda a, z: np.where(a > 0.0, 1.0, LEAKY_SLOPE))
-    if name == "identity":
-        return (lambda a: a), (lambda a, z: np.ones_like(a))
-    raise ValueError(f"unknown activation {name!r}")
+
+        self.slope = LEAKY_SLOPE
+        try:
+            self.forward = getattr(self, f"_f_{name}")
+            self.backward = getattr(self, f"_b_{name}")
+        except AttributeError:
+            raise ValueError(f"unknown activation {name!r}") from None
+
+    @staticmethod
+    def _f_relu(a, z, mask):
+        np.maximum(a, 0.0, out=z)
+
+    @staticmethod
+    def _b_relu(g, a, z, tmp, mask):
+        np.sign(z, out=tmp)  # 1 where a > 0, else 0 (z = max(a, 0) >= 0)
+        g *= tmp
+
+    @staticmethod
+    def _f_tanh(a, z, mask):
+        np.tanh(a, out=z)
+
+    @staticmethod
+    def _b_tanh(g, a, z, tmp, mask):
+        np.multiply(z, z, out=tmp)
+        np.subtract(1.0, tmp, out=tmp)
+        g *= tmp
+
+    @staticmethod
+    def _f_sigmoid(a, z, mask):
+        np.negative(a, out=z)
+        np.exp(z, out=z)
+        z += 1.0
+        np.reciprocal(z, out=z)
+
+    @staticmethod
+    def _b_sigmoid(g, a, z, tmp, mask):
+        np.subtract(1.0, z, out=tmp)
+        tmp *= z
+        g *= tmp
+
+    @staticmethod
+    def _f_softplus(a, z, mask):
+        np.logaddexp(0.0, a, out=z)
+
+    @staticmethod
+    def _b_softplus(g, a, z, tmp, mask):
+        np.negative(a, out=tmp)
+        np.exp(tmp, out=tmp)
+        tmp += 1.0
+        g /= tmp  # times sigmoid(a)
+
+    @staticmethod
+    def _f_elu(a, z, mask):
+        np.minimum(a, 0.0, out=z)
+        np.expm1(z, out=z)
+        np.greater(a, 0.0, out=mask)
+        np.copyto(z, a, where=mask)
+
+    @staticmethod
+    def _b_elu(g, a, z, tmp, mask):
+        np.add(z, 1.0, out=tmp)
+        np.greater(a, 0.0, out=mask)
+        np.copyto(tmp, 1.0, where=mask)
+        g *= tmp
+
+    def _f_leaky_relu(self, a, z, mask):
+        np.multiply(a, self.slope, out=z)
+        np.greater(a, 0.0, out=mask)
+        np.copyto(z, a, where=mask)
+
+    def _b_leaky_relu(self, g, a, z, tmp, mask):
+        tmp.fill(self.slope)
+        np.greater(a, 0.0, out=mask)
+        np.copyto(tmp, 1.0, where=mask)
+        g *= tmp
+
+    @staticmethod
+    def _f_identity(a, z, mask):
+        np.copyto(z, a)
+
+    @staticmethod
+    def _b_identity(g, a, z, tmp, mask):
+        pass
+
+
+class _Workspace:
+    """Preallocated arrays of one forward/backward pass over ``n`` samples, one column per sample.
+
+    Layer ``k`` reads ``zin[k]`` (shape ``(n_{k-1} + 1, n)``: its input with
+    a last row of ones; layer 0 reads the caller's batch) and writes
+    ``a[k]`` (pre-activations) and ``z[k]``, which for a hidden layer is
+    the leading rows of ``zin[k + 1]``: the next input is formed without a
+    copy, and every array a product or an activation touches is contiguous.
+    """
+
+    def __init__(self, n: int, widths: list[int], K1: np.ndarray, weight: float) -> None:
+        L = len(widths) - 1
+        self.a = [np.empty((w, n)) for w in widths[1:]]
+        self.zin = [None] + [np.ones((w + 1, n)) for w in widths[1:-1]]
+        self.z = [self.zin[k + 1][:-1] for k in range(L - 1)] + [np.empty((widths[-1], n))]
+        self.g = [np.empty((w, n)) for w in widths[1:]]
+        self.tmp = [np.empty((w, n)) for w in widths[1:]]
+        self.mask = [np.empty((w, n), dtype=bool) for w in widths[1:]]
+        self.r = np.empty((K1.shape[1], n))
+        # dL/dz_L = (2 weight / n) K_1 r: the factor folded into K_1 once.
+        self.K1s = K1 * (2.0 * weight / n)
 
 
 class _NumpyModel:
-    def __init__(self, activations, K):
-        self.acts = [_np_act(a) for a in activations]
-        self.K0, self.K1 = K[0], K[1:]
+    """The loss of the appendix and its gradient, in numpy, in place (tiny networks).
 
-    def loss(self, params, X, U):
-        z = X
-        for k, (f, _) in enumerate(self.acts):
-            z = f(z @ params[2 * k].T + params[2 * k + 1])
-        r = U + self.K0 + z @ self.K1
-        return float((r * r).sum(axis=1).mean())
+    ``params`` and ``grads`` are the blocks ``P_k = [W_k  b_k]`` (views of
+    the flat parameter and gradient vectors, see :func:`_blocks`). The batch
+    ``xa`` (shape ``(n, d + 1)``) carries a last column of ones and each
+    layer's input a last row of ones, so one product gives
+    ``a_k = P_k [z_{k-1}; 1]`` and one the gradient of both ``W_k`` and
+    ``b_k``; ``uk`` (shape ``(n, m)``) is ``U + K_0``. One
+    :class:`_Workspace` per number of samples is allocated on first use: a
+    training step allocates nothing.
+    """
 
-    def grads(self, params, X, U, weight, out):
-        """Gradients of ``weight`` times the loss on ``(X, U)``, written into the arrays ``out``."""
-        zs, pre = [X], []
-        z = X
-        for k, (f, _) in enumerate(self.acts):
-            a = z @ params[2 * k].T
-            a += params[2 * k + 1]
-            z = f(a)
-            pre.append(a)
-            zs.append(z)
-        r = z @ self.K1
-        r += U
-        r += self.K0
-        g = r @ self.K1.T
-        g *= 2.0 * weight / X.shape[0]  # dL/dz_L
-        for k in range(len(self.acts) - 1, -1, -1):
-            g *= self.acts[k][1](pre[k], zs[k + 1])
-            np.matmul(g.T, zs[k], out=out[2 * k])
-            np.sum(g, axis=0, out=out[2 * k + 1])
-            if k:
-                g = g @ params[2 * k]
+    def __init__(self, activations, K, params, grads, weight) -> None:
+        self.acts = [_Activation(a) for a in activations]
+        self.K1T = np.ascontiguousarray(K[1:].T)
+        self.K1 = np.ascontiguousarray(K[1:])
+        self.P = params
+        self.WT = [P[:, :-1].T for P in params]
+        self.G = grads
+        self.weight = weight
+        self.widths = [params[0].shape[1] - 1] + [P.shape[0] for P in params]
+        self._work: dict[int, _Workspace] = {}
+
+    def _forward(self, xa, uk) -> _Workspace:
+        n = xa.shape[0]
+        w = self._work.get(n)
+        if w is None:
+            w = self._work[n] = _Workspace(n, self.widths, self.K1, self.weight)
+        np.dot(self.P[0], xa.T, out=w.a[0])
+        self.acts[0].forward(w.a[0], w.z[0], w.mask[0])
+        for k in range(1, len(self.acts)):
+            np.dot(self.P[k], w.zin[k], out=w.a[k])
+            self.acts[k].forward(w.a[k], w.z[k], w.mask[k])
+        np.dot(self.K1T, w.z[-1], out=w.r)
+        w.r += uk.T
+        return w
+
+    def loss(self, xa, uk) -> float:
+        r = self._forward(xa, uk).r
+        return float(np.vdot(r, r)) / r.shape[1]
+
+    def grads(self, xa, uk) -> None:
+        """Gradients of ``weight`` times the loss on ``(xa, uk)``, written into the blocks ``grads``."""
+        w = self._forward(xa, uk)
+        g = w.g[-1]
+        np.dot(w.K1s, w.r, out=g)
+        for k in range(len(self.acts) - 1, 0, -1):
+            self.acts[k].backward(g, w.a[k], w.z[k], w.tmp[k], w.mask[k])
+            np.dot(g, w.zin[k].T, out=self.G[k])
+            np.dot(self.WT[k], g, out=w.g[k - 1])
+            g = w.g[k - 1]
+        self.acts[0].backward(g, w.a[0], w.z[0], w.tmp[0], w.mask[0])
+        np.dot(g, xa, out=self.G[0])
 
 
 # --------------------------------------------------------------------------- torch path
 
 class _TorchModel:
-    def __init__(self, activations, K):
+    """The reference path: the same interface as :class:`_NumpyModel`, the loss written out, autograd."""
+
+    def __init__(self, activations, K, params, grads, weight) -> None:
         import torch
         import torch.nn.functional as F
 
@@ -200,24 +351,29 @@ class _TorchModel:
             else:
                 acts.append(getattr(torch, fn_name) if hasattr(torch, fn_name) else getattr(F, fn_name))
         self.acts = acts
-        self.K = torch.from_numpy(np.ascontiguousarray(K, dtype=float))
+        self.K1 = torch.from_numpy(np.ascontiguousarray(K[1:], dtype=float))
+        # Separate W_k and b_k (views of the blocks): x W^T + b, as a torch model computes it.
+        self.params = [v for P in params for v in (P[:, :-1], P[:, -1])]
+        self.grad_views = [v for G in grads for v in (G[:, :-1], G[:, -1])]
+        self.weight = weight
 
-    def _loss(self, ps, X, U):
-        z = X
+    def _loss(self, ps, xa, uk):
+        t = self.torch
+        z = t.from_numpy(xa[:, :-1])
         for k, act in enumerate(self.acts):
             z = act(z @ ps[2 * k].T + ps[2 * k + 1])
-        return ((U + self.K[0] + z @ self.K[1:]) ** 2).sum(dim=1).mean()
+        return ((t.from_numpy(uk) + z @ self.K1) ** 2).sum(dim=1).mean()
 
-    def loss(self, params, X, U):
+    def loss(self, xa, uk):
         t = self.torch
         with t.no_grad():
-            return float(self._loss([t.from_numpy(p) for p in params], t.from_numpy(X), t.from_numpy(U)))
+            return float(self._loss([t.from_numpy(p) for p in self.params], xa, uk))
 
-    def grads(self, params, X, U, weight, out):
+    def grads(self, xa, uk):
         t = self.torch
-        ps = [t.from_numpy(p).requires_grad_(True) for p in params]
-        gs = t.autograd.grad(self._loss(ps, t.from_numpy(X), t.from_numpy(U)) * weight, ps)
-        for o, g in zip(out, gs):
+        ps = [t.from_numpy(p).requires_grad_(True) for p in self.params]
+        gs = t.autograd.grad(self._loss(ps, xa, uk) * self.weight, ps)
+        for o, g in zip(self.grad_views, gs):
             o[...] = g.numpy()
 
 
@@ -342,55 +498,64 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
 
     neurons = sum(W.shape[0] for W, _ in job.weights)
     backend = s.backend if s.backend != "auto" else ("numpy" if neurons <= NUMPY_MAX_NEURONS else "torch")
-    model = _NumpyModel(job.activations, job.K) if backend == "numpy" else _TorchModel(job.activations, job.K)
 
-    # All parameters (and their gradients) are views of one flat vector: the
-    # momentum update is three vector operations, whatever the depth.
-    init = []
-    for k, (W, b) in enumerate(job.weights):
-        W = np.array(W, dtype=float)
-        if k == 0:
-            W = W * c[None, :]
-        init += [W, np.array(b, dtype=float)]
-    flat = np.concatenate([p.ravel() for p in init])
+    # All parameters (and their gradients) are views of one flat vector, layer
+    # k as the block [W_k  b_k]: the momentum update is a few vector
+    # operations, whatever the depth.
+    shapes = [np.shape(W) for W, _ in job.weights]
+    flat = np.concatenate([
+        np.hstack([np.asarray(W, dtype=float) * (c[None, :] if k == 0 else 1.0), np.asarray(b, dtype=float)[:, None]]).ravel()
+        for k, (W, b) in enumerate(job.weights)
+    ])
     gflat = np.zeros_like(flat)
+    params = _blocks(flat, shapes)
+    K = np.asarray(job.K, dtype=float)
+    model_type = _NumpyModel if backend == "numpy" else _TorchModel
+    model = model_type(job.activations, K, params, _blocks(gflat, shapes), weight)
 
-    def views(v):
-        out, o = [], 0
-        for p in init:
-            out.append(v[o : o + p.size].reshape(p.shape))
-            o += p.size
-        return out
+    # The samples as rows [x_s, 1] and u + K_0: each epoch permutes them into
+    # two buffers, whose fixed slices are the mini-batches.
+    n = Xs.shape[0]
+    train = np.hstack([Xs, np.ones((n, 1))]), U + K[0]
+    held = (np.hstack([Xhs, np.ones((Xhs.shape[0], 1))]), Uh + K[0]) if has_held else None
+    shuffled = np.empty_like(train[0]), np.empty_like(train[1])
+    bs = max(1, min(s.batch_size, n))
+    batches = [(shuffled[0][st : st + bs], shuffled[1][st : st + bs]) for st in range(0, n, bs)]
 
-    params, gviews = views(flat), views(gflat)
-
-    loss_before = model.loss(params, Xs, U)
-    held_before = model.loss(params, Xhs, Uh) if has_held else None
+    loss_before = model.loss(*train)
+    held_before = model.loss(*held) if has_held else None
+    val_data = held if has_held else train
     lr, mom = s.lr, s.momentum
     buf = np.zeros_like(flat)
-    n = Xs.shape[0]
-    bs = max(1, min(s.batch_size, n))
+    step = np.empty_like(flat)
     best_flat, best_val, since = flat.copy(), (held_before if has_held else loss_before), 0
-    best_epoch, epochs = 0, 0
+    epochs = 0
     diverged = False
+    if len(batches) == 1:
+        # Full batch: the order of the samples would change only the rounding.
+        batches, shuffled = [train], None
+    grads = model.grads
     for epoch in range(1, s.epochs + 1):
-        order = rng.permutation(n)
-        for st in range(0, n, bs):
-            idx = order[st : st + bs]
-            model.grads(params, Xs[idx], U[idx], weight, gviews)
+        if shuffled is not None:
+            order = rng.permutation(n)
+            np.take(train[0], order, axis=0, out=shuffled[0], mode="clip")
+            np.take(train[1], order, axis=0, out=shuffled[1], mode="clip")
+        for xa, uk in batches:
+            grads(xa, uk)
             # SGD with momentum (torch.optim.SGD, dampening 0, no Nesterov).
             buf *= mom
             buf += gflat
-            flat -= lr * buf
+            np.multiply(buf, lr, out=step)
+            flat -= step
         epochs = epoch
         if s.patience is None:
             continue
-        val = model.loss(params, Xhs, Uh) if has_held else model.loss(params, Xs, U)
-        if not np.isfinite(val):
+        val = model.loss(*val_data)
+        if not math.isfinite(val):
             diverged = True
             break
         if val < best_val:
-            best_val, best_epoch, since = val, epoch, 0
+            best_val, since = val, 0
             best_flat[:] = flat
         else:
             since += 1
@@ -398,23 +563,31 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
                 break
     if s.patience is not None:
         flat[:] = best_flat
-    loss_after = model.loss(params, Xs, U)
-    held_after = model.loss(params, Xhs, Uh) if has_held else None
-    reach = _reachable_labels(job.K, job.activations[-1])
-    floors = smooth_floors(Xs, U, Xhs, Uh, (None, reach))
-    (floor, held_floor, _), (r_floor, r_held, _) = floors[0], floors[1]
+    loss_after = model.loss(*train)
+    held_after = model.loss(*held) if has_held else None
 
     new = tuple(
-        (params[2 * k] / c[None, :] if k == 0 else params[2 * k].copy(), params[2 * k + 1].copy())
-        for k in range(len(job.weights))
+        (P[:, :-1] / c[None, :] if k == 0 else P[:, :-1].copy(), P[:, -1].copy()) for k, P in enumerate(params)
     )
     if diverged or not all(np.all(np.isfinite(W)) and np.all(np.isfinite(b)) for W, b in new):
         # A diverged training must not reach the controller.
         new = job.weights
-    return TrainingResult(new, loss_before, loss_after, time.perf_counter() - start, loss_floor=floor,
-                          held_loss_before=held_before, held_loss_after=held_after, held_loss_floor=held_floor,
-                          loss_floor_reachable=r_floor, held_loss_floor_reachable=r_held,
-                          epochs=epochs, n_train=n, n_held=Xh.shape[0] if has_held else 0, backend=backend)
+    floor_inputs = (Xs, U, Xhs, Uh, _reachable_labels(K, job.activations[-1]))
+    floors = {} if s.defer_floors else _floors(floor_inputs)
+    result = TrainingResult(new, loss_before, loss_after, time.perf_counter() - start,
+                            held_loss_before=held_before, held_loss_after=held_after,
+                            epochs=epochs, n_train=n, n_held=Xh.shape[0] if has_held else 0, backend=backend, **floors)
+    if s.defer_floors:
+        result._floor_inputs = floor_inputs
+    return result
+
+
+def _floors(inputs: tuple) -> dict[str, float | None]:
+    """The four floors of a training from ``(X_s, U, X_held_s, U_held, reachable box)`` (:func:`smooth_floors`)."""
+    Xs, U, Xhs, Uh, reach = inputs
+    (floor, held_floor, _), (r_floor, r_held, _) = smooth_floors(Xs, U, Xhs, Uh, (None, reach))
+    return {"loss_floor": floor, "held_loss_floor": held_floor,
+            "loss_floor_reachable": r_floor, "held_loss_floor_reachable": r_held}
 
 
 @dataclass
@@ -443,13 +616,41 @@ class TrainingEvent:
                 "seconds")
     FIELDS = ("t_start", "t_applied", *RECORDED, "status")
 
+    #: A deferred training's floor inputs until :meth:`fill_floors` (not a field, not in :meth:`to_dict`).
+    _floor_inputs = None
+
     def record(self, result: TrainingResult) -> None:
-        """Copy a finished training's losses, epochs and wall time into the event."""
+        """Copy a finished training's losses, epochs and wall time into the event.
+
+        The floors of a training with ``defer_floors`` stay None until
+        :meth:`fill_floors`; the event keeps a reference to their inputs
+        (numpy arrays: the event still pickles, with them).
+        """
         for k in self.RECORDED:
             setattr(self, k, getattr(result, k))
+        self._floor_inputs = result._floor_inputs
+
+    def fill_floors(self) -> None:
+        """Compute deferred floors (the values the training would have given, bit for bit), then drop their inputs.
+
+        Does nothing for an event without deferred floors (skipped, died, or
+        floors computed at training).
+        """
+        inputs, self._floor_inputs = self._floor_inputs, None
+        if inputs is not None:
+            for k, v in _floors(inputs).items():
+                setattr(self, k, v)
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.FIELDS}
+
+
+def fill_floors(events) -> float:
+    """:meth:`TrainingEvent.fill_floors` for each of ``events``; returns the seconds spent."""
+    start = time.perf_counter()
+    for event in events:
+        event.fill_floors()
+    return time.perf_counter() - start
 
 
 class DeterministicTrainer:
@@ -487,6 +688,8 @@ def _background_worker(requests, results) -> None:  # pragma: no cover - runs in
         if item is None:
             return
         job_id, job = item
+        # The floors are computed here, off the loop's machine time.
+        job = dataclasses.replace(job, settings=dataclasses.replace(job.settings, defer_floors=False))
         results.put((job_id, train_hidden_layers(job)))
 
 
