@@ -152,23 +152,25 @@ def ablation(runs: dict[str, list[dict]], switches: list[int], steps: int, level
         entry = {"rms_tracking": mean_ci(rms[ok], level),
                  "switch_tracking": mean_ci(sw[ok], level) if at.size else None,
                  "runs_used": int(ok.sum()), "diverged_runs": [int(k) for k in np.flatnonzero(~ok)],
-                 "retraining": name in ("shallow", "deep")}
+                 "retraining": name in ("shallow", "deep")}  # tube MPC has no network: False
         out_c[name] = entry
         s = entry["switch_tracking"]
-        rows.append([LABELS.get(name, name), "yes" if entry["retraining"] else "no",
+        rows.append([LABELS.get(name, name), "—" if name == "tube" else ("yes" if entry["retraining"] else "no"),
                      _fmt(entry["rms_tracking"]["mean"]), _fmt_ci(entry["rms_tracking"]["ci"]),
-                     _fmt(s["mean"]) if s else "—", _fmt_ci(s["ci"]) if s else "—",
+                     *((_fmt(s["mean"]), _fmt_ci(s["ci"])) if at.size else ()),
                      str(entry["runs_used"]), ", ".join(map(str, entry["diverged_runs"])) or "none"])
     diffs = []
     for a, b in PAIRS:
         if a in per and b in per:
             for metric in ("rms_tracking", "switch_tracking") if at.size else ("rms_tracking",):
                 diffs.append(_difference(a, b, metric, per[a][metric], per[b][metric], level))
-    for d in diffs:
-        s_ci = _fmt_ci(d["ci"])
-        rows.append([f"{d['a']} - {d['b']} (paired)", "", *((_fmt(d["mean"]), s_ci, "", "") if d["metric"] == "rms_tracking"
-                                                           else ("", "", _fmt(d["mean"]), s_ci)),
-                     str(d["runs_used"]), ""])
+    for a, b in PAIRS:
+        pair = {d["metric"]: d for d in diffs if (d["a"], d["b"]) == (a, b)}
+        if pair:
+            cells = [_fmt(pair["rms_tracking"]["mean"]), _fmt_ci(pair["rms_tracking"]["ci"])]
+            if at.size:
+                cells += [_fmt(pair["switch_tracking"]["mean"]), _fmt_ci(pair["switch_tracking"]["ci"])]
+            rows.append([f"{LABELS[a]} - {LABELS[b]} (paired)", "", *cells, str(pair["rms_tracking"]["runs_used"]), ""])
     lists = {name: [r.get("episode_rms_tracking") or [] for r in rs] for name, rs in runs.items()}
     count = max(len(v) for vs in lists.values() for v in vs)
     episodes = None
@@ -181,6 +183,7 @@ def ablation(runs: dict[str, list[dict]], switches: list[int], steps: int, level
         "metrics": {"rms_tracking": METRICS["rms_tracking"],
                     "switch_tracking": METRICS["switch_tracking"].format(w=w) if at.size else None},
         "controllers": out_c, "differences": diffs, "episodes": episodes,
-        "table": {"header": ["controller", "retrained", "RMS |x - x^r|", f"{pct} CI", "after switches", f"{pct} CI",
-                             "runs", "diverged runs"], "rows": rows},
+        "table": {"header": ["controller", "retrained", "RMS |x - x^r|", f"{pct} CI",
+                             *(("after switches", f"{pct} CI") if at.size else ()), "runs", "diverged runs"],
+                  "rows": rows},
     }
