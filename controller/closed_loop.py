@@ -9,6 +9,7 @@ import numpy as np
 
 from .controllers import DeepMPCController
 from .system import LinearPrior
+from .trainer import fill_floors
 from .uncertainty import Uncertainty
 
 
@@ -157,11 +158,13 @@ def simulate(
         V, predicted = controller.mpc.evaluate(np.arange(T), x[:T], seqs.reshape(T, N * m))
     pred = predicted[:, 1]
     term = predicted[:, -1]
+    # Diagnostics of the run, not work of the controller: the training events' loss floors (deferred).
+    diagnostics_s = fill_floors(controller.events)
     controller.close()
     return Trajectory(
         x=x, u=u, u_a=u_a, u_m=u_m, h=h, h_det=h_det, x_ref=x_ref, u_ref=u_ref, V=V,
         K_norms=K_norms, predicted_next=pred, terminal=term, mpc_inputs=seqs, phi=phi, step_us=step_us,
         events=[e.to_dict() | ({"episode": k} if episodes > 1 else {}) for e, k in zip(controller.events, episode_of_event)],
         qp_fallbacks=controller.mpc.fallbacks, diverged_at=diverged_at,
-        episodes=len(episode_rms), episode_rms_tracking=episode_rms,
+        episodes=len(episode_rms), episode_rms_tracking=episode_rms, diagnostics_s=diagnostics_s,
     )

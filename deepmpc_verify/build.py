@@ -330,7 +330,9 @@ def make_controller(plan: Plan, name: str, run: int, trainer_mode: str | None = 
         adaptive=AdaptiveLaw(net.n_features, dz.m, dz.theta, dz.W_bar),
         buffer=ExperienceBuffer(dz.d, dz.m, n.buffer.p_max, n.buffer.p0, n.buffer.selection, n.buffer.svd_on),
         trainer=trainer,
-        settings=TrainingSettings(lr=n.lr, momentum=n.momentum, epochs=n.epochs, batch_size=n.batch_size or n.buffer.p0),
+        # The loss floors are a diagnostic for the report: computed after the timed run (closed_loop.simulate).
+        settings=TrainingSettings(lr=n.lr, momentum=n.momentum, epochs=n.epochs, batch_size=n.batch_size or n.buffer.p0,
+                                  defer_floors=True),
         retrain_every=n.retrain_every,
         seed=seeds["training"] % (2**31) + CONTROLLERS.index(name),
         labels=n.labels,

@@ -190,6 +190,10 @@ def run_simulation(
             entry["run_s"] = {"median": med, "p99": float(np.percentile(run_s, 99)), "runs": len(run_s)}
             step_s = steps * entry["step_us"]["median"] * 1e-6
             entry["run_over_steps"] = med / step_s if step_s > 0 else None
+        diag = [tr.diagnostics_s for tr in ts if tr.diagnostics_s is not None]
+        if diag:
+            # Measured after each run and not part of run_s: the loss floors of the training events.
+            entry["diagnostics_s"] = {"median": float(np.median(diag))}
         timings["controllers"][name] = entry
     run_info = {
         "schema": "deepmpc-verify/run/v1",
