@@ -53,6 +53,7 @@ class ExperienceBuffer:
         self._next = 0  # FIFO write position once full
         k = d + m if svd_on == "pair" else m
         self._G = np.zeros((k, k))
+        self._T = np.zeros((p_max, k))  # the data vectors as rows (T^T), kept with X and U
         self.replacements = 0
         # (lambda_min(G), its eigenvector v, slack, (v.t_i)^2 per slot) until the
         # buffer changes; after a replacement only lambda_min(G) is known.
@@ -115,7 +116,7 @@ class ExperienceBuffer:
             self._G -= np.outer(old, old)
         else:
             return self._offer_svd(x, u, z)
-        self.X[i], self.U[i] = x, u
+        self.X[i], self.U[i], self._T[i] = x, u, z
         self._G += np.outer(z, z)
         self._svd = None
         return True
@@ -128,8 +129,8 @@ class ExperienceBuffer:
         <= v^T G_i v = v^T G v - (v.t_i)^2 + (v.z)^2``: a slot with ``(v.t_i)^2
         >= (v.z)^2 + v^T G v - lambda_min(G) + tol`` cannot beat ``G`` and is
         not decomposed (most offers of a settled loop are rejected on this
-        test alone). ``tol`` (``1e-12 tr G``, far above the rounding of the
-        eigenvalues) keeps every slot rounding could decide, so the decisions
+        test alone). ``tol`` (``1e-12 (tr G + |z|^2)``, far above the rounding
+        of the eigenvalues) keeps every slot rounding could decide, so the decisions
         are those of decomposing every ``G_i``. ``lambda_min(G)``, ``v``, the
         slack and ``(v.t_i)^2`` change only when a pair is stored.
         """
@@ -138,28 +139,24 @@ class ExperienceBuffer:
             v = np.linalg.eigh(G)[1][:, 0]
             lam_G = np.linalg.eigvalsh(G)[0] if self._svd is None else self._svd[0]
             slack = float(v @ G @ v) - lam_G + 1e-12 * float(np.trace(G))
-            self._svd = (lam_G, v, slack, (self._data_vectors() @ v) ** 2)
+            self._svd = (lam_G, v, slack, (self._T @ v) ** 2)
         lam_G, v, slack, tv2 = self._svd
-        slots = np.flatnonzero(tv2 < float(z @ v) ** 2 + slack)
+        slots = np.flatnonzero(tv2 < float(z @ v) ** 2 + slack + 1e-12 * float(z @ z))
         if slots.size:
-            T = self._data_vectors()[slots]
+            T = self._T[slots]
             cand = self._G[None] - T[:, :, None] * T[:, None, :] + np.outer(z, z)[None]
             lam = np.linalg.eigvalsh(cand)[:, 0]
             j = int(np.argmax(lam))
             if lam[j] > lam_G:
                 i = int(slots[j])
                 self._G = cand[j]
-                self.X[i], self.U[i] = x, u
+                self.X[i], self.U[i], self._T[i] = x, u, z
                 # lambda_min of the new G is known (the same decomposition of the same matrix).
                 self._svd = (lam[j], None, None, None)
                 self.replacements += 1
                 return True
         self.rejections += 1
         return False
-
-    def _data_vectors(self) -> np.ndarray:
-        """``T^T``: the stored data vectors as rows, shape ``(count, k)``."""
-        return self.data_matrix().T
 
     def sample(self, rng: np.random.Generator, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``n`` (default ``p0``) distinct stored pairs, drawn at random."""
