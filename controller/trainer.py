@@ -269,7 +269,7 @@ class _Workspace:
         self.mask = [np.empty((w, n), dtype=bool) for w in widths[1:]]
         self.r = np.empty((K1.shape[1], n))
         # dL/dz_L = (2 weight / n) K_1 r: the factor folded into K_1 once.
-        self.K1s = K1 * (2.0 * weight / n)
+        self.K1s = K1 * (2.0 * weight / max(n, 1))
 
 
 class _NumpyModel:
@@ -312,7 +312,7 @@ class _NumpyModel:
 
     def loss(self, xa, uk) -> float:
         r = self._forward(xa, uk).r
-        return float(np.vdot(r, r)) / r.shape[1]
+        return float(np.vdot(r, r)) / r.shape[1] if r.shape[1] else math.nan  # the mean of nothing, as torch
 
     def grads(self, xa, uk) -> None:
         """Gradients of ``weight`` times the loss on ``(xa, uk)``, written into the blocks ``grads``."""
