@@ -578,7 +578,8 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
                             held_loss_before=held_before, held_loss_after=held_after,
                             epochs=epochs, n_train=n, n_held=Xh.shape[0] if has_held else 0, backend=backend, **floors)
     if s.defer_floors:
-        result._floor_inputs = floor_inputs
+        # Copies of the labels (the scaled states are new arrays): the floors must not follow a caller's later edits.
+        result._floor_inputs = (Xs, U.copy(), Xhs, None if Uh is None else Uh.copy(), floor_inputs[4])
     return result
 
 
