@@ -527,7 +527,16 @@ def inverse_form_upper(P: Any, a: Any) -> float:
     if not any(Da.m):
         return 0.0
     Pf, af = DP.to_float(), Da.to_float()
-    q = max(float(af @ np.linalg.solve(0.5 * (Pf + Pf.T), af)), 0.0)
+    Ps = 0.5 * (Pf + Pf.T)
+    y = np.linalg.solve(Ps, af)
+    # Two steps of iterative refinement on the exact residual a - P y (the float solve alone is off by
+    # about cond(P) eps, which LAPACK builds differ in): the candidate is then tight even for cond 1e11.
+    DPs = DP.sym()
+    for _ in range(2):
+        if not np.all(np.isfinite(y)):
+            break
+        y = y + np.linalg.solve(Ps, (Da - DPs @ Dyadic.of(y)).to_float())
+    q = max(float(af @ y), 0.0) if np.all(np.isfinite(y)) else 0.0
     col = Dyadic(Da.m.reshape(-1, 1), Da.e)
 
     def schur(t: float) -> bool:

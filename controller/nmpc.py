@@ -415,7 +415,8 @@ class NonlinearTrackingMPC:
         ``v[:m]`` is the applied input ``u_t``, ``v[:m] - u^a`` is ``u^m_t``.
         """
         w = self._run(t, x, u_a)[0]
-        return w[self._iv].reshape(-1)
+        # The solver meets the bounds to its tolerance only: the inputs are projected onto their box.
+        return np.clip(w, self._lbw, self._ubw)[self._iv].reshape(-1)
 
     def solve_inputs(self, t: int, x: np.ndarray, u_a: np.ndarray) -> np.ndarray:
         """The optimal input sequence ``(u_{t|t}, ..., u_{t+N-1|t})``, stacked ``(N m,)``."""

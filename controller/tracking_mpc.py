@@ -229,7 +229,10 @@ class TrackingMPC:
         f = self._f
         np.dot(self._Fxa, xa, out=f)
         f += self._fref[t if t < self._last_row else self._last_row]
-        return self.qp_v.solve_z(f, self._lb_v, self._ub_v)
+        z = self.qp_v.solve_z(f, self._lb_v, self._ub_v)
+        # The solver meets the input bounds to its tolerance only (DAQP: about 1e-7 seen): the inputs are
+        # projected onto their box, so that the applied and the later inputs lie in U and U' exactly.
+        return np.clip(z, self._lb_v, self._ub_v)
 
     def solve_inputs(self, t: int, x: np.ndarray, u_a: np.ndarray) -> np.ndarray:
         """The optimal input sequence ``(u_{t|t}, ..., u_{t+N-1|t})``, stacked ``(N m,)``."""

@@ -28,10 +28,9 @@ from controller.uncertainty import (
     WingRockPaper,
 )
 
-from .config import Config, Design, Margins
+from .config import CONTROLLERS, Config, Design, Margins
 from .expressions import state_function
 
-CONTROLLERS = ("tube", "shallow", "deep", "deep_frozen")
 
 
 class DesignFailure(RuntimeError):

@@ -39,9 +39,9 @@ from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
-from .build import CONTROLLERS, DesignFailure
+from .build import DesignFailure
 from .config import MAX_RUNS as MAX_CONFIG_RUNS
-from .config import ConfigError
+from .config import CONTROLLERS, ConfigError
 
 EXAMPLES = ("wing-rock", "wing-rock-small", "wing-rock-direct", "wing-rock-episodes", "pendulum", "wing-rock-nonlinear-g")
 

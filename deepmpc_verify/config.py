@@ -62,7 +62,7 @@ import os
 import re
 import stat
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Union, get_args
 
 import numpy as np
 import yaml
@@ -552,6 +552,8 @@ class Network(Strict):
 
 
 Controller = Literal["tube", "shallow", "deep", "deep_frozen"]
+#: The controller names, in the order of their random streams (deepmpc_verify.build.network_stream).
+CONTROLLERS: tuple[str, ...] = get_args(Controller)
 #: Episodes of one run at most (simulation.episodes).
 MAX_EPISODES = 1000
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
+import certificates.terminal as terminal_module
 from certificates.terminal import (
     TerminalIngredients,
     alpha_inclusion_exact,
@@ -128,10 +129,20 @@ def test_dare_singular_Q_and_singular_P_back_off():
     assert _sympy_decrease_nsd(A, B, Q, R_P, ti.K, ti.Q_f) == (True, True)
 
 
-def test_dare_zero_inflation_is_backed_off_and_labelled():
+def test_dare_zero_inflation_is_backed_off_and_labelled(monkeypatch):
+    # Whether the float DARE solution itself passes the exact check depends on the LAPACK at hand
+    # (it does with numpy 2.4 / scipy 1.17): whatever is chosen must hold exactly.
     ti = dare_terminal(A_P, B_P, Q_P, R_P, U_P, inflation=0.0)
     chosen = ti.details["backoff"]["chosen"]
-    assert ti.exact and chosen["eps"] > 0  # P itself is not what was certified
+    assert ti.exact and _sympy_decrease_nsd(A_P, B_P, Q_P, R_P, ti.K, ti.Q_f)[0]
+    assert ti.details["backoff"]["tried"][0]["eps"] == 0.0
+    # A solution a little too small (the decrease fails by about 1e-9) must be backed off, and say so.
+    true_dare = terminal_module.sla.solve_discrete_are
+    monkeypatch.setattr(terminal_module.sla, "solve_discrete_are", lambda *a: true_dare(*a) * (1 - 1e-9))
+    ti = dare_terminal(A_P, B_P, Q_P, R_P, U_P, inflation=0.0)
+    tried, chosen = ti.details["backoff"]["tried"], ti.details["backoff"]["chosen"]
+    assert tried[0]["eps"] == 0.0 and not tried[0]["decrease_holds"]
+    assert ti.exact and chosen["eps"] > 0 and chosen["decrease_holds"]
     assert _sympy_decrease_nsd(A_P, B_P, Q_P, R_P, ti.K, ti.Q_f)[0]
 
 

@@ -132,7 +132,7 @@ def test_killed_background_trainer_keeps_weights_and_the_run_completes():
 
     cfg = yaml.safe_load((EXAMPLES / "wing-rock.yaml").read_text())
     cfg["simulation"]["steps"] = 160
-    cfg["network"].update(trainer="background", epochs=200000, retrain_every=50)
+    cfg["network"].update(trainer="background", epochs=200000, batch_size=None, retrain_every=50)
     config = load_config_text(yaml.safe_dump(cfg))
     plan = make_plan(config, ["deep"])
     ctrl = make_controller(plan, "deep", 0)

@@ -21,6 +21,7 @@ SHIPPED = {
     "wing-rock": {**PAPER, "proposition1": "refuted", "direct_invariance": "refuted", "tightening": "refuted"},
     "wing-rock-small": {**PAPER, "proposition1": "certified", "direct_invariance": "certified", "tightening": "certified"},
     "wing-rock-direct": {**PAPER, "proposition1": "refuted", "direct_invariance": "certified", "tightening": "certified"},
+    "wing-rock-episodes": {**PAPER, "proposition1": "refuted", "direct_invariance": "refuted", "tightening": "refuted"},
     "pendulum": {**PAPER, "proposition1": "refuted", "direct_invariance": "inconclusive", "tightening": "inconclusive"},
     "wing-rock-nonlinear-g": {**PAPER, "proposition1": "refuted", "direct_invariance": "inconclusive",
                               "tightening": "inconclusive"},

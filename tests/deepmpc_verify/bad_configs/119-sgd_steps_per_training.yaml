@@ -1,4 +1,4 @@
-# expect: network.epochs: one training takes epochs x ceil(p0 / batch_size) = 500000 SGD steps, more than 200000
+# expect: network.epochs: one training takes epochs x ceil(p0 / batch_size) = 1000000 SGD steps, more than 200000
 # mini-batches of one sample (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

@@ -43,6 +43,7 @@ network:
   shallow_layers: [2, 3]
   lr: 0.01
   epochs: 200000
+  batch_size: null              # full batch: one SGD step a pass
   momentum: 0.9
   buffer: {p_max: 1000, p0: 100, selection: svd}
   retrain_every: 50

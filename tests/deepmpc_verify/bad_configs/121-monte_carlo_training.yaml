@@ -1,5 +1,5 @@
-# expect: network: the Monte Carlo would train for 28000000 SGD steps
-# 20 runs x 2 learning controllers x 7 trainings x 1e5 (issue 12).
+# expect: network: the Monte Carlo would train for 84000000 SGD steps
+# 30 runs x 2 learning controllers x 7 trainings x 40000 epochs x 5 mini-batches (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
 # W_bar, buffer, retraining period, noise deviation, run length) are ours:
@@ -42,7 +42,7 @@ network:
   activations: [relu, relu, tanh]
   shallow_layers: [2, 3]
   lr: 0.01
-  epochs: 100000
+  epochs: 40000
   momentum: 0.9
   buffer: {p_max: 100, p0: 50, selection: svd}
   retrain_every: 50
@@ -52,4 +52,4 @@ simulation:
   steps: 400
   controllers: [tube, shallow, deep]
 monte_carlo:
-  runs: 20
+  runs: 30
