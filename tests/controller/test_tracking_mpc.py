@@ -109,3 +109,26 @@ def test_loop_path_in_shifted_variables_equals_the_direct_problem(d, m):
         assert np.allclose(v[:m] - ua, direct[:m], atol=1e-9)
         assert np.allclose(v[m:], direct[m:], atol=1e-9)
         assert np.allclose(loop.solve_inputs(0, x, ua), direct, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_the_loop_inputs_lie_in_their_box_exactly(solver):
+    """The solvers meet the bounds to their tolerance only; the loop's inputs are projected onto the box, so that
+    |u_t| <= u_max and |u_(t+i|t)| <= u' hold exactly (no tolerance), also under heavy saturation."""
+    rng = np.random.default_rng(11)
+    A, B = random_stabilisable(rng, 3, 2)
+    Q, R = np.eye(3), np.eye(2)
+    Qf = sla.solve_discrete_are(A, B, Q, R)
+    N = 10
+    u_max = np.array([0.7, 0.4])
+    u_prime = np.array([0.5, 0.3])
+    mpc = TrackingMPC(A, B, Q, R, Qf, N, u_max, u_prime, Reference.zero(3, 2), solver=solver)
+    at_bound = 0
+    for _ in range(40):
+        x = rng.standard_normal(3) * rng.choice([1.0, 10.0, 100.0])
+        ua = rng.uniform(-1, 1, 2) * (u_max - u_prime)
+        v = mpc.solve_applied(0, x, ua).reshape(N, 2)
+        assert np.all(np.abs(v[0]) <= u_max)
+        assert np.all(np.abs(v[1:]) <= u_prime)
+        at_bound += int(np.sum(np.abs(v[1:]) == u_prime))
+    assert at_bound > 0  # the bounds are active in these trials
