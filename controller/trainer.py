@@ -22,13 +22,18 @@ pass per mini-batch into preallocated arrays, samples as columns, biases
 folded into the products by a row of ones; it equals the torch reference
 path (:class:`_TorchModel`) to rounding.
 
-Measured on the paper's config (wing-rock.yaml, deep, 4 runs, 28
-retrainings): the median retraining closes 3.8 % of the gap to
-``loss_floor`` with the config's defaults (100 epochs, full batch), 27 % with
-``batch_size: 10, epochs: 500`` (the paper's lr and momentum in both; a
-larger lr or more epochs do not raise it). Reaching ``loss_floor_reachable``
-would close only 34 % (defaults) or 49 % of that gap in the median: the
-frozen output layer, not the optimiser, caps what the hidden layers can learn.
+Measured on the paper's config (wing-rock.yaml, 20 runs, 140 retrainings
+per controller, the defaults: mini-batches of 10, at most 200 epochs,
+patience 50, the paper's lr 0.01 and momentum 0.9): the median retraining
+closes 3.5 % (deep) and 31 % (shallow) of the gap to ``loss_floor``; with
+the output layer frozen to ``-K`` as in the paper at most 30 % (deep) and
+57 % (shallow) of it can be closed (``loss_floor_reachable``). The first
+retraining of a run closes about a quarter of the gap; later ones often
+close almost nothing, where the reachable floor is barely below the loss
+(the old full-batch default, 100 gradient steps, closed 3.8 % on 4 runs; a
+larger lr, 500 epochs or a loss scaled by ``|K_1|^2`` do not raise it).
+The frozen output layer, not the optimiser, caps what the hidden layers
+can learn.
 
 Two modes:
 
