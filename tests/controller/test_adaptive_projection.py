@@ -1,0 +1,149 @@
+"""``AdaptiveLaw.update`` against the paper's law computed here (issue 16): projection active, one input and several.
+
+The reference step is written from the module's equations, independently of
+the class::
+
+    K_bar_{t+1} = K_t + theta / |phi|^2  phi  u_tilde_t^T        (e:update_law)
+    K^(i)_{t+1} = K_bar^(i) min(1, W_bar_i / |K_bar^(i)|)          (e:projection)
+
+The bounds ``W_bar_i`` range over 0.01 .. 10 (below and above 1, where
+``|K|^2`` and ``|K|`` compare differently with ``W_bar`` and ``W_bar^2``) and
+the updates are large enough that the projection is often active.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from controller.adaptive import AdaptiveLaw, project_columns
+
+
+def _hand_projection(K: np.ndarray, W_bar: np.ndarray) -> np.ndarray:
+    """``e:projection`` column by column, with Python floats."""
+    out = np.array(K, float)
+    for i in range(K.shape[1]):
+        norm = sum(float(v) ** 2 for v in K[:, i]) ** 0.5
+        if norm > W_bar[i]:
+            out[:, i] = [float(v) * (W_bar[i] / norm) for v in K[:, i]]
+    return out
+
+
+def _reference_step(K: np.ndarray, theta: float, W_bar: np.ndarray, phi: np.ndarray, u_tilde: np.ndarray) -> np.ndarray:
+    K_bar = K + (theta / float(phi @ phi)) * np.outer(phi, u_tilde)
+    return _hand_projection(K_bar, W_bar)
+
+
+def _close(a: np.ndarray, b: np.ndarray, rtol: float = 1e-12) -> None:
+    scale = max(1.0, float(np.max(np.abs(b))))
+    np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * scale)
+
+
+# --------------------------------------------------------------------------- project_columns by hand
+
+
+def test_project_columns_against_a_hand_computation():
+    K = np.array([[3.0, 0.1, 0.0], [4.0, 0.2, 2.0]])  # column norms 5, sqrt(0.05), 2
+    W = np.array([2.5, 1.0, 2.0])
+    P = project_columns(K, W)
+    np.testing.assert_allclose(P[:, 0], [1.5, 2.0], rtol=1e-15)  # scaled by 2.5 / 5
+    assert np.array_equal(P[:, 1], K[:, 1])  # inside: unchanged
+    assert np.array_equal(P[:, 2], K[:, 2])  # on the boundary: unchanged
+    # Below 1: a column of norm 0.5 against W = 0.3 (0.5^2 = 0.25 < 0.3, yet 0.5 > 0.3) is scaled.
+    P = project_columns(np.array([[0.3], [0.4]]), np.array([0.3]))
+    np.testing.assert_allclose(P[:, 0], [0.18, 0.24], rtol=1e-15)
+
+
+# --------------------------------------------------------------------------- deterministic boundary cases
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+def test_a_column_between_W_bar_and_its_square_is_handled_as_the_projection_says(m):
+    """``W_bar = 4``: a norm of 3 is inside (not scaled up); ``W_bar = 0.25``: a norm of 0.4 is outside."""
+    p, theta = 3, 0.5
+    phi = np.array([1.0, 0.0, 0.0])
+    for W, target, expected in ((4.0, 3.0, 3.0), (0.25, 0.4, 0.25)):
+        law = AdaptiveLaw(p, m, theta, np.full(m, W))
+        # One step from K = 0: column i becomes theta u_tilde_i phi / |phi|^2 = [target, 0, 0].
+        law.update(phi, np.full(m, target / theta))
+        np.testing.assert_allclose(law.column_norms(), np.full(m, expected), rtol=1e-14)
+        np.testing.assert_allclose(law.K, np.outer(phi, np.full(m, expected)), rtol=1e-14)
+
+
+# --------------------------------------------------------------------------- hypothesis: projection often active
+
+
+@st.composite
+def _problems(draw, large_updates: bool = True):
+    m = draw(st.integers(1, 3))
+    p = draw(st.integers(2, 6))
+    theta = draw(st.floats(0.01, 0.99))
+    W_bar = np.array([10.0 ** draw(st.floats(-2.0, 1.0)) for _ in range(m)])
+    K0_scale = draw(st.floats(0.0, 3.0))
+    seed = draw(st.integers(0, 2**32 - 1))
+    steps = draw(st.integers(1, 12))
+    rng = np.random.default_rng(seed)
+    K0 = rng.standard_normal((p, m)) * K0_scale * W_bar
+    seq = []
+    for _ in range(steps):
+        phi = np.concatenate([[1.0], rng.uniform(-3.0, 3.0, p - 1)])  # bias feature first
+        if large_updates:
+            # Column i moves by theta |u_tilde_i| / |phi|: up to a few W_bar_i, so the ball is left often.
+            u = rng.uniform(-1.0, 1.0, m) * W_bar * np.linalg.norm(phi) / theta * rng.uniform(0.2, 4.0)
+        else:
+            u = rng.uniform(-1.0, 1.0, m) * 1e-3
+        seq.append((phi, u))
+    return m, p, theta, W_bar, K0, seq
+
+
+@settings(max_examples=300, deadline=None)
+@given(_problems())
+def test_update_is_the_projected_law_and_keeps_every_column_within_its_bound(problem):
+    m, p, theta, W_bar, K0, seq = problem
+    law = AdaptiveLaw(p, m, theta, W_bar, K0=K0)
+    K = _hand_projection(K0, W_bar)
+    _close(law.K, K)
+    for phi, u in seq:
+        before = law.K
+        law.update(phi, u)
+        K = _reference_step(before, theta, W_bar, phi, u)
+        _close(law.K, K)
+        _close(law.K, project_columns(before + (theta / (phi @ phi)) * np.outer(phi, u), W_bar))
+        norms = np.linalg.norm(law.K, axis=0)
+        assert np.all(norms <= W_bar * (1 + 1e-12)), (norms, W_bar)
+        np.testing.assert_allclose(law.column_norms(), norms, rtol=1e-12)
+        np.testing.assert_allclose(law.control(phi), -law.K.T @ phi, rtol=1e-12, atol=1e-12 * np.abs(law.K).max())
+
+
+@settings(max_examples=100, deadline=None)
+@given(_problems(large_updates=False))
+def test_an_inactive_projection_leaves_the_unprojected_update(problem):
+    m, p, theta, _, K0, seq = problem
+    W_bar = np.full(m, 1e6)  # never active: the column norms stay far below
+    law = AdaptiveLaw(p, m, theta, W_bar, K0=K0)
+    assert np.array_equal(law.K, K0)
+    K = np.array(K0, float)
+    for phi, u in seq:
+        law.update(phi, u)
+        K = K + (theta / (phi @ phi)) * np.outer(phi, u)
+        _close(law.K, K, rtol=1e-13)
+
+
+def test_the_projection_is_active_in_most_generated_steps():
+    """The large-update strategy does exercise the projection (a check on the test itself)."""
+    active = total = 0
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        m = int(rng.integers(1, 4))
+        W_bar = 10.0 ** rng.uniform(-2, 1, m)
+        theta = rng.uniform(0.01, 0.99)
+        K = np.zeros((4, m))
+        for _ in range(5):
+            phi = np.concatenate([[1.0], rng.uniform(-3, 3, 3)])
+            u = rng.uniform(-1, 1, m) * W_bar * np.linalg.norm(phi) / theta * rng.uniform(0.2, 4.0)
+            K_bar = K + (theta / (phi @ phi)) * np.outer(phi, u)
+            active += int(np.sum(np.linalg.norm(K_bar, axis=0) > W_bar))
+            total += m
+            K = _hand_projection(K_bar, W_bar)
+    assert 0.3 < active / total < 0.95

@@ -1,0 +1,321 @@
+"""Unit tests of the claim bookkeeping (issue 16): exact counts, slacks and worst cases on hand-made data.
+
+``Claim`` is fed slack arrays with known values; Lemma 3 and Proposition 1
+are checked by ``_lemma_claims`` on a hand-made trajectory (with a stand-in
+plan whose MPC and prior are trivial, so every slack is a hand value), and
+end to end by ``check_claims`` on a real run of ``wing-rock-small`` with one
+value of ``V`` replaced.
+"""
+
+from __future__ import annotations
+
+import copy
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from deepmpc_verify import claims as claims_mod
+from deepmpc_verify.claims import CLAIM_RTOL, Claim, _tol, check_claims, defects
+from tests.conftest import EXAMPLES
+
+
+def _claim(holds: bool = True) -> Claim:
+    return Claim("c", "lhs <= rhs", [("premise", holds)])
+
+
+# --------------------------------------------------------------------------- Claim
+
+
+def test_one_violation_at_a_certified_step_is_a_defect_with_its_exact_worst_case():
+    c = _claim()
+    c.add("deep", 3, [10, 11, 12, 13], [0.3, -1e-6, 0.5, 0.2], _tol(1.0))
+    assert c.checked == 4 and c.certified_steps == 4
+    assert c.violated == 1 and c.certified_violated == 1
+    assert c.defect and defects({"c": c}) == ["c"]
+    assert c.min_slack == -1e-6
+    assert c.worst == {"controller": "deep", "run": 3, "t": 11, "certified_step": True}
+    assert c.per_controller["deep"] == {"checked": 4, "certified_steps": 4, "violated": 1,
+                                        "certified_violated": 1, "min_slack": -1e-6}
+    assert c.violating_runs == {"deep": {3}} and c.uncertified_runs == {}
+    assert not c.needs_statistics
+
+
+def test_a_slack_within_the_tolerance_is_not_a_violation():
+    c = _claim()
+    c.add("deep", 0, [0, 1, 2], [0.7, -5e-8, 0.1], _tol(1.0))
+    assert c.violated == 0 and c.certified_violated == 0 and not c.defect
+    assert c.min_slack == -5e-8 and c.worst["t"] == 1
+    assert c.violating_runs == {}
+
+
+def test_the_minimum_slack_and_worst_case_are_the_smallest_over_runs_and_controllers():
+    c = _claim()
+    c.add("deep", 0, [0, 1, 2], [0.4, 0.9, 0.25], _tol(1.0))
+    assert c.min_slack == 0.25 and c.worst == {"controller": "deep", "run": 0, "t": 2, "certified_step": True}
+    c.add("deep", 1, [5, 6, 7], [3.0, 0.125, 2.0], _tol(1.0))
+    assert c.min_slack == 0.125 and c.worst == {"controller": "deep", "run": 1, "t": 6, "certified_step": True}
+    c.add("tube", 0, [0, 1], [0.5, 0.2], _tol(1.0), certified_at=False)  # larger: the worst case stays
+    assert c.min_slack == 0.125 and c.worst["run"] == 1 and c.worst["controller"] == "deep"
+    c.add("tube", 1, [0, 1, 2], [0.05, 8.0, 0.06], _tol(1.0), certified_at=False)
+    assert c.min_slack == 0.05 and c.worst == {"controller": "tube", "run": 1, "t": 0, "certified_step": False}
+    assert c.per_controller["deep"]["min_slack"] == 0.125 and c.per_controller["tube"]["min_slack"] == 0.05
+    assert c.checked == 11 and c.certified_steps == 6 and c.violated == 0
+    assert c.per_controller["tube"]["certified_steps"] == 0
+
+
+def test_a_violation_at_a_step_whose_premises_fail_is_counted_but_is_not_a_defect():
+    c = _claim()
+    c.add("deep", 2, [0, 1, 2, 3], [0.1, -0.3, 0.2, -0.05], _tol(1.0), certified_at=[True, False, True, False])
+    assert c.checked == 4 and c.certified_steps == 2
+    assert c.violated == 2 and c.certified_violated == 0 and not c.defect
+    assert c.min_slack == -0.3 and c.worst == {"controller": "deep", "run": 2, "t": 1, "certified_step": False}
+    assert c.uncertified_runs == {"deep": {2}} and c.violating_runs == {"deep": {2}}
+    assert c.needs_statistics
+    # The same slacks on a certified step: a defect.
+    c.add("deep", 4, [0], [-0.01], _tol(1.0), certified_at=[True])
+    assert c.certified_violated == 1 and c.defect and c.certified_steps == 3
+
+
+def test_a_failed_certificate_premise_certifies_no_step():
+    c = _claim(holds=False)
+    c.add("deep", 0, [0, 1, 2], [0.1, -1.0, 0.3], _tol(1.0), certified_at=True)
+    assert not c.certified and c.basis == "premise"
+    assert c.checked == 3 and c.certified_steps == 0 and c.violated == 1 and not c.defect
+    assert c.worst["certified_step"] is False and c.needs_statistics
+
+
+def test_steps_after_a_divergence_are_not_checked():
+    c = _claim()
+    c.add("deep", 0, [0, 1, 2, 3], [0.5, 0.25, np.nan, -np.inf], _tol(1.0))
+    assert c.checked == 2 and c.violated == 0 and c.min_slack == 0.25
+    c.add("deep", 1, [0, 1], [np.nan, np.nan], _tol(1.0))
+    assert c.checked == 2 and c.seen_runs == {"deep": {0, 1}} and c.run_count("deep") == 2
+
+
+def test_the_tolerance_is_1e_7_relative_to_max_1_scale():
+    assert CLAIM_RTOL == 1e-7
+    np.testing.assert_allclose(_tol([0.5, 1.0, -3.0, 200.0]), [1e-7, 1e-7, 3e-7, 2e-5], rtol=1e-15, atol=0)
+    # 1e-4 beyond the inequality at scale 1 is a violation (it would pass a tolerance of 1e-2).
+    c = _claim()
+    c.add("deep", 0, [0, 1], [1.0, -1e-4], _tol(1.0))
+    assert c.violated == 1 and c.defect
+    # Relative: at scale 200, -1.5e-5 is within, -2.5e-5 beyond.
+    c = _claim()
+    c.add("deep", 0, [0, 1], [-1.5e-5, -2.5e-5], _tol([200.0, 200.0]))
+    assert c.violated == 1 and c.worst["t"] == 1
+
+
+def test_statistics_count_violating_runs_over_all_simulated_runs():
+    c = _claim()
+    c.note_runs("deep", 10)
+    c.add("deep", 0, [0, 1], [0.1, -0.2], _tol(1.0), certified_at=False)
+    c.add("deep", 1, [0, 1], [0.1, 0.2], _tol(1.0), certified_at=False)
+    c.add("deep", 2, [0], [-3.0], _tol(1.0), certified_at=False)
+    assert c.run_count("deep") == 10 and c.violating_run_count("deep") == 2
+    s = c.statistical("deep", 0.99)
+    assert s["runs"] == 10 and s["violating_runs"] == 2 and s["runs_not_all_certified"] == 3
+    assert 0.2 < s["violation_probability_upper"] < 1
+    d = c.to_dict(0.99, "deep")
+    assert d["checked"] == 5 and d["violated"] == 2 and d["certified_violated"] == 0 and not d["defect"]
+    assert d["min_slack"] == -3.0 and d["worst"] == {"controller": "deep", "run": 2, "t": 0, "certified_step": False}
+    assert d["per_controller"]["deep"]["runs"] == 10 and d["per_controller"]["deep"]["violating_runs"] == 2
+    assert d["statistical"]["violating_runs"] == 2
+    assert d["premises"] == [{"premise": "premise", "holds": True}]
+    # A controller the claim never applied to gets no bound.
+    assert c.statistical("tube", 0.99)["violating_runs"] is None
+
+
+def test_a_claim_proven_at_every_step_gets_no_statistics():
+    c = _claim()
+    c.add("deep", 0, [0, 1], [0.1, 0.2], _tol(1.0))
+    assert "statistical" not in c.to_dict(0.99, "deep")
+
+
+# --------------------------------------------------------------------------- _lemma_claims on a hand-made run
+
+
+class _Prior:
+    """``g = 1`` (one state, one input): ``|g(x) v| = |v|``."""
+
+    @staticmethod
+    def matched_norms(x, v):
+        return np.linalg.norm(v, axis=-1)
+
+
+class _MPC:
+    def __init__(self, values):
+        self.values = values
+
+    def solve(self, t, x0, ua):
+        return SimpleNamespace(value=self.values[t])
+
+
+# Constants of the hand-made certificate.
+C_LVL, CBAR, GAMMA, C3, C1, C2 = 10.0, 1.0, 0.5, 2.0, 1.0, 2.0
+NG = 1
+
+
+def _lemma_run(V, h, inside_X=None, V_hat=None, monkeypatch=None):
+    """``_lemma_claims`` on one run: ``x = 0``, ``u^m = u^a = 0`` (stage cost 0), ``|g u_tilde_t| = |h_t|``."""
+    V = np.asarray(V, float)
+    T = V.size
+    h = np.asarray(h, float).reshape(T, 1)
+    arr = {"x": np.zeros((1, T + 1, 1)), "u_a": np.zeros((1, T, 1)), "u_m": np.zeros((1, T, 1)),
+           "h": h[None], "V": V[None], "predicted_next": np.zeros((1, T, 1))}
+    plan = SimpleNamespace(dz=SimpleNamespace(Q=np.eye(1), R=np.eye(1), prior=_Prior()))
+    values = {k: 0.0 for k in range(T + 1)} if V_hat is None else V_hat
+    monkeypatch.setattr(claims_mod, "make_mpc", lambda plan, name, run: _MPC(values))
+    made = {n: Claim(n, n, [("premise", True)]) for n in
+            ("lemma_stability_i", "lemma_stability_iv", "proposition1_i", "proposition1_ii")}
+    inside = np.ones(T + 1, bool) if inside_X is None else np.asarray(inside_X, bool)
+    claims_mod._lemma_claims(plan, "deep", made, 0, arr, C_LVL, GAMMA, C3, C1, C2, CBAR, NG, inside)
+    return made
+
+
+# V_0 = 5 (before N_g), then V_1 = 0.8 <= c_bar but V_2 = 1.5 > c_bar: Proposition 1 (ii) fails at t = 1.
+V_JUMP = [5.0, 0.8, 1.5, 0.5, 0.4]
+H_JUMP = [0.0, 0.1, 0.2, 0.05, 0.0]
+
+
+def test_proposition1_ii_a_jump_above_c_bar_from_inside_is_a_defect(monkeypatch):
+    p = _lemma_run(V_JUMP, H_JUMP, monkeypatch=monkeypatch)["proposition1_ii"]
+    # Checked at t in [N_g, T-1) with V_t <= c_bar: t = 1 (slack 1 - 1.5) and t = 3 (slack 1 - 0.4).
+    assert p.checked == 2 and p.certified_steps == 2
+    assert p.violated == 1 and p.certified_violated == 1 and p.defect
+    assert p.min_slack == pytest.approx(-0.5, abs=1e-15)
+    assert p.worst == {"controller": "deep", "run": 0, "t": 1, "certified_step": True}
+
+
+def test_proposition1_ii_staying_below_c_bar_holds(monkeypatch):
+    p = _lemma_run([5.0, 0.8, 0.9, 0.5, 0.7], H_JUMP, monkeypatch=monkeypatch)["proposition1_ii"]
+    assert p.checked == 3 and p.violated == 0
+    assert p.min_slack == pytest.approx(0.1, abs=1e-15) and p.worst["t"] == 1
+
+
+def test_proposition1_ii_outside_X_is_checked_but_not_certified(monkeypatch):
+    inside = [True, False, True, True, True, True]
+    p = _lemma_run(V_JUMP, H_JUMP, inside_X=inside, monkeypatch=monkeypatch)["proposition1_ii"]
+    assert p.checked == 2 and p.certified_steps == 1
+    assert p.violated == 1 and p.certified_violated == 0 and not p.defect
+
+
+def test_lemma3_iv_checks_the_next_value_against_gamma_V_plus_c3_g_u_tilde(monkeypatch):
+    iv = _lemma_run(V_JUMP, H_JUMP, monkeypatch=monkeypatch)["lemma_stability_iv"]
+    # t = 1, 2, 3 (V_t <= c): rhs = 0.5 V_t + 2 |h_t| = 0.6, 1.15, 0.35 against V_{t+1} = 1.5, 0.5, 0.4.
+    assert iv.checked == 3 and iv.certified_steps == 3
+    assert iv.violated == 2 and iv.certified_violated == 2 and iv.defect
+    assert iv.min_slack == pytest.approx(-0.9, abs=1e-15)
+    assert iv.worst == {"controller": "deep", "run": 0, "t": 1, "certified_step": True}
+    assert iv.per_controller["deep"]["violated"] == 2
+
+
+def test_lemma3_iv_holds_on_a_decrease_faster_than_gamma(monkeypatch):
+    # rhs = 0.5 V_t + 2 |h_t| = 1.02, 0.22, 0.105 against V_{t+1} = 0.4, 0.2, 0.1: every step holds,
+    # although V_t itself is above rhs at t = 1 (the claim is about V_{t+1}).
+    c = _lemma_run([9.0, 2.0, 0.4, 0.2, 0.1], [0.0, 0.01, 0.01, 0.0025, 0.0], monkeypatch=monkeypatch)
+    iv = c["lemma_stability_iv"]
+    assert iv.checked == 3 and iv.violated == 0 and not iv.defect
+    assert iv.min_slack == pytest.approx(0.005, abs=1e-15) and iv.worst["t"] == 3
+    # A hair above rhs (2e-7 at scale 1) is a violation.
+    c = _lemma_run([9.0, 2.0, 0.4, 0.2, 0.105 + 2e-7], [0.0, 0.01, 0.01, 0.0025, 0.0], monkeypatch=monkeypatch)
+    assert c["lemma_stability_iv"].violated == 1 and c["lemma_stability_iv"].worst["t"] == 3
+
+
+def test_proposition1_i_is_the_decrease_towards_c_bar(monkeypatch):
+    p = _lemma_run(V_JUMP, H_JUMP, monkeypatch=monkeypatch)["proposition1_i"]
+    # rhs = (c1/c2)(c_bar - V_t) = 0.1, -0.25, 0.25; V_{t+1} - V_t = 0.7, -1.0, -0.1.
+    assert p.checked == 3 and p.violated == 1 and p.certified_violated == 1
+    assert p.min_slack == pytest.approx(-0.6, abs=1e-15) and p.worst["t"] == 1
+    # Large values decreasing fast enough hold: rhs = -1.5, -0.5, 0 against V_{t+1} - V_t = -2, -1, -0.1.
+    p = _lemma_run([5.0, 4.0, 2.0, 1.0, 0.9], H_JUMP, monkeypatch=monkeypatch)["proposition1_i"]
+    assert p.violated == 0 and p.min_slack == pytest.approx(0.1, abs=1e-15) and p.worst["t"] == 3
+
+
+def test_lemma3_i_uses_the_predicted_value_and_the_stage_cost(monkeypatch):
+    # x = u = 0: stage cost 0, slack V_t - V_hat(x_{t+1|t}) = 0.8 - 0.7, 1.5 - 1.8, 0.5 - 0.1.
+    V_hat = {1: 0.0, 2: 0.7, 3: 1.8, 4: 0.1, 5: 0.0}
+    i = _lemma_run(V_JUMP, H_JUMP, V_hat=V_hat, monkeypatch=monkeypatch)["lemma_stability_i"]
+    assert i.checked == 3 and i.violated == 1
+    assert i.min_slack == pytest.approx(-0.3, abs=1e-15) and i.worst["t"] == 2
+
+
+def test_only_steps_from_N_g_with_V_at_most_c_are_checked(monkeypatch):
+    c = _lemma_run([0.1, 11.0, 0.5, 20.0, 0.3, 0.2], [0.0] * 6, monkeypatch=monkeypatch)
+    # t in [1, 5): V_t <= 10 at t = 2, 4.
+    assert c["lemma_stability_iv"].checked == 2 and c["proposition1_i"].checked == 2
+    # Proposition 1 (ii) at t = 2, 4 (V_t <= c_bar): 0.5 -> 20 violates.
+    assert c["proposition1_ii"].checked == 2 and c["proposition1_ii"].violated == 1
+    assert c["proposition1_ii"].min_slack == pytest.approx(-19.0) and c["proposition1_ii"].worst["t"] == 2
+
+
+# --------------------------------------------------------------------------- check_claims end to end
+
+
+@pytest.fixture(scope="module")
+def real_run():
+    import deepmpc_verify as dv
+
+    plan = dv.design(EXAMPLES / "wing-rock-small.yaml", controllers=["deep"])
+    cert = dv.prove(plan).data
+    arrays = dv.simulate(plan, runs=1, workers=1).arrays
+    return plan, cert, arrays
+
+
+def _late_step(plan, cert, arrays):
+    """A step ``t >= N_g`` of the run where ``V_t <= c_bar`` and ``x_t, x_{t+1}`` are in ``X``."""
+    V = arrays["deep"]["V"][0]
+    Ng = plan.reference("deep", 0).horizon
+    cbar = cert["constants"]["c_bar"]["sound"]
+    t = Ng + 40
+    assert V[t] <= cbar and V.size > t + 2
+    return t
+
+
+def test_the_real_run_keeps_every_lemma_claim(real_run):
+    plan, cert, arrays = real_run
+    claims = check_claims(plan, cert, arrays)
+    for name in ("lemma_stability_i", "lemma_stability_iv", "proposition1_i", "proposition1_ii"):
+        c = claims[name]
+        assert c.certified and c.checked > 0 and c.certified_steps == c.checked and c.violated == 0, name
+
+
+def test_check_claims_flags_a_jump_above_c_bar_after_N_g(real_run):
+    plan, cert, arrays = real_run
+    t = _late_step(plan, cert, arrays)
+    cbar = cert["constants"]["c_bar"]["sound"]
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["V"][0, t + 1] = cbar + 0.5
+    c = check_claims(plan, cert, bad)["proposition1_ii"]
+    assert c.certified and c.violated == 1 and c.certified_violated == 1 and c.defect
+    assert c.min_slack == pytest.approx(-0.5, rel=1e-12)
+    assert c.worst == {"controller": "deep", "run": 0, "t": t, "certified_step": True}
+    # Without the certified Proposition 1 the same step is only an uncertified violation.
+    weak = copy.deepcopy(cert)
+    weak["conditions"]["proposition1"]["verdict"] = "refuted"
+    c = check_claims(plan, weak, bad)["proposition1_ii"]
+    assert not c.certified and c.violated == 1 and c.certified_steps == 0 and not c.defect
+
+
+def test_check_claims_flags_lemma3_iv_above_its_bound(real_run):
+    plan, cert, arrays = real_run
+    t = _late_step(plan, cert, arrays)
+    k = cert["constants"]
+    gamma, c3 = k["gamma"]["sound"], k["c3"]["sound"]
+    a = arrays["deep"]
+    B = np.asarray(plan.dz.prior.B, float)
+    g_ut = float(np.linalg.norm(B @ (a["u_a"][0, t] + a["h"][0, t])))
+    rhs = gamma * a["V"][0, t] + c3 * g_ut
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["V"][0, t + 1] = rhs + 1e-3
+    c = check_claims(plan, cert, bad)["lemma_stability_iv"]
+    assert c.certified and c.certified_violated >= 1 and c.defect
+    assert c.worst == {"controller": "deep", "run": 0, "t": t, "certified_step": True}
+    assert c.min_slack == pytest.approx(-1e-3, rel=1e-9)
+    ok = check_claims(plan, cert, arrays)["lemma_stability_iv"]
+    assert ok.violated == 0 and ok.checked == c.checked
+    # A tripwire breach of c3 takes the premise away: no defect.
+    tripped = copy.deepcopy(cert)
+    tripped.setdefault("tripwire", {})["not_certifiable"] = ["c3"]
+    c = check_claims(plan, tripped, bad)["lemma_stability_iv"]
+    assert not c.certified and not c.defect and c.violated >= 1
