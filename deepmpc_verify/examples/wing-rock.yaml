@@ -47,6 +47,6 @@ network:
 simulation:
   x0: [pi/30, pi/12]
   steps: 400
-  controllers: [tube, shallow, deep]
+  controllers: [tube, shallow, deep, deep_frozen]   # deep_frozen: the ablation (deep without retraining)
 monte_carlo:
   runs: 20
