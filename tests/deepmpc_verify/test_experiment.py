@@ -30,15 +30,8 @@ def _rms(trajs, name):
     return float(np.mean([tr.rms_state() for tr in trajs[name]]))
 
 
-def test_paper_experiment_three_seeds(wing_rock_path):
-    """A representative subset of the 10-seed study below (runs in CI)."""
-    cfg, trajs = _run(wing_rock_path.read_text(), ["tube", "deep"], 3)
-    _check_constraints(cfg, trajs)
-    assert _rms(trajs, "deep") <= 0.8 * _rms(trajs, "tube")
-
-
-@pytest.mark.slow
 def test_paper_experiment_ten_seeds(wing_rock_path):
+    """The paper's headline experiment (in CI: about 10 s)."""
     cfg, trajs = _run(wing_rock_path.read_text(), ["tube", "shallow", "deep"], 10)
     _check_constraints(cfg, trajs)
     tube, shallow, deep = (_rms(trajs, n) for n in ("tube", "shallow", "deep"))

@@ -126,7 +126,6 @@ def test_certify_runs_end_to_end_on_nonlinear_designs(tmp_path, name):
     assert (out / "report.html").exists()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", NONLINEAR)
 def test_deep_mpc_beats_tube_mpc_on_nonlinear_examples(name):
     from deepmpc_verify.montecarlo import InProcess, run_monte_carlo
