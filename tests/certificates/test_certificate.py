@@ -45,10 +45,11 @@ def test_paper_numbers(paper_certificate):
     g = c["conditions"]["theorem1"]["sub_conditions"]["gamma_squared"]
     assert g["verdict"] == "refuted" and g["empirical"]["lhs"] >= 0.5
     assert c["conditions"]["theorem1"]["verdict"] == "refuted"
-    # Proposition 1: a verdict with both sides.
+    # Proposition 1: refuted, w'_max far above c1 c / (c2 c3) on both sides (0.043 against 1.3e-4).
     p = c["conditions"]["proposition1"]
-    assert p["verdict"] in ("certified", "inconclusive", "refuted")
-    assert p["sound"]["lhs"] > 0 and p["sound"]["rhs"] > 0 and p["empirical"]["rhs"] > 0
+    assert p["verdict"] == "refuted"
+    assert p["empirical"]["lhs"] > 100 * p["empirical"]["rhs"] > 0
+    assert p["sound"]["lhs"] >= p["empirical"]["lhs"] and 0 < p["sound"]["rhs"] <= p["empirical"]["rhs"]
     # No robust tube: with the numbers why.
     t = c["sets"]["tightening"]
     assert t["feasible"] is False and "wider than X" in t["reason"] and "U' leaves" in t["reason"]

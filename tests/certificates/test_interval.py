@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 
+import dataclasses
 import numpy as np
 import pytest
 
@@ -162,5 +163,5 @@ def test_default_cell_count_and_to_dict():
     assert isinstance(res, FeatureNormBounds)
     assert set(d) >= {"sigma_sound", "sigma_empirical", "m_sound", "m_empirical",
                       "sigma_trivial", "method", "n_cells"}
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         res.sigma_sound = 0.0  # frozen

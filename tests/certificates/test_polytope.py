@@ -7,6 +7,7 @@ vertex-based Pontryagin difference (intersection of translates).
 
 from __future__ import annotations
 
+import dataclasses
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
@@ -188,5 +189,5 @@ def test_hpolytope_is_immutable() -> None:
     P = HPolytope.from_box([0.0], [1.0])
     with pytest.raises(ValueError):
         P.b[0] = 2.0
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         P.A = np.eye(1)  # type: ignore[misc]

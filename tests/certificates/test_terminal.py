@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 
+import dataclasses
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -362,7 +363,7 @@ def test_deterministic_and_json_ready():
 
 def test_frozen_and_read_only():
     ti = dare_terminal(A_P, B_P, Q_P, R_P, U_P)
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         ti.alpha = 2.0
     with pytest.raises(ValueError):
         ti.K[0, 0] = 0.0

@@ -28,7 +28,7 @@ def test_the_readme_python_api_example_runs(tmp_path, monkeypatch, capsys):
     exec(compile(code, str(README), "exec"), namespace)  # noqa: S102 - our own README
     printed = capsys.readouterr().out.split()
     cert = namespace["cert"]
-    assert printed[0] == cert.verdicts["proposition1"] in ("certified", "inconclusive", "refuted")
+    assert printed[0] == cert.verdicts["proposition1"] == "certified"  # the small-disturbance example
     assert float(printed[1]) == cert.constants["c2"].sound
     assert int(printed[2]) == cert.exit_code
     written = tmp_path / "results" / "wing-rock-small-api"
