@@ -147,3 +147,21 @@ def test_the_projection_is_active_in_most_generated_steps():
             total += m
             K = _hand_projection(K_bar, W_bar)
     assert 0.3 < active / total < 0.95
+
+
+@pytest.mark.parametrize("theta", [0.0, 1.0, -0.1, 1.5, 2.0, 10.0])
+def test_theta_outside_the_open_unit_interval_is_refused(theta):
+    """The paper's law needs 0 < theta < 1 (Lemma 1): both ends and beyond are refused."""
+    with pytest.raises(ValueError, match="theta must lie in"):
+        AdaptiveLaw(3, 1, theta, [1.0])
+
+
+@pytest.mark.parametrize("theta", [1e-9, 0.5, 1.0 - 1e-12])
+def test_theta_inside_the_open_unit_interval_is_accepted(theta):
+    assert AdaptiveLaw(3, 1, theta, [1.0]).theta == theta
+
+
+@pytest.mark.parametrize("W_bar", [[0.0], [1.0, 0.0], [-1.0, 2.0]])
+def test_a_bound_that_is_not_positive_is_refused(W_bar):
+    with pytest.raises(ValueError, match="every W_bar_i must be positive"):
+        AdaptiveLaw(3, len(W_bar), 0.5, W_bar)
