@@ -319,3 +319,52 @@ def test_check_claims_flags_lemma3_iv_above_its_bound(real_run):
     tripped.setdefault("tripwire", {})["not_certifiable"] = ["c3"]
     c = check_claims(plan, tripped, bad)["lemma_stability_iv"]
     assert not c.certified and not c.defect and c.violated >= 1
+
+
+# --------------------------------------------------------------------------- every per-step claim, violated by a known amount
+
+def _inject(plan, arrays, claim: str, t: int, by: float):
+    """A copy of the arrays where ``claim`` is beaten by exactly ``by`` at step ``t`` (run 0 of deep)."""
+    from deepmpc_verify.claims import disturbance_norms
+
+    bad = copy.deepcopy(arrays)
+    a = bad["deep"]
+    dz, ing = plan.dz, plan.ingredients["deep"]
+    if claim == "x_in_X":
+        a["x"][0, t, 1] = dz.x_max[1] + by
+    elif claim == "u_in_U":
+        a["u"][0, t, 0] = -(dz.u_max[0] + by)
+    elif claim == "first_input":
+        a["u_m"][0, t, 0] = dz.u_max[0] + by - a["u_a"][0, t, 0]
+    elif claim == "later_inputs":
+        a["mpc_inputs"][0, t, 3, 0] = -(ing.u_prime[0] + by)
+    elif claim == "ua_bound":
+        a["u_a"][0, t, 0] = ing.bounds.ua_max_i[0] + by
+        a["u"][0, t, 0] = a["u_m"][0, t, 0] + a["u_a"][0, t, 0]
+    elif claim == "K_column_norms":
+        a["K_norms"][0, t, 0] = dz.W_bar[0] + by
+    elif claim == "disturbance_bound":
+        # |g (u^a + h)| = w'_max + by, with the state unchanged (inside X).
+        w = ing.bounds.w_prime_max_refined
+        g = disturbance_norms(dz, a["x"][0, t : t + 2], np.ones((1, 1)), np.zeros((1, 1)))[0]
+        a["h"][0, t, 0] = (w + by) / g - a["u_a"][0, t, 0]
+    return bad
+
+
+PER_STEP = ["x_in_X", "u_in_U", "first_input", "later_inputs", "ua_bound", "K_column_norms", "disturbance_bound"]
+
+
+@pytest.mark.parametrize("claim", PER_STEP)
+def test_each_per_step_claim_flags_an_injected_violation_with_its_exact_slack(real_run, claim):
+    """The slack of each claim is its bound minus the observed value: a violation by 1e-3 is found at its step
+    with slack -1e-3 (a wrong sign, min/max or bound in the slack would not give that), 1e-5 too (well past the
+    1e-7 tolerance), and the unmodified run has none."""
+    plan, cert, arrays = real_run
+    base = check_claims(plan, cert, arrays)[claim]
+    assert base.violated == 0 and base.checked > 0
+    t = _late_step(plan, cert, arrays)
+    for by in (1e-3, 1e-5):
+        c = check_claims(plan, cert, _inject(plan, arrays, claim, t, by))[claim]
+        assert c.violated == 1, (claim, by)
+        assert c.min_slack == pytest.approx(-by, rel=1e-6, abs=1e-12), (claim, by)
+        assert c.worst["run"] == 0 and c.worst["t"] == t and c.worst["controller"] == "deep"
