@@ -138,9 +138,10 @@ def test_division_zero_at_the_lower_end_is_a_half_line(zero):
 def test_division_zero_at_the_upper_end_is_a_half_line(zero):
     """``[a, b] / [c, 0]`` with ``c < 0``: ``1/y in (-inf, 1/c]``; with ``+0.0`` as the end too.
 
-    IEEE gives ``1 / +0.0 = +inf``: a division treating an end ``+0.0`` as a
-    nonzero end would return ``[-0.5, inf]`` for ``[1, 2] / [-4, 0]``, which
-    misses every true quotient but ``-0.25 .. -0.5``'s neighbours below.
+    IEEE gives ``1 / +0.0 = +inf``: a division treating an end ``+0.0`` like
+    a nonzero end returns the hull ``[-0.5, inf]`` of the four end quotients
+    for ``[1, 2] / [-4, 0]``, which misses every true quotient below ``-0.5``
+    (``x / y -> -inf`` as ``y -> 0-``).
     """
     for (a, b), c in [((1.0, 2.0), -4.0), ((-2.0, -1.0), -4.0), ((3.0, 3.0), -1e-300)]:
         lo, hi = _one(Interval(a, b) / Interval(c, zero))
