@@ -357,14 +357,35 @@ PER_STEP = ["x_in_X", "u_in_U", "first_input", "later_inputs", "ua_bound", "K_co
 @pytest.mark.parametrize("claim", PER_STEP)
 def test_each_per_step_claim_flags_an_injected_violation_with_its_exact_slack(real_run, claim):
     """The slack of each claim is its bound minus the observed value: a violation by 1e-3 is found at its step
-    with slack -1e-3 (a wrong sign, min/max or bound in the slack would not give that), 1e-5 too (well past the
-    1e-7 tolerance), and the unmodified run has none."""
+    with slack -1e-3 (a wrong sign, min/max or bound in the slack would not give that), 1e-5 and 5e-7 too (past
+    the tolerance of 1e-7 relative to max(1, bound), not past ten times it), and the unmodified run has none."""
     plan, cert, arrays = real_run
     base = check_claims(plan, cert, arrays)[claim]
     assert base.violated == 0 and base.checked > 0
     t = _late_step(plan, cert, arrays)
-    for by in (1e-3, 1e-5):
+    for by in (1e-3, 1e-5, 5e-7):
         c = check_claims(plan, cert, _inject(plan, arrays, claim, t, by))[claim]
         assert c.violated == 1, (claim, by)
         assert c.min_slack == pytest.approx(-by, rel=1e-6, abs=1e-12), (claim, by)
         assert c.worst["run"] == 0 and c.worst["t"] == t and c.worst["controller"] == "deep"
+
+
+def test_x_in_X_is_checked_at_the_final_state_too(real_run):
+    """x has T + 1 rows: the state after the last input is a state of the run."""
+    plan, cert, arrays = real_run
+    bad = copy.deepcopy(arrays)
+    T = bad["deep"]["u"].shape[1]
+    bad["deep"]["x"][0, T, 0] = plan.dz.x_min[0] - 1e-4
+    c = check_claims(plan, cert, bad)["x_in_X"]
+    assert c.violated == 1 and c.worst["t"] == T and c.min_slack == pytest.approx(-1e-4, rel=1e-9)
+
+
+def test_the_state_tolerance_is_relative_to_the_largest_state_bound(real_run):
+    """x_max = (pi/6, pi/3): the tolerance is 1e-7 pi/3 = 1.047e-7, so 1.03e-7 outside X is within it and 1.06e-7
+    is not (with the smallest bound, pi/6 < 1, it would be 1e-7)."""
+    plan, cert, arrays = real_run
+    t = _late_step(plan, cert, arrays)
+    assert plan.dz.x_max.max() == pytest.approx(np.pi / 3) and plan.dz.x_max.min() < 1
+    for by, flagged in ((1.03e-7, False), (1.06e-7, True)):
+        c = check_claims(plan, cert, _inject(plan, arrays, "x_in_X", t, by))["x_in_X"]
+        assert (c.violated == 1) is flagged, by
