@@ -357,13 +357,13 @@ PER_STEP = ["x_in_X", "u_in_U", "first_input", "later_inputs", "ua_bound", "K_co
 @pytest.mark.parametrize("claim", PER_STEP)
 def test_each_per_step_claim_flags_an_injected_violation_with_its_exact_slack(real_run, claim):
     """The slack of each claim is its bound minus the observed value: a violation by 1e-3 is found at its step
-    with slack -1e-3 (a wrong sign, min/max or bound in the slack would not give that), 1e-5 and 5e-7 too (past
-    the tolerance of 1e-7 relative to max(1, bound), not past ten times it), and the unmodified run has none."""
+    with slack -1e-3 (a wrong sign, min/max or bound in the slack would not give that), 1e-5 and 1.5e-7 too
+    (past the tolerance of 1e-7 relative to max(1, bound), not past twice it), and the unmodified run has none."""
     plan, cert, arrays = real_run
     base = check_claims(plan, cert, arrays)[claim]
     assert base.violated == 0 and base.checked > 0
     t = _late_step(plan, cert, arrays)
-    for by in (1e-3, 1e-5, 5e-7):
+    for by in (1e-3, 1e-5, 1.5e-7):
         c = check_claims(plan, cert, _inject(plan, arrays, claim, t, by))[claim]
         assert c.violated == 1, (claim, by)
         assert c.min_slack == pytest.approx(-by, rel=1e-6, abs=1e-12), (claim, by)
@@ -389,3 +389,24 @@ def test_the_state_tolerance_is_relative_to_the_largest_state_bound(real_run):
     for by, flagged in ((1.03e-7, False), (1.06e-7, True)):
         c = check_claims(plan, cert, _inject(plan, arrays, "x_in_X", t, by))["x_in_X"]
         assert (c.violated == 1) is flagged, by
+
+
+@pytest.mark.parametrize("which", ["x", "u"])
+def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_step(real_run, monkeypatch, which):
+    """reference_in_X_r covers x^r_1 .. x^r_(N_g - 1), reference_in_U_r u^r_0 .. u^r_(N_g - 1): a reference that
+    leaves X_r at x^r_1 (or U_r at u^r_0) by 1e-3 is a violation at that step with slack -1e-3."""
+    import dataclasses
+
+    plan, cert, arrays = real_run
+    ref = plan.reference("deep", 0)
+    gov = plan.sets("deep", 0)
+    x, u = ref.x.copy(), ref.u.copy()
+    if which == "x":
+        x[1, 0] = gov.hi[0] + 1e-3
+    else:
+        u[0, 0] = -(gov.u_r[0] + 1e-3)
+    bad = dataclasses.replace(ref, x=x, u=u)
+    monkeypatch.setattr(plan, "reference", lambda name, run: bad)
+    c = check_claims(plan, cert, arrays)["reference_in_X_r" if which == "x" else "reference_in_U_r"]
+    assert c.violated == 1 and c.worst["t"] == (1 if which == "x" else 0)
+    assert c.min_slack == pytest.approx(-1e-3, rel=1e-9)
