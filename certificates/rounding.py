@@ -80,27 +80,46 @@ def float_down(q: ExactNumber) -> float:
     return f
 
 
+def _sqrt_guess(q: Fraction) -> float:
+    """A float within a few ulps of ``sqrt(q)``, ``q > 0`` any size: ``q`` is scaled by an even power of two
+    into ``[1/4, 4)`` first, so nothing overflows or underflows on the way (``inf`` when the root does)."""
+    k = (q.numerator.bit_length() - q.denominator.bit_length()) // 2
+    s = q / Fraction(4) ** k if k >= 0 else q * Fraction(4) ** -k
+    try:
+        return math.ldexp(math.sqrt(float(s)), k)
+    except OverflowError:
+        return math.inf
+
+
 def sqrt_up(q: ExactNumber) -> float:
-    """A float ``>= sqrt(q)``, checked exactly (``q >= 0``)."""
+    """The smallest float ``>= sqrt(q)``, checked exactly (``q >= 0``)."""
     if isinstance(q, float) and q == math.inf:
         return math.inf
     q = frac(q)
     if q < 0:
         raise ValueError("sqrt of a negative number")
-    f = math.sqrt(float_up(q))
+    if q == 0:
+        return 0.0
+    f = _sqrt_guess(q)
+    while math.isfinite(f) and f > 0 and Fraction(math.nextafter(f, -math.inf)) ** 2 >= q:
+        f = math.nextafter(f, -math.inf)
     while math.isfinite(f) and Fraction(f) ** 2 < q:
         f = math.nextafter(f, math.inf)
     return f
 
 
 def sqrt_down(q: ExactNumber) -> float:
-    """A float ``<= sqrt(q)``, checked exactly (``q >= 0``)."""
+    """The largest float ``<= sqrt(q)``, checked exactly (``q >= 0``)."""
     if isinstance(q, float) and q == math.inf:
         return math.inf
     q = frac(q)
     if q < 0:
         raise ValueError("sqrt of a negative number")
-    f = math.sqrt(float_down(q))
+    if q == 0:
+        return 0.0
+    f = min(_sqrt_guess(q), sys.float_info.max)
+    while f < sys.float_info.max and Fraction(math.nextafter(f, math.inf)) ** 2 <= q:
+        f = math.nextafter(f, math.inf)
     while f > 0 and Fraction(f) ** 2 > q:
         f = math.nextafter(f, -math.inf)
     return f
@@ -204,7 +223,7 @@ class Bracket:
         out = Bracket.of(1)
         for _ in range(n):
             out = out * self
-        if n % 2 == 0 and self.lo < 0 < self.hi:
+        if n > 0 and n % 2 == 0 and self.lo < 0 < self.hi:
             out = Bracket(0, out.hi)
         return out
 

@@ -187,10 +187,7 @@ def test_sqrt_of_an_exact_square_is_exact(r):
         assert sqrt_up(float(q)) == sqrt_down(float(q)) == r
 
 
-@pytest.mark.xfail(strict=True, reason="sqrt_up/sqrt_down start from sqrt(float_up(q)) / sqrt(float_down(q)): for q "
-                                       "outside the float range the start is inf / sqrt(max float) or sqrt(5e-324) / 0, "
-                                       "sound but far from the root (sqrt_up(10**400) = inf, "
-                                       "vector_norm_up([3e200, 4e200]) = inf, vector_norm_up([5e-324]) = 2.2e-162)")
+# Fixed with this test: sqrt_up/sqrt_down started from sqrt(float_up(q)), inf or 0 outside the float range.
 @pytest.mark.parametrize("r", [1e200, 2.0 ** 600, TINY, 5 * TINY, 2.0 ** -600])
 def test_sqrt_of_an_exact_square_outside_the_float_range_is_exact(r):
     q = Fraction(r) ** 2
@@ -345,9 +342,7 @@ def test_zeroth_power_is_one(lo, hi):
     assert Bracket(lo, hi) ** 0 == Bracket(1, 1)
 
 
-@pytest.mark.xfail(strict=True, reason="Bracket.__pow__ clamps even powers of a bracket straddling 0 to [0, hi] "
-                                       "also for n = 0, so x**0 of such a bracket is [0, 1] instead of [1, 1] "
-                                       "(sound, not tight)")
+# Fixed with this test: the even-power clamp to [0, hi] applied to n = 0 as well.
 def test_zeroth_power_of_a_bracket_straddling_zero_is_one():
     assert Bracket(-1, 2) ** 0 == Bracket(1, 1)
 
