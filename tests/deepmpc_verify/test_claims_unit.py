@@ -394,7 +394,7 @@ def test_the_state_tolerance_is_relative_to_the_largest_state_bound(real_run):
 @pytest.mark.parametrize("which", ["x", "u"])
 def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_step(real_run, monkeypatch, which):
     """reference_in_X_r covers x^r_1 .. x^r_(N_g - 1), reference_in_U_r u^r_0 .. u^r_(N_g - 1): a reference that
-    leaves X_r at x^r_1 (or U_r at u^r_0) by 1e-3 is a violation at that step with slack -1e-3."""
+    leaves X_r at x^r_1 (or U_r at u^r_2) by 1e-3 is one violation at that step with slack -1e-3."""
     import dataclasses
 
     plan, cert, arrays = real_run
@@ -404,9 +404,9 @@ def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_s
     if which == "x":
         x[1, 0] = gov.hi[0] + 1e-3
     else:
-        u[0, 0] = -(gov.u_r[0] + 1e-3)
+        u[2, 0] = -(gov.u_r[0] + 1e-3)
     bad = dataclasses.replace(ref, x=x, u=u)
     monkeypatch.setattr(plan, "reference", lambda name, run: bad)
     c = check_claims(plan, cert, arrays)["reference_in_X_r" if which == "x" else "reference_in_U_r"]
-    assert c.violated == 1 and c.worst["t"] == (1 if which == "x" else 0)
+    assert c.violated == 1 and c.worst["t"] == (1 if which == "x" else 2)
     assert c.min_slack == pytest.approx(-1e-3, rel=1e-9)
