@@ -127,19 +127,12 @@ def _per_run_rms(arr: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _mean_ci(v: np.ndarray, level: float = 0.95) -> tuple[float, float, list[float] | None]:
-    """Mean, sample std and the two-sided Student-t confidence interval of the mean (None for one value)."""
-    v = np.asarray(v, dtype=float)
-    n = v.size
-    if n == 0:
-        return float("nan"), float("nan"), None
-    mean = float(v.mean())
-    if n < 2:
-        return mean, 0.0, None
-    from scipy import stats
+    """Mean, sample std and the two-sided Student-t confidence interval of the mean (None for one value):
+    :func:`deepmpc_verify.ablation.mean_ci` as a tuple."""
+    from .ablation import mean_ci
 
-    sd = float(v.std(ddof=1))
-    half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / math.sqrt(n)
-    return mean, sd, [mean - half, mean + half]
+    d = mean_ci(v, level)
+    return d["mean"], d["std"], d["ci"]
 
 
 def deep_vs_shallow(arrays: dict, deep: str = "deep", shallow: str = "shallow", level: float = 0.95) -> dict:
