@@ -12,7 +12,7 @@ import numpy as np
 
 from controller.closed_loop import Trajectory
 
-from .ablation import ablation, episode_means
+from .ablation import ablation, episode_means, tracking_errors
 from .build import Plan, switch_instants
 from .config import Config, config_sha256
 from .montecarlo import Executor, Task, run_monte_carlo
@@ -76,8 +76,7 @@ def rms_tracking(tr: Trajectory) -> float:
     """
     if tr.diverged_at is not None:
         return float("inf")
-    e = tr.x[: tr.x_ref.shape[0]] - tr.x_ref
-    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+    return float(np.sqrt(np.mean(tracking_errors(tr.x, tr.x_ref) ** 2)))
 
 
 def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: str) -> dict:
@@ -156,7 +155,6 @@ def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: s
         "design": design,
         "ablation": ablation(runs, switch_instants(cfg, steps), steps),
     }
-
 
 
 def run_simulation(
