@@ -410,3 +410,33 @@ def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_s
     c = check_claims(plan, cert, arrays)["reference_in_X_r" if which == "x" else "reference_in_U_r"]
     assert c.violated == 1 and c.worst["t"] == (1 if which == "x" else 2)
     assert c.min_slack == pytest.approx(-1e-3, rel=1e-9)
+
+
+def test_lemma2_i_flags_a_terminal_state_outside_X_f_at_a_step_with_V_at_most_c(real_run):
+    """Lemma 2 (i): where V_m(x_t) <= c, c_f(x_{t+N|t} - x^r_{t+N}) <= alpha. A terminal prediction with
+    c_f = alpha + 1e-4 there is one violation with slack -1e-4; the same at a step with V_m(x_t) > c is not checked."""
+    plan, cert, arrays = real_run
+    c = cert["constants"]["c"]["sound"]
+    ing = plan.ingredients["deep"]
+    alpha, Q_f, N = float(ing.terminal.alpha), ing.terminal.Q_f, plan.dz.N
+    V = arrays["deep"]["V"][0]
+    T = V.size
+    ref = plan.reference("deep", 0)
+    xr_N = ref.states(0, T + N + 1)[N:N + T]
+    base = check_claims(plan, cert, arrays)["lemma_value_i"]
+    assert base.checked > 0 and base.violated == 0
+    inside = np.flatnonzero(V <= c)
+    t = int(inside[len(inside) // 2])
+    v = np.array([1.0, -0.5])
+    s = np.sqrt((alpha + 1e-4) / (v @ Q_f @ v))
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["terminal"][0, t] = xr_N[t] + s * v
+    got = check_claims(plan, cert, bad)["lemma_value_i"]
+    assert got.violated == 1 and got.worst["t"] == t
+    assert got.min_slack == pytest.approx(-1e-4, rel=1e-6)
+    outside = np.flatnonzero(V > c)
+    if outside.size:
+        t2 = int(outside[0])
+        bad2 = copy.deepcopy(arrays)
+        bad2["deep"]["terminal"][0, t2] = xr_N[t2] + s * v
+        assert check_claims(plan, cert, bad2)["lemma_value_i"].violated == 0
