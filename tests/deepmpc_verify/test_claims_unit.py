@@ -440,3 +440,28 @@ def test_lemma2_i_flags_a_terminal_state_outside_X_f_at_a_step_with_V_at_most_c(
         bad2 = copy.deepcopy(arrays)
         bad2["deep"]["terminal"][0, t2] = xr_N[t2] + s * v
         assert check_claims(plan, cert, bad2)["lemma_value_i"].violated == 0
+
+
+def test_lemma2_i_uses_the_error_to_the_reference_and_includes_V_equal_c_and_c_equal_alpha(real_run):
+    """Where x^r_{t+N} != 0 the error term - x^r matters (not term + x^r); a step with V_m(x_t) = c exactly is
+    checked; and c = alpha (the tube reaching the terminal set) still certifies the step."""
+    plan, cert, arrays = real_run
+    c = cert["constants"]["c"]["sound"]
+    ing = plan.ingredients["deep"]
+    alpha, Q_f, N = float(ing.terminal.alpha), ing.terminal.Q_f, plan.dz.N
+    T = arrays["deep"]["V"].shape[1]
+    xr_N = plan.reference("deep", 0).states(0, T + N + 1)[N:N + T]
+    t = int(np.flatnonzero(np.linalg.norm(xr_N, axis=1) > 1e-3)[0])
+    v = np.array([1.0, -0.5])
+    s = np.sqrt((alpha + 1e-4) / (v @ Q_f @ v))
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["V"][0, t] = c  # V_m(x_t) = c: inside the tube's level
+    bad["deep"]["terminal"][0, t] = xr_N[t] + s * v
+    got = check_claims(plan, cert, bad)["lemma_value_i"]
+    assert got.violated == 1 and got.worst["t"] == t and got.min_slack == pytest.approx(-1e-4, rel=1e-6)
+    assert got.certified_violated == 1
+    at_alpha = copy.deepcopy(cert)
+    at_alpha["constants"]["c"]["sound"] = alpha
+    bad["deep"]["V"][0, t] = alpha
+    got = check_claims(plan, at_alpha, bad)["lemma_value_i"]
+    assert got.violated >= 1 and got.certified_violated >= 1 and got.worst["t"] == t
