@@ -465,3 +465,27 @@ def test_lemma2_i_uses_the_error_to_the_reference_and_includes_V_equal_c_and_c_e
     bad["deep"]["V"][0, t] = alpha
     got = check_claims(plan, at_alpha, bad)["lemma_value_i"]
     assert got.violated >= 1 and got.certified_violated >= 1 and got.worst["t"] == t
+
+
+def test_direct_entries_is_the_first_step_from_N_g_with_the_state_in_S_before_the_last_state():
+    """t_e = the first t >= N_g with x_t in S, for t < T (the last state has no input): checked on a box S and
+    hand-made runs against the entries read off by hand."""
+    from types import SimpleNamespace
+
+    from deepmpc_verify.claims import direct_entries
+
+    plan = SimpleNamespace(reference=lambda name, run: SimpleNamespace(horizon=3))
+    box = {"A": [[1, 0], [-1, 0], [0, 1], [0, -1]], "b": [1, 1, 1, 1], "proven": True}
+    cert = {"controller": "deep", "sets": {"direct": {"S": box}}}
+    T = 8
+    x = np.full((4, T + 1, 2), 5.0)  # outside S everywhere ...
+    x[0, [1, 5, 6, 8]] = 0.5         # ... inside before N_g (1), then at 5 and 6, and at the last state
+    x[1, T] = 0.0                    # only the last state: no entry
+    x[2, 7] = [1.0, -1.0]            # on the boundary at t = T - 1: inside (exact comparison)
+    x[3, 4] = [1.0 + 2**-52, 0.0]    # one ulp outside at t = 4: no entry
+    got = direct_entries(plan, cert, {"deep": {"x": x}})
+    assert got["first_entry"] == [5, None, 7, None]
+    assert got["runs"] == 4 and got["entered_runs"] == 2 and got["controller"] == "deep"
+    assert direct_entries(plan, {"controller": "deep", "sets": {"direct": {"S": dict(box, proven=False)}}},
+                          {"deep": {"x": x}}) is None
+    assert direct_entries(plan, cert, {"shallow": {"x": x}}) is None
