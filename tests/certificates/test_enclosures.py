@@ -46,12 +46,14 @@ SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[Healt
 # --------------------------------------------------------------------------- mpmath reference
 
 
-def real_value(fn, *xs):
-    """``fn`` at the doubles ``xs`` in 50-digit mpmath; ``None`` where it is not real and finite."""
+def real_value(fn, *xs, finite: bool = True):
+    """``fn`` at the doubles ``xs`` in 50-digit mpmath; ``None`` where it is not real and finite (``finite=False``:
+    where it is not real; infinite values are kept and an overflow is not caught)."""
+    errors = (ZeroDivisionError, ValueError, OverflowError) if finite else (ZeroDivisionError, ValueError)
     with mp.workdps(DPS):
         try:
             v = fn(*[mp.mpf(float(x)) for x in xs])
-        except (ZeroDivisionError, ValueError, OverflowError):
+        except errors:
             return None
         if v is None:
             return None
@@ -60,7 +62,7 @@ def real_value(fn, *xs):
                 return None
             v = v.real
         v = mp.mpf(v)
-        if not mp.isfinite(v):
+        if mp.isnan(v) or (finite and not mp.isfinite(v)):
             return None
         return v
 

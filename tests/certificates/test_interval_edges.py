@@ -25,6 +25,7 @@ import pytest
 
 from certificates.interval_arithmetic import HALF_PI_UP, PI_UP, Interval
 from certificates.terminal import terminal_set_log_volume
+from tests.certificates.test_enclosures import contains, real_value
 
 DPS = 50
 INF = math.inf
@@ -39,11 +40,6 @@ def _mp(x) -> mp.mpf:
     return mp.mpf(float(x))
 
 
-def _contains(lo, hi, v) -> bool:
-    with mp.workdps(DPS):
-        return _mp(lo) <= v <= _mp(hi)
-
-
 def _ordinal(x: float) -> int:
     """Position of a double on the number line (consecutive doubles differ by 1; -0.0 == 0.0)."""
     b = int(np.array(x, dtype=np.float64).view(np.int64))
@@ -56,23 +52,6 @@ def _steps_between(a: float, b: float) -> int:
 
 def _one(iv: Interval) -> tuple[float, float]:
     return float(np.asarray(iv.lo).ravel()[0]), float(np.asarray(iv.hi).ravel()[0])
-
-
-def _real(fn, *xs):
-    """``fn`` at the doubles ``xs`` in 50-digit mpmath; ``None`` where not real (infinite values kept)."""
-    with mp.workdps(DPS):
-        try:
-            v = fn(*[_mp(x) for x in xs])
-        except (ZeroDivisionError, ValueError):
-            return None
-        if v is None:
-            return None
-        if isinstance(v, mp.mpc):
-            if v.imag != 0:
-                return None
-            v = v.real
-        v = mp.mpf(v)
-        return None if mp.isnan(v) else v
 
 
 # --------------------------------------------------------------------------- division at 0
@@ -111,7 +90,7 @@ def test_division_by_a_divisor_reaching_zero_contains_every_quotient(num, den):
         for y in _divisor_samples(*den):
             with mp.workdps(DPS):
                 v = _mp(x) / _mp(y)
-            assert _contains(lo, hi, v), f"{x!r}/{y!r} = {v} not in [{lo!r}, {hi!r}]"
+            assert contains(lo, hi, v), f"{x!r}/{y!r} = {v} not in [{lo!r}, {hi!r}]"
 
 
 def _q(x: float, y: float) -> float:
@@ -125,9 +104,9 @@ def test_division_zero_at_the_lower_end_is_a_half_line(zero):
     for (a, b), d, end in [((1.0, 2.0), 4.0, 0.25), ((-2.0, -1.0), 4.0, -0.25), ((3.0, 3.0), 1e-300, 3e300)]:
         lo, hi = _one(Interval(a, b) / Interval(zero, d))
         if a > 0:  # [a/d, inf)
-            assert hi == INF and _contains(lo, INF, _q(a, d)) and lo >= end * (1 - 1e-14)
+            assert hi == INF and contains(lo, INF, _q(a, d)) and lo >= end * (1 - 1e-14)
         else:  # (-inf, b/d]
-            assert lo == -INF and _contains(-INF, hi, _q(b, d)) and hi <= end * (1 - 1e-14)
+            assert lo == -INF and contains(-INF, hi, _q(b, d)) and hi <= end * (1 - 1e-14)
     lo, hi = _one(Interval(0.0, 1.0) / Interval(zero, 4.0))  # [0, inf): 0/y = 0 included
     assert hi == INF and lo <= 0.0 and lo >= -1e-300
     lo, hi = _one(Interval(-1.0, 2.0) / Interval(zero, 4.0))  # both signs: the whole line
@@ -146,9 +125,9 @@ def test_division_zero_at_the_upper_end_is_a_half_line(zero):
     for (a, b), c in [((1.0, 2.0), -4.0), ((-2.0, -1.0), -4.0), ((3.0, 3.0), -1e-300)]:
         lo, hi = _one(Interval(a, b) / Interval(c, zero))
         if a > 0:  # (-inf, a/c]
-            assert lo == -INF and _contains(-INF, hi, _q(a, c)) and hi <= float(_q(a, c)) * (1 - 1e-14)
+            assert lo == -INF and contains(-INF, hi, _q(a, c)) and hi <= float(_q(a, c)) * (1 - 1e-14)
         else:  # [b/c, inf)
-            assert hi == INF and _contains(lo, INF, _q(b, c)) and lo >= float(_q(b, c)) * (1 - 1e-14)
+            assert hi == INF and contains(lo, INF, _q(b, c)) and lo >= float(_q(b, c)) * (1 - 1e-14)
     lo, hi = _one(Interval(-1.0, 0.0) / Interval(-4.0, zero))  # [0, inf)
     assert hi == INF and -1e-300 <= lo <= 0.0
     lo, hi = _one(Interval(-1.0, 2.0) / Interval(-4.0, zero))
@@ -178,7 +157,7 @@ def test_division_near_zero_and_at_huge_magnitudes_is_sound_and_tight():
         lo, hi = _one(Interval(*num) / Interval(*den))
         vals = [_q(x, y) for x in num for y in den]
         for v in vals:
-            assert _contains(lo, hi, v), (num, den, v, lo, hi)
+            assert contains(lo, hi, v), (num, den, v, lo, hi)
         if all(mp.isfinite(v) and abs(v) < 1e308 for v in vals):
             assert math.isfinite(lo) and math.isfinite(hi)
             assert _steps_between(lo, float(min(vals))) <= 4 and _steps_between(hi, float(max(vals))) <= 4
@@ -224,10 +203,10 @@ def test_tan_with_a_pole_at_an_end_of_the_box(k):
     with mp.workdps(DPS):
         t_end, t_start = mp.tan(_mp(below)), mp.tan(_mp(below - 1.0))
     assert t_end > 1e9
-    assert _contains(lo, hi, t_end) and _contains(lo, hi, t_start)
+    assert contains(lo, hi, t_end) and contains(lo, hi, t_start)
     lo, hi = _one(Interval(above, above + 1.0).f_tan())
     with mp.workdps(DPS):
-        assert _contains(lo, hi, mp.tan(_mp(above))) and _contains(lo, hi, mp.tan(_mp(above + 1.0)))
+        assert contains(lo, hi, mp.tan(_mp(above))) and contains(lo, hi, mp.tan(_mp(above + 1.0)))
 
 
 def test_tan_at_the_double_nearest_half_pi():
@@ -237,7 +216,7 @@ def test_tan_at_the_double_nearest_half_pi():
     assert 1.6e16 < t < 1.7e16
     for box in [(0.0, math.pi / 2), (math.pi / 2, math.pi / 2), (1.0, math.pi / 2)]:
         lo, hi = _one(Interval(*box).f_tan())
-        assert _contains(lo, hi, t)
+        assert contains(lo, hi, t)
     assert _one(Interval(0.0, HALF_PI_UP).f_tan()) == (-INF, INF)
     assert _one(Interval(math.pi / 2, HALF_PI_UP).f_tan()) == (-INF, INF)
     assert _one(Interval(-HALF_PI_UP, 0.0).f_tan()) == (-INF, INF)
@@ -253,7 +232,7 @@ def test_tan_just_avoiding_a_pole_is_finite_and_tight(k):
         assert math.isfinite(lo) and math.isfinite(hi), (k, lo_end, hi_end)
         with mp.workdps(DPS):
             ta, tb = mp.tan(_mp(lo_end)), mp.tan(_mp(hi_end))
-        assert _contains(lo, hi, ta) and _contains(lo, hi, tb)
+        assert contains(lo, hi, ta) and contains(lo, hi, tb)
         assert _steps_between(lo, float(ta)) <= MAX_STEPS and _steps_between(hi, float(tb)) <= MAX_STEPS
 
 
@@ -263,7 +242,7 @@ def test_tan_pole_test_resolves_the_documented_margin():
         lo, hi = _one(Interval(lo_end, hi_end).f_tan())
         assert math.isfinite(lo) and math.isfinite(hi), (lo_end, hi_end)
         with mp.workdps(DPS):
-            assert _contains(lo, hi, mp.tan(_mp(lo_end))) and _contains(lo, hi, mp.tan(_mp(hi_end)))
+            assert contains(lo, hi, mp.tan(_mp(lo_end))) and contains(lo, hi, mp.tan(_mp(hi_end)))
 
 
 def test_tan_far_from_a_pole_is_tight():
@@ -271,7 +250,7 @@ def test_tan_far_from_a_pole_is_tight():
         lo, hi = _one(Interval(lo_end, hi_end).f_tan())
         with mp.workdps(DPS):
             ta, tb = mp.tan(_mp(lo_end)), mp.tan(_mp(hi_end))
-        assert _contains(lo, hi, ta) and _contains(lo, hi, tb)
+        assert contains(lo, hi, ta) and contains(lo, hi, tb)
         assert _steps_between(lo, float(ta)) <= MAX_STEPS and _steps_between(hi, float(tb)) <= MAX_STEPS
 
 
@@ -339,10 +318,10 @@ def test_degenerate_boxes_every_unary_method(name):
     lo_all = np.broadcast_to(iv.lo, xs.shape)
     hi_all = np.broadcast_to(iv.hi, xs.shape)
     for x, lo, hi in zip(POINTS, lo_all, hi_all):
-        v = _real(fn, x)
+        v = real_value(fn, x, finite=False)
         if v is None:
             continue
-        assert _contains(lo, hi, v), f"{name}({x!r}) = {v} not in [{lo!r}, {hi!r}]"
+        assert contains(lo, hi, v), f"{name}({x!r}) = {v} not in [{lo!r}, {hi!r}]"
         vf = float(v)
         if name in ("sin", "cos", "tan") and (abs(x) > 1e8 or (name == "tan" and abs(x) == math.pi / 2)):
             continue  # past the float resolution of the period test, or next to a pole: conservative is allowed
@@ -378,10 +357,10 @@ def test_degenerate_boxes_every_binary_method(name):
     lo_all = np.broadcast_to(iv.lo, xs.shape)
     hi_all = np.broadcast_to(iv.hi, xs.shape)
     for (x, y), lo, hi in zip(pairs, lo_all, hi_all):
-        v = _real(fn, x, y)
+        v = real_value(fn, x, y, finite=False)
         if v is None:
             continue
-        assert _contains(lo, hi, v), f"{name}({x!r}, {y!r}) = {v} not in [{lo!r}, {hi!r}]"
+        assert contains(lo, hi, v), f"{name}({x!r}, {y!r}) = {v} not in [{lo!r}, {hi!r}]"
         vf = float(v)
         # atan2 on the branch cut is [-pi, pi] by design; elsewhere a point is enclosed tightly
         on_cut = name == "atan2" and x == 0.0 and y <= 0.0
@@ -397,15 +376,15 @@ def test_degenerate_boxes_every_binary_method(name):
 def test_arithmetic_overflow_and_underflow_at_points():
     """``1e300 * 1e300`` overflows (upper end inf), ``1e-300 * 1e-300`` underflows (ends straddle 0 by steps)."""
     lo, hi = _one(Interval(1e300, 1e300) * Interval(1e300, 1e300))
-    assert hi == INF and lo >= 1e308 and _contains(lo, hi, _mp(1e300) ** 2)
+    assert hi == INF and lo >= 1e308 and contains(lo, hi, _mp(1e300) ** 2)
     lo, hi = _one(Interval(1e-300, 1e-300) * Interval(1e-300, 1e-300))
-    assert _contains(lo, hi, _mp(1e-300) ** 2) and -1e-322 < lo <= 0.0 < hi < 1e-322
+    assert contains(lo, hi, _mp(1e-300) ** 2) and -1e-322 < lo <= 0.0 < hi < 1e-322
     lo, hi = _one(Interval(TINY, TINY) * Interval(0.5, 0.5))  # half the smallest subnormal
-    assert _contains(lo, hi, _mp(TINY) / 2) and lo <= 0.0 and hi >= TINY
+    assert contains(lo, hi, _mp(TINY) / 2) and lo <= 0.0 and hi >= TINY
     lo, hi = _one(Interval(1e308, 1e308) + Interval(1e308, 1e308))
-    assert hi == INF and _contains(lo, hi, _mp(2e308))
+    assert hi == INF and contains(lo, hi, _mp(2e308))
     lo, hi = _one(Interval(-1e308, -1e308) - Interval(1e308, 1e308))
-    assert lo == -INF and _contains(lo, hi, -_mp(2e308))
+    assert lo == -INF and contains(lo, hi, -_mp(2e308))
 
 
 def test_periodic_extrema_at_the_ends_of_a_box():
@@ -414,7 +393,7 @@ def test_periodic_extrema_at_the_ends_of_a_box():
         for k in [0, 1, -3, 1000]:
             top = float(2 * k * mp.pi + mp.pi / 2)  # sin maximum
             lo, hi = _one(Interval(top - 1.0, top).f_sin())
-            assert _contains(lo, hi, mp.sin(_mp(top))) and _contains(lo, hi, mp.sin(_mp(top - 1.0)))
+            assert contains(lo, hi, mp.sin(_mp(top))) and contains(lo, hi, mp.sin(_mp(top - 1.0)))
             assert hi >= float(mp.sin(_mp(top)))
         lo, hi = _one(Interval(0.0, 0.0).f_cos())
         assert hi == 1.0 and lo >= 1.0 - 1e-14
@@ -524,7 +503,7 @@ def test_arithmetic_on_unbounded_boxes_contains_large_samples(a, b):
                     continue
                 with mp.workdps(DPS):
                     v = ref(_mp(x), _mp(y))
-                assert _contains(lo, hi, v), (name, a, b, x, y, lo, hi)
+                assert contains(lo, hi, v), (name, a, b, x, y, lo, hi)
 
 
 # --------------------------------------------------------------------------- boxes outside the domain
@@ -546,10 +525,10 @@ def test_boxes_wholly_outside_the_domain_get_the_documented_range():
     assert lo == 0.0 and 2.0 <= hi <= 2.0 + 1e-14
     lo, hi = _one(Interval(0.5, 3.0).f_asin())
     with mp.workdps(DPS):
-        assert _contains(lo, hi, mp.asin(_mp(0.5))) and hi == HALF_PI_UP and lo > 0.52
+        assert contains(lo, hi, mp.asin(_mp(0.5))) and hi == HALF_PI_UP and lo > 0.52
     lo, hi = _one(Interval(-3.0, 0.5).f_acos())
     with mp.workdps(DPS):
-        assert _contains(lo, hi, mp.acos(_mp(0.5))) and hi == PI_UP and lo > 1.04
+        assert contains(lo, hi, mp.acos(_mp(0.5))) and hi == PI_UP and lo > 1.04
 
 
 def test_sin_cos_stay_in_minus_one_one_next_to_an_extremum_outside_the_box():
@@ -559,13 +538,13 @@ def test_sin_cos_stay_in_minus_one_one_next_to_an_extremum_outside_the_box():
             pi_k = (2 * k + 1) * mp.pi  # a minimum of cos
             top = 2 * k * mp.pi + mp.pi / 2  # a maximum of sin
         lo, hi = _one(Interval(float(pi_k) - 0.5, float(pi_k) - 1e-8).f_cos())
-        assert -1.0 <= lo < -1.0 + 1e-15 and _contains(lo, hi, mp.cos(_mp(float(pi_k) - 1e-8)))
+        assert -1.0 <= lo < -1.0 + 1e-15 and contains(lo, hi, mp.cos(_mp(float(pi_k) - 1e-8)))
         assert not bool(Interval(float(pi_k) - 0.5, float(pi_k) - 1e-8).tan_may_have_pole())
         lo, hi = _one(Interval(float(top) - 0.5, float(top) - 1e-8).f_sin())
-        assert 1.0 - 1e-15 < hi <= 1.0 and _contains(lo, hi, mp.sin(_mp(float(top) - 1e-8)))
+        assert 1.0 - 1e-15 < hi <= 1.0 and contains(lo, hi, mp.sin(_mp(float(top) - 1e-8)))
         lo, hi = _one(Interval(float(top) + 1e-8, float(top) + 0.5).f_cos())  # cos near -sin'(top) = 0: no clamp needed
         with mp.workdps(DPS):
-            assert _contains(lo, hi, mp.cos(_mp(float(top) + 1e-8))) and _contains(lo, hi, mp.cos(_mp(float(top) + 0.5)))
+            assert contains(lo, hi, mp.cos(_mp(float(top) + 1e-8))) and contains(lo, hi, mp.cos(_mp(float(top) + 0.5)))
 
 
 # --------------------------------------------------------------------------- atan2 at its branch cut
@@ -586,8 +565,8 @@ def test_atan2_boxes_touching_the_branch_cut(y, x):
                 v = mp.atan2(_mp(yy), _mp(xx))  # y = 0, x < 0: pi (the reals have no signed zero)
                 if yy == 0.0 and xx < 0:
                     # the box meets the cut: [-pi, pi] as documented (below the cut the angles tend to -pi)
-                    assert _contains(lo, hi, mp.pi) and _contains(lo, hi, -mp.pi), (y, x, lo, hi)
-                assert _contains(lo, hi, v), (y, x, yy, xx, v, lo, hi)
+                    assert contains(lo, hi, mp.pi) and contains(lo, hi, -mp.pi), (y, x, lo, hi)
+                assert contains(lo, hi, v), (y, x, yy, xx, v, lo, hi)
 
 
 @pytest.mark.parametrize("y,x,meets", [
