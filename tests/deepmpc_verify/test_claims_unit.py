@@ -489,3 +489,159 @@ def test_direct_entries_is_the_first_step_from_N_g_with_the_state_in_S_before_th
     assert direct_entries(plan, {"controller": "deep", "sets": {"direct": {"S": dict(box, proven=False)}}},
                           {"deep": {"x": x}}) is None
     assert direct_entries(plan, cert, {"shallow": {"x": x}}) is None
+
+
+# --------------------------------------------------------------------------- two inputs of different bounds
+
+@pytest.fixture(scope="module")
+def two_input_run():
+    """A 3-state, 2-input chain (tests/deepmpc_verify/test_experiment.py) with u_max = (1.5, 3): the input
+    claims' tolerance is 1e-7 max(1, 3) = 3e-7, and a slack is the minimum over both inputs."""
+    import yaml
+
+    import deepmpc_verify as dv
+    from tests.deepmpc_verify.test_experiment import multi_input_config
+
+    cfg = yaml.safe_load(multi_input_config(EXAMPLES / "wing-rock.yaml", 3))
+    cfg["constraints"]["u_max"] = [1.5, 3.0]
+    cfg["simulation"].update(steps=120, controllers=["deep"])
+    plan = dv.design(cfg)
+    cert = dv.prove(plan).data
+    arrays = dv.simulate(plan, runs=1, workers=1).arrays
+    return plan, cert, arrays
+
+
+@pytest.mark.parametrize("claim", ["u_in_U", "first_input", "later_inputs"])
+@pytest.mark.parametrize("i", [0, 1])
+def test_input_claims_take_the_worst_input_and_the_largest_bound_as_scale(two_input_run, claim, i):
+    plan, cert, arrays = two_input_run
+    dz = plan.dz
+    bound = plan.ingredients["deep"].u_prime if claim == "later_inputs" else dz.u_max
+    assert list(dz.u_max) == [1.5, 3.0] and bound.max() >= 2 * bound.min() and bound.max() > 2
+    scale = max(1.0, bound.max())
+    assert check_claims(plan, cert, arrays)[claim].violated == 0
+    t = 50
+    for by, flagged in ((1e-3, True), (1.1e-7 * scale, True), (0.9e-7 * scale, False)):
+        bad = copy.deepcopy(arrays)
+        a = bad["deep"]
+        if claim == "u_in_U":
+            a["u"][0, t, i] = dz.u_max[i] + by
+        elif claim == "later_inputs":
+            a["mpc_inputs"][0, t, 2, i] = bound[i] + by
+        else:
+            a["u_m"][0, t, i] = -(dz.u_max[i] + by) - a["u_a"][0, t, i]
+        c = check_claims(plan, cert, bad)[claim]
+        assert (c.violated == 1) is flagged, (claim, i, by)
+        if flagged:
+            assert c.worst["t"] == t and c.min_slack == pytest.approx(-by, rel=1e-6)
+
+
+@pytest.mark.parametrize("i", [0, 1])
+def test_the_reference_input_claim_takes_the_worst_input(two_input_run, monkeypatch, i):
+    import dataclasses
+
+    plan, cert, arrays = two_input_run
+    ref, gov = plan.reference("deep", 0), plan.sets("deep", 0)
+    u = ref.u.copy()
+    u[3, i] = gov.u_r[i] + 1e-3
+    bad = dataclasses.replace(ref, u=u)
+    monkeypatch.setattr(plan, "reference", lambda name, run: bad)
+    c = check_claims(plan, cert, arrays)["reference_in_U_r"]
+    assert c.violated == 1 and c.worst["t"] == 3 and c.min_slack == pytest.approx(-1e-3, rel=1e-9)
+
+
+# --------------------------------------------------------------------------- the direct route's claims, hand-made
+
+def _direct_case():
+    """A 2-state, 1-input run entering the box S = {|x_1| <= 3, |x_2| <= 1/2} at t_e = 2 = N_g, with
+    x_t = A_0^(t - 2) x_2 + z_t for z_t in Z = {|z_1| <= 2, |z_2| <= 1/10} and u^m_t = K_0 x_t exactly."""
+    A0 = np.diag([0.5, 0.25])
+    K0 = np.array([[-1.0, -2.0]])
+    T = 8
+    x = np.zeros((1, T + 1, 2))
+    x[0, :2] = [9.0, 9.0]  # outside S before N_g
+    free = [np.array([2.0, 0.2])]
+    for _ in range(T - 2):
+        free.append(A0 @ free[-1])
+    z = np.array([[0.0, 0.0], [0.5, 0.05], [-1.0, 0.02], [1.5, -0.05], [0.3, 0.0], [-0.2, 0.01], [0.1, 0.0]])
+    x[0, 2:] = np.array(free) + z
+    um = x[0, :T] @ K0.T
+    box = lambda a, b: {"A": [[1, 0], [-1, 0], [0, 1], [0, -1]], "b": [a, a, b, b], "proven": True}
+    cert = {"controller": "deep", "conditions": {"direct_invariance": {"verdict": "certified"}},
+            "bounds": {"h_bound": {"assumed": False}},
+            "sets": {"direct": {"S": box(3.0, 0.5), "Z": box(2.0, 0.1), "A_0": A0.tolist(), "K_0": K0.tolist()}}}
+    plan = SimpleNamespace(reference=lambda name, run: SimpleNamespace(horizon=2))
+    return plan, cert, {"deep": {"x": x, "u_m": um[None]}}, np.array(free)
+
+
+def _direct(plan, cert, arrays):
+    made: dict = {}
+    claims_mod._direct_claims(plan, cert, arrays, made)
+    return made
+
+
+def test_the_direct_claims_hold_on_a_run_that_keeps_them():
+    plan, cert, arrays, _ = _direct_case()
+    made = _direct(plan, cert, arrays)
+    assert set(made) == {"direct_in_S", "direct_ultimate_bound", "direct_linear_law"}
+    for c in made.values():
+        assert c.certified and c.violated == 0 and c.checked > 0, c.name
+    assert made["direct_in_S"].checked == 7  # t = 2 .. 8, the final state included
+    assert made["direct_linear_law"].checked == 6  # t = 2 .. 7 (inputs)
+    # The slack is the smallest margin over the rows of S and the steps.
+    x = arrays["deep"]["x"][0, 2:]
+    assert made["direct_in_S"].min_slack == pytest.approx(np.min([3 - np.abs(x[:, 0]), 0.5 - np.abs(x[:, 1])]))
+
+
+def test_direct_in_S_flags_a_state_outside_S_with_its_slack_and_tolerance_on_the_largest_bound():
+    """Tolerance 1e-7 max(1, 3) = 3e-7: 2.5e-7 outside S (in its small side, |x_2| <= 1/2) is within it,
+    3.5e-7 and 1e-3 are not."""
+    plan, cert, arrays, _ = _direct_case()
+    for by, flagged in ((1e-3, True), (3.5e-7, True), (2.5e-7, False)):
+        bad = copy.deepcopy(arrays)
+        bad["deep"]["x"][0, 5, 1] = -(0.5 + by)
+        c = _direct(plan, cert, bad)["direct_in_S"]
+        assert (c.violated == 1) is flagged, by
+        if flagged:
+            assert c.worst["t"] == 5 and c.min_slack == pytest.approx(-by, rel=1e-6)
+
+
+def test_direct_ultimate_bound_is_the_distance_of_x_minus_the_free_response_to_Z():
+    """x_t - A_0^(t - t_e) x_(t_e) leaves Z by ``by`` in its small side (|z_2| <= 1/10): slack -by, tolerance
+    1e-7 max(1, 2) = 2e-7; the free response starts at x_(t_e) (z = 0 there)."""
+    plan, cert, arrays, free = _direct_case()
+    c = _direct(plan, cert, arrays)["direct_ultimate_bound"]
+    z = arrays["deep"]["x"][0, 2:] - free
+    assert c.min_slack == pytest.approx(np.min([2 - np.abs(z[:, 0]), 0.1 - np.abs(z[:, 1])]), rel=1e-12)
+    assert c.min_slack == pytest.approx(0.05, rel=1e-9)  # z = (1.5, -0.05) at t = 5
+    for by, flagged in ((1e-3, True), (2.3e-7, True), (1.7e-7, False)):
+        bad = copy.deepcopy(arrays)
+        bad["deep"]["x"][0, 6, 1] = free[4, 1] + 0.1 + by
+        c = _direct(plan, cert, bad)["direct_ultimate_bound"]
+        assert (c.violated == 1) is flagged, by
+        if flagged:
+            assert c.worst["t"] == 6 and c.min_slack == pytest.approx(-by, rel=1e-6)
+    # A state far from A_0^k x_(t_e) + Z but inside S: only the ultimate bound is violated.
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["x"][0, 8] = [-2.9, 0.0]  # free[6] + z with z_1 = -2.9 - 0.03125 - ... < -2
+    made = _direct(plan, cert, bad)
+    assert made["direct_in_S"].violated == 0
+    u = made["direct_ultimate_bound"]
+    assert u.violated == 1 and u.worst["t"] == 8
+    assert u.min_slack == pytest.approx(2 - abs(-2.9 - free[6, 0]), rel=1e-12)
+
+
+def test_direct_linear_law_tolerance_is_1e_6_relative_to_max_1_u():
+    """u^m_t = K_0 x_t to 1e-6 max(1, |u^m_t|): at t = 3 |u^m| is about 1.6, at t = 7 about 0.12."""
+    plan, cert, arrays, _ = _direct_case()
+    um = arrays["deep"]["u_m"][0]
+    for t in (3, 7):
+        scale = max(1.0, abs(um[t, 0]))
+        assert bool(scale > 1.5) is (t == 3)
+        for frac, flagged in ((1.1, True), (0.9, False)):
+            bad = copy.deepcopy(arrays)
+            bad["deep"]["u_m"][0, t, 0] = um[t, 0] + frac * claims_mod.LAW_TOL * scale
+            c = _direct(plan, cert, bad)["direct_linear_law"]
+            assert (c.violated == 1) is flagged, (t, frac)
+        if flagged:
+            assert c.worst["t"] == t
