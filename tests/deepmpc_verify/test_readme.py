@@ -34,3 +34,13 @@ def test_the_readme_python_api_example_runs(tmp_path, monkeypatch, capsys):
     written = tmp_path / "results" / "wing-rock-small-api"
     assert (written / "certificate.json").read_text() == cert.to_json()
     assert (written / "report.html").exists()
+
+
+def test_the_readme_names_every_shipped_example_in_its_commands():
+    from deepmpc_verify.cli import EXAMPLES
+
+    text = README.read_text(encoding="utf-8")
+    commands = text.split("## Commands", 1)[1].split("\n## ", 1)[0]
+    line = commands.split("deepmpc-verify example [NAME]", 1)[1].split("deepmpc-verify schema", 1)[0]
+    named = re.findall(r"[a-z][a-z-]+[a-z]", line.split("(", 1)[1].split(")", 1)[0])
+    assert sorted(named) == sorted(EXAMPLES)
