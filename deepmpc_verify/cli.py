@@ -288,7 +288,7 @@ def _print_simulation(summary: dict, out: Path) -> None:
     if not console.is_terminal and "COLUMNS" not in os.environ:
         console = Console(width=160)  # a file or a pipe: no wrapping inside the cells at 80 columns
     console.print(table)
-    console.print(Text(f"results in {one_line(out)}/"))
+    console.print(Text(f"results in {one_line(out)}/"), soft_wrap=True)  # a path is never wrapped
 
 
 def cmd_certify(args) -> int:

@@ -138,6 +138,17 @@ def test_simulate_table_goes_to_stdout(capsys):
     assert "0.0500 ± 0.0020" in captured.out  # the tracking error beside |x|
 
 
+def test_the_results_path_is_one_line_on_a_narrow_terminal(capsys, monkeypatch):
+    """A long --out on a 40-column terminal: the table may wrap, the path line does not (users copy it)."""
+    monkeypatch.setenv("COLUMNS", "40")
+    summary = {"name": "plant", "controllers": {"tube": {
+        "runs": 1, "rms_state": 0.1, "rms_state_std": 0.0, "max_state_violation": 0.0, "max_input_violation": 0.0,
+        "retrainings_applied": 0}}}
+    out = Path("a") / ("long-folder-name-" * 4) / "out"
+    cli._print_simulation(summary, out)
+    assert capsys.readouterr().out.splitlines()[-1] == f"results in {out}/"
+
+
 # --------------------------------------------------------------------------- 2. an existing --out
 
 
