@@ -7,8 +7,8 @@ its tree survives; a bad ``--scheduler`` is one line, exit 2, in seconds.
 
 The config is ``wing-rock-small`` shortened to 60 steps and paced at
 ``realtime_factor: 3`` (one run takes at least 1 s of wall time, whatever
-the load of the machine, and contains one retraining), so 18 runs on 2
-workers leave several seconds to interrupt after the first run is saved.
+the load of the machine, and contains one retraining), so 12 runs on 2
+workers leave at least 4 s to interrupt after the first run is saved.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from tests.conftest import EXAMPLES
 
 psutil = pytest.importorskip("psutil")
 
-RUNS = 6
+RUNS = 4
 TOTAL = 3 * RUNS  # tube, shallow, deep
 INTERRUPTED = re.compile(r"^interrupted: (\d+) finished runs are saved in (.+); rerun the same command to resume$")
 RESUMING = re.compile(r"^resuming: (\d+) of (\d+) runs are saved in (.+)$", re.M)

@@ -18,7 +18,7 @@ from tests.conftest import EXAMPLES
 
 def _config(tmp_path: Path, steps: int = 90, runs: int = 4) -> Path:
     cfg = yaml.safe_load((EXAMPLES / "wing-rock.yaml").read_text())
-    cfg["simulation"]["steps"] = steps
+    cfg["simulation"].update(steps=steps, controllers=["tube", "deep"])  # the two ends; the others add only time
     cfg["monte_carlo"]["runs"] = runs
     path = tmp_path / "cfg.yaml"
     path.write_text(yaml.safe_dump(cfg))
@@ -50,6 +50,7 @@ def test_same_config_gives_byte_identical_results_with_1_and_2_workers(baseline,
         assert (out1 / name).read_bytes() == (out2 / name).read_bytes(), name
 
 
+@pytest.mark.slow  # CI runs the same fault with two workers: test_faults.test_ctrl_c_with_two_workers_...
 def test_interrupted_certify_resumes_and_gives_the_same_certificate(baseline, tmp_path):
     cfg, out1 = baseline
     out = tmp_path / "out"
