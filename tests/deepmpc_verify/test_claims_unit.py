@@ -47,6 +47,32 @@ def test_a_slack_within_the_tolerance_is_not_a_violation():
     assert c.violated == 0 and c.certified_violated == 0 and not c.defect
     assert c.min_slack == -5e-8 and c.worst["t"] == 1
     assert c.violating_runs == {}
+    # The bound itself: a slack of exactly -tol is within the tolerance (the test is slack < -tol).
+    tol = float(_tol(1.0))
+    c.add("deep", 1, [0, 1], [-tol, 0.5], tol)
+    assert c.violated == 0 and c.min_slack == -tol
+    c.add("deep", 2, [0], [np.nextafter(-tol, -1.0)], tol)
+    assert c.violated == 1
+
+
+def test_a_tie_keeps_the_first_worst_case():
+    """Equal minimal slacks in two runs: the worst case is the first one seen (a deterministic report)."""
+    c = _claim()
+    c.add("deep", 0, [0, 1], [0.5, 0.25], _tol(1.0))
+    c.add("deep", 1, [3, 4], [0.25, 0.75], _tol(1.0))
+    assert c.worst == {"controller": "deep", "run": 0, "t": 1, "certified_step": True}
+    c.add("tube", 0, [2], [0.25], _tol(1.0))
+    assert c.worst["controller"] == "deep" and c.per_controller["tube"]["min_slack"] == 0.25
+
+
+def test_run_count_is_the_simulated_runs_and_zero_for_a_controller_never_seen():
+    c = _claim()
+    assert c.run_count("deep") == 0 and c.violating_run_count("deep") == 0
+    c.note_runs("deep", 5)
+    c.add("deep", 7, [0], [1.0], _tol(1.0))  # more runs seen than noted: the larger count
+    assert c.run_count("deep") == 5
+    c.add("tube", 0, [0], [1.0], _tol(1.0))
+    assert c.run_count("tube") == 1
 
 
 def test_the_minimum_slack_and_worst_case_are_the_smallest_over_runs_and_controllers():
@@ -337,7 +363,7 @@ def _inject(plan, arrays, claim: str, t: int, by: float):
     elif claim == "first_input":
         a["u_m"][0, t, 0] = dz.u_max[0] + by - a["u_a"][0, t, 0]
     elif claim == "later_inputs":
-        a["mpc_inputs"][0, t, 3, 0] = -(ing.u_prime[0] + by)
+        a["mpc_inputs"][0, t, 1, 0] = -(ing.u_prime[0] + by)  # u^m_{t+1|t}, the first of the later inputs
     elif claim == "ua_bound":
         a["u_a"][0, t, 0] = ing.bounds.ua_max_i[0] + by
         a["u"][0, t, 0] = a["u_m"][0, t, 0] + a["u_a"][0, t, 0]
@@ -370,6 +396,36 @@ def test_each_per_step_claim_flags_an_injected_violation_with_its_exact_slack(re
         assert c.worst["run"] == 0 and c.worst["t"] == t and c.worst["controller"] == "deep"
 
 
+def test_later_inputs_leave_out_the_first_input_of_the_sequence(real_run):
+    """The first input u^m_{t|t} is bounded by first_input (|u^m + u^a| <= u_max), not by U': an excess of it
+    over U' alone is no later_inputs violation; the last input of the sequence is one."""
+    plan, cert, arrays = real_run
+    t = _late_step(plan, cert, arrays)
+    u_prime = plan.ingredients["deep"].u_prime[0]
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["mpc_inputs"][0, t, 0, 0] = u_prime + 1e-3
+    assert check_claims(plan, cert, bad)["later_inputs"].violated == 0
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["mpc_inputs"][0, t, -1, 0] = u_prime + 1e-3
+    c = check_claims(plan, cert, bad)["later_inputs"]
+    assert c.violated == 1 and c.min_slack == pytest.approx(-1e-3, rel=1e-9)
+
+
+def test_a_state_on_the_boundary_of_X_is_inside_for_the_disturbance_bound(real_run):
+    """The disturbance bound's step premise x_t in X is an exact comparison that includes the boundary: a
+    violation at a state exactly on it is certified, one a double outside is not."""
+    plan, cert, arrays = real_run
+    t = _late_step(plan, cert, arrays)
+    base = check_claims(plan, cert, arrays)["disturbance_bound"]
+    assert base.certified
+    for x1, certified_step in ((plan.dz.x_max[1], True), (np.nextafter(plan.dz.x_max[1], np.inf), False)):
+        bad = _inject(plan, arrays, "disturbance_bound", t, 1e-3)
+        bad["deep"]["x"][0, t, 1] = x1
+        c = check_claims(plan, cert, bad)["disturbance_bound"]
+        assert c.violated == 1 and c.worst["t"] == t
+        assert c.worst["certified_step"] is certified_step and c.certified_violated == int(certified_step)
+
+
 def test_x_in_X_is_checked_at_the_final_state_too(real_run):
     """x has T + 1 rows: the state after the last input is a state of the run."""
     plan, cert, arrays = real_run
@@ -394,7 +450,7 @@ def test_the_state_tolerance_is_relative_to_the_largest_state_bound(real_run):
 @pytest.mark.parametrize("which", ["x", "u"])
 def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_step(real_run, monkeypatch, which):
     """reference_in_X_r covers x^r_1 .. x^r_(N_g - 1), reference_in_U_r u^r_0 .. u^r_(N_g - 1): a reference that
-    leaves X_r at x^r_1 (or U_r at u^r_2) by 1e-3 is one violation at that step with slack -1e-3."""
+    leaves X_r at x^r_3 (or U_r at u^r_2) by 1e-3 is one violation at that step with slack -1e-3."""
     import dataclasses
 
     plan, cert, arrays = real_run
@@ -402,14 +458,16 @@ def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_s
     gov = plan.sets("deep", 0)
     x, u = ref.x.copy(), ref.u.copy()
     if which == "x":
-        x[1, 0] = gov.hi[0] + 1e-3
+        x[3, 0] = gov.hi[0] + 1e-3
+        x[0, 0] = gov.hi[0] + 1.0  # the claim is for t >= 1: the governor does not constrain x^r_0
     else:
         u[2, 0] = -(gov.u_r[0] + 1e-3)
     bad = dataclasses.replace(ref, x=x, u=u)
     monkeypatch.setattr(plan, "reference", lambda name, run: bad)
     c = check_claims(plan, cert, arrays)["reference_in_X_r" if which == "x" else "reference_in_U_r"]
-    assert c.violated == 1 and c.worst["t"] == (1 if which == "x" else 2)
+    assert c.violated == 1 and c.worst["t"] == (3 if which == "x" else 2)
     assert c.min_slack == pytest.approx(-1e-3, rel=1e-9)
+    assert c.checked == (ref.horizon - 1 if which == "x" else ref.horizon)
 
 
 def test_lemma2_i_flags_a_terminal_state_outside_X_f_at_a_step_with_V_at_most_c(real_run):
@@ -495,15 +553,17 @@ def test_direct_entries_is_the_first_step_from_N_g_with_the_state_in_S_before_th
 
 @pytest.fixture(scope="module")
 def two_input_run():
-    """A 3-state, 2-input chain (tests/deepmpc_verify/test_experiment.py) with u_max = (1.5, 3): the input
-    claims' tolerance is 1e-7 max(1, 3) = 3e-7, and a slack is the minimum over both inputs."""
+    """A 3-state, 2-input chain (tests/deepmpc_verify/test_experiment.py) with bounds that differ per input,
+    u_max = (1.5, 6) and W_bar = (0.2, 1.2): each claim's tolerance is 1e-7 max(1, largest bound), and a
+    slack is the minimum over both inputs."""
     import yaml
 
     import deepmpc_verify as dv
     from tests.deepmpc_verify.test_experiment import multi_input_config
 
     cfg = yaml.safe_load(multi_input_config(EXAMPLES / "wing-rock.yaml", 3))
-    cfg["constraints"]["u_max"] = [1.5, 3.0]
+    cfg["constraints"]["u_max"] = [1.5, 6.0]
+    cfg["adaptive"]["W_bar"] = [0.2, 1.2]
     cfg["simulation"].update(steps=120, controllers=["deep"])
     plan = dv.design(cfg)
     cert = dv.prove(plan).data
@@ -511,25 +571,36 @@ def two_input_run():
     return plan, cert, arrays
 
 
-@pytest.mark.parametrize("claim", ["u_in_U", "first_input", "later_inputs"])
+def _two_input_bound(plan, claim):
+    """The per-input bound of ``claim`` and the scale of its tolerance."""
+    dz, ing = plan.dz, plan.ingredients["deep"]
+    bound = {"u_in_U": dz.u_max, "first_input": dz.u_max, "later_inputs": ing.u_prime,
+             "ua_bound": ing.bounds.ua_max_i, "K_column_norms": dz.W_bar}[claim]
+    scale = 1.0 if claim == "ua_bound" else max(1.0, bound.max())  # ua_bound: a tolerance of 1e-7
+    return bound, scale
+
+
+@pytest.mark.parametrize("claim", ["u_in_U", "first_input", "later_inputs", "ua_bound", "K_column_norms"])
 @pytest.mark.parametrize("i", [0, 1])
-def test_input_claims_take_the_worst_input_and_the_largest_bound_as_scale(two_input_run, claim, i):
+def test_per_input_claims_take_the_worst_input_and_the_largest_bound_as_scale(two_input_run, claim, i):
     plan, cert, arrays = two_input_run
-    dz = plan.dz
-    bound = plan.ingredients["deep"].u_prime if claim == "later_inputs" else dz.u_max
-    assert list(dz.u_max) == [1.5, 3.0] and bound.max() >= 2 * bound.min() and bound.max() > 2
-    scale = max(1.0, bound.max())
+    bound, scale = _two_input_bound(plan, claim)
+    assert bound[1] > 1.15 * max(1.0, bound[0])  # so that the scale of the largest bound is seen
     assert check_claims(plan, cert, arrays)[claim].violated == 0
     t = 50
     for by, flagged in ((1e-3, True), (1.1e-7 * scale, True), (0.9e-7 * scale, False)):
         bad = copy.deepcopy(arrays)
         a = bad["deep"]
         if claim == "u_in_U":
-            a["u"][0, t, i] = dz.u_max[i] + by
+            a["u"][0, t, i] = bound[i] + by
+        elif claim == "first_input":
+            a["u_m"][0, t, i] = -(bound[i] + by) - a["u_a"][0, t, i]
         elif claim == "later_inputs":
             a["mpc_inputs"][0, t, 2, i] = bound[i] + by
+        elif claim == "ua_bound":
+            a["u_a"][0, t, i] = -(bound[i] + by)
         else:
-            a["u_m"][0, t, i] = -(dz.u_max[i] + by) - a["u_a"][0, t, i]
+            a["K_norms"][0, t, i] = bound[i] + by
         c = check_claims(plan, cert, bad)[claim]
         assert (c.violated == 1) is flagged, (claim, i, by)
         if flagged:
