@@ -470,6 +470,26 @@ def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_s
     assert c.checked == (ref.horizon - 1 if which == "x" else ref.horizon)
 
 
+@pytest.mark.parametrize("which", ["x", "u"])
+def test_the_reference_claims_have_a_tolerance_of_1e_6(real_run, monkeypatch, which):
+    """The governor's QP meets its constraints to about 1e-8: 0.9e-6 outside its set is within the claims'
+    absolute tolerance of 1e-6, 1.1e-6 is not."""
+    import dataclasses
+
+    plan, cert, arrays = real_run
+    ref, gov = plan.reference("deep", 0), plan.sets("deep", 0)
+    for by, flagged in ((1.1e-6, True), (0.9e-6, False)):
+        x, u = ref.x.copy(), ref.u.copy()
+        if which == "x":
+            x[2, 1] = gov.lo[1] - by
+        else:
+            u[4, 0] = gov.u_r[0] + by
+        bad = dataclasses.replace(ref, x=x, u=u)
+        monkeypatch.setattr(plan, "reference", lambda name, run: bad)
+        c = check_claims(plan, cert, arrays)["reference_in_X_r" if which == "x" else "reference_in_U_r"]
+        assert (c.violated == 1) is flagged, by
+
+
 def test_lemma2_i_flags_a_terminal_state_outside_X_f_at_a_step_with_V_at_most_c(real_run):
     """Lemma 2 (i): where V_m(x_t) <= c, c_f(x_{t+N|t} - x^r_{t+N}) <= alpha. A terminal prediction with
     c_f = alpha + 1e-4 there is one violation with slack -1e-4; the same at a step with V_m(x_t) > c is not checked."""
@@ -716,3 +736,26 @@ def test_direct_linear_law_tolerance_is_1e_6_relative_to_max_1_u():
             assert (c.violated == 1) is flagged, (t, frac)
         if flagged:
             assert c.worst["t"] == t
+
+
+@pytest.mark.parametrize("N", [1, 2])
+def test_later_inputs_exist_from_a_horizon_of_two(N):
+    """With N = 1 the MPC has no later input (nothing to check, no error); with N = 2 every step has one."""
+    import yaml
+
+    import deepmpc_verify as dv
+
+    cfg = yaml.safe_load((EXAMPLES / "wing-rock-small.yaml").read_text())
+    cfg["mpc"]["horizon"] = N
+    cfg["simulation"].update(steps=60, controllers=["tube"])
+    plan = dv.design(cfg)
+    cert = dv.prove(plan).data
+    arrays = dv.simulate(plan, runs=1, workers=1).arrays
+    assert arrays["tube"]["mpc_inputs"].shape == (1, 60, N, 1)
+    c = check_claims(plan, cert, arrays)["later_inputs"]
+    assert c.checked == (0 if N == 1 else 60) and c.violated == 0
+    if N == 2:
+        bad = copy.deepcopy(arrays)
+        bad["tube"]["mpc_inputs"][0, 7, 1, 0] = plan.ingredients["tube"].u_prime[0] + 1e-3
+        c = check_claims(plan, cert, bad)["later_inputs"]
+        assert c.violated == 1 and c.worst["t"] == 7
