@@ -273,6 +273,9 @@ def test_only_steps_from_N_g_with_V_at_most_c_are_checked(monkeypatch):
     # Proposition 1 (ii) at t = 2, 4 (V_t <= c_bar): 0.5 -> 20 violates.
     assert c["proposition1_ii"].checked == 2 and c["proposition1_ii"].violated == 1
     assert c["proposition1_ii"].min_slack == pytest.approx(-19.0) and c["proposition1_ii"].worst["t"] == 2
+    # V_t = c exactly is in X_c(0): checked.
+    c = _lemma_run([0.1, 11.0, C_LVL, 0.5, 0.3], [0.0] * 5, monkeypatch=monkeypatch)  # t = 2, 3 of [1, 4)
+    assert c["lemma_stability_iv"].checked == 2 and c["proposition1_i"].checked == 2
 
 
 # --------------------------------------------------------------------------- check_claims end to end
@@ -468,6 +471,12 @@ def test_the_reference_claims_flag_a_reference_outside_its_sets_from_its_first_s
     assert c.violated == 1 and c.worst["t"] == (3 if which == "x" else 2)
     assert c.min_slack == pytest.approx(-1e-3, rel=1e-9)
     assert c.checked == (ref.horizon - 1 if which == "x" else ref.horizon)
+    if which == "u":  # u^r_0 is an input of the plan: checked
+        u[2, 0] = 0.0
+        u[0, 0] = gov.u_r[0] + 1e-3
+        bad = dataclasses.replace(ref, x=x, u=u)
+        c = check_claims(plan, cert, arrays)["reference_in_U_r"]
+        assert c.violated == 1 and c.worst["t"] == 0
 
 
 @pytest.mark.parametrize("which", ["x", "u"])
@@ -643,6 +652,74 @@ def test_the_reference_input_claim_takes_the_worst_input(two_input_run, monkeypa
 
 # --------------------------------------------------------------------------- the direct route's claims, hand-made
 
+def _direct_case_general():
+    """Two runs of a 2-state, 2-input plant with asymmetric S = {-1 <= x_1 <= 3, -0.4 <= x_2 <= 0.5} and
+    Z = {-1 <= z_1 <= 2, -0.05 <= z_2 <= 0.1}, entering S at different states (t_e = 2 and 3)."""
+    A0 = np.diag([0.5, 0.25])
+    K0 = np.array([[-1.0, -2.0], [4.0, 10.0]])
+    T = 6
+    x = np.zeros((2, T + 1, 2))
+    x[:, :2] = 9.0
+    x[1, 2] = 9.0
+    z = [np.array([[0.0, 0.0], [0.4, 0.09], [-0.9, -0.04], [0.0, 0.0], [1.99, 0.0]]),
+         np.array([[0.0, 0.0], [-0.6, 0.09], [1.9, -0.04], [0.5, 0.0]])]
+    frees = []
+    for run, (te, x_te) in enumerate([(2, [2.5, 0.45]), (3, [-0.5, -0.3])]):
+        free = [np.array(x_te)]
+        for _ in range(T - te):
+            free.append(A0 @ free[-1])
+        frees.append(np.array(free))
+        x[run, te:] = frees[-1] + z[run]
+    um = np.einsum("rti,ji->rtj", x[:, :T], K0)
+    rows = [[1, 0], [-1, 0], [0, 1], [0, -1]]
+    cert = {"controller": "deep", "conditions": {"direct_invariance": {"verdict": "certified"}},
+            "bounds": {"h_bound": {"assumed": False}},
+            "sets": {"direct": {"S": {"A": rows, "b": [3.0, 1.0, 0.5, 0.4], "proven": True},
+                                "Z": {"A": rows, "b": [2.0, 1.0, 0.1, 0.05], "proven": True},
+                                "A_0": A0.tolist(), "K_0": K0.tolist()}}}
+    plan = SimpleNamespace(reference=lambda name, run: SimpleNamespace(horizon=2))
+    return plan, cert, {"deep": {"x": x, "u_m": um}}, frees
+
+
+def test_the_direct_claims_on_asymmetric_sets_two_runs_and_two_inputs():
+    """Each slack against its hand value: the sets are not symmetric (so g - F x is not g + F x in disguise),
+    the runs enter at different states (each run's free response starts at its own x_(t_e)), and the
+    linear law's gap and scale are the largest over both inputs."""
+    plan, cert, arrays, frees = _direct_case_general()
+    made = _direct(plan, cert, arrays)
+    for c in made.values():
+        assert c.violated == 0 and c.run_count("deep") == 2, c.name
+    x = arrays["deep"]["x"]
+    S_slack = min(np.min([3 - x[r, te:, 0], x[r, te:, 0] + 1, 0.5 - x[r, te:, 1], x[r, te:, 1] + 0.4])
+                  for r, te in ((0, 2), (1, 3)))
+    assert made["direct_in_S"].min_slack == pytest.approx(S_slack, rel=1e-12)
+    assert made["direct_in_S"].checked == 5 + 4
+    # z = x - free: the smallest margin is 0.01 (z = 1.99 -> 2, z = 0.09 -> 0.1, z = -0.04 -> -0.05).
+    assert made["direct_ultimate_bound"].min_slack == pytest.approx(0.01, rel=1e-9)
+    # Past the lower side of S in x_2 by 1e-3 at t = 4 of run 1; past Z's lower side in z_2 at t = 5 of run 0.
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["x"][1, 4, 1] = -0.4 - 1e-3
+    c = _direct(plan, cert, bad)["direct_in_S"]
+    assert c.violated == 1 and c.worst == {"controller": "deep", "run": 1, "t": 4, "certified_step": True}
+    assert c.min_slack == pytest.approx(-1e-3, rel=1e-6)
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["x"][0, 5, 1] = frees[0][3, 1] - 0.05 - 1e-3
+    c = _direct(plan, cert, bad)["direct_ultimate_bound"]
+    assert c.violated == 1 and c.worst["run"] == 0 and c.worst["t"] == 5
+    assert c.min_slack == pytest.approx(-1e-3, rel=1e-6)
+    # The law: a gap of 1.1e-6 max(1, max_i |u^m_i|) in either input is flagged, 0.9e-6 of it is not.
+    um = arrays["deep"]["u_m"]
+    t = 3
+    scale = max(1.0, np.abs(um[0, t]).max())
+    assert np.abs(um[0, t]).max() > 1.2 * max(1.0, np.abs(um[0, t]).min())
+    for i in (0, 1):
+        for frac, flagged in ((1.1, True), (0.9, False)):
+            bad = copy.deepcopy(arrays)
+            bad["deep"]["u_m"][0, t, i] += frac * 1e-6 * scale
+            c = _direct(plan, cert, bad)["direct_linear_law"]
+            assert (c.violated == 1) is flagged, (i, frac)
+
+
 def _direct_case():
     """A 2-state, 1-input run entering the box S = {|x_1| <= 3, |x_2| <= 1/2} at t_e = 2 = N_g, with
     x_t = A_0^(t - 2) x_2 + z_t for z_t in Z = {|z_1| <= 2, |z_2| <= 1/10} and u^m_t = K_0 x_t exactly."""
@@ -731,7 +808,7 @@ def test_direct_linear_law_tolerance_is_1e_6_relative_to_max_1_u():
         assert bool(scale > 1.5) is (t == 3)
         for frac, flagged in ((1.1, True), (0.9, False)):
             bad = copy.deepcopy(arrays)
-            bad["deep"]["u_m"][0, t, 0] = um[t, 0] + frac * claims_mod.LAW_TOL * scale
+            bad["deep"]["u_m"][0, t, 0] = um[t, 0] + frac * 1e-6 * scale
             c = _direct(plan, cert, bad)["direct_linear_law"]
             assert (c.violated == 1) is flagged, (t, frac)
         if flagged:
