@@ -51,15 +51,35 @@ def test_bad_config_exits_2_with_one_line(path, tmp_path, capsys):
     assert elapsed < HANG_S  # refused at validation, before any work
 
 
+#: Runs ``certify`` on each path given, in this one fresh interpreter (one import, not one per file), and
+#: prints one JSON line per path: the exit code, stdout and stderr of that command.
+_DRIVER = """
+import contextlib, io, json, sys
+from deepmpc_verify.cli import main
+for path, out in zip(sys.argv[1::2], sys.argv[2::2]):
+    o, e = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(o), contextlib.redirect_stderr(e):
+        code = main(["certify", path, "--out", out])
+    print(json.dumps({"path": path, "code": code, "out": o.getvalue(), "err": e.getvalue()}), flush=True)
+"""
+
+
 def test_nothing_from_a_config_runs_as_code(tmp_path):
-    """The injection files would create /tmp/pwned if anything evaluated them."""
+    """The injection files would create /tmp/pwned if anything evaluated them: the CLI in a fresh process."""
+    import json
+
     marker = Path("/tmp/pwned")
     marker.unlink(missing_ok=True)
-    for path in CORPUS:
-        if "inject" in path.stem or "tag" in path.stem:
-            proc = subprocess.run([sys.executable, "-m", "deepmpc_verify.cli", "certify", str(path), "--out", str(tmp_path / path.stem)],
-                                  capture_output=True, text=True, timeout=120)
-            assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    paths = [p for p in CORPUS if "inject" in p.stem or "tag" in p.stem]
+    assert len(paths) >= 10
+    args = [a for p in paths for a in (str(p), str(tmp_path / p.stem))]
+    proc = subprocess.run([sys.executable, "-c", _DRIVER, *args], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    results = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert [r["path"] for r in results] == [str(p) for p in paths]
+    for r, p in zip(results, paths):
+        assert r["code"] == 2 and r["out"] == "" and len(r["err"].strip().splitlines()) == 1, r
+        assert _expect(p) in r["err"] and not (tmp_path / p.stem).exists()
     assert not marker.exists()
 
 
