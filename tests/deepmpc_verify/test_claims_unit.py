@@ -266,6 +266,68 @@ def test_lemma3_i_uses_the_predicted_value_and_the_stage_cost(monkeypatch):
     assert i.min_slack == pytest.approx(-0.3, abs=1e-15) and i.worst["t"] == 2
 
 
+def test_lemma3_i_solves_at_the_predicted_state_with_the_next_adaptive_input_and_charges_the_stage_cost(monkeypatch):
+    """V_hat(x_{t+1|t}) is the MPC solved at time t + 1 from the predicted state with u^a_{t+1}, and the
+    slack is -c_s(x_t, u^m_t) - (V_hat - V_t) with c_s = x^T Q x + u^T R u (Q = 2, R = 3 here)."""
+    T = 5
+    V = np.array([5.0, 4.0, 3.0, 2.0, 1.0])
+    x = np.array([[0.0], [0.1], [0.2], [-0.3], [0.4], [0.0]])
+    um = np.array([[0.0], [0.5], [-0.25], [0.125], [0.0]])
+    ua = np.array([[0.0], [0.01], [0.02], [0.03], [0.04]])
+    pred = np.array([[0.0], [1.5], [2.5], [3.5], [0.0]])
+    calls = []
+
+    class Recording:
+        def solve(self, t, x0, u_a):
+            calls.append((t, float(x0[0]), float(u_a[0])))
+            return SimpleNamespace(value=0.5 * t)
+
+    arr = {"x": x[None], "u_a": ua[None], "u_m": um[None], "h": np.zeros((1, T, 1)), "V": V[None],
+           "predicted_next": pred[None]}
+    plan = SimpleNamespace(dz=SimpleNamespace(Q=2 * np.eye(1), R=3 * np.eye(1), prior=_Prior()))
+    monkeypatch.setattr(claims_mod, "make_mpc", lambda plan, name, run: Recording())
+    made = {n: Claim(n, n, [("premise", True)]) for n in
+            ("lemma_stability_i", "lemma_stability_iv", "proposition1_i", "proposition1_ii")}
+    claims_mod._lemma_claims(plan, "deep", made, 0, arr, C_LVL, GAMMA, C3, C1, C2, CBAR, NG, np.ones(T + 1, bool))
+    assert calls == [(2, 1.5, 0.02), (3, 2.5, 0.03), (4, 3.5, 0.04)]  # t = 1, 2, 3
+    t = np.array([1, 2, 3])
+    cs = 2 * x[t, 0] ** 2 + 3 * um[t, 0] ** 2
+    slack = -cs - (0.5 * (t + 1) - V[t])
+    c = made["lemma_stability_i"]
+    assert c.checked == 3 and c.min_slack == pytest.approx(slack.min(), rel=1e-12)
+    assert c.worst["t"] == int(t[np.argmin(slack)])
+
+
+def test_lemma3_iv_needs_both_gamma_and_c3(monkeypatch):
+    """Without a sound gamma or c3 there is no right side: Lemma 3 (iv) is not checked (and nothing fails)."""
+    T = 5
+    arr = {"x": np.zeros((1, T + 1, 1)), "u_a": np.zeros((1, T, 1)), "u_m": np.zeros((1, T, 1)),
+           "h": np.zeros((1, T, 1)), "V": np.array(V_JUMP)[None], "predicted_next": np.zeros((1, T, 1))}
+    plan = SimpleNamespace(dz=SimpleNamespace(Q=np.eye(1), R=np.eye(1), prior=_Prior()))
+    monkeypatch.setattr(claims_mod, "make_mpc", lambda plan, name, run: _MPC({k: 0.0 for k in range(T + 1)}))
+    for gamma, c3 in ((None, C3), (GAMMA, None)):
+        made = {n: Claim(n, n, [("premise", True)]) for n in
+                ("lemma_stability_i", "lemma_stability_iv", "proposition1_i", "proposition1_ii")}
+        claims_mod._lemma_claims(plan, "deep", made, 0, arr, C_LVL, gamma, c3, C1, C2, CBAR, NG, np.ones(T + 1, bool))
+        assert made["lemma_stability_iv"].checked == 0 and made["lemma_stability_i"].checked == 3
+
+
+def test_one_step_in_X_c_is_checked(monkeypatch):
+    c = _lemma_run([20.0, 20.0, 0.5, 20.0], [0.0] * 4, monkeypatch=monkeypatch)  # t in [1, 3): V_t <= c at t = 2
+    assert c["lemma_stability_iv"].checked == 1 and c["proposition1_ii"].checked == 1
+
+
+def test_proposition1_tolerances_scale_with_the_larger_of_V_and_c_bar(monkeypatch):
+    """Proposition 1 (i) at V_t = 5 (> c_bar = 1): tolerance 5e-7, so 4e-7 past the bound holds and 6e-7 does
+    not; Proposition 1 (ii) includes V_t = c_bar exactly."""
+    # rhs = (c1/c2)(c_bar - V_t) = -2 at V_t = 5: V_{t+1} = 3 is on the bound.
+    for by, flagged in ((4e-7, False), (6e-7, True)):
+        p = _lemma_run([0.0, 5.0, 3.0 + by, 0.0], [0.0] * 4, monkeypatch=monkeypatch)["proposition1_i"]
+        assert (p.violated == 1) is flagged, by
+    p = _lemma_run([0.0, CBAR, 0.5, 0.25, 0.0], [0.0] * 5, monkeypatch=monkeypatch)["proposition1_ii"]
+    assert p.checked == 3
+
+
 def test_only_steps_from_N_g_with_V_at_most_c_are_checked(monkeypatch):
     c = _lemma_run([0.1, 11.0, 0.5, 20.0, 0.3, 0.2], [0.0] * 6, monkeypatch=monkeypatch)
     # t in [1, 5): V_t <= 10 at t = 2, 4.
@@ -299,6 +361,21 @@ def _late_step(plan, cert, arrays):
     t = Ng + 40
     assert V[t] <= cbar and V.size > t + 2
     return t
+
+
+def test_check_claims_counts_the_simulated_runs_and_stops_at_a_divergence(real_run):
+    """One simulated run: every claim counts one run. A run that diverges (NaN from step t on) is checked up
+    to its last finite step."""
+    plan, cert, arrays = real_run
+    claims = check_claims(plan, cert, arrays)
+    for name, c in claims.items():
+        if "deep" in c.per_controller:
+            assert c.run_count("deep") == 1, name
+    T = arrays["deep"]["u"].shape[1]
+    bad = copy.deepcopy(arrays)
+    bad["deep"]["x"][0, 100:] = np.nan
+    c = check_claims(plan, cert, bad)["x_in_X"]
+    assert c.checked == 100 and c.violated == 0 and claims["x_in_X"].checked == T + 1
 
 
 def test_the_real_run_keeps_every_lemma_claim(real_run):
