@@ -43,7 +43,11 @@ DEFAULT_TESTS = {
     "certificates/terminal.py": ["tests/certificates/test_terminal.py", "tests/certificates/test_interval_edges.py"],
     "certificates/rounding.py": ["tests/certificates/test_rounding.py"],
     "certificates/exact.py": ["tests/certificates/test_exact.py"],
-    "certificates/verified.py": ["tests/certificates/test_verified.py", "tests/certificates/test_verified_core.py"],
+    "certificates/verified.py": [
+        "tests/certificates/test_verified.py",
+        "tests/certificates/test_verified_core.py",
+        "tests/certificates/test_verified_mutants.py",
+    ],
     "deepmpc_verify/claims.py": [
         "tests/deepmpc_verify/test_claims_unit.py",
         "tests/deepmpc_verify/test_soundness_regressions.py",
