@@ -378,6 +378,30 @@ def test_check_claims_counts_the_simulated_runs_and_stops_at_a_divergence(real_r
     assert c.checked == 100 and c.violated == 0 and claims["x_in_X"].checked == T + 1
 
 
+def test_x_in_X_is_certified_from_the_first_step_from_N_g_with_V_at_most_c(real_run):
+    """The step premise of x_in_X: V_m(x_s) <= c at some N_g <= s <= t. With V above c everywhere except
+    V_(N_g) = c exactly (and a small V before N_g, which does not count), the certified steps are t >= N_g; a
+    controller other than the certified one has none."""
+    plan, cert, arrays = real_run
+    c_lvl = cert["constants"]["c"]["sound"]
+    Ng = plan.reference("deep", 0).horizon
+    T = arrays["deep"]["u"].shape[1]
+    assert check_claims(plan, cert, arrays)["x_in_X"].certified
+    bad = copy.deepcopy(arrays)
+    V = bad["deep"]["V"][0]
+    V[:] = 2 * c_lvl
+    V[Ng] = c_lvl
+    V[Ng - 5] = 0.0
+    c = check_claims(plan, cert, bad)["x_in_X"]
+    assert c.checked == T + 1 and c.certified_steps == T + 1 - Ng
+    V[Ng] = np.nextafter(c_lvl, np.inf)  # one double above c: never in X_c(0) after N_g
+    V[Ng + 7] = c_lvl
+    assert check_claims(plan, cert, bad)["x_in_X"].certified_steps == T + 1 - (Ng + 7)
+    other = copy.deepcopy(cert)
+    other["controller"] = "tube"
+    assert check_claims(plan, other, arrays)["x_in_X"].certified_steps == 0
+
+
 def test_the_real_run_keeps_every_lemma_claim(real_run):
     plan, cert, arrays = real_run
     claims = check_claims(plan, cert, arrays)
