@@ -320,3 +320,67 @@ def test_dyadic_eigenvalue_bounds_with_the_rounding_on_the_unsafe_side():
     u, low = lambda_max_upper_dyadic(M), lambda_min_lower_dyadic(M)
     assert _is_smallest_float_above(u, -1 + t)
     assert Fraction(low) <= -3 and low >= _next_down(-3.0)  # r = sqrt(5) 2^-60 > 0: one ulp below -3
+
+
+# ---------------------------------------------------------------------------- lambda_max_upper: the first step rounds up (82)
+
+
+def _float_up_exact(q: Fraction) -> float:
+    f = float(q)
+    return _next_up(f) if Fraction(f) < q else f
+
+
+def test_lambda_max_upper_returns_the_exact_value_when_it_is_a_float_one_step_up():
+    """M = K J + (c - n K) I + t I (n = 16, K = 1 + k/1024, c = K): exactly lambda_max = c + t (eigenvector ones).
+
+    ``t`` (below half an ulp of the diagonal, so the floats of M are
+    ``K J + (c - n K) I``) puts ``lambda_max = T`` where the float eigenvalue of
+    this LAPACK misses it by about 1e-15 |M|: ``T`` = the smallest float
+    >= ``lam + 1e-15 |M|``.  ``T`` itself is provable (``T I - M`` is PSD and
+    singular) and is the tightest bound there is; the next step (1e-12) is 1000
+    times looser.
+    """
+    n = 16
+    for k in range(1, 1024):
+        K = 1.0 + k / 1024.0
+        c = K
+        F = K * np.ones((n, n)) + (c - n * K) * np.eye(n)  # every entry exact (K has 11 bits)
+        lam = float(np.linalg.eigvalsh(0.5 * (F + F.T)).max())
+        scale = max(abs(lam), float(np.abs(F).max()))
+        x = Fraction(lam) + Fraction(1e-15 * scale)
+        T = _float_up_exact(x)
+        t = Fraction(T) - Fraction(c)
+        half_ulp = Fraction(math.ulp(float(abs(F[0, 0])))) * Fraction(49, 100)
+        if Fraction(T) > Fraction(lam) and abs(t) < half_ulp and Fraction(T) != x:
+            break
+    else:
+        pytest.skip("no K found where this LAPACK's float eigenvalue misses by about 1e-15 |M|")
+    M = np.empty((n, n), dtype=object)
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = Fraction(F[i, j]) + (t if i == j else 0)
+    assert np.array_equal(np.array([[float(v) for v in r] for r in M]), F)  # the floats are F
+    assert all(sum(M[i, j] for j in range(n)) == Fraction(T) for i in range(n))  # M 1 = T 1
+    E, _ = mp.eigsy(_mp(M))  # the rest: T - n K
+    assert abs(max(E[i] for i in range(n)) - mp.mpf(T)) <= mp.mpf(10) ** -40
+    u = lambda_max_upper(M)
+    assert Fraction(u) >= Fraction(T)
+    assert u - T <= 1e-14 * scale  # here u == T exactly
+
+
+def test_eigenvalue_bounds_when_the_float_eigenvalue_is_exactly_zero_but_the_exact_one_is_not():
+    """M = [[1 - t, 1, 0], [1, 1, 0], [0, 0, 0]], t = 2^-60: floats give eigenvalues 0, 0, 2 exactly.
+
+    Exactly: the 2x2 block has determinant -t, so lambda_min = ((2 - t) - sqrt((2 - t)^2 + 4 t)) / 2 < 0.
+    The step must be relative to the size of M (1), not to its smallest entry (0).
+    """
+    t = Fraction(1, 2**60)
+    M = np.array([[1 - t, Fraction(1), Fraction(0)], [Fraction(1), Fraction(1), Fraction(0)],
+                  [Fraction(0), Fraction(0), Fraction(0)]], dtype=object)
+    tr = mp.mpf(2) - mp.mpf(1) / 2**60
+    lmin = (tr - mp.sqrt(tr * tr + mp.mpf(4) / 2**60)) / 2
+    assert lmin < 0
+    low = lambda_min_lower(M)
+    assert mp.mpf(low) <= lmin and low >= -1e-14
+    u = lambda_max_upper(-M)  # lambda_max(-M) = -lmin > 0
+    assert mp.mpf(u) >= -lmin and u <= 1e-14
