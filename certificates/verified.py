@@ -167,7 +167,8 @@ def level_in_ellipsoid(P: Any, S: Any, alpha: float) -> float:
 
     The candidate is ``alpha / lambda_max(P^{-1/2} S P^{-1/2})`` in floats,
     moved down until ``alpha P - c S >= 0`` is proven exactly.  ``alpha =
-    inf`` gives ``inf``; ``alpha <= 0`` gives 0.
+    inf`` gives ``inf``; ``alpha <= 0`` gives 0; ``S <= 0`` (proven exactly)
+    gives ``inf``.
     """
     if math.isinf(alpha) and alpha > 0:
         return math.inf
@@ -179,9 +180,17 @@ def level_in_ellipsoid(P: Any, S: Any, alpha: float) -> float:
     Li = np.linalg.inv(L)
     lam = float(np.linalg.eigvalsh(Li @ Sf @ Li.T).max())
     if lam <= 0:
-        return math.inf
+        if exact_psd(-Sr).holds:
+            return math.inf  # S <= 0 exactly: {x^T S x <= alpha} is the whole space
+        # S > 0 somewhere below the float resolution (e.g. 1e-400, or underflow in Li S Li^T):
+        # lambda_max(P^-1 S) <= lambda_max(S) / lambda_min(P), both proven.
+        lp = lambda_min_lower(Pr)
+        if not lp > 0:
+            raise ProofFailed("P is not proven positive definite")
+        lam = lambda_max_upper(Sr) / lp  # may underflow to 0: the candidate is then the largest float
     aq = Fraction(float(alpha))
-    c0 = float(alpha) / lam
+    big = float(np.finfo(float).max)
+    c0 = min(float(alpha) / lam, big) if lam > 0 else big
     for step in _STEPS:
         c = float_down(Fraction(c0) * (1 - Fraction(step)))
         if c > 0 and exact_psd(Pr * aq - Sr * Fraction(c)).holds:

@@ -9,6 +9,7 @@ deficiency, ill-conditioning, forced fallbacks.
 from __future__ import annotations
 
 import math
+import sys
 from fractions import Fraction
 
 import mpmath as mp
@@ -384,3 +385,37 @@ def test_eigenvalue_bounds_when_the_float_eigenvalue_is_exactly_zero_but_the_exa
     assert mp.mpf(low) <= lmin and low >= -1e-14
     u = lambda_max_upper(-M)  # lambda_max(-M) = -lmin > 0
     assert mp.mpf(u) >= -lmin and u <= 1e-14
+
+
+# ---------------------------------------------------------------------------- bug: level_in_ellipsoid returned inf unproven
+
+
+@pytest.mark.parametrize("P,S", [
+    (np.eye(1), np.array([[Fraction(1, 10**400)]], dtype=object)),  # S > 0 exactly, 0 in floats
+    (1e300 * np.eye(2), np.diag([0.0, 5e-324])),  # P^-1/2 S P^-1/2 underflows to 0 in floats
+])
+def test_ellipsoid_level_is_finite_when_S_is_positive_below_the_float_range(P, S):
+    """Exactly c* = alpha / lambda_max(P^-1 S) is 1e400 resp. 2e623: finite, above every float.
+
+    The level must be finite (inf would claim the whole space is inside {x^T S x <= alpha});
+    the largest valid float is the largest finite float.  (Before the fix: inf, unproven.)
+    """
+    c = level_in_ellipsoid(P, S, 1.0)
+    assert c == sys.float_info.max
+    # exact check of alpha P - c S >= 0 on the diagonal matrices
+    Pq = [Fraction(float(P[i, i])) for i in range(P.shape[0])]
+    Sq = [Fraction(S[i, i]) if isinstance(S[i, i], Fraction) else Fraction(float(S[i, i])) for i in range(P.shape[0])]
+    assert all(p - Fraction(c) * q >= 0 for p, q in zip(Pq, Sq))
+
+
+def test_ellipsoid_level_is_inf_only_for_S_negative_semidefinite():
+    assert level_in_ellipsoid(np.eye(2), -np.eye(2), 1.0) == math.inf
+    assert level_in_ellipsoid(np.eye(2), np.zeros((2, 2)), 1.0) == math.inf
+    assert level_in_ellipsoid(np.eye(2), np.diag([-1.0, 0.0]), 1.0) == math.inf
+    # S with a positive eigenvalue 2^-52 / 2 (approximately) that floats resolve: finite, within 1e-12
+    e = 2.0**-52
+    S = np.array([[-1 + e, -1.0], [-1.0, -1.0]])
+    c = level_in_ellipsoid(np.eye(2), S, 1.0)
+    E, _ = mp.eigsy(_mp(S))
+    ref = 1 / max(E[i] for i in range(2))
+    assert mp.mpf(c) <= ref and (ref - mp.mpf(c)) / ref < 1e-12
