@@ -182,6 +182,8 @@ def test_dyadic_of_sympy_rationals_and_duck_types():
     assert list(D.m) == [3, -20] and D.e == -3
     with pytest.raises(ValueError, match="not a dyadic"):
         Dyadic.of(np.array([sympy.Rational(1, 3)], dtype=object))
+    D = Dyadic.of(np.array([sympy.Integer(3), sympy.Integer(-12)], dtype=object))  # q == 1
+    assert list(D.to_fractions()) == [Fraction(3), Fraction(-12)] and D.e == 0
     # only integer p and positive integer q are read as a rational p / q
     for bad in (_Duck(1.5, 2), _Duck(3, 2.0), _Duck(1, 0), _Duck(1, -2), _Duck(None, 4)):
         with pytest.raises(TypeError, match="cannot take"):
@@ -291,10 +293,11 @@ def test_inverse_form_upper_falls_back_to_the_exact_value_rounded_up(monkeypatch
 
 
 def test_inverse_form_upper_float_candidate_path_for_well_conditioned_P(monkeypatch):
-    """Docstring: the exact fallback is for ill-conditioned P only; a well-conditioned P is proven from its float value."""
+    """Docstring: the exact fallback is for ill-conditioned P only; with two refinement steps the float candidate
+    is proven up to cond(P) = 1e11 (the comment in inverse_form_upper)."""
     monkeypatch.setattr(V, "_exact_inverse_form", lambda P_, a_: pytest.fail("exact fallback used"))
     rng = np.random.default_rng(21)
-    for d, cond in ((1, 1.0), (2, 10.0), (3, 1e3), (4, 1e6)):
+    for d, cond in ((1, 1.0), (2, 10.0), (3, 1e3), (4, 1e6), (4, 1e11), (3, 1e11)):
         P = _spd(rng, d, cond)
         a = rng.standard_normal(d)
         ref = (_mp(a.reshape(1, -1)) * mp.inverse(_mp(P)) * _mp(a.reshape(-1, 1)))[0, 0]
