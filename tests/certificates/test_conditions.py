@@ -85,11 +85,17 @@ def test_inconclusive_names_the_constant_that_alone_would_certify():
 
 
 def test_inconclusive_without_a_single_decider_names_unknowns_then_the_widest_gap():
-    # a + b < 1: sound 0.6 + 0.6, empirical 0.4 + 0.4; neither alone suffices (0.4 + 0.6 = 1 is not < 1).
+    # a + b < 1: sound 0.9 + 0.8, empirical 0.3 + 0.4; neither alone suffices (0.3 + 0.8, 0.9 + 0.4 >= 1).
     cond = Condition("t", "a + b < 1", lhs=lambda v: v["a"] + v["b"], rhs=lambda v: 1, uses=("a", "b"))
-    consts = {"a": Constant(0.6, 0.4, None, "t"), "b": Constant(0.6, 0.3, None, "t")}
+    consts = {"a": Constant(0.9, 0.3, None, "t"), "b": Constant(0.8, 0.4, None, "t")}
     assert judge(cond, consts)["verdict"] == INCONCLUSIVE
-    assert deciding_constants(cond, consts) == ["b"]  # gap 2 > 1.5
+    assert deciding_constants(cond, consts) == ["a"]  # the widest gap: 3 against 2
+    # A constant without an empirical side counts as gap 1 (ties go to the later name): b with no witness
+    # and a with sound = empirical tie at 1, so b; against a gap of 1.5, the 1.5.
+    tie = {"a": Constant(0.9, 0.9, None, "t"), "b": Constant(0.8, None, None, "t")}
+    assert judge(cond, tie)["verdict"] == INCONCLUSIVE and deciding_constants(cond, tie) == ["b"]
+    wide = {"a": Constant(0.9, 0.6, None, "t"), "b": Constant(0.8, None, None, "t")}
+    assert deciding_constants(cond, wide) == ["a"]
     consts["a"] = Constant(None, 0.4, None, "t")
     r = judge(cond, consts)
     assert r["verdict"] == INCONCLUSIVE and r["lhs"] is None and r["margin"] is None and r["decided_by"] == ["a"]
@@ -111,6 +117,16 @@ def test_an_unevaluable_side_is_unknown_not_an_error():
 def test_an_infinite_side_gives_an_infinite_margin_not_an_error():
     r = judge(_lt(), _consts(1.0, 0.5, math.inf, 2.0))
     assert r["verdict"] == CERTIFIED and r["margin"] == math.inf
+    r = judge(_lt(), _consts(math.inf, 0.5, 1.0, 2.0))
+    assert r["verdict"] == INCONCLUSIVE and r["margin"] == -math.inf and r["lhs"] == math.inf
+
+
+def test_a_missing_witness_leaves_the_empirical_side_unknown():
+    r = judge(_lt(), _consts(2.0, None, 1.5, 3.0))
+    assert r["empirical"]["lhs"] is None and r["empirical"]["margin"] is None and r["empirical"]["holds"] is None
+    assert r["verdict"] == INCONCLUSIVE
+    r = judge(_lt(), _consts(2.0, 1.0, 1.5, None))
+    assert r["empirical"]["rhs"] is None and r["empirical"]["margin"] is None and r["verdict"] == INCONCLUSIVE
 
 
 def test_a_breached_constant_certifies_nothing_and_is_named():
@@ -121,11 +137,14 @@ def test_a_breached_constant_certifies_nothing_and_is_named():
     assert judge(_lt(), consts, breached={"zzz"})["verdict"] == CERTIFIED
 
 
-def test_display_rounds_the_sound_sides_outward():
+def test_display_rounds_the_sound_sides_outward_and_shows_the_nearest_float_in_the_middle():
+    tenth = Bracket.of(1.0) / Bracket.of(10.0)  # exactly 1/10, between two floats
+    up, down, mid = _display(tenth, "upper"), _display(tenth, "lower"), _display(tenth, "mid")
+    assert Fraction(down) < Fraction(1, 10) < Fraction(up) and up == math.nextafter(down, 2.0)
+    assert mid == 0.1 == up  # the nearest double to 1/10 lies above it
     third = Bracket.of(1.0) / Bracket.of(3.0)
-    up, down, mid = _display(third, "upper"), _display(third, "lower"), _display(third, "mid")
-    assert Fraction(up) >= Fraction(1, 3) >= Fraction(down) and up == math.nextafter(down, 2.0)
-    assert mid in (up, down) and _display(None, "upper") is None
+    assert _display(third, "mid") == 1 / 3 == _display(third, "lower")  # ... and to 1/3 below it
+    assert _display(None, "upper") is None
 
 
 # --------------------------------------------------------------------------- combine
