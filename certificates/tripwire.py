@@ -35,11 +35,12 @@ def breach(sound: float | None, empirical: float | None, role: str) -> float | N
     s, e = float(sound), float(empirical)
     if math.isnan(s) or math.isnan(e):
         return None
-    tol = RTOL * max(abs(s), abs(e)) + ATOL
+    # Relative to the finite magnitudes: an infinite side must not make the tolerance infinite (an upper
+    # bound of -inf is beaten by every finite witness). An infinite sound side on its safe side gives an
+    # excess of -inf or NaN (inf - inf): never a breach.
+    tol = RTOL * max((abs(v) for v in (s, e) if math.isfinite(v)), default=0.0) + ATOL
     excess = (e - s) if role == "upper" else (s - e)
-    if excess > tol and not (math.isinf(s) and ((s > 0) if role == "upper" else (s < 0))):
-        return excess
-    return None
+    return excess if excess > tol else None
 
 
 def breaches(constants: Mapping[str, object]) -> dict[str, dict]:

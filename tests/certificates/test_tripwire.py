@@ -23,6 +23,23 @@ def test_breach_direction_and_tolerance():
     assert breach(0.0, 1e-200, "upper") is not None  # 0 is beaten by any positive witness
 
 
+def test_the_tolerance_is_1e_9_relative_plus_1e_300():
+    """Literal values (not the module's constants): 2e-9 relative is a breach, 0.9e-9 is not; at 0 the floor
+    1e-300 decides; infinite sound sides are beaten only from their unsafe side."""
+    assert breach(4.0, 4.0 * (1 + 2e-9), "upper") == pytest.approx(8e-9, rel=1e-6)
+    assert breach(4.0, 4.0 * (1 + 0.9e-9), "upper") is None
+    assert breach(4.0, 4.0 * (1 - 2e-9), "lower") == pytest.approx(8e-9, rel=1e-6)
+    assert breach(4.0, 4.0 * (1 - 0.9e-9), "lower") is None
+    assert breach(0.0, 5e-300, "upper") == 5e-300 and breach(0.0, 5e-301, "upper") is None
+    assert breach(0.0, -5e-300, "lower") == 5e-300 and breach(0.0, -5e-301, "lower") is None
+    # -inf as an upper bound (or +inf as a lower one) is beaten by every finite witness.
+    assert breach(-math.inf, 0.0, "upper") == math.inf and breach(math.inf, 0.0, "lower") == math.inf
+    assert breach(-math.inf, -1e300, "lower") is None and breach(math.inf, math.inf, "upper") is None
+    # An infinite witness beats every finite sound side on its side (the tolerance stays finite).
+    assert breach(1e300, math.inf, "upper") == math.inf and breach(-1e300, -math.inf, "lower") == math.inf
+    assert breach(math.nan, 1.0, "upper") is None and breach(1.0, math.nan, "lower") is None
+
+
 def test_breaches_and_bound_breaches_report_the_witness():
     consts = {"a": Constant(1.0, 2.0, None, "t"), "b": Constant(1.0, 0.5, None, "t"),
               "c": Constant(1.0, 0.5, None, "t", role="lower")}
