@@ -422,3 +422,11 @@ def test_ellipsoid_level_is_inf_only_for_S_negative_semidefinite():
     E, _ = mp.eigsy(_mp(S))
     ref = 1 / max(E[i] for i in range(2))
     assert mp.mpf(c) <= ref and (ref - mp.mpf(c)) / ref < 1e-12
+
+
+def test_dyadic_to_float_of_entries_beyond_the_float_range():
+    D = Dyadic.of(np.array([-(2**1100), 2**1100, 3], dtype=object))
+    F = D.to_float()
+    assert F[0] == -math.inf and F[1] == math.inf and F[2] == 3.0
+    lo, hi = D.float_bounds()
+    assert lo[0] == -math.inf and hi[0] == -np.finfo(float).max and lo[1] == np.finfo(float).max and hi[1] == math.inf
