@@ -430,3 +430,21 @@ def test_dyadic_to_float_of_entries_beyond_the_float_range():
     assert F[0] == -math.inf and F[1] == math.inf and F[2] == 3.0
     lo, hi = D.float_bounds()
     assert lo[0] == -math.inf and hi[0] == -np.finfo(float).max and lo[1] == np.finfo(float).max and hi[1] == math.inf
+
+
+@pytest.mark.parametrize("j", [4, 6, 10, 17])
+def test_inverse_form_upper_moves_the_candidate_by_at_most_1e13(j):
+    """P = [[1, -1 + 2^-30], [-1 + 2^-30, 1]], a = alpha (1, 1) + beta (1, -1), alpha = 1 + j/64, beta = 2^7 (1 + j/97).
+
+    The float dot product a^T y cancels (|a_i y_i| ~ 2^7 a^T P^-1 a), so the float
+    candidate is off by ~1e-14 relative, below or above: the docstring bounds
+    the move by 1e-13 relative, and the exact value is sympy's.
+    """
+    eps = 2.0**-30
+    P = np.array([[1.0, -1 + eps], [-1 + eps, 1.0]])
+    al, be = 1.0 + j / 64, 2.0**7 * (1 + j / 97)
+    a = np.array([al + be, al - be])
+    ref = _frac((_sympy(a.reshape(1, -1)) * _sympy(P).inv() * _sympy(a.reshape(-1, 1)))[0])
+    t = inverse_form_upper(P, a)
+    assert Fraction(t) >= ref
+    assert Fraction(t) - ref <= Fraction(101, 100) * Fraction(1, 10**13) * ref
