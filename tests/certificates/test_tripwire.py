@@ -35,6 +35,12 @@ def test_the_tolerance_is_1e_9_relative_plus_1e_300():
     # -inf as an upper bound (or +inf as a lower one) is beaten by every finite witness.
     assert breach(-math.inf, 0.0, "upper") == math.inf and breach(math.inf, 0.0, "lower") == math.inf
     assert breach(-math.inf, -1e300, "lower") is None and breach(math.inf, math.inf, "upper") is None
+    # The floor and the relative part add: 1e-9 e + 1e-300 >= e for e = 1.0000000005e-300; an excess equal to
+    # the tolerance (e = 1.000000001e-300, where the float sum is exactly e) is no breach, one double more is.
+    assert breach(0.0, 1.0000000005e-300, "upper") is None
+    e = 1.000000001e-300
+    assert 1e-9 * e + 1e-300 == e and breach(0.0, e, "upper") is None
+    assert breach(0.0, math.nextafter(e, 1.0), "upper") is not None
     # An infinite witness beats every finite sound side on its side (the tolerance stays finite).
     assert breach(1e300, math.inf, "upper") == math.inf and breach(-1e300, -math.inf, "lower") == math.inf
     assert breach(math.nan, 1.0, "upper") is None and breach(1.0, math.nan, "lower") is None
