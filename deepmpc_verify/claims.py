@@ -369,10 +369,9 @@ def _direct_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarra
         x, um = x_all[run], um_all[run]
         ts = np.arange(te, x.shape[0])
         made["direct_in_S"].add(name, run, ts, (g - x[ts] @ F.T).min(axis=1), _tol(g.max()))
-        free = np.empty((ts.size, x.shape[1]))  # A_0^k x_{t_e}
-        free[0] = x[te]
-        for k in range(1, ts.size):
-            free[k] = A0 @ free[k - 1]
+        free = [x[te]]  # the free response A_0^k x_{t_e}, k = 0 .. T - t_e
+        for _ in range(ts.size - 1):
+            free.append(A0 @ free[-1])
         made["direct_ultimate_bound"].add(name, run, ts, (gZ - (x[ts] - free) @ FZ.T).min(axis=1), _tol(gZ.max()))
         tu = ts[ts < um.shape[0]]
         gap = np.abs(um[tu] - x[tu] @ K0.T).max(axis=1)
