@@ -41,8 +41,10 @@ DEFAULT_TESTS = {
         "tests/certificates/test_interval.py",
     ],
     "certificates/terminal.py": ["tests/certificates/test_terminal.py", "tests/certificates/test_interval_edges.py"],
-    "certificates/rounding.py": ["tests/certificates/test_rounding.py"],
-    "certificates/exact.py": ["tests/certificates/test_exact.py"],
+    "certificates/rounding.py": ["tests/certificates/test_rounding.py", "tests/certificates/test_rounding_edges.py"],
+    "certificates/exact.py": ["tests/certificates/test_exact.py", "tests/certificates/test_exact_edges.py"],
+    "certificates/conditions.py": ["tests/certificates/test_conditions.py", "tests/certificates/test_tripwire.py"],
+    "certificates/tripwire.py": ["tests/certificates/test_tripwire.py"],
     "certificates/verified.py": [
         "tests/certificates/test_verified.py",
         "tests/certificates/test_verified_core.py",
@@ -50,7 +52,7 @@ DEFAULT_TESTS = {
     ],
     "deepmpc_verify/claims.py": [
         "tests/deepmpc_verify/test_claims_unit.py",
-        "tests/deepmpc_verify/test_soundness_regressions.py",
+        "tests/deepmpc_verify/test_statistics.py",
     ],
     "controller/adaptive.py": ["tests/controller/test_adaptive.py", "tests/controller/test_adaptive_projection.py"],
 }
