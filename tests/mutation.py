@@ -206,13 +206,23 @@ def _selected(m: Mutant, sel: str) -> bool:
     return m.line == int(line) and (not op or m.operator == op.strip())
 
 
-def run_module(work: Path, module: str, tests: list[str], args) -> dict:
+def chosen(module: str, args) -> tuple[list, int]:
+    """The mutants of ``module`` that ``--only``, ``--max`` and ``--rest`` select (in line order), and how many
+    there are before ``--max``."""
     mutants = generate(module, args.return_none)
     if args.only:  # re-run chosen mutants: "LINE" or "LINE:operator text"
         mutants = [m for m in mutants if any(_selected(m[0], sel) for sel in args.only)]
     n_all = len(mutants)
     if args.max and n_all > args.max:
-        mutants = sorted(random.Random(args.seed).sample(mutants, args.max), key=lambda m: m[0].line)
+        # The positions random.sample picks depend on the seed and the count only: the same sample as before.
+        sample = random.Random(args.seed).sample(range(n_all), args.max)
+        keep = set(range(n_all)).difference(sample) if args.rest else set(sample)
+        mutants = [m for k, m in enumerate(mutants) if k in keep]
+    return mutants, n_all
+
+
+def run_module(work: Path, module: str, tests: list[str], args) -> dict:
+    mutants, n_all = chosen(module, args)
     missing = [t for t in tests if not (ROOT / t).exists()]
     if missing:
         print(f"warning: not found, skipped: {' '.join(missing)}")
@@ -257,16 +267,18 @@ def main(argv=None) -> int:
     p.add_argument("--tests", default=None, help="test selection (space separated), for every module; default DEFAULT_TESTS")
     p.add_argument("--max", type=int, default=0, help="at most N mutants per module (a seeded random sample)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sample taken by --max")
+    p.add_argument("--rest", action="store_true",
+                   help="with --max N: run the mutants that sample leaves out (the two runs make a full pass)")
     p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default 3x the unmutated run + 10, at least 30)")
     p.add_argument("--only", nargs="+", default=None, metavar="LINE[:OPERATOR]",
                    help='run only these mutants, e.g. 68 "201:compare Lt->LtE"')
     p.add_argument("--return-none", action="store_true", help="also mutate `return x` into `return None`")
     p.add_argument("--json", default=None, help="write the results to this JSON file")
-    p.add_argument("--list", action="store_true", help="only list the mutants, run nothing")
+    p.add_argument("--list", action="store_true", help="only list the mutants selected, run nothing")
     args = p.parse_args(argv)
     if args.list:
         for module in args.module:
-            for m, _ in generate(module, args.return_none):
+            for m, _ in chosen(module, args)[0]:
                 print(f"{m.file}:{m.line} [{m.operator}] {m.mutated}")
         return 0
     results = []
