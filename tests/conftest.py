@@ -11,6 +11,17 @@ import pytest
 EXAMPLES = Path(__file__).resolve().parents[1] / "deepmpc_verify" / "examples"
 
 
+@pytest.fixture(autouse=True)
+def _mpmath_precision_stays_with_its_test():
+    """mpmath's working precision is global: a test that sets it must not change it for the next test (which
+    one runs next depends on the order and on the split over pytest-xdist workers)."""
+    import mpmath
+
+    prec = mpmath.mp.prec
+    yield
+    mpmath.mp.prec = prec
+
+
 @pytest.fixture
 def paper_plant():
     """Wing-rock prior of the paper's Section 4."""

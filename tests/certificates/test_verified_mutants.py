@@ -365,8 +365,9 @@ def test_lambda_max_upper_returns_the_exact_value_when_it_is_a_float_one_step_up
             M[i, j] = Fraction(F[i, j]) + (t if i == j else 0)
     assert np.array_equal(np.array([[float(v) for v in r] for r in M]), F)  # the floats are F
     assert all(sum(M[i, j] for j in range(n)) == Fraction(T) for i in range(n))  # M 1 = T 1
-    E, _ = mp.eigsy(_mp(M))  # the rest: T - n K
-    assert abs(max(E[i] for i in range(n)) - mp.mpf(T)) <= mp.mpf(10) ** -40
+    with mp.workdps(50):
+        E, _ = mp.eigsy(_mp(M))  # the rest: T - n K
+        assert abs(max(E[i] for i in range(n)) - mp.mpf(T)) <= mp.mpf(10) ** -40
     u = lambda_max_upper(M)
     assert Fraction(u) >= Fraction(T)
     assert u - T <= 1e-14 * scale  # here u == T exactly

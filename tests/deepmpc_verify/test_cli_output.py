@@ -127,7 +127,8 @@ def test_a_defect_is_a_result_on_stdout_and_one_line_on_stderr(fake_certify, tmp
         assert "DEFECT: certified claims violated in simulation: ua_bound (" in captured.out
 
 
-def test_simulate_table_goes_to_stdout(capsys):
+def test_simulate_table_goes_to_stdout(capsys, monkeypatch):
+    monkeypatch.delenv("COLUMNS", raising=False)  # a pipe without a width: 160 columns, nothing wraps
     summary = {"name": "plant", "controllers": {"deep": {
         "runs": 2, "rms_state": 0.1, "rms_state_std": 0.01, "rms_tracking": 0.05, "rms_tracking_std": 0.002,
         "max_state_violation": 0.0, "max_input_violation": 0.0, "retrainings_applied": 3}}}
