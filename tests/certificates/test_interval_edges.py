@@ -616,3 +616,48 @@ def test_cell_counts_and_grid_cells_cover_the_box():
     assert len(xs) == 4 and all(v in set(clo[:, 0]) for v in xs[:-1]) and all(v in set(chi[:, 0]) for v in xs[1:])
     one_lo, one_hi = grid_cells([2.0], [2.0], 1)  # a degenerate box, one cell
     assert one_lo.tolist() == [[2.0]] and one_hi.tolist() == [[2.0]]
+
+
+# --------------------------------------------------------------------------- a libm that errs as far as assumed
+
+def _erring_libm(true_fn, ulps: int):
+    """A stand-in for a numpy elementary function that is off by ``ulps`` ulps of the true value (the module's
+    assumption allows 4): the double nearest ``f(x) + ulps * ulp(f(x))``, from a 50-digit mpmath ``f``."""
+
+    def fn(x):
+        x = np.asarray(x, dtype=float)
+        out = np.empty(x.shape)
+        with mp.workdps(50):
+            for i, xi in np.ndenumerate(x):
+                t = true_fn(mp.mpf(float(xi)))
+                out[i] = float(t + ulps * mp.mpf(math.ulp(float(t))))
+        return out
+
+    return fn
+
+
+# (numpy name, Interval method, mpmath function, points whose value lies just above a power of two, where
+# 4 ulps of the true value are 8 float steps below it)
+LIBM_CASES = [
+    ("exp", "exp", mp.exp, [math.nextafter(math.log(2.0), 1.0), math.nextafter(math.log(0.25), 1.0), 1e-300]),
+    ("log", "log", mp.log, [math.nextafter(math.exp(2.0), 9.0), math.nextafter(math.exp(0.5), 9.0), 1e300]),
+    ("tanh", "f_tanh", mp.tanh, [math.nextafter(math.atanh(0.5), 1.0), math.nextafter(math.atanh(0.25), 1.0)]),
+    ("arctan", "f_atan", mp.atan, [math.nextafter(math.tan(0.5), 1.0), 1.0]),
+]
+
+
+@pytest.mark.parametrize("np_name, method, true_fn, points", LIBM_CASES, ids=[c[0] for c in LIBM_CASES])
+@pytest.mark.parametrize("ulps", [-4, 4])
+def test_enclosures_hold_when_libm_errs_by_the_assumed_4_ulps(monkeypatch, np_name, method, true_fn, points, ulps):
+    """The outward widening (``LIBM_STEPS`` float steps) covers an elementary function off by ``LIBM_ULPS`` = 4
+    ulps of the true value in either direction, also next to a power of two, where those 4 ulps are 8 float steps
+    of the value below it: every enclosure of a point or a small box contains the true range."""
+    with mp.workdps(50):
+        truth = [true_fn(mp.mpf(p)) for p in points]
+        monkeypatch.setattr(np, np_name, _erring_libm(true_fn, ulps))
+        for p, t in zip(points, truth):
+            for lo, hi in ((p, p), (math.nextafter(p, -math.inf), p), (p, math.nextafter(p, math.inf))):
+                r = getattr(Interval(lo, hi), method)()
+                lo_t, hi_t = true_fn(mp.mpf(lo)), true_fn(mp.mpf(hi))
+                assert mp.mpf(float(r.lo)) <= min(lo_t, hi_t) and max(lo_t, hi_t) <= mp.mpf(float(r.hi)), (p, lo, hi)
+
