@@ -937,3 +937,15 @@ def test_later_inputs_exist_from_a_horizon_of_two(N):
         bad["tube"]["mpc_inputs"][0, 7, 1, 0] = plan.ingredients["tube"].u_prime[0] + 1e-3
         c = check_claims(plan, cert, bad)["later_inputs"]
         assert c.violated == 1 and c.worst["t"] == 7
+
+
+def test_verdict_statistics_without_its_claims_counts_no_run():
+    """Proposition 1 not certified and none of its claims given: a bound over 0 runs, no probability."""
+    from deepmpc_verify.claims import verdict_statistics
+
+    cert = {"controller": "deep", "conditions": {"proposition1": {"verdict": "refuted"}}}
+    out = verdict_statistics(cert, {}, 0.95)["proposition1"]
+    assert out["runs"] == 0 and out["violating_runs"] is None and out["violation_probability_upper"] is None
+    assert out["claims"] == ["x_in_X", "proposition1_i", "proposition1_ii"]
+    cert["conditions"]["proposition1"]["verdict"] = "certified"
+    assert verdict_statistics(cert, {}, 0.95) == {}
