@@ -25,7 +25,7 @@ import pytest
 
 from certificates.interval_arithmetic import HALF_PI_UP, PI_UP, Interval
 from certificates.terminal import terminal_set_log_volume
-from tests.certificates.test_enclosures import contains, real_value
+from tests.certificates.test_enclosures import contains, mp_pow, real_value
 
 DPS = 50
 INF = math.inf
@@ -257,17 +257,6 @@ def test_tan_far_from_a_pole_is_tight():
 # --------------------------------------------------------------------------- degenerate boxes [a, a]
 
 
-def _mp_pow(x, p):
-    p = mp.mpf(p)
-    if p == int(p):
-        return None if (x == 0 and p < 0) else x ** int(p)
-    if x < 0:
-        return None
-    if x == 0:
-        return mp.mpf(0) if p > 0 else None
-    return mp.power(x, p)
-
-
 def _mp_real_pow(x, p):
     if x < 0 or (x == 0 and p <= 0):
         return None
@@ -297,7 +286,7 @@ UNARY = {
     "heaviside": (Interval.f_heaviside, lambda x: mp.mpf(0) if x < 0 else (mp.mpf(1) if x > 0 else mp.mpf(0.5))),
 }
 for _p in (0, 1, 2, 3, 4, 5, 10, -1, -2, -3, -10, 0.5, 1 / 3, 2.5, -0.5, -1.5):
-    UNARY[f"power({_p!r})"] = (lambda iv, p=_p: iv.power(p), lambda x, p=_p: _mp_pow(x, p))
+    UNARY[f"power({_p!r})"] = (lambda iv, p=_p: iv.power(p), lambda x, p=_p: mp_pow(x, mp.mpf(p)))
 for _p in (2.0, 3.0, 0.5, -2.0, -0.5):
     UNARY[f"real_power({_p!r})"] = (lambda iv, p=_p: iv.real_power(p), lambda x, p=_p: _mp_real_pow(x, p))
 
