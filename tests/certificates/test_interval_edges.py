@@ -650,3 +650,15 @@ def test_enclosures_hold_when_libm_errs_by_the_assumed_4_ulps(monkeypatch, np_na
                 lo_t, hi_t = true_fn(mp.mpf(lo)), true_fn(mp.mpf(hi))
                 assert mp.mpf(float(r.lo)) <= min(lo_t, hi_t) and max(lo_t, hi_t) <= mp.mpf(float(r.hi)), (p, lo, hi)
 
+
+
+def test_power_one_is_the_identity_and_a_fractional_power_of_a_negative_box_has_no_real_value():
+    """``x ** 1`` returns the box itself (no widening); ``x ** 0.5`` is a real power, defined for ``x >= 0``
+    only: a box below 0 gets the whole line, a box from 0 encloses the root."""
+    lo, hi = 0.1, 3.7
+    r = Interval(lo, hi).power(1)
+    assert float(r.lo) == lo and float(r.hi) == hi
+    r = Interval(-4.0, -1.0).power(0.5)
+    assert float(r.lo) == -math.inf and float(r.hi) == math.inf
+    r = Interval(0.0, 4.0).power(0.5)
+    assert float(r.lo) <= 0.0 and 2.0 <= float(r.hi) < 2.0 * (1 + 1e-14)  # sqrt(4) = 2, widened a few steps
