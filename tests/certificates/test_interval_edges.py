@@ -662,3 +662,21 @@ def test_power_one_is_the_identity_and_a_fractional_power_of_a_negative_box_has_
     assert float(r.lo) == -math.inf and float(r.hi) == math.inf
     r = Interval(0.0, 4.0).power(0.5)
     assert float(r.lo) <= 0.0 and 2.0 <= float(r.hi) < 2.0 * (1 + 1e-14)  # sqrt(4) = 2, widened a few steps
+
+
+def test_an_odd_negative_power_of_a_box_touching_zero_is_one_sided():
+    """``1/x`` on ``[0, 2]`` is ``[1/2, inf]`` and on ``[-2, 0]`` ``[-inf, -1/2]`` (a box touching the pole
+    from one side), only a box with 0 inside gets the whole line."""
+    r = Interval(0.0, 2.0).power(-1)
+    assert contains(r.lo, r.hi, mp.mpf(0.5)) and 0.49 < float(r.lo) <= 0.5 and float(r.hi) == math.inf
+    r = Interval(-2.0, 0.0).power(-3)
+    assert float(r.lo) == -math.inf and -0.125 <= float(r.hi) < -0.124
+    r = Interval(-2.0, 2.0).power(-1)
+    assert float(r.lo) == -math.inf and float(r.hi) == math.inf
+
+
+def test_real_power_zero_is_one_and_one_is_the_identity_range():
+    r = Interval(2.0, 3.0).real_power(0.0)
+    assert float(r.lo) == 1.0 and float(r.hi) == 1.0  # x ** 0 = 1 exactly
+    r = Interval(2.0, 3.0).real_power(1.0)
+    assert float(r.lo) <= 2.0 and 3.0 <= float(r.hi) < 3.0 * (1 + 1e-14)
