@@ -680,3 +680,9 @@ def test_real_power_zero_is_one_and_one_is_the_identity_range():
     assert float(r.lo) == 1.0 and float(r.hi) == 1.0  # x ** 0 = 1 exactly
     r = Interval(2.0, 3.0).real_power(1.0)
     assert float(r.lo) <= 2.0 and 3.0 <= float(r.hi) < 3.0 * (1 + 1e-14)
+
+
+def test_cell_counts_of_no_axis_is_empty():
+    from certificates.interval_arithmetic import cell_counts
+
+    assert cell_counts(3, 0) == () and cell_counts([], 0) == ()
