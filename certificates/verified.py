@@ -120,12 +120,14 @@ def _schur_holds(P: np.ndarray, a: np.ndarray, b2_over_c: Fraction) -> bool:
 
 
 def level_in_slab(P: Any, a: Any, b: float) -> float:
-    """The largest proven float ``c`` (near ``b^2 / (a^T P^-1 a)``) with ``{x^T P x <= c} ⊂ {|a^T x| <= b}``.
+    """The largest float ``c`` with ``{x^T P x <= c} ⊂ {|a^T x| <= b}``: ``b^2 / (a^T P^-1 a)`` rounded down.
 
     ``P`` must be positive definite (checked exactly); ``max_{x^T P x <= c} a^T x =
-    sqrt(c a^T P^{-1} a)``, and ``c a^T P^{-1} a <= b^2`` iff ``[[b^2/c, a^T], [a,
-    P]] >= 0`` (Schur complement of the ``P`` block): an exact test with no
-    inverse.  ``a = 0`` gives ``inf``; ``b <= 0`` gives 0.
+    sqrt(c a^T P^{-1} a)``.  The level is computed exactly (Fractions) and
+    rounded down, so a level beyond the float range gives the largest float
+    and one below it gives 0.  The result is then checked by the exact test
+    ``[[b^2/c, a^T], [a, P]] >= 0`` (Schur complement of the ``P`` block).
+    ``a = 0`` gives ``inf``; ``b <= 0`` gives 0.
     """
     Pr = _sym_rational(P)
     if not exact_psd(Pr, strict=True).holds:
@@ -136,15 +138,10 @@ def level_in_slab(P: Any, a: Any, b: float) -> float:
     bq = Fraction(float(b))
     if bq <= 0:
         return 0.0
-    Pf = to_float(Pr)
-    af = to_float(ar)
-    q = float(af @ np.linalg.solve(Pf, af))
-    c0 = float(bq * bq) / q
-    for step in _STEPS:
-        c = float_down(Fraction(c0) * (1 - Fraction(step)))
-        if c > 0 and _schur_holds(Pr, ar, bq * bq / Fraction(c)):
-            return c
-    raise ProofFailed(f"ellipsoid level {c0:.17g} inside the slab not proven")
+    c = float_down(bq * bq / _inverse_form(Pr, ar))
+    if c == 0.0 or _schur_holds(Pr, ar, bq * bq / Fraction(c)):  # c = 0: {x = 0} is in the slab
+        return c
+    raise ProofFailed(f"ellipsoid level {c:.17g} inside the slab not proven")
 
 
 def level_in_box(P: Any, lo: Any, hi: Any) -> float:
@@ -166,9 +163,9 @@ def level_in_ellipsoid(P: Any, S: Any, alpha: float) -> float:
     """A proven float ``c`` with ``{x^T P x <= c}`` inside ``{x^T S x <= alpha}`` (``alpha P - c S >= 0``).
 
     The candidate is ``alpha / lambda_max(P^{-1/2} S P^{-1/2})`` in floats,
-    moved down until ``alpha P - c S >= 0`` is proven exactly.  ``alpha =
-    inf`` gives ``inf``; ``alpha <= 0`` gives 0; ``S <= 0`` (proven exactly)
-    gives ``inf``.
+    moved down until ``alpha P - c S >= 0`` is proven exactly; a level below
+    the float range gives 0.  ``alpha = inf`` gives ``inf``; ``alpha <= 0``
+    gives 0; ``S <= 0`` (proven exactly) gives ``inf``.
     """
     if math.isinf(alpha) and alpha > 0:
         return math.inf
@@ -193,7 +190,7 @@ def level_in_ellipsoid(P: Any, S: Any, alpha: float) -> float:
     c0 = min(float(alpha) / lam, big) if lam > 0 else big
     for step in _STEPS:
         c = float_down(Fraction(c0) * (1 - Fraction(step)))
-        if c > 0 and exact_psd(Pr * aq - Sr * Fraction(c)).holds:
+        if exact_psd(Pr * aq - Sr * Fraction(c)).holds:  # c = 0 holds: {x = 0} is in the set
             return c
     raise ProofFailed(f"ellipsoid level {c0:.17g} inside the terminal set not proven")
 
@@ -504,8 +501,14 @@ def generalized_max_upper(Pa: Any, Pb: Any) -> float:
 
 def _exact_inverse_form(P: Dyadic, a: Dyadic) -> Fraction:
     """``a^T P^{-1} a`` exactly (Gaussian elimination in Fractions; ``P`` nonsingular)."""
+    return _inverse_form(P.to_fractions(), a.to_fractions())
+
+
+def _inverse_form(P: np.ndarray, a: np.ndarray) -> Fraction:
+    """``a^T P^{-1} a`` exactly, for Fraction arrays (``P`` nonsingular, ``a`` any shape of ``n`` entries)."""
     n = P.shape[0]
-    M = [list(row) + [v] for row, v in zip(P.to_fractions(), a.to_fractions().reshape(-1))]
+    a = list(np.asarray(a, dtype=object).reshape(-1))
+    M = [list(row) + [v] for row, v in zip(P, a)]
     for k in range(n):
         piv = next(i for i in range(k, n) if M[i][k] != 0)
         M[k], M[piv] = M[piv], M[k]
@@ -516,7 +519,7 @@ def _exact_inverse_form(P: Dyadic, a: Dyadic) -> Fraction:
     y = [Fraction(0)] * n
     for k in range(n - 1, -1, -1):
         y[k] = (M[k][n] - sum((M[k][j] * y[j] for j in range(k + 1, n)), Fraction(0))) / M[k][k]
-    return sum((v * w for v, w in zip(a.to_fractions().reshape(-1), y)), Fraction(0))
+    return sum((v * w for v, w in zip(a, y)), Fraction(0))
 
 
 def inverse_form_upper(P: Any, a: Any) -> float:
@@ -574,9 +577,14 @@ __all__ += ["rounding_radius", "dyadic_psd_rounded", "lambda_max_upper_dyadic", 
 
 
 def rounding_radius(M: Any) -> tuple[np.ndarray, float]:
-    """``(F, r)``: ``F`` the nearest floats to ``M`` (exactly symmetric if ``M`` is), ``r >= |M - F|_2``."""
+    """``(F, r)``: ``F`` the nearest floats to ``M`` (exactly symmetric if ``M`` is), ``r >= |M - F|_2``.
+
+    An entry beyond the float range makes ``F`` hold ``±inf`` and ``r = inf``.
+    """
     D = Dyadic.of(M)
     F = D.to_float()
+    if not np.all(np.isfinite(F)):
+        return F, math.inf
     Delta = D - Dyadic.of(F)
     s = sum(int(v) * int(v) for v in Delta.m.reshape(-1))
     r2 = Fraction(s) * (Fraction(2) ** (2 * Delta.e))
@@ -595,7 +603,7 @@ def dyadic_psd_rounded(M: Any, strict: bool = False) -> bool:
         return True
     if D.max_bits() > 160:
         F, r = rounding_radius(D)
-        if np.all(np.isfinite(F)) and math.isfinite(r):
+        if math.isfinite(r):
             if dyadic_psd(_shift_diag(Dyadic.of(F), -r), strict=strict).holds:
                 return True
     return bool(dyadic_psd(D, strict=strict).holds)
@@ -604,7 +612,8 @@ def dyadic_psd_rounded(M: Any, strict: bool = False) -> bool:
 def lambda_max_upper_dyadic(M: Any) -> float:
     """A float ``u >= lambda_max(M)`` for an exactly symmetric exact matrix ``M`` (any entry length).
 
-    ``u = lambda_max_upper(F) + r`` (rounded up), ``F, r`` from :func:`rounding_radius`.
+    ``u = lambda_max_upper(F) + r`` (rounded up), ``F, r`` from :func:`rounding_radius`;
+    ``ValueError`` for an entry beyond the float range.
     """
     F, r = rounding_radius(M)
     return float_up(Fraction(lambda_max_upper(F)) + Fraction(r))

@@ -449,3 +449,92 @@ def test_inverse_form_upper_moves_the_candidate_by_at_most_1e13(j):
     t = inverse_form_upper(P, a)
     assert Fraction(t) >= ref
     assert Fraction(t) - ref <= Fraction(101, 100) * Fraction(1, 10**13) * ref
+
+
+# ---------------------------------------------------------------------------- the full pass of 2026-12-20
+
+
+def test_empty_matrices_give_the_extremes_of_an_empty_spectrum():
+    empty = np.zeros((0, 0))
+    assert lambda_max_upper(empty) == -math.inf
+    assert lambda_min_lower(empty) == math.inf
+    assert V.norm2_upper(np.zeros((0, 3))) == 0.0
+
+
+@pytest.mark.parametrize("M, norm", [([[3.0]], 3.0), ([[0.5]], 0.5), ([[-0.25]], 0.25), ([[0.0, -0.125]], 0.125),
+                                     ([[0.0]], 0.0)])
+def test_norm2_upper_of_matrices_whose_norm_is_a_float_is_that_float(M, norm):
+    assert V.norm2_upper(np.array(M)) == norm
+
+
+def test_norm2_upper_keeps_rational_entries_exact():
+    """1 + 10^-30 is not a float: rounded to 1.0 first, the bound 1.0 would be below the exact norm."""
+    q = Fraction(1) + Fraction(1, 10**30)
+    s = V.norm2_upper(np.array([[q]], dtype=object))
+    assert q <= Fraction(s) <= q * (1 + Fraction(1, 10**14))
+    M = np.array([[Fraction(1, 3), Fraction(0)], [Fraction(0), Fraction(-2, 7)]], dtype=object)
+    s = V.norm2_upper(M)
+    assert Fraction(1, 3) <= Fraction(s) <= Fraction(1, 3) * (1 + Fraction(1, 10**14))
+
+
+def _slab_level(P, a, b) -> Fraction:
+    """b^2 / (a^T P^-1 a) in sympy's exact arithmetic."""
+    Ps, As = _sympy(P), _sympy(np.reshape(a, (-1, 1)))
+    return Fraction(float(b)) ** 2 / _frac((As.T * Ps.inv() * As)[0])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_slab_level_is_the_exact_level_rounded_down(seed):
+    rng = np.random.default_rng(seed)
+    d = 1 + seed % 3
+    P = _spd(rng, d, 10.0 ** (seed + 1))
+    a = rng.standard_normal(d)
+    b = float(rng.uniform(0.1, 3.0))
+    assert _is_largest_float_below(level_in_slab(P, a, b), _slab_level(P, a, b))
+
+
+def test_slab_levels_beyond_and_below_the_float_range():
+    # a = 1e-200: the level 1e400 is beyond the floats (the float a^T P^-1 a underflows to 0)
+    assert level_in_slab([[1.0]], [1e-200], 1.0) == np.finfo(float).max
+    # P = 1e-320 (subnormal): a^T P^-1 a = 1e320 overflows in floats; the exact level is P itself
+    assert level_in_slab([[1e-320]], [1.0], 1.0) == 1e-320
+    # b = 1e-200: the level b^2 is below the floats, and {x = 0} is in the slab
+    assert level_in_slab([[1.0]], [1.0], 1e-200) == 0.0
+    assert level_in_box([[1.0, 0.0], [0.0, 1.0]], [-1e-200, -1.0], [1.0, 1.0]) == 0.0
+
+
+def test_ellipsoid_level_below_the_float_range_is_zero():
+    """alpha / lambda_max = 1e-300 / 1e300 = 1e-600: the largest float level is 0."""
+    assert level_in_ellipsoid([[1.0]], [[1e300]], 1e-300) == 0.0
+    c = level_in_ellipsoid([[1.0]], [[1e300]], 1e-10)  # about 1e-310, a subnormal (spacing 2^-1074)
+    exact = Fraction(1e-10) / Fraction(1e300)
+    assert 0 < Fraction(c) <= exact and exact - Fraction(c) < 2 * Fraction(2) ** -1074
+
+
+def test_dyadic_reflected_subtraction_and_powers():
+    M = np.array([[0.5, -2.0], [3.0, 0.25]])
+    D = Dyadic.of(M)
+    R = (1.5 - D).to_fractions()
+    assert all(R[i, j] == Fraction(1.5) - Fraction(M[i, j]) for i in range(2) for j in range(2))
+    assert np.array_equal(D.power(0).to_fractions(), np.eye(2, dtype=int).astype(object))
+    P3 = sympy.Matrix(_sympy(M)) ** 3
+    assert all(D.power(3).to_fractions()[i, j] == _frac(P3[i, j]) for i in range(2) for j in range(2))
+    with pytest.raises(ValueError, match="negative"):
+        D.power(-1)
+
+
+@pytest.mark.parametrize("m, psd, pd", [(-1.0, False, False), (0.0, True, False), (2.0, True, True)])
+def test_rounded_psd_test_of_one_by_one_matrices(m, psd, pd):
+    assert V.dyadic_psd_rounded(np.array([[m]])) is psd
+    assert V.dyadic_psd_rounded(np.array([[m]]), strict=True) is pd
+
+
+def test_rounded_psd_test_of_long_entries_beyond_the_float_range():
+    """Entries of 1101 bits above 1.8e308: no finite rounding radius, so the full exact test decides."""
+    big = 2**1100 + 1
+    F, r = V.rounding_radius(np.array([[big]], dtype=object))
+    assert F[0, 0] == math.inf and r == math.inf
+    assert V.dyadic_psd_rounded(np.array([[big]], dtype=object), strict=True)
+    assert not V.dyadic_psd_rounded(np.array([[-big]], dtype=object))
+    assert not V.dyadic_psd_rounded(np.array([[big, 0], [0, -1]], dtype=object))
+    assert V.dyadic_psd_rounded(np.array([[big, big // 2], [big // 2, big]], dtype=object), strict=True)
