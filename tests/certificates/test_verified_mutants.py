@@ -538,3 +538,17 @@ def test_rounded_psd_test_of_long_entries_beyond_the_float_range():
     assert not V.dyadic_psd_rounded(np.array([[-big]], dtype=object))
     assert not V.dyadic_psd_rounded(np.array([[big, 0], [0, -1]], dtype=object))
     assert V.dyadic_psd_rounded(np.array([[big, big // 2], [big // 2, big]], dtype=object), strict=True)
+
+
+def test_ellipsoid_level_of_alpha_zero_is_zero_even_when_the_candidate_underflows():
+    """S = 1e-400 below the floats, P = 1e300: the candidate alpha / lambda would be the largest float."""
+    S = np.array([[Fraction(1, 10**400)]], dtype=object)
+    assert level_in_ellipsoid([[1e300]], S, 0.0) == 0.0
+
+
+def test_ellipsoid_level_needs_lambda_min_of_P_proven_positive(monkeypatch):
+    """A lower bound 0 of lambda_min(P) proves nothing: ProofFailed, not a division by zero."""
+    monkeypatch.setattr(V, "lambda_min_lower", lambda R: 0.0)
+    S = np.array([[Fraction(1, 10**400)]], dtype=object)
+    with pytest.raises(ProofFailed, match="positive definite"):
+        level_in_ellipsoid([[1.0]], S, 1.0)
