@@ -55,6 +55,12 @@ DEFAULT_TESTS = {
         "tests/deepmpc_verify/test_statistics.py",
     ],
     "controller/adaptive.py": ["tests/controller/test_adaptive.py", "tests/controller/test_adaptive_projection.py"],
+    "certificates/tightening.py": ["tests/certificates/test_tightening.py", "tests/certificates/test_tightening_edges.py"],
+    "certificates/constants.py": [
+        "tests/certificates/test_constants.py",
+        "tests/certificates/test_theorem1_strengthened.py",
+        "tests/certificates/test_constants_edges.py",
+    ],
 }
 
 PYTEST_ARGS = ["-x", "-q", "-p", "no:cacheprovider", "-m", "not slow"]

@@ -1,0 +1,267 @@
+"""certificates.tightening: the proven support of Z, piece by piece, against exact Fractions (issue 16).
+
+The end-to-end tests of ``test_tightening.py`` compare ``support_upper`` with
+an mpmath reference, but every proven step rounds outward, so a piece that is
+wrong by an ulp, or wrong for one kind of set, hides under the slack of the
+others.  Here each piece is checked alone, on inputs that make it decide:
+asymmetric boxes with bounds other than +-1, intervals of either sign and
+touching 0, the exact fallback, and the last rounding of each support.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+import certificates.tightening as T
+from certificates.tightening import Ball, BoxSet, MatchedBox, minimal_rpi_outer
+from certificates.verified import Dyadic
+
+Q = Fraction
+
+
+def _ulps_above(u: float, q: Fraction, n: int) -> bool:
+    """``q <= u``, and ``u`` is at most ``n`` floats above the smallest float ``>= q``."""
+    if Q(u) < q:
+        return False
+    for _ in range(n):
+        u = math.nextafter(u, -math.inf)
+        if Q(u) < q:
+            return True
+    return Q(u) < q
+
+
+# ---------------------------------------------------------------------------- interval products
+
+
+ENDS = [-3.0, -1.5, -0.1, 0.0, 0.1, 0.7, 2.5]
+
+
+@pytest.mark.parametrize("x", [(a, b) for a, b in itertools.combinations_with_replacement(ENDS, 2)])
+def test_interval_product_encloses_the_corners_and_is_tight(x):
+    xl, xh = x
+    for yl, yh in [(-2.0, -0.3), (-0.3, 0.0), (0.0, 0.3), (-0.7, 1.9), (1.1, 1.1), (0.1, 3.0)]:
+        lo, hi = T._interval_mul(np.array([xl]), np.array([xh]), np.array([yl]), np.array([yh]))
+        corners = [Q(a) * Q(b) for a in (xl, xh) for b in (yl, yh)]
+        assert Q(float(lo[0])) <= min(corners) and max(corners) <= Q(float(hi[0]))
+        # one ulp outward of the correctly rounded extreme: at most two floats from the exact one
+        assert _ulps_above(-float(lo[0]), -min(corners), 2) and _ulps_above(float(hi[0]), max(corners), 2)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered in multiply:RuntimeWarning")
+def test_interval_product_with_an_infinite_end():
+    """0 * inf is NaN in IEEE: it must not shrink the enclosure ([0, 1] * [1, inf] = [0, inf])."""
+    lo, hi = T._interval_mul(np.array([0.0]), np.array([1.0]), np.array([1.0]), np.array([math.inf]))
+    assert lo[0] <= 0.0 and hi[0] == math.inf
+
+
+def test_rows_times_encloses_the_exact_product():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        k, d = 3, 3
+        c = rng.standard_normal((k, d))
+        w = np.abs(rng.standard_normal((k, d))) * 1e-3
+        A = rng.standard_normal((d, d))
+        Aw = np.abs(rng.standard_normal((d, d))) * 1e-3
+        lo, hi = T._rows_times(c - w, c + w, A - Aw, A + Aw)
+        for corner in itertools.product((0, 1), repeat=2):  # the centre and the extreme corners of r and A
+            R = c - w if corner[0] else c + w
+            M = A - Aw if corner[1] else A + Aw
+            for i in range(k):
+                for j in range(d):
+                    exact = sum((Q(R[i, t]) * Q(M[t, j]) for t in range(d)), Q(0))
+                    assert Q(float(lo[i, j])) <= exact <= Q(float(hi[i, j]))
+        # a point row times a point matrix: 2 d roundings outward, each within an ulp of sum |c_t A_tj|
+        lo, hi = T._rows_times(c, c, A, A)
+        for i in range(k):
+            for j in range(d):
+                exact = sum((Q(c[i, t]) * Q(A[t, j]) for t in range(d)), Q(0))
+                slack = 4 * d * Q(2.0**-52) * sum((abs(Q(c[i, t]) * Q(A[t, j])) for t in range(d)), Q(0))
+                assert exact - slack <= Q(float(lo[i, j])) <= exact <= Q(float(hi[i, j])) <= exact + slack
+
+
+# ---------------------------------------------------------------------------- support of W
+
+
+def _exact_box_support(lo, hi, c) -> Fraction:
+    return sum((max(Q(v) * Q(float(h)), Q(v) * Q(float(lw))) for v, lw, h in zip(c, lo, hi)), Q(0))
+
+
+def _exact_matched_support(B, r, c) -> Fraction:
+    return sum((Q(float(r[j])) * abs(sum((Q(c[t]) * Q(B[t, j]) for t in range(len(c))), Q(0))) for j in range(B.shape[1])),
+               Q(0))
+
+
+BOX = BoxSet([-0.3, -2.5], [0.7, 0.4])  # asymmetric, bounds other than +-1: h(c) != h(-c)
+MATCHED = MatchedBox(np.array([[0.5, -1.0], [2.0, 0.25]]), [0.3, 1.7])
+ROWS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.6, -1.3], [-2.2, 0.9]])
+
+
+def test_box_support_on_point_rows_is_the_exact_support():
+    up = T._hw_upper_interval(BOX, ROWS, ROWS)
+    for c, u in zip(ROWS, up):
+        ref = _exact_box_support(BOX.lo, BOX.hi, c)
+        assert _ulps_above(float(u), ref, 6)
+        assert T._hw_exact_upper(BOX, Dyadic.of(c.reshape(1, -1))) == ref
+
+
+def test_box_support_on_interval_rows_covers_every_row_in_the_interval():
+    rl, rh = ROWS - 0.05, ROWS + 0.05
+    up = T._hw_upper_interval(BOX, rl, rh)
+    for lo_row, hi_row, u in zip(rl, rh, up):
+        # h_W is convex in c: its maximum over the box of rows is at a corner
+        best = max(_exact_box_support(BOX.lo, BOX.hi, np.where(np.array(bits), hi_row, lo_row))
+                   for bits in itertools.product((0, 1), repeat=2))
+        assert _ulps_above(float(u), best, 8)
+
+
+def test_matched_box_support_on_point_and_interval_rows():
+    up = T._hw_upper_interval(MATCHED, ROWS, ROWS)
+    for c, u in zip(ROWS, up):
+        ref = _exact_matched_support(MATCHED.B, MATCHED.radius, c)
+        assert _ulps_above(float(u), ref, 12)
+        assert T._hw_exact_upper(MATCHED, Dyadic.of(c.reshape(1, -1))) == ref
+    rl, rh = ROWS - 0.05, ROWS + 0.05
+    up = T._hw_upper_interval(MATCHED, rl, rh)
+    for lo_row, hi_row, u in zip(rl, rh, up):
+        best = max(_exact_matched_support(MATCHED.B, MATCHED.radius, np.where(np.array(bits), hi_row, lo_row))
+                   for bits in itertools.product((0, 1), repeat=2))
+        assert Q(float(u)) >= best
+
+
+def test_ball_support_on_point_and_interval_rows():
+    ball = Ball(0.7, 2)
+    up = T._hw_upper_interval(ball, ROWS, ROWS)
+    for c, u in zip(ROWS, up):
+        sq = sum((Q(v) ** 2 for v in c), Q(0))
+        assert Q(float(u)) ** 2 >= Q(0.7) ** 2 * sq  # u >= 0.7 |c|
+        assert float(u) <= 0.7 * math.hypot(*c) * (1 + 1e-14)
+    rl, rh = ROWS - 0.05, ROWS + 0.05
+    up = T._hw_upper_interval(ball, rl, rh)
+    for lo_row, hi_row, u in zip(rl, rh, up):
+        far = np.maximum(np.abs(lo_row), np.abs(hi_row))
+        assert Q(float(u)) ** 2 >= Q(0.7) ** 2 * sum((Q(v) ** 2 for v in far), Q(0))
+
+
+# ---------------------------------------------------------------------------- support of Z
+
+
+def _reference_fs(A_K: np.ndarray, W, a: np.ndarray, s: int) -> Fraction:
+    """sum_{i<s} h_W((A_K^i)^T a) exactly (W a box or a matched box; A_K at its exact float values)."""
+    row = [Q(v) for v in a]
+    total = Q(0)
+    for _ in range(s):
+        c = np.array(row, dtype=object)
+        total += (_exact_box_support(W.lo, W.hi, c) if isinstance(W, BoxSet) else _exact_matched_support(W.B, W.radius, c))
+        row = [sum((row[t] * Q(A_K[t, j]) for t in range(len(row))), Q(0)) for j in range(len(row))]
+    return total
+
+
+def test_fs_support_upper_takes_the_exact_sum_when_the_intervals_wrap():
+    """A rotation of spectral radius 0.95 with |A_K| of spectral radius 1.3: the intervals widen, the exact path
+    decides, and it must use the support of the asymmetric box (h(c) for +c and -c differ)."""
+    A_K = 0.95 * np.array([[0.5, -math.sqrt(3) / 2], [math.sqrt(3) / 2, 0.5]])
+    s = 60
+    dirs = np.array([[1.0, 0.0], [-1.0, 0.0], [0.3, -0.8]])
+    fs = T._fs_support_upper(Dyadic.of(A_K), BOX, dirs, s)
+    for a, u in zip(dirs, fs):
+        ref = _reference_fs(A_K, BOX, a, s)
+        assert Q(float(u)) >= ref and (Q(float(u)) - ref) <= ref * Q(1, 10**9)
+
+
+def test_rakovic_support_upper_rounds_the_division_by_one_minus_alpha_up(monkeypatch):
+    """fs exactly 1 and alpha = 0.3: h_Z(a) = 1/0.7 exactly, not a float; the bound is the smallest float above."""
+    Z = minimal_rpi_outer(np.array([[0.5]]), BoxSet([-1.0], [1.0]), eps=1e-3)
+    assert Z.method == "rakovic2005"
+    monkeypatch.setattr(T, "_fs_support_upper", lambda A, W, dirs, s: np.ones(len(dirs)))
+    Z = T.RPISet(**{**Z.__dict__, "alpha": 0.3})
+    u = Z.support_upper(np.array([1.0]))
+    exact = 1 / (1 - Q(0.3))
+    assert Q(u) >= exact and Q(math.nextafter(u, -math.inf)) < exact
+
+
+def test_ellipsoidal_support_upper_rounds_the_tail_up(monkeypatch):
+    """fs = 1, rho = 0.1, a^T P^-1 a = 2 (P = I/2, a = e_1): h_Z = 1 + 0.1 sqrt(2), rounded up."""
+    Z = minimal_rpi_outer(np.array([[0.5, 0.0], [0.0, 0.5]]), Ball(0.1, 2), eps=1e-3)
+    assert Z.method == "ellipsoidal_tail"
+    monkeypatch.setattr(T, "_fs_support_upper", lambda A, W, dirs, s: np.ones(len(dirs)))
+    Z = T.RPISet(**{**Z.__dict__, "rho": 0.1, "P": np.eye(2) * 0.5})
+    u = Z.support_upper(np.array([1.0, 0.0]))
+    # u >= 1 + 0.1 sqrt(2)  <=>  (u - 1) / 0.1 >= sqrt(2)  <=>  ((u - 1) / 0.1)^2 >= 2 (u > 1)
+    assert Q(u) > 1 and ((Q(u) - 1) / Q(0.1)) ** 2 >= 2
+    assert float(u) <= (1 + 0.1 * math.sqrt(2)) * (1 + 1e-15)
+
+
+def test_summary_half_widths_of_an_asymmetric_set_are_per_direction():
+    """With an asymmetric box W, h_Z(e_i) != h_Z(-e_i): the summary keeps them apart, each proven."""
+    A_K = np.array([[0.5, 0.1], [0.0, 0.4]])
+    Z = minimal_rpi_outer(A_K, BOX, eps=1e-4)
+    d = Z.to_dict()
+    eye = np.eye(2)
+    for i in range(2):
+        assert d["h_Z_plus_e_upper"][i] == Z.support_upper(eye[i])
+        assert d["h_Z_minus_e_upper"][i] == Z.support_upper(-eye[i])
+        assert d["h_Z_plus_e_upper"][i] != d["h_Z_minus_e_upper"][i]
+
+
+# ---------------------------------------------------------------------------- tightened boxes
+
+
+@pytest.mark.parametrize("a, b, up, down", [
+    (1.0, math.inf, math.inf, -math.inf), (-math.inf, 1.0, -math.inf, -math.inf), (math.inf, -2.0, math.inf, math.inf),
+    (0.1, 0.2, None, None)])
+def test_directed_sum_and_difference(a, b, up, down):
+    if up is None:  # finite: the exact sum (difference) rounded up (down)
+        s, t = T._sum_up(a, b), T._diff_down(a, b)
+        assert Q(s) >= Q(a) + Q(b) and Q(math.nextafter(s, -math.inf)) < Q(a) + Q(b)
+        assert Q(t) <= Q(a) - Q(b) and Q(math.nextafter(t, math.inf)) > Q(a) - Q(b)
+    else:
+        assert T._sum_up(a, b) == up and T._diff_down(a, b) == down
+
+
+def test_proven_support_of_a_box_tube_is_the_exact_support_rounded_up():
+    """Rows whose products with the bounds are not floats: the bound is the smallest float above the exact support."""
+    tube = T.Box([-0.3, -0.7], [0.5, 0.1])
+    D = np.array([[0.1, 0.7], [-0.3, 0.9], [1.0 / 3.0, -0.2]])
+    h, why = T._proven_support(tube, D)
+    assert why is None
+    for row, u in zip(D, h):
+        exact = _exact_box_support(tube.lo, tube.hi, row)
+        assert Q(u) >= exact and Q(math.nextafter(u, -math.inf)) < exact
+
+
+class _HalfProven:
+    """A tube whose proven support fails (NaN) on directions with a negative entry."""
+
+    dim = 2
+
+    def support(self, D):
+        return np.full(len(np.atleast_2d(D)), 0.1)
+
+    def support_upper(self, D):
+        D = np.atleast_2d(D)
+        return np.where(np.any(D < 0, axis=1), np.nan, 0.1)
+
+
+def test_a_tightening_with_one_side_of_the_tube_unproven_is_not_proven():
+    xt = T.tighten_box([-1.0, -1.0], [1.0, 1.0], _HalfProven())
+    assert not xt.proven and not xt.feasible and "NaN" in xt.reason
+    ut = T.tighten_inputs([1.0, 2.0], np.array([[1.0, 0.0], [0.0, 1.0]]), _HalfProven())
+    assert not ut.proven and not ut.feasible
+
+
+def test_input_tightening_with_two_inputs_per_input_and_per_face():
+    """U' = {|u_1| <= 1, |u_2| <= 2}, K Z for a box Z: each face moves by the support of Z along +-K_i."""
+    tube = T.Box([-0.3, -0.7], [0.5, 0.1])
+    K = np.array([[1.0, 0.5], [-0.25, 2.0]])
+    ut = T.tighten_inputs([1.0, 2.0], K, tube)
+    assert ut.proven and ut.feasible
+    for i, u in enumerate((1.0, 2.0)):
+        assert Q(float(ut.hi[i])) <= Q(u) - _exact_box_support(tube.lo, tube.hi, K[i])
+        assert Q(float(ut.lo[i])) >= -Q(u) + _exact_box_support(tube.lo, tube.hi, -K[i])
+        assert float(ut.hi[i]) == pytest.approx(u - float(_exact_box_support(tube.lo, tube.hi, K[i])), abs=1e-15)
+    assert ut.u_max.shape == (2,)
