@@ -10,7 +10,9 @@ machines are shared and noisy), or a wall time quoted as a median:
     bare warm-started DAQP solve of the same QP (target: deep within 5x),
     cvxpy with Parameters, and cvxpy rebuilt every step (target: >= 300x);
 (b) the certificate alone, and ``certify`` with 20 runs on the paper's
-    config (targets: under 10 s and under 30 s on 2 cores);
+    config (targets: under 10 s and under 30 s on 2 cores); the reference
+    governor from new starts, compiled once with Parameters, against the
+    same QP rebuilt per call (target: >= 10x, the same cost to 1e-6);
 (c) Monte Carlo throughput with 1 and 2 workers (target: >= 1.7x), the
     pool's start-up, and one run's wall time against its steps per
     controller, ``run_s / (steps x median step_us)`` (target: <= 5x);
@@ -168,6 +170,47 @@ def certificate_time(text: str, repeat: int) -> dict:
         times.append(time.perf_counter() - t0)
         plan_times.append(t1 - t0)
     return {"median_s": _median(times), "plan_median_s": _median(plan_times), "repeat": repeat}
+
+
+def _governor_rebuilt(A, B, Q, R, x0, N, F, g, u_r) -> float:
+    """The governor QP built anew on every call (the formulation before the compiled, parameterised one)."""
+    import cvxpy as cp
+
+    d, m = B.shape
+    x, u = cp.Variable((N + 1, d)), cp.Variable((N, m))
+    cost = cp.sum([cp.quad_form(x[i], Q) + cp.quad_form(u[i], R) for i in range(N)])
+    cons = [x[0] == x0, x[N] == 0, x[1:].T == A @ x[:-1].T + B @ u.T,
+            F @ x[1:-1].T <= np.repeat(g[:, None], N - 1, axis=1), cp.abs(u) <= np.repeat(u_r[None, :], N, axis=0)]
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    prob.solve(solver=cp.CLARABEL)
+    return float(prob.value)
+
+
+def governor_time(text: str, n: int) -> dict:
+    """The reference governor from ``n`` starts (a run's sampled start): the compiled, parameterised problem
+    (the first call compiles it) against the same QP rebuilt per call; the costs must agree."""
+    import controller.governor as G
+    from deepmpc_verify.build import make_plan
+    from deepmpc_verify.config import load_config_text
+
+    plan = make_plan(load_config_text(text))
+    dz, used = plan.dz, next(iter(plan.governor_sets.values()))  # the sets the governor used from x0
+    F = np.vstack([np.eye(dz.d), -np.eye(dz.d)])
+    g, u_r = np.concatenate([used.hi, -np.asarray(used.lo)]), np.asarray(used.u_r, float)
+    A, B = dz.prior.A, dz.prior.B
+    starts = [dz.x0 * (1.0 - 0.5 * k / n) for k in range(n)]
+    G._PROBLEMS.clear()
+    fast, slow, diff = [], [], 0.0
+    for x0 in starts:
+        t0 = time.perf_counter()
+        ref = G.solve_governor(A, B, dz.Q_gov, dz.R_gov, x0, dz.N_gov, F, g, u_r)
+        t1 = time.perf_counter()
+        cost = _governor_rebuilt(A, B, dz.Q_gov, dz.R_gov, x0, dz.N_gov, F, np.asarray(g, float), np.asarray(u_r, float))
+        slow.append(time.perf_counter() - t1)
+        fast.append(t1 - t0)
+        diff = max(diff, abs(ref.cost - cost) / max(1.0, abs(cost)))
+    return {"compiled_first_s": fast[0], "compiled_median_s": _median(fast[1:]), "rebuilt_median_s": _median(slow),
+            "max_relative_cost_difference": diff, "starts": n, "horizon": int(dz.N_gov)}
 
 
 def certify_wall(runs: int, workers: int, repeat: int, tmp: Path) -> dict:
@@ -381,8 +424,16 @@ def main(argv=None) -> int:
     if "b" not in skip:
         ct = certificate_time(text, 1 if args.quick else 3)
         cw = certify_wall(20, 2, 1, args.out)
-        res["certify"] = {"certificate": ct, "certify_20_runs": cw}
+        gv = governor_time(text, 4 if args.quick else 10)
+        res["certify"] = {"certificate": ct, "certify_20_runs": cw, "governor": gv}
         row("certificate of the paper's config (median s)", f"{ct['median_s']:.2f} s", "< 10 s", ct["median_s"] < 10)
+        lines.append(table_row("  of which the design (governors, sets; median s)", f"{ct['plan_median_s']:.2f} s"))
+        r3 = gv["rebuilt_median_s"] / gv["compiled_median_s"]
+        lines.append(table_row(f"  governor, N_g = {gv['horizon']}: first call (compiles) / later call (ms)",
+                               f"{1e3 * gv['compiled_first_s']:.0f} / {1e3 * gv['compiled_median_s']:.1f} ms"))
+        row("governor rebuilt per call / compiled and parameterised", f"{r3:.0f}x", ">= 10x", r3 >= 10)
+        row("governor: compiled vs rebuilt (max relative cost difference)", f"{gv['max_relative_cost_difference']:.1e}",
+            "<= 1e-6", gv["max_relative_cost_difference"] <= 1e-6)
         row("certify, paper config, 20 runs, 2 workers (s)", f"{cw['median_s']:.1f} s", "< 30 s", cw["median_s"] < 30)
     if "c" not in skip:
         tp = throughput(text, 6 if args.quick else 16)

@@ -99,19 +99,11 @@ def solve_governor(
 
     d, m = B.shape
     N = int(horizon)
-    x = cp.Variable((N + 1, d))
-    u = cp.Variable((N, m))
-    Qs = 0.5 * (Q + Q.T)
-    Rs = 0.5 * (R + R.T)
-    cost = cp.sum([cp.quad_form(x[i], Qs) + cp.quad_form(u[i], Rs) for i in range(N)])
-    cons = [
-        x[0] == x0,
-        x[N] == 0,
-        x[1:].T == A @ x[:-1].T + B @ u.T,
-        F @ x[1:-1].T <= np.repeat(g[:, None], N - 1, axis=1),
-        cp.abs(u) <= np.repeat(np.asarray(u_r_max, dtype=float)[None, :], N, axis=0),
-    ]
-    prob = cp.Problem(cp.Minimize(cost), cons)
+    F = np.atleast_2d(np.asarray(F, dtype=float))
+    prob, x, u, (p_x0, p_g, p_u) = _governor_problem(A, B, Q, R, N, F)
+    p_x0.value = np.asarray(x0, dtype=float).reshape(d)
+    p_g.value = np.repeat(np.asarray(g, dtype=float).reshape(-1, 1), N - 1, axis=1)
+    p_u.value = np.repeat(np.asarray(u_r_max, dtype=float).reshape(1, m), N, axis=0)
     try:
         solve(prob, cp.CLARABEL)
     except cp.error.SolverError as exc:  # pragma: no cover - solver crash
@@ -128,3 +120,46 @@ def solve_governor(
     xs[N] = 0.0
     us = np.clip(us, -np.asarray(u_r_max), np.asarray(u_r_max))
     return Reference(x=xs, u=us, cost=float(prob.value))
+
+
+#: Compiled governor problems by (A, B, Q, R, N, F): a new start, X_r bound or U_r bound only sets parameters,
+#: so cvxpy canonicalises each problem once per process (a run's governor from a sampled start reuses it).
+_PROBLEMS: dict = {}
+_MAX_PROBLEMS = 32
+
+
+def _psd_sqrt(M: np.ndarray) -> np.ndarray:
+    """``S`` with ``S S = (M + M^T) / 2`` (symmetric; negative float eigenvalues of a PSD weight clipped to 0)."""
+    w, V = np.linalg.eigh(0.5 * (M + M.T))
+    return (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+
+
+def _governor_problem(A, B, Q, R, N: int, F: np.ndarray):
+    """The governor QP with ``x_0``, the bounds ``g`` of ``X_r`` and of ``U_r`` as parameters (DPP), cached."""
+    import cvxpy as cp
+
+    A, B, Q, R = (np.asarray(M, dtype=float) for M in (A, B, Q, R))
+    key = (A.shape, B.shape, F.shape, N, A.tobytes(), B.tobytes(), Q.tobytes(), R.tobytes(), F.tobytes())
+    hit = _PROBLEMS.get(key)
+    if hit is not None:
+        return hit
+    d, m = B.shape
+    x = cp.Variable((N + 1, d))
+    u = cp.Variable((N, m))
+    p_x0 = cp.Parameter(d)
+    p_g = cp.Parameter((F.shape[0], N - 1))
+    p_u = cp.Parameter((N, m), nonneg=True)
+    # sum_{i<N} x_i^T Q x_i + u_i^T R u_i = |x_{0..N-1} S_Q|_F^2 + |u S_R|_F^2 (S the symmetric square roots)
+    cost = cp.sum_squares(x[:-1] @ _psd_sqrt(Q)) + cp.sum_squares(u @ _psd_sqrt(R))
+    cons = [
+        x[0] == p_x0,
+        x[N] == 0,
+        x[1:].T == A @ x[:-1].T + B @ u.T,
+        F @ x[1:-1].T <= p_g,
+        cp.abs(u) <= p_u,
+    ]
+    entry = (cp.Problem(cp.Minimize(cost), cons), x, u, (p_x0, p_g, p_u))
+    if len(_PROBLEMS) >= _MAX_PROBLEMS:
+        _PROBLEMS.pop(next(iter(_PROBLEMS)))
+    _PROBLEMS[key] = entry
+    return entry

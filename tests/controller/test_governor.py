@@ -79,3 +79,24 @@ def test_governor_feasibility_threshold_matches_field_notes(paper_plant):
     solve_governor(A, B, np.eye(2), np.eye(1), x0, 55, F, g, np.array([0.285]))
     with pytest.raises(GovernorInfeasible):
         solve_governor(A, B, np.eye(2), np.eye(1), x0, 54, F, g, np.array([0.285]))
+
+
+def test_a_reused_governor_problem_solves_each_start_and_set_anew(paper_plant):
+    """One compiled problem per (A, B, Q, R, N, F): new starts and bounds only set its parameters. Each answer
+    equals DAQP on the condensed problem, and an infeasible solve after a feasible one (and back) is seen."""
+    import controller.governor as G
+
+    A, B = paper_plant
+    G._PROBLEMS.clear()
+    lo, hi = np.array([-np.pi / 6, -np.pi / 3]), np.array([np.pi / 6, np.pi / 3])
+    F, _ = _box(lo, hi)
+    Q, R = np.diag([1.0, 0.5]), np.eye(1) * 2.0
+    cases = [(np.array([np.pi / 30, np.pi / 12]), 1.0, 0.285), (np.array([-0.1, 0.3]), 0.9, 0.3),
+             (np.array([0.2, -0.4]), 1.0, 0.4)]
+    for x0, shrink, u in cases:
+        ref = solve_governor(A, B, Q, R, x0, 70, F, np.concatenate([hi, -lo]) * shrink, np.array([u]))
+        u_daqp = condensed_governor(A, B, Q, R, x0, 70, lo * shrink, hi * shrink, np.array([u]))
+        assert np.max(np.abs(ref.u - u_daqp)) < 1e-5 and np.allclose(ref.x[0], x0)
+        with pytest.raises(GovernorInfeasible):
+            solve_governor(A, B, Q, R, x0, 70, F, np.concatenate([hi, -lo]) * shrink, np.array([1e-3]))
+    assert len(G._PROBLEMS) == 1
