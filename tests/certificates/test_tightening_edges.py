@@ -265,3 +265,70 @@ def test_input_tightening_with_two_inputs_per_input_and_per_face():
         assert Q(float(ut.lo[i])) >= -Q(u) + _exact_box_support(tube.lo, tube.hi, -K[i])
         assert float(ut.hi[i]) == pytest.approx(u - float(_exact_box_support(tube.lo, tube.hi, K[i])), abs=1e-15)
     assert ut.u_max.shape == (2,)
+
+
+# ---------------------------------------------------------------------------- the sets W and Z themselves
+
+
+def test_matched_box_radius_broadcast_support_and_degeneracy():
+    W = MatchedBox(np.array([[1.0, 2.0]]), 0.5)  # one state, two disturbance channels, one radius for both
+    assert list(W.radius) == [0.5, 0.5]
+    assert W.support(np.array([1.0])) == 1.5 and isinstance(W.support(np.array([1.0])), float)
+    assert list(W.support(np.array([[1.0], [-2.0]]))) == [1.5, 3.0]
+    assert not MatchedBox(np.eye(2), [0.5, 0.25]).is_degenerate  # radii below 1 still span R^2
+    assert MatchedBox(np.eye(2), [0.5, 0.0]).is_degenerate  # a zero radius: a segment
+    assert MatchedBox(np.array([[1.0], [2.0]]), [0.3]).is_degenerate  # one channel in R^2
+
+
+def test_rakovic_polygon_is_the_set_whose_support_is_h_Z():
+    """vertices_2d of a rakovic2005 Z is Z itself: its support equals Z.support in every direction."""
+    Z = minimal_rpi_outer(np.array([[0.5, 0.1], [0.0, 0.4]]), BOX, eps=1e-4)
+    assert Z.method == "rakovic2005"
+    V = Z.vertices_2d()
+    assert V.ndim == 2 and V.shape[1] == 2 and len(V) >= 4
+    theta = np.linspace(0.0, 2 * np.pi, 37)
+    D = np.column_stack([np.cos(theta), np.sin(theta)])
+    assert np.allclose((V @ D.T).max(axis=0), Z.support(D), rtol=1e-9, atol=1e-12)
+
+
+def test_outer_directions_are_the_documented_ones():
+    D2 = T._outer_directions(2, 8)
+    assert np.allclose(D2[:4], np.vstack([np.eye(2), -np.eye(2)]))
+    angles = np.mod(np.arctan2(D2[4:, 1], D2[4:, 0]), 2 * np.pi)
+    assert np.allclose(angles, np.arange(8) * np.pi / 4)
+    D3 = T._outer_directions(3, 5)
+    assert D3.shape == (6 + 12 + 5, 3) and np.allclose(np.linalg.norm(D3, axis=1), 1.0)
+    assert np.allclose(T._check_directions(1, 10, 0), [[1.0], [-1.0]])
+    D = T._check_directions(3, 4, 0)
+    assert np.allclose(D[:6], np.vstack([np.eye(3), -np.eye(3)])) and np.allclose(np.linalg.norm(D, axis=1), 1.0)
+
+
+class _DuckBall:
+    """A ball that is not a :class:`Ball` (no exact tail test for it): verify_rpi falls back to floats."""
+
+    def __init__(self, radius: float, dim: int) -> None:
+        self._b = Ball(radius, dim)
+        self.dim = dim
+
+    def support(self, a):
+        return self._b.support(a)
+
+    def max_norm_after(self, M, P):
+        return self._b.max_norm_after(M, P)
+
+
+def test_verify_rpi_margins_decide_for_a_set_without_an_exact_test():
+    A_K = np.array([[0.5, 0.0], [0.2, 0.4]])
+    Z = minimal_rpi_outer(A_K, Ball(0.1, 2), eps=1e-3)
+    assert Z.method == "ellipsoidal_tail"
+    W = _DuckBall(0.1, 2)
+    good = T.verify_rpi(Z, A_K, W, n_directions=72)
+    assert good.condition_holds and not good.exact and good.condition_margin >= 0 and good.sampled_min_margin >= 0
+    # the sampled margin is min_a h_Z(a) - h_Z(A_K^T a) - h_W(a) over the grid
+    D = T._check_directions(2, 72, 0)
+    ref = np.min(Z.support(D) - Z.support(D @ A_K) - W.support(D))
+    assert good.sampled_min_margin == pytest.approx(ref, rel=1e-12, abs=1e-15)
+    import dataclasses
+
+    bad = T.verify_rpi(dataclasses.replace(Z, rho=Z.rho * 1e-3), A_K, W, n_directions=72)
+    assert not bad.condition_holds and bad.condition_margin < 0 and bad.sampled_min_margin < 0
