@@ -66,3 +66,24 @@ def test_shor_certificate_against_the_matrix_it_stands_for():
                  and (Q(a0) - Q(l1) ** 2) * (Q(d2) - Q(l2) ** 2) >= (Q(l1) * Q(l2)) ** 2)
         assert exact == holds
         assert C.shor_certificate_holds(L, 1, P, a0, [d2]) == holds, (l1, l2, a0, d2)
+
+
+# One state, one disturbance channel, one input: max |G (y + E v) + H u| over 4 y^2 <= 1, |v| <= 1/2, |u| <= 1/4
+# is 2 (1/2 + 1/2) + 3 / 4 = 11/4. Both bounds are tight here (rank-one L: the Shor relaxation is exact, and the
+# triangle inequality holds with equality in one dimension).
+G1, E1, H1, P1, R1, B1 = np.array([[2.0]]), np.array([[1.0]]), np.array([[3.0]]), np.array([[4.0]]), [0.5], [0.25]
+
+
+@pytest.mark.parametrize("kind", ["box", "ball"])
+def test_triangle_bound_of_a_one_dimensional_gradient_map_is_exact(kind):
+    L = np.hstack([G1, G1 @ E1, H1])
+    bound, info = C.gradient_norm_bound_triangle(L, 1, P1, 1.0, E1, R1, kind, B1)
+    assert info["triangle"] == "proven part by part"
+    assert Q(11, 4) <= Q(bound) <= Q(11, 4) * (1 + Q(1, 10**14))
+
+
+@pytest.mark.parametrize("kind", ["box", "ball"])
+def test_sdp_bound_of_a_one_dimensional_gradient_map_is_the_maximum(kind):
+    bound, info = C.gradient_norm_bound_sdp(G1, H1, P1, 1.0, E1, R1, kind, B1)
+    assert info["exact"] is True
+    assert Q(11, 4) <= Q(bound) <= Q(11, 4) * (1 + Q(1, 10**5))
