@@ -332,3 +332,10 @@ def test_verify_rpi_margins_decide_for_a_set_without_an_exact_test():
 
     bad = T.verify_rpi(dataclasses.replace(Z, rho=Z.rho * 1e-3), A_K, W, n_directions=72)
     assert not bad.condition_holds and bad.condition_margin < 0 and bad.sampled_min_margin < 0
+
+
+def test_box_corners_up_to_twelve_inputs():
+    corners = T._box_corners(np.full(12, 0.5))
+    assert corners.shape == (4096, 12) and np.all(np.abs(corners) == 0.5) and len(np.unique(corners, axis=0)) == 4096
+    with pytest.raises(ValueError, match="2\\^13"):
+        T._box_corners(np.ones(13))
