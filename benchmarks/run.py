@@ -427,14 +427,14 @@ def main(argv=None) -> int:
         gv = governor_time(text, 4 if args.quick else 10)
         res["certify"] = {"certificate": ct, "certify_20_runs": cw, "governor": gv}
         row("certificate of the paper's config (median s)", f"{ct['median_s']:.2f} s", "< 10 s", ct["median_s"] < 10)
-        lines.append(table_row("  of which the design (governors, sets; median s)", f"{ct['plan_median_s']:.2f} s"))
+        row("certify, paper config, 20 runs, 2 workers (s)", f"{cw['median_s']:.1f} s", "< 30 s", cw["median_s"] < 30)
+        lines.append(table_row("  the design alone (governors, sets; median s)", f"{ct['plan_median_s']:.2f} s"))
         r3 = gv["rebuilt_median_s"] / gv["compiled_median_s"]
         lines.append(table_row(f"  governor, N_g = {gv['horizon']}: first call (compiles) / later call (ms)",
                                f"{1e3 * gv['compiled_first_s']:.0f} / {1e3 * gv['compiled_median_s']:.1f} ms"))
         row("governor rebuilt per call / compiled and parameterised", f"{r3:.0f}x", ">= 10x", r3 >= 10)
         row("governor: compiled vs rebuilt (max relative cost difference)", f"{gv['max_relative_cost_difference']:.1e}",
             "<= 1e-6", gv["max_relative_cost_difference"] <= 1e-6)
-        row("certify, paper config, 20 runs, 2 workers (s)", f"{cw['median_s']:.1f} s", "< 30 s", cw["median_s"] < 30)
     if "c" not in skip:
         tp = throughput(text, 6 if args.quick else 16)
         res["throughput"] = tp

@@ -357,12 +357,16 @@ def test_benchmarks_print_a_header_and_exit_1_on_a_missed_target(tmp_path, monke
                                                                          "repeat": repeat})
     monkeypatch.setattr(bench, "certify_wall", lambda runs, workers, repeat, tmp: {
         "median_s": certify_s, "runs": runs, "workers": workers, "repeat": repeat})
+    monkeypatch.setattr(bench, "governor_time", lambda text, n: {
+        "compiled_first_s": 0.05, "compiled_median_s": 0.008, "rebuilt_median_s": 0.16,
+        "max_relative_cost_difference": 1e-15, "starts": n, "horizon": 80})
     assert bench.main(["--quick", "--skip", "a,c,d", "--out", str(tmp_path)]) == code
     captured = capsys.readouterr()
     lines = captured.out.splitlines()
     assert lines[0].split() == ["measure", "value", "target", "status"] and set(lines[1]) == {"-"}
     assert lines[2].startswith("certificate of the paper's config") and lines[2].endswith("MET")
     assert lines[3].endswith("MET" if code == 0 else "MISSED")
+    assert [ln.split()[-1] for ln in lines[6:8]] == ["MET", "MET"] and " 20x " in lines[6]
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["targets"]["all_met"] is (code == 0)
     if code:
