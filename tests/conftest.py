@@ -11,6 +11,22 @@ import pytest
 EXAMPLES = Path(__file__).resolve().parents[1] / "deepmpc_verify" / "examples"
 
 
+def pytest_configure(config):
+    """Ctrl-C as a terminal delivers it, whatever started the tests.
+
+    A shell without job control starts a background job (``cmd &``, ``nohup``)
+    with SIGINT ignored, every subprocess inherits that (``SIG_IGN`` survives
+    exec, and Python then installs no KeyboardInterrupt handler), and the tests
+    that press Ctrl-C on the real CLI would see their certify ignore it and
+    run to the end. The tests' own process takes Python's handler back, so the
+    children start with SIGINT at its default, as in a terminal.
+    """
+    import signal
+
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 @pytest.fixture(autouse=True)
 def _mpmath_precision_stays_with_its_test():
     """mpmath's working precision is global: a test that sets it must not change it for the next test (which
@@ -20,6 +36,32 @@ def _mpmath_precision_stays_with_its_test():
     prec = mpmath.mp.prec
     yield
     mpmath.mp.prec = prec
+
+
+@pytest.fixture(autouse=True)
+def _signal_dispositions_stay_with_their_test():
+    """A test that leaves SIGINT or SIGTERM ignored would make every later subprocess of that worker ignore it too
+    (``SIG_IGN`` is inherited across exec), and a Ctrl-C test of the real CLI then sees its certify run to the end."""
+    import signal
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    ignored = _ignored_signals()
+    yield
+    changed = {s.name: signal.getsignal(s) for s, h in before.items() if signal.getsignal(s) is not h}
+    now_ignored = _ignored_signals() - ignored  # set below Python (a C library's sigaction): getsignal cannot see it
+    for s, h in before.items():
+        signal.signal(s, h)
+    assert not changed and not now_ignored, f"the test left signal handlers changed: {changed}, ignored: {now_ignored}"
+
+
+def _ignored_signals() -> set:
+    """The signal numbers this process ignores at the OS level (``SigIgn`` of /proc/self/status; empty elsewhere)."""
+    try:
+        with open("/proc/self/status") as fh:
+            mask = int(next(line for line in fh if line.startswith("SigIgn:")).split()[1], 16)
+    except (OSError, StopIteration, ValueError):
+        return set()
+    return {k + 1 for k in range(64) if mask >> k & 1}
 
 
 @pytest.fixture
