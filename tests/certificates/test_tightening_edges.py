@@ -101,36 +101,33 @@ MATCHED = MatchedBox(np.array([[0.5, -1.0], [2.0, 0.25]]), [0.3, 1.7])
 ROWS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.6, -1.3], [-2.2, 0.9]])
 
 
-def test_box_support_on_point_rows_is_the_exact_support():
-    up = T._hw_upper_interval(BOX, ROWS, ROWS)
+#: W, its exact support, and how many floats above it the proven bound may be: on point rows, on interval rows
+#: (None: only above; the matched box's interval bound takes |y| per channel over the interval, not the corners).
+SETS = {
+    "box": (BOX, lambda c: _exact_box_support(BOX.lo, BOX.hi, c), 6, 8),
+    "matched": (MATCHED, lambda c: _exact_matched_support(MATCHED.B, MATCHED.radius, c), 12, None),
+}
+
+
+@pytest.mark.parametrize("name", list(SETS))
+def test_support_on_point_rows_is_the_exact_support(name):
+    W, exact, ulps, _ = SETS[name]
+    up = T._hw_upper_interval(W, ROWS, ROWS)
     for c, u in zip(ROWS, up):
-        ref = _exact_box_support(BOX.lo, BOX.hi, c)
-        assert _ulps_above(float(u), ref, 6)
-        assert T._hw_exact_upper(BOX, Dyadic.of(c.reshape(1, -1))) == ref
+        ref = exact(c)
+        assert _ulps_above(float(u), ref, ulps)
+        assert T._hw_exact_upper(W, Dyadic.of(c.reshape(1, -1))) == ref
 
 
-def test_box_support_on_interval_rows_covers_every_row_in_the_interval():
+@pytest.mark.parametrize("name", list(SETS))
+def test_support_on_interval_rows_covers_every_row_in_the_interval(name):
+    W, exact, _, ulps = SETS[name]
     rl, rh = ROWS - 0.05, ROWS + 0.05
-    up = T._hw_upper_interval(BOX, rl, rh)
+    up = T._hw_upper_interval(W, rl, rh)
     for lo_row, hi_row, u in zip(rl, rh, up):
         # h_W is convex in c: its maximum over the box of rows is at a corner
-        best = max(_exact_box_support(BOX.lo, BOX.hi, np.where(np.array(bits), hi_row, lo_row))
-                   for bits in itertools.product((0, 1), repeat=2))
-        assert _ulps_above(float(u), best, 8)
-
-
-def test_matched_box_support_on_point_and_interval_rows():
-    up = T._hw_upper_interval(MATCHED, ROWS, ROWS)
-    for c, u in zip(ROWS, up):
-        ref = _exact_matched_support(MATCHED.B, MATCHED.radius, c)
-        assert _ulps_above(float(u), ref, 12)
-        assert T._hw_exact_upper(MATCHED, Dyadic.of(c.reshape(1, -1))) == ref
-    rl, rh = ROWS - 0.05, ROWS + 0.05
-    up = T._hw_upper_interval(MATCHED, rl, rh)
-    for lo_row, hi_row, u in zip(rl, rh, up):
-        best = max(_exact_matched_support(MATCHED.B, MATCHED.radius, np.where(np.array(bits), hi_row, lo_row))
-                   for bits in itertools.product((0, 1), repeat=2))
-        assert Q(float(u)) >= best
+        best = max(exact(np.where(np.array(bits), hi_row, lo_row)) for bits in itertools.product((0, 1), repeat=2))
+        assert Q(float(u)) >= best and (ulps is None or _ulps_above(float(u), best, ulps))
 
 
 def test_ball_support_on_point_and_interval_rows():
