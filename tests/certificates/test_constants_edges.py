@@ -87,3 +87,50 @@ def test_sdp_bound_of_a_one_dimensional_gradient_map_is_the_maximum(kind):
     bound, info = C.gradient_norm_bound_sdp(G1, H1, P1, 1.0, E1, R1, kind, B1)
     assert info["exact"] is True
     assert Q(11, 4) <= Q(bound) <= Q(11, 4) * (1 + Q(1, 10**5))
+
+
+# ---------------------------------------------------------------------------- the empirical side: witnesses
+
+
+def _vertex_norms(g, H, b):
+    import itertools
+
+    return [float(np.linalg.norm(g + H @ (np.array(s) * b))) for s in itertools.product((-1.0, 1.0), repeat=b.size)]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_greedy_input_vertex_is_attained_and_on_small_boxes_the_maximum(seed):
+    """A witness of max |g + H u| over |u| <= b: the norm at a vertex of the box (attained), at most the maximum;
+    with two inputs the flips reach the maximum."""
+    rng = np.random.default_rng(seed)
+    g, H, b = rng.standard_normal(3), rng.standard_normal((3, 2)), rng.uniform(0.2, 2.0, 2)
+    if seed == 0:
+        g = np.zeros(3)  # H^T g = 0: the start is the vertex b, not a point inside
+    w = C._max_over_box_greedy(g, H, b)
+    norms = _vertex_norms(g, H, b)
+    assert min(abs(w - v) for v in norms) <= 1e-12 * max(1.0, w)
+    assert w == pytest.approx(max(norms), rel=1e-12)
+
+
+def test_greedy_input_vertex_improves_on_its_start():
+    """g = (0.1, -1), H = [[1, 0.5], [0, 2]], b = (1, 1): the start sign(H^T g) = (1, -1) is not the maximum, a flip
+    is (the search must run its sweeps and keep the better vertex)."""
+    g, H, b = np.array([0.1, -1.0]), np.array([[1.0, 0.5], [0.0, 2.0]]), np.array([1.0, 1.0])
+    start = np.sign(H.T @ g) * b
+    assert float(np.linalg.norm(g + H @ start)) < max(_vertex_norms(g, H, b))  # the start is not the maximum
+    assert C._max_over_box_greedy(g, H, b) == pytest.approx(max(_vertex_norms(g, H, b)), rel=1e-12)
+
+
+def test_level_set_points_lie_on_the_boundary_and_the_inner_points_are_the_documented_scales():
+    A, B = np.array([[1.0, 0.05], [0.0, 1.0]]), np.array([[0.0], [0.05]])
+    Q, R, Qf, N = np.eye(2), np.eye(1), 20.0 * np.eye(2), 10
+    reg = C._Regulator(A, B, Q, R, Qf, N, np.array([1.0]), np.array([0.8]))
+    P = Q  # V_m(x) >= x^T Q x: {x^T Q x <= level} contains the level set
+    level = 0.05
+    boundary, inner = C.level_set_points(reg, P, level, 12, np.random.default_rng(0))
+    assert boundary.shape == (12, 2)
+    angles = np.mod(np.arctan2(boundary[:, 1], boundary[:, 0]), 2 * np.pi)
+    assert np.allclose(angles, np.arange(12) * np.pi / 6)  # 12 equally spaced rays in 2-D
+    for y in boundary:
+        assert reg.value(y) <= level and reg.value(y * (1 + 1e-5)) > level  # on the boundary (24 bisections)
+    assert np.array_equal(inner, np.vstack([boundary * s for s in (0.05, 0.25, 0.5, 0.75)]))
