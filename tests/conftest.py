@@ -88,6 +88,20 @@ def wing_rock_path() -> Path:
     return EXAMPLES / "wing-rock.yaml"
 
 
+def smallest_float_above(t: float, q: Fraction) -> bool:
+    """``t`` is the smallest float ``>= q`` (exact Fractions): a bound rounded up, and as tight as a float can be."""
+    import math
+
+    return Fraction(t) >= q and Fraction(math.nextafter(t, -math.inf)) < q
+
+
+def largest_float_below(t: float, q: Fraction) -> bool:
+    """``t`` is the largest float ``<= q`` (exact Fractions)."""
+    import math
+
+    return Fraction(t) <= q and Fraction(math.nextafter(t, math.inf)) > q
+
+
 def mp_matrix(M):
     """An mpmath matrix of the exact values of ``M`` (floats, Fractions or a ``certificates.verified.Dyadic``).
 

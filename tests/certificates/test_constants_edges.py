@@ -17,12 +17,9 @@ import pytest
 
 import certificates.constants as C
 from certificates.verified import Dyadic
+from tests.conftest import smallest_float_above
 
 Q = Fraction
-
-
-def _smallest_float_above(u: float, q: Fraction) -> bool:
-    return Q(u) >= q and Q(math.nextafter(u, -math.inf)) < q
 
 
 def test_input_box_is_u_max_plus_ua_max_then_u_prime():
@@ -31,7 +28,7 @@ def test_input_box_is_u_max_plus_ua_max_then_u_prime():
     b = C._input_box(u_max, ua_max, u_prime, 3)
     assert b.shape == (6,)
     for j in range(2):
-        assert _smallest_float_above(b[j], Q(u_max[j]) + Q(ua_max[j]))
+        assert smallest_float_above(b[j], Q(u_max[j]) + Q(ua_max[j]))
     assert list(b[2:]) == [0.9, 5.3, 0.9, 5.3]
     assert list(C._input_box(np.array([2.0]), np.array([0.5]), np.array([1.5]), 1)) == [2.5]
 

@@ -20,6 +20,7 @@ import pytest
 import certificates.tightening as T
 from certificates.tightening import Ball, BoxSet, MatchedBox, minimal_rpi_outer
 from certificates.verified import Dyadic
+from tests.conftest import largest_float_below, smallest_float_above
 
 Q = Fraction
 
@@ -178,7 +179,7 @@ def test_rakovic_support_upper_rounds_the_division_by_one_minus_alpha_up(monkeyp
     Z = T.RPISet(**{**Z.__dict__, "alpha": 0.3})
     u = Z.support_upper(np.array([1.0]))
     exact = 1 / (1 - Q(0.3))
-    assert Q(u) >= exact and Q(math.nextafter(u, -math.inf)) < exact
+    assert smallest_float_above(u, exact)
 
 
 def test_ellipsoidal_support_upper_rounds_the_tail_up(monkeypatch):
@@ -214,8 +215,8 @@ def test_summary_half_widths_of_an_asymmetric_set_are_per_direction():
 def test_directed_sum_and_difference(a, b, up, down):
     if up is None:  # finite: the exact sum (difference) rounded up (down)
         s, t = T._sum_up(a, b), T._diff_down(a, b)
-        assert Q(s) >= Q(a) + Q(b) and Q(math.nextafter(s, -math.inf)) < Q(a) + Q(b)
-        assert Q(t) <= Q(a) - Q(b) and Q(math.nextafter(t, math.inf)) > Q(a) - Q(b)
+        assert smallest_float_above(s, Q(a) + Q(b))
+        assert largest_float_below(t, Q(a) - Q(b))
     else:
         assert T._sum_up(a, b) == up and T._diff_down(a, b) == down
 
@@ -228,7 +229,7 @@ def test_proven_support_of_a_box_tube_is_the_exact_support_rounded_up():
     assert why is None
     for row, u in zip(D, h):
         exact = _exact_box_support(tube.lo, tube.hi, row)
-        assert Q(u) >= exact and Q(math.nextafter(u, -math.inf)) < exact
+        assert smallest_float_above(u, exact)
 
 
 class _HalfProven:

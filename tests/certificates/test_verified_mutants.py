@@ -31,7 +31,9 @@ from certificates.verified import (
     level_in_ellipsoid,
     level_in_slab,
 )
+from tests.conftest import largest_float_below as _is_largest_float_below
 from tests.conftest import mp_matrix as _mp
+from tests.conftest import smallest_float_above as _is_smallest_float_above
 
 mp.mp.dps = 50
 
@@ -42,15 +44,6 @@ def _next_up(x: float) -> float:
 
 def _next_down(x: float) -> float:
     return math.nextafter(x, -math.inf)
-
-
-def _is_smallest_float_above(t: float, q: Fraction) -> bool:
-    """``t`` is the smallest float ``>= q`` (checked with exact Fractions)."""
-    return Fraction(t) >= q and Fraction(_next_down(t)) < q
-
-
-def _is_largest_float_below(t: float, q: Fraction) -> bool:
-    return Fraction(t) <= q and Fraction(_next_up(t)) > q
 
 
 def _sympy(M) -> sympy.Matrix:
