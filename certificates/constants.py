@@ -33,7 +33,10 @@ float recursion is ``matrices["P_ric_float"]``.
 Empirical sides are witnesses inside the same region: states on the
 boundary and inside of ``X_c(0)`` (found by bisection on ``V_m``), vertices
 of the input box with greedy ascent, and the exact minimum of ``V_m`` over
-the faces of ``X`` (a QP per face).
+the faces of ``X`` (a QP per face).  Each reports where it is attained:
+``details["witness"]`` of ``c1``, ``c2`` (the state ``x``), ``c3`` and
+``c3_hat`` (``x``, ``w`` and the input vertex ``u``), and
+``details["argmin_on_faces"]`` of ``c``.
 """
 
 from __future__ import annotations
@@ -294,8 +297,8 @@ def gradient_norm_bound_triangle(L, d: int, P_ell, level, E, r, w_kind, b) -> tu
     return float_up(y_part + w_part + u_part), {"triangle": "proven part by part"}
 
 
-def _max_over_box_greedy(g: np.ndarray, H: np.ndarray, b: np.ndarray, sweeps: int = 4) -> float:
-    """A vertex of the box ``|u| <= b`` with large ``|g + H u|`` (coordinate flips); a witness."""
+def _max_over_box_greedy(g: np.ndarray, H: np.ndarray, b: np.ndarray, sweeps: int = 4) -> tuple[float, np.ndarray]:
+    """A vertex ``u`` of the box ``|u| <= b`` with large ``|g + H u|`` (coordinate flips), and that norm: a witness."""
     u = np.sign(H.T @ g)
     u[u == 0] = 1.0
     u = u * b
@@ -312,7 +315,69 @@ def _max_over_box_greedy(g: np.ndarray, H: np.ndarray, b: np.ndarray, sweeps: in
                 improved = True
         if not improved:
             break
-    return math.sqrt(best)
+    return math.sqrt(best), u
+
+
+def _w_points(E: np.ndarray, r: np.ndarray, w_kind: str, rng: np.random.Generator) -> np.ndarray:
+    """Points of ``W'`` for the empirical ``c3``: every vertex ``E v`` of a box (``v_j = +-r_j``), or 16 points of a
+    ball's sphere of radius ``r[0]``; without a finite radius only ``w = 0``, a point of every ``W'``."""
+    if w_kind == "box":
+        corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * r.size)).reshape(r.size, -1).T * r
+        return corners @ E.T
+    return _directions(E.shape[0], 16, rng) * (r[0] if np.isfinite(r[0]) else 0.0)
+
+
+def _empirical_gradient_norm(G: np.ndarray, H: np.ndarray, b: np.ndarray, ys, wpts) -> tuple[float, dict | None]:
+    """``max |G (y + w) + H u|`` over the states ``y``, the points ``w`` and greedy input vertices ``u``, with the
+    witness ``{"x": y, "w": w, "u": u}`` that attains it (None if every norm is 0)."""
+    best, witness = 0.0, None
+    for y in ys:
+        for w in wpts:
+            val, u = _max_over_box_greedy(G @ (y + w), H, b)
+            if val > best:
+                best, witness = val, {"x": [float(v) for v in y], "w": [float(v) for v in w],
+                                      "u": [float(v) for v in u]}
+    return best, witness
+
+
+def _ratio_witness(values: np.ndarray, pts: np.ndarray, pick) -> tuple[float, dict]:
+    """``pick`` (``np.argmin`` or ``np.argmax``) of ``values / |x|^2`` over the sample points away from 0, and the
+    state ``x`` where it is attained."""
+    nrm2 = np.sum(pts**2, axis=1)
+    ok = np.flatnonzero(nrm2 > 1e-16)
+    i = ok[pick(values[ok] / nrm2[ok])]
+    return float(values[i] / nrm2[i]), {"x": [float(v) for v in pts[i]]}
+
+
+# --------------------------------------------------------------------------- formulas of the constants
+
+
+def gamma_of(c1: float | None, c2: float | None) -> float | None:
+    """``gamma = 1 - c1/c2`` in floats (an empirical or a paper side); None without ``c1`` or a positive ``c2``."""
+    return None if (c1 is None or c2 is None or not c2 > 0) else 1.0 - c1 / c2
+
+
+def gamma_upper(c1: float | None, c2: float | None) -> float | None:
+    """Sound ``gamma``: ``1 - c1/c2`` exactly from a sound lower ``c1`` and upper ``c2``, rounded up; None unless
+    both are finite and ``c2 > 0``."""
+    if c1 is None or c2 is None or not (c2 > 0 and math.isfinite(c2) and math.isfinite(c1)):
+        return None
+    return float_up(1 - Fraction(c1) / Fraction(c2))
+
+
+def c_bar_of(c1, c2, c3, w) -> float | None:
+    """``c_bar = c2 c3 w / c1`` in floats (Proposition ``prop:main_tube``); None without every factor or ``c1 > 0``."""
+    if None in (c1, c2, c3, w) or not c1 > 0:
+        return None
+    return c2 * c3 * w / c1
+
+
+def c_bar_upper(c1, c2, c3, w) -> float | None:
+    """Sound ``c_bar``: exact from the sound floats (``c1`` lower, the others upper), rounded up; None unless every
+    factor is finite and ``c1 > 0``."""
+    if None in (c1, c2, c3, w) or not c1 > 0 or not all(math.isfinite(float(v)) for v in (c1, c2, c3, w)):
+        return None
+    return float_up(Fraction(c2) * Fraction(c3) * Fraction(float(w)) / Fraction(c1))
 
 
 # --------------------------------------------------------------------------- level set sampling
@@ -493,15 +558,15 @@ def value_constants(
     pts = np.vstack([boundary, inner])
     sols = [reg.solve(x) for x in pts]
     timings["level_set_s"] = time.perf_counter() - t0
-    nrm2 = np.sum(pts**2, axis=1)
-    ok = nrm2 > 1e-16
     V = np.array([s.value for s in sols])
     stage = np.array([x @ Q @ x + s.u[0] @ R @ s.u[0] for x, s in zip(pts, sols)])
+    c1_e, c1_witness = _ratio_witness(stage, pts, np.argmin)
+    c2_e, c2_witness = _ratio_witness(V, pts, np.argmax)
 
     # ---- c1 = lambda_min(Q), proven: Q - c1 I >= 0 exactly.
     c1_float = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
     Q_sym = rational_symmetric_part(Q)
-    c1_details: dict = {}
+    c1_details: dict = {"witness": c1_witness}
     try:
         c1_s = lambda_min_lower(Q_sym)
         if c1_s < 0:
@@ -511,8 +576,9 @@ def value_constants(
     except ProofFailed as exc:
         c1_s, c1_details["not_proven"] = None, str(exc)
     consts["c1"] = Constant(
-        sound=c1_s, empirical=float(np.min(stage[ok] / nrm2[ok])), paper=c1_float, role="lower",
-        method="sound: lambda_min(Q), Q - c1 I >= 0 checked exactly; empirical: min over X_c(0) samples of c_s(x, u*)/|x|^2",
+        sound=c1_s, empirical=c1_e, paper=c1_float, role="lower",
+        method="sound: lambda_min(Q), Q - c1 I >= 0 checked exactly; empirical: min over X_c(0) samples of c_s(x, u*)/|x|^2 "
+               "(attained at details.witness.x)",
         details=c1_details,
     )
 
@@ -527,7 +593,7 @@ def value_constants(
     a1_ok = bool(term.exact and term.alpha_exact)
     c2_s = min(lambda_max_upper_dyadic(P_K_exact), c2_zero) if a1_ok else c2_zero
     consts["c2"] = Constant(
-        sound=c2_s, empirical=float(np.max(V[ok] / nrm2[ok])), paper=c2_paper,
+        sound=c2_s, empirical=c2_e, paper=c2_paper,
         method=(
             ("sound: the smaller of lambda_max(P_K), the cost of the admissible terminal feedback u = K x on X_c(0) "
              "(Assumption 1 proven), and lambda_max of the zero-input cost (always feasible), both exact in rationals "
@@ -537,7 +603,7 @@ def value_constants(
             +
             "empirical: max over X_c(0) samples of V_m(x)/|x|^2; paper: L_bar^N lambda_max(Q_f) + sum L_bar^i lambda_max(Q)"
         ),
-        details={"corrected_formula": c2_corrected, "global_reference_input": c2_zero,
+        details={"corrected_formula": c2_corrected, "global_reference_input": c2_zero, "witness": c2_witness,
                  "L_bar": L_f,
                  "note": "the paper's formula uses L_bar^i where its proof bounds squared distances by L_bar^(2i); "
                          "corrected_formula (floating point, not a proven bound) is the paper's argument with "
@@ -546,11 +612,8 @@ def value_constants(
     )
 
     # ---- gamma = 1 - c1/c2: exact from the sound floats, rounded up.
-    def gamma_of(c1v, c2v):
-        return None if (c1v is None or c2v is None or c2v <= 0) else 1.0 - c1v / c2v
-
     consts["gamma"] = Constant(
-        sound=None if (c1_s is None or c2_s <= 0) else float_up(1 - Fraction(c1_s) / Fraction(c2_s)),
+        sound=gamma_upper(c1_s, c2_s),
         empirical=gamma_of(consts["c1"].empirical, consts["c2"].empirical),
         paper=gamma_of(c1_float, c2_paper),
         method="gamma = 1 - c1/c2 (Lemma lem:stability, iv); sound side exact from the sound c1, c2, rounded up",
@@ -574,17 +637,8 @@ def value_constants(
             sound, info = None, {"not_proven": "no sound bound of the disturbance"}
         else:
             sound, info = gradient_norm_bound_sdp(G_exact, H_exact, P_ell, level_s, E, r, w_kind, b)
-        if w_kind == "box":
-            corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * r.size)).reshape(r.size, -1).T * r
-            wpts = corners @ E.T
-        else:
-            wdir = _directions(d, 16, rng)
-            wpts = wdir * (r[0] if np.isfinite(r[0]) else 0.0)
-        emp = 0.0
-        for y in pts_e:
-            for w in wpts:
-                emp = max(emp, _max_over_box_greedy(G @ (y + w), H, b))
-        return sound, emp, info
+        emp, witness = _empirical_gradient_norm(G, H, b, pts_e, _w_points(E, r, w_kind, rng))
+        return sound, emp, {**info, "witness": witness}
 
     t0 = time.perf_counter()
     c3_s, c3_e, c3_info = c3_pair(c_sound, boundary)
@@ -601,20 +655,10 @@ def value_constants(
     )
 
     # ---- c_bar and the attractive level c_hat.
-    def cbar_of(c1v, c2v, c3v, wv):
-        if None in (c1v, c2v, c3v, wv) or c1v <= 0:
-            return None
-        return c2v * c3v * wv / c1v
-
-    def cbar_sound(c1v, c2v, c3v, wv):
-        if None in (c1v, c2v, c3v, wv) or c1v <= 0 or not all(map(math.isfinite, (c2v, c3v, wv))):
-            return None
-        return float_up(Fraction(c2v) * Fraction(c3v) * Fraction(wv) / Fraction(c1v))
-
     consts["c_bar"] = Constant(
-        sound=cbar_sound(c1_s, c2_s, c3_s, w_prime[0]),
-        empirical=cbar_of(consts["c1"].empirical, consts["c2"].empirical, c3_e, w_prime[1]),
-        paper=cbar_of(c1_float, c2_paper, c3_s, w_prime[2]),
+        sound=c_bar_upper(c1_s, c2_s, c3_s, w_prime[0]),
+        empirical=c_bar_of(consts["c1"].empirical, consts["c2"].empirical, c3_e, w_prime[1]),
+        paper=c_bar_of(c1_float, c2_paper, c3_s, w_prime[2]),
         method="c_bar = c2 c3 (delta_g u^a_max + w_max) / c1 (Proposition prop:main_tube), sound side exact from "
                "the sound constants, rounded up; paper side with the paper's c2",
     )
@@ -627,7 +671,7 @@ def value_constants(
         b_hat, _ = level_set_points(reg, P_samp, chat_s, max(32, n_dirs // 4), rng)
         c3h_s, c3h_e, c3h_info = c3_pair(chat_s, b_hat)
     else:
-        c3h_s, c3h_e, c3h_info = c3_s, c3_e, {"same_as": "c3 (c_hat = c)"}
+        c3h_s, c3h_e, c3h_info = c3_s, c3_e, {"same_as": "c3 (c_hat = c)", "witness": c3_info["witness"]}
     timings["c3_hat_s"] = time.perf_counter() - t0
     samples = {"X_c": boundary}
     if d == 2 and cbar_s is not None and math.isfinite(cbar_s):

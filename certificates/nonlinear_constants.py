@@ -39,7 +39,7 @@ import numpy as np
 
 from controller.governor import Reference
 
-from .constants import Constant
+from .constants import Constant, _ratio_witness, c_bar_of, c_bar_upper, gamma_of, gamma_upper
 from .exact import rational_symmetric_part
 from .matrix_bounds import ellipsoid_halfwidths_upper
 from .rounding import float_up, vector_norm_up
@@ -178,13 +178,15 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
     boundary = np.array(boundary)
     pts = np.vstack([boundary, 0.5 * boundary, 0.15 * boundary])
     sols = [reg.solve(0, x, zero_ua) for x in pts]
-    r2 = np.sum(pts**2, axis=1)
-    ok = r2 > 1e-16
     V = np.array([s.value for s in sols])
     cs = np.array([x @ Q @ x + s.u[0] @ R @ s.u[0] for x, s in zip(pts, sols)])
-    consts["c1"] = Constant(sound=c1, empirical=float(np.min(cs[ok] / r2[ok])), paper=float(np.linalg.eigvalsh(Q).min()),
+    c1_e, c1_witness = _ratio_witness(cs, pts, np.argmin)
+    c2_e, c2_witness = _ratio_witness(V, pts, np.argmax)
+    consts["c1"] = Constant(sound=c1, empirical=c1_e, paper=float(np.linalg.eigvalsh(Q).min()),
                             role="lower", method="sound: lambda_min(Q), a float lower bound with Q - c1 I >= 0 proven "
-                                                 "exactly; empirical: min over X_c(0) samples of c_s(x, u*)/|x|^2")
+                                                 "exactly; empirical: min over X_c(0) samples of c_s(x, u*)/|x|^2 "
+                                                 "(attained at details.witness.x)",
+                            details={"witness": c1_witness})
 
     # ---- c2.
     L_f, L_g = lipschitz["L_f"]["sound"], lipschitz["L_g"]["sound"]
@@ -198,7 +200,7 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
         Lbar_q ** (2 * N) * Fraction(lamP) + sum((Lbar_q ** (2 * i) * Fraction(lam_Q) for i in range(N)), Fraction(0)))
     a1_ok = bool(term.exact and term.alpha_exact)
     consts["c2"] = Constant(
-        sound=lamP if a1_ok else None, empirical=float(np.max(V[ok] / r2[ok])), paper=c2_paper,
+        sound=lamP if a1_ok else None, empirical=c2_e, paper=c2_paper,
         method=("sound: lambda_max(P), a float upper bound with c2 I - P >= 0 proven exactly: on X_c(0), inside X_f, "
                 "the terminal feedback is admissible and costs at most x^T P x (Assumption 1, proven); "
                 if a1_ok else
@@ -206,17 +208,10 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
                 "L_bar^(2i) lambda_max(Q) (in details) bounds the cost of the zero input only while its trajectory "
                 "stays in X, where L_f holds, which nothing proves for a nonlinear prior; ")
                + "empirical: max over X_c(0) samples of V_m/|x|^2; paper: L_bar^N lambda_max(Q_f) + sum L_bar^i lambda_max(Q)",
-        details={"corrected_formula": c2_corr, "L_bar": Lbar, "u_r_max": u_r},
+        details={"corrected_formula": c2_corr, "L_bar": Lbar, "u_r_max": u_r, "witness": c2_witness},
     )
 
-    def gamma_of(a, b):
-        return None if (a is None or b is None or b <= 0) else 1.0 - a / b
-
-    def gamma_sound(a, b):  # 1 - c1/c2, exact from the sound floats, rounded up
-        return None if (a is None or b is None or not b > 0 or not math.isfinite(b)) else \
-            float_up(1 - Fraction(a) / Fraction(b))
-
-    consts["gamma"] = Constant(sound=gamma_sound(c1, consts["c2"].sound),
+    consts["gamma"] = Constant(sound=gamma_upper(c1, consts["c2"].sound),
                                empirical=gamma_of(consts["c1"].empirical, consts["c2"].empirical),
                                paper=gamma_of(consts["c1"].paper, c2_paper),
                                method="gamma = 1 - c1/c2 (Lemma lem:stability, iv); sound: exact from the sound c1, c2, "
@@ -266,17 +261,9 @@ def nonlinear_value_constants(prior, Q, R, N, u_max, ingredients, x_min, x_max, 
     )
     timings = {"c3_s": time.perf_counter() - t3}
 
-    def cbar_of(a, b, c3v, w):
-        return None if None in (a, b, c3v, w) or not a else b * c3v * w / a
-
-    def cbar_sound(a, b, c3v, w):  # exact from the sound floats, rounded up
-        if None in (a, b, c3v, w) or not a > 0 or not all(math.isfinite(v) for v in (b, c3v, w)):
-            return None
-        return float_up(Fraction(b) * Fraction(c3v) * Fraction(float(w)) / Fraction(a))
-
-    consts["c_bar"] = Constant(sound=cbar_sound(c1, consts["c2"].sound, consts["c3"].sound, w_prime[0]),
-                               empirical=cbar_of(consts["c1"].empirical, consts["c2"].empirical, emp, w_prime[1]),
-                               paper=cbar_of(consts["c1"].paper, c2_paper, consts["c3"].sound, w_prime[2]),
+    consts["c_bar"] = Constant(sound=c_bar_upper(c1, consts["c2"].sound, consts["c3"].sound, w_prime[0]),
+                               empirical=c_bar_of(consts["c1"].empirical, consts["c2"].empirical, emp, w_prime[1]),
+                               paper=c_bar_of(consts["c1"].paper, c2_paper, consts["c3"].sound, w_prime[2]),
                                method="c_bar = c2 c3 (delta_g u^a_max + w_max) / c1 (Proposition prop:main_tube); "
                                       "sound: exact from the sound c1, c2, c3, w'_max, rounded up")
     consts["c3_hat"] = Constant(sound=consts["c3"].sound, empirical=emp, paper=None,

@@ -103,10 +103,10 @@ def test_greedy_input_vertex_is_attained_and_on_small_boxes_the_maximum(seed):
     g, H, b = rng.standard_normal(3), rng.standard_normal((3, 2)), rng.uniform(0.2, 2.0, 2)
     if seed == 0:
         g = np.zeros(3)  # H^T g = 0: the start is the vertex b, not a point inside
-    w = C._max_over_box_greedy(g, H, b)
-    norms = _vertex_norms(g, H, b)
-    assert min(abs(w - v) for v in norms) <= 1e-12 * max(1.0, w)
-    assert w == pytest.approx(max(norms), rel=1e-12)
+    w, u = C._max_over_box_greedy(g, H, b)
+    assert np.array_equal(np.abs(u), b)  # a vertex
+    assert w == pytest.approx(float(np.linalg.norm(g + H @ u)), rel=1e-12)  # attained there
+    assert w == pytest.approx(max(_vertex_norms(g, H, b)), rel=1e-12)
 
 
 def test_greedy_input_vertex_improves_on_its_start():
@@ -115,7 +115,9 @@ def test_greedy_input_vertex_improves_on_its_start():
     g, H, b = np.array([0.1, -1.0]), np.array([[1.0, 0.5], [0.0, 2.0]]), np.array([1.0, 1.0])
     start = np.sign(H.T @ g) * b
     assert float(np.linalg.norm(g + H @ start)) < max(_vertex_norms(g, H, b))  # the start is not the maximum
-    assert C._max_over_box_greedy(g, H, b) == pytest.approx(max(_vertex_norms(g, H, b)), rel=1e-12)
+    w, u = C._max_over_box_greedy(g, H, b)
+    assert w == pytest.approx(max(_vertex_norms(g, H, b)), rel=1e-12)
+    assert w == pytest.approx(float(np.linalg.norm(g + H @ u)), rel=1e-12) and not np.array_equal(u, start)
 
 
 def test_level_set_points_lie_on_the_boundary_and_the_inner_points_are_the_documented_scales():
@@ -131,3 +133,224 @@ def test_level_set_points_lie_on_the_boundary_and_the_inner_points_are_the_docum
     for y in boundary:
         assert reg.value(y) <= level and reg.value(y * (1 + 1e-5)) > level  # on the boundary (24 bisections)
     assert np.array_equal(inner, np.vstack([boundary * s for s in (0.05, 0.25, 0.5, 0.75)]))
+
+
+# ---- the formulas of gamma and c_bar, alone
+
+
+def test_gamma_and_c_bar_formulas_and_when_they_are_not_defined():
+    assert C.gamma_of(0.25, 0.5) == 0.5 and C.gamma_of(0.5, 0.25) == -1.0
+    for c1, c2 in [(None, 1.0), (0.5, None), (0.5, 0.0), (0.5, -1.0), (0.5, math.nan)]:
+        assert C.gamma_of(c1, c2) is None and C.gamma_upper(c1, c2) is None
+    for c1, c2 in [(0.1, 0.3), (0.05, 0.43), (1e-3, 7.0), (0.0, 0.2), (2.0, 3.0)]:  # c2 below and above 1
+        assert smallest_float_above(C.gamma_upper(c1, c2), 1 - Q(c1) / Q(c2))
+    assert C.gamma_upper(0.1, math.inf) is None and C.gamma_upper(math.inf, 1.0) is None
+    assert C.c_bar_of(0.5, 2.0, 3.0, 0.1) == pytest.approx(1.2, rel=1e-15)
+    assert C.c_bar_of(0.05, 0.4, 1.1, 0.02) == pytest.approx(0.176, rel=1e-15)  # c1 < 1 is fine
+    for args in [(0.0, 2.0, 3.0, 0.1), (-0.5, 2.0, 3.0, 0.1), (None, 2.0, 3.0, 0.1), (0.5, None, 3.0, 0.1),
+                 (0.5, 2.0, None, 0.1), (0.5, 2.0, 3.0, None)]:
+        assert C.c_bar_of(*args) is None and C.c_bar_upper(*args) is None
+    for args in [(0.5, 2.0, 3.0, 0.1), (0.05, 0.43, 1.12, 0.02), (3.0, 1e3, 7.0, 1e-4)]:
+        c1, c2, c3, w = (Q(v) for v in args)
+        assert smallest_float_above(C.c_bar_upper(*args), c2 * c3 * w / c1)
+    for args in [(0.5, math.inf, 3.0, 0.1), (0.5, 2.0, math.inf, 0.1), (0.5, 2.0, 3.0, math.inf), (math.inf, 2.0, 3.0, 0.1)]:
+        assert C.c_bar_upper(*args) is None
+
+
+@pytest.mark.parametrize("role", ["upper", "lower"])
+def test_gap_at_zero(role):
+    """gap = sound/empirical (upper) or empirical/sound (lower); a zero denominator gives 1 when both are 0, else inf."""
+    assert C.Constant(0.0, 0.0, None, "", role).gap() == 1.0
+    assert C.Constant(*((1.0, 0.0) if role == "upper" else (0.0, 1.0)), None, "", role).gap() == math.inf
+    assert C.Constant(*((3.0, 2.0) if role == "upper" else (2.0, 3.0)), None, "", role).gap() == 1.5
+    assert C.Constant(None, 2.0, None, "", role).gap() is None and C.Constant(2.0, None, None, "", role).gap() is None
+
+
+# ---- the points of W' and the empirical gradient norm
+
+
+def test_w_points_are_the_vertices_of_a_box_and_points_of_a_sphere():
+    E, r = np.array([[1.0, 0.5], [0.0, 2.0], [1.0, 1.0]]), np.array([0.1, 0.3])
+    got = C._w_points(E, r, "box", np.random.default_rng(0))
+    want = [E @ np.array([s0 * 0.1, s1 * 0.3]) for s0 in (-1, 1) for s1 in (-1, 1)]
+    assert got.shape == (4, 3)
+    assert sorted(map(tuple, np.round(got, 14))) == sorted(map(tuple, np.round(want, 14)))
+    for d in (2, 3):
+        pts = C._w_points(np.eye(d), np.array([0.25]), "ball", np.random.default_rng(1))
+        assert pts.shape[1] == d and len(pts) >= 16 and np.allclose(np.linalg.norm(pts, axis=1), 0.25, rtol=1e-14)
+        assert np.linalg.matrix_rank(pts) == d  # not all on one line
+    none = C._w_points(np.eye(2), np.array([math.inf]), "ball", np.random.default_rng(1))
+    assert len(none) and not np.any(none)  # no finite radius: w = 0 only, a point of every W'
+
+
+def test_empirical_gradient_norm_is_attained_at_its_witness():
+    rng = np.random.default_rng(4)
+    G, H, b = rng.standard_normal((2, 2)) * 0.1, rng.standard_normal((2, 3)) * 0.1, np.array([0.5, 0.2, 0.2])
+    ys, wpts = rng.standard_normal((5, 2)), np.array([[0.0, 0.01], [0.0, -0.01]])
+    val, wit = C._empirical_gradient_norm(G, H, b, ys, wpts)
+    assert 0 < val < 1  # a start above 0 would be reported as attained
+    x, w, u = (np.array(wit[k]) for k in ("x", "w", "u"))
+    assert any(np.array_equal(x, y) for y in ys) and any(np.array_equal(w, p) for p in wpts)
+    assert np.array_equal(np.abs(u), b) and val == pytest.approx(float(np.linalg.norm(G @ (x + w) + H @ u)), rel=1e-14)
+    best = max(C._max_over_box_greedy(G @ (y + p), H, b)[0] for y in ys for p in wpts)
+    assert val == best
+    assert C._empirical_gradient_norm(np.zeros((2, 2)), np.zeros((2, 3)), b, ys, wpts) == (0.0, None)
+
+
+def test_min_value_on_faces_of_an_unstable_scalar_plant():
+    """x+ = 3 x + u, V = x^2 + u^2 + x+^2 (N = 1), |u| <= 1, X = [-2, 1]: on x = 1, u = -1 gives 1 + 1 + 4 = 6 (and
+    x+ = 2 leaves X, which must not matter: X constrains x_0 only); on x = -2, 4 + 1 + 25 = 30."""
+    one = np.eye(1)
+    val, arg = C._min_value_on_faces(3 * one, one, one, one, one, 1, np.array([-2.0]), np.array([1.0]),
+                                     np.array([1.0]), np.array([0.5]))
+    assert val == pytest.approx(6.0, rel=1e-7) and arg == pytest.approx([1.0], abs=1e-9)
+
+
+# ---- value_constants: each empirical value is attained at the witness it reports
+#
+# A plant with c1 < 1 and c2 < 1 (so no test of "<= 1" for "<= 0" can pass by accident), three different
+# values of w' (sound, empirical, paper), and two disturbance levels: c_bar below c (c3_hat on a smaller level)
+# and above it (c3_hat = c3).  The references are an independent cvxpy QP of V_m and the rollout gradient.
+
+PLANT = dict(A=np.array([[0.9, 0.2], [0.0, 0.8]]), B=np.array([[0.0], [0.1]]), Q=np.diag([0.05, 0.08]),
+             R=np.array([[0.05]]), N=3, u_max=np.array([1.0]), ua_max=np.array([0.2]), x_max=np.array([1.5, 2.0]))
+W_SMALL, W_LARGE = (0.02, 0.015, 0.025), (2.0, 1.5, 2.5)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    from tests.certificates.test_constants import _ingredients
+
+    p = PLANT
+    ing = _ingredients(p["A"], p["B"], p["Q"], p["R"], p["u_max"], p["ua_max"], np.array([0.1]))
+    out = {w: C.value_constants(p["A"], p["B"], p["Q"], p["R"], p["N"], p["u_max"], ing, -p["x_max"], p["x_max"], w,
+                                n_dirs=16) for w in (W_SMALL, W_LARGE)}
+    out["default_dirs"] = C.value_constants(p["A"], p["B"], p["Q"], p["R"], p["N"], p["u_max"], ing, -p["x_max"],
+                                            p["x_max"], W_SMALL)
+    out["ing"] = ing
+    return out
+
+
+def _V(x, first_box, Q_f):
+    """V_m(x) and its inputs by cvxpy (CLARABEL): sum |x_i|_Q^2 + |u_i|_R^2 + |x_N|_Qf^2, |u_0| <= first_box,
+    |u_i| <= u' later; no state constraints."""
+    import cvxpy as cp
+
+    p = PLANT
+    A, B, N = p["A"], p["B"], p["N"]
+    u = cp.Variable((N, 1))
+    xs, cost = [np.asarray(x, float)], 0
+    for i in range(N):
+        cost += cp.quad_form(xs[i], p["Q"]) + cp.quad_form(u[i], p["R"])
+        xs.append(A @ xs[i] + B @ u[i])
+    cost += cp.quad_form(xs[N], Q_f)
+    u_prime = p["u_max"] - p["ua_max"]
+    prob = cp.Problem(cp.Minimize(cost), [cp.abs(u[0]) <= first_box, cp.abs(u[1:]) <= u_prime[0]])
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    return float(prob.value), np.asarray(u.value)
+
+
+def _rollout_gradient(x, u, Q_f):
+    """grad_x of sum |x_i|_Q^2 + |x_N|_Qf^2 for the fixed inputs u: 2 sum_i (A^i)^T Qbar_i x_i."""
+    p = PLANT
+    A, B, N = p["A"], p["B"], p["N"]
+    g, xi, Ai = np.zeros(2), np.asarray(x, float), np.eye(2)
+    for i in range(N + 1):
+        g += 2 * Ai.T @ (Q_f if i == N else p["Q"]) @ xi
+        if i < N:
+            xi, Ai = A @ xi + B @ u[i:i + 1], A @ Ai
+    return g
+
+
+def test_c1_and_c2_are_attained_at_their_witnesses_and_bound_the_boundary_samples(runs):
+    Q_f = runs["ing"].terminal.Q_f
+    for w in (W_SMALL, W_LARGE):
+        vc = runs[w]
+        k = vc.constants
+        x1 = np.array(k["c1"].details["witness"]["x"])
+        V1, u1 = _V(x1, PLANT["u_max"], Q_f)
+        stage = x1 @ PLANT["Q"] @ x1 + PLANT["R"][0, 0] * u1[0, 0] ** 2
+        assert k["c1"].empirical == pytest.approx(stage / (x1 @ x1), rel=1e-6)
+        x2 = np.array(k["c2"].details["witness"]["x"])
+        assert k["c2"].empirical == pytest.approx(_V(x2, PLANT["u_max"], Q_f)[0] / (x2 @ x2), rel=1e-7)
+        assert k["c1"].empirical < 1 and k["c2"].sound < 1
+        for x in vc.samples["X_c"]:  # the extremes over the samples include the boundary ones
+            V, u = _V(x, PLANT["u_max"], Q_f)
+            assert V / (x @ x) <= k["c2"].empirical * (1 + 1e-7)
+            assert (x @ PLANT["Q"] @ x + PLANT["R"][0, 0] * u[0, 0] ** 2) / (x @ x) >= k["c1"].empirical * (1 - 1e-6)
+        assert k["c1"].paper == 0.05 and k["c1"].sound == 0.05  # lambda_min(Q)
+
+
+@pytest.mark.parametrize("name", ["c3", "c3_hat"])
+def test_c3_is_attained_at_its_witness(runs, name):
+    """|grad_x V(x + w, u)| at the witness (a boundary point, a vertex of W' = B [-0.1, 0.1], a vertex of the input
+    box (u_max + u^a_max, u', u'))."""
+    Q_f = runs["ing"].terminal.Q_f
+    for w_prime in (W_SMALL, W_LARGE):
+        k = runs[w_prime].constants
+        wit = k[name].details["witness"]
+        x, w, u = (np.array(wit[key]) for key in ("x", "w", "u"))
+        assert w == pytest.approx([0.0, 0.01], abs=1e-17) or w == pytest.approx([0.0, -0.01], abs=1e-17)
+        assert np.abs(u) == pytest.approx([1.2, 0.8, 0.8], rel=1e-15)
+        assert k[name].empirical == pytest.approx(float(np.linalg.norm(_rollout_gradient(x + w, u, Q_f))), rel=1e-12)
+        assert k[name].empirical <= k[name].sound
+        level = k["c3_hat"].details["c_hat_sound"] if name == "c3_hat" else k["c"].sound
+        V, _ = _V(x, PLANT["u_max"], Q_f)
+        assert V == pytest.approx(level, rel=1e-5)  # x is on the boundary of X_level(0)
+
+
+def test_c3_hat_is_taken_on_the_smaller_level_only_when_c_bar_is_below_c(runs):
+    small, large = runs[W_SMALL].constants, runs[W_LARGE].constants
+    assert small["c_bar"].sound < small["c"].sound
+    assert small["c3_hat"].details["c_hat_sound"] == small["c_bar"].sound and "same_as" not in small["c3_hat"].details
+    assert small["c3_hat"].sound < 0.9 * small["c3"].sound  # on the smaller level: a smaller constant
+    assert small["c3_hat"].empirical < small["c3"].empirical
+    assert large["c_bar"].sound > large["c"].sound
+    assert large["c3_hat"].details["c_hat_sound"] == large["c"].sound and "same_as" in large["c3_hat"].details
+    assert (large["c3_hat"].sound, large["c3_hat"].empirical) == (large["c3"].sound, large["c3"].empirical)
+
+
+def test_gamma_and_c_bar_sides_use_their_own_constants(runs):
+    """Each side of gamma and c_bar from the same side of c1, c2, c3 and w' (sound, empirical, paper differ)."""
+    import mpmath as mp
+
+    p = PLANT
+    L = mp.sqrt(max(mp.eigsy(mp.matrix(p["A"].T @ p["A"]))[0]))
+    lam_Qf = max(np.linalg.eigvalsh(runs["ing"].terminal.Q_f))
+    N, lam_Q = p["N"], 0.08
+    for w in (W_SMALL, W_LARGE):
+        k = runs[w].constants
+        c2_paper = L**N * lam_Qf + lam_Q * (1 - L**N) / (1 - L)  # the paper's sum, in closed form
+        corrected = L ** (2 * N) * lam_Qf + lam_Q * (1 - L ** (2 * N)) / (1 - L**2)
+        assert k["c2"].paper == pytest.approx(float(c2_paper), rel=1e-12)
+        assert k["c2"].details["corrected_formula"] == pytest.approx(float(corrected), rel=1e-12)
+        assert k["gamma"].empirical == pytest.approx(1 - k["c1"].empirical / k["c2"].empirical, rel=1e-15)
+        assert k["gamma"].paper == pytest.approx(1 - 0.05 / k["c2"].paper, rel=1e-15)
+        assert smallest_float_above(k["gamma"].sound, 1 - Q(k["c1"].sound) / Q(k["c2"].sound))
+        e = k["c2"].empirical * k["c3"].empirical * w[1] / k["c1"].empirical
+        assert k["c_bar"].empirical == pytest.approx(e, rel=1e-14)
+        assert k["c_bar"].paper == pytest.approx(k["c2"].paper * k["c3"].sound * w[2] / 0.05, rel=1e-14)
+        assert smallest_float_above(k["c_bar"].sound, Q(k["c2"].sound) * Q(k["c3"].sound) * Q(w[0]) / Q(k["c1"].sound))
+
+
+def test_c_details_the_float_levels_the_faces_and_the_timings(runs):
+    for key in (W_SMALL, W_LARGE, "default_dirs"):
+        vc = runs[key]
+        c = vc.constants["c"]
+        d = c.details
+        P = vc.matrices["P_ell"]
+        Pi = np.linalg.inv(P)
+        assert d["c_X_float"] == pytest.approx(min(1.5**2 / Pi[0, 0], 2.0**2 / Pi[1, 1]), rel=1e-12)
+        assert d["c_X"] <= d["c_X_float"] * (1 + 1e-12)
+        gap = np.max(np.abs(vc.matrices["P_ric_float"] - P)) / np.max(np.abs(vc.matrices["P_ric_float"]))
+        assert d["P_ell"]["relative_gap_to_float_riccati"] == pytest.approx(gap, rel=1e-9, abs=1e-300)
+        # the face witness: on a face of X, V there (first input in the wide box) is the minimum reported
+        x = np.array(d["argmin_on_faces"])
+        assert np.all(np.abs(x) <= PLANT["x_max"] * (1 + 1e-9))
+        assert np.any(np.isclose(np.abs(x), PLANT["x_max"], rtol=1e-9))
+        V, _ = _V(x, PLANT["u_max"] + PLANT["ua_max"], runs["ing"].terminal.Q_f)
+        assert d["min_V_on_faces"] == pytest.approx(V, rel=1e-6)
+        assert c.empirical == min(d["alpha"], d["min_V_on_faces"]) and c.sound <= c.empirical
+        t = vc.timings
+        assert all(0 <= v <= t["total_s"] for n, v in t.items() if n.endswith("_s"))
+    assert runs["default_dirs"].samples["X_c"].shape == (256, 2)  # the documented default in 2-D
