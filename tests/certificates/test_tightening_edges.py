@@ -337,3 +337,83 @@ def test_box_corners_up_to_twelve_inputs():
     assert corners.shape == (4096, 12) and np.all(np.abs(corners) == 0.5) and len(np.unique(corners, axis=0)) == 4096
     with pytest.raises(ValueError, match="2\\^13"):
         T._box_corners(np.ones(13))
+
+
+# ---------------------------------------------------------------------------- validation and the small pieces
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: MatchedBox(np.eye(2), [0.5, -0.1]), "nonnegative"),
+    (lambda: MatchedBox(np.eye(2), [0.5, math.inf]), "finite"),
+    (lambda: MatchedBox(np.eye(2), [0.5, 0.2, 0.1]), "3 entries"),
+    (lambda: Ball(-0.1, 2), "nonnegative"),
+    (lambda: Ball(math.inf, 2), "finite"),
+    (lambda: Ball(math.nan, 2), "finite"),
+    (lambda: Ball(0.5, 0), "d must be"),
+    (lambda: BoxSet([-1.0, 0.0], [1.0, 0.0]), "full-dimensional"),
+    (lambda: BoxSet([-1.0, 0.5], [1.0, 0.25]), "lo"),
+])
+def test_disturbance_sets_refuse_what_they_cannot_stand_for(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_zero_disturbances_are_sets():
+    """A zero radius is the set {0}, not an error (a nominal design)."""
+    assert Ball(0.0, 2).support(np.array([3.0, 4.0])) == 0.0
+    assert MatchedBox(np.eye(2), [0.0, 0.0]).support(np.array([1.0, -1.0])) == 0.0
+    assert Ball(0.5, 1).dim == 1
+
+
+def test_ball_support_of_one_direction_is_a_float():
+    b = Ball(0.5, 2)
+    assert b.support(np.array([3.0, 4.0])) == 2.5 and isinstance(b.support(np.array([3.0, 4.0])), float)
+    assert list(b.support(np.array([[3.0, 4.0], [0.0, -2.0]]))) == [2.5, 1.0]
+
+
+def test_ball_max_norm_after_upper_is_above_the_exact_norm():
+    """radius |P^{1/2} M|_2 against mpmath on random inputs where the last product is not a float: rounding it down
+    falls below the exact value in about half of them."""
+    import mpmath as mp
+
+    rng = np.random.default_rng(0)
+    with mp.workdps(50):
+        for _ in range(40):
+            r, p = float(rng.uniform(0.01, 3.0)), float(rng.uniform(0.5, 5.0))
+            M = np.array([[1.0, float(rng.uniform(-0.5, 0.5))], [0.0, 1.0]])
+            P = np.diag([p, 0.3])
+            G = mp.matrix(M.T.tolist()) * mp.matrix(P.tolist()) * mp.matrix(M.tolist())
+            exact = mp.mpf(r) * mp.sqrt(max(mp.eigsy(G)[0]))
+            got = Ball(r, 2).max_norm_after_upper(M, P)
+            assert mp.mpf(got) >= exact and (mp.mpf(got) - exact) / exact < 1e-14
+
+
+def test_origin_interior_needs_every_offset_positive():
+    assert T._origin_interior(BoxSet([-1.0, -0.5], [1.0, 0.5]))
+    assert not T._origin_interior(BoxSet([0.0, -0.5], [1.0, 0.5]))  # 0 on a face
+    assert not T._origin_interior(BoxSet([0.1, -0.5], [1.0, 0.5]))
+    assert not T._origin_interior(Ball(0.5, 2))  # no H-form
+
+
+class _FixedSupport:
+    """A tube with a given proven support in every direction."""
+
+    dim = 2
+
+    def __init__(self, h: float) -> None:
+        self.h = h
+
+    def support(self, D):
+        return np.full(len(np.atleast_2d(D)), self.h)
+
+    support_upper = support
+
+
+@pytest.mark.parametrize("margin, feasible", [(5e-12, True), (2e-12, True), (5e-13, False), (0.0, False)])
+def test_feasibility_threshold_of_the_tightened_sets_is_1e_12(margin, feasible):
+    """Documented: X_r and U_r are feasible iff every margin exceeds 1e-12."""
+    h = 1.0 - margin / 2  # X = [-1, 1]^2: width 2 - 2 h = margin (exact here, the values are floats near 1)
+    xt = T.tighten_box([-1.0, -1.0], [1.0, 1.0], _FixedSupport(h))
+    assert xt.proven and xt.feasible is feasible
+    ut = T.tighten_inputs([h + margin, h + margin], np.eye(2), _FixedSupport(h))
+    assert ut.proven and ut.feasible is feasible
