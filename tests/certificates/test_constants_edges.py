@@ -80,10 +80,14 @@ def test_triangle_bound_of_a_one_dimensional_gradient_map_is_exact(kind):
 
 
 @pytest.mark.parametrize("kind", ["box", "ball"])
-def test_sdp_bound_of_a_one_dimensional_gradient_map_is_the_maximum(kind):
-    bound, info = C.gradient_norm_bound_sdp(G1, H1, P1, 1.0, E1, R1, kind, B1)
+@pytest.mark.parametrize("scale", [1.0, 1e-2])
+def test_sdp_bound_of_a_one_dimensional_gradient_map_is_the_maximum(kind, scale):
+    """The Shor relaxation is exact in one dimension: the proven bound is the maximum 11/4 (times the scale of G and
+    H; a small scale has small multipliers, so a repair that inflates them by a constant shows)."""
+    bound, info = C.gradient_norm_bound_sdp(G1 * scale, H1 * scale, P1, 1.0, E1, R1, kind, B1)
     assert info["exact"] is True
-    assert Q(11, 4) <= Q(bound) <= Q(11, 4) * (1 + Q(1, 10**5))
+    exact = Q(11, 4) * Q(scale)
+    assert exact <= Q(bound) <= exact * (1 + Q(1, 10**6))
 
 
 # ---------------------------------------------------------------------------- the empirical side: witnesses
