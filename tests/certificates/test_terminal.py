@@ -147,6 +147,18 @@ def test_dare_zero_inflation_is_backed_off_and_labelled(monkeypatch):
     assert _sympy_decrease_nsd(A_P, B_P, Q_P, R_P, ti.K, ti.Q_f)[0]
 
 
+def test_dare_back_off_takes_the_smallest_step_that_works(monkeypatch):
+    """A solution 1e-10 too small: Q_f as solved fails, (1 + 1e-9) Q_f (the first documented step) holds; the tool
+    must not move the design further than that."""
+    true_dare = terminal_module.sla.solve_discrete_are
+    monkeypatch.setattr(terminal_module.sla, "solve_discrete_are", lambda *a: true_dare(*a) * (1 - 1e-10))
+    ti = dare_terminal(A_P, B_P, Q_P, R_P, U_P, inflation=0.0)
+    tried, chosen = ti.details["backoff"]["tried"], ti.details["backoff"]["chosen"]
+    assert [t["eps"] for t in tried] == [0.0, 1e-9] and not tried[0]["decrease_holds"]
+    assert chosen["eps"] == 1e-9 and chosen["form"] == "(1+eps) Q_f" and ti.exact
+    assert _sympy_decrease_nsd(A_P, B_P, Q_P, R_P, ti.K, ti.Q_f)[0]
+
+
 # ---------------------------------------------------------------------------
 # alpha
 # ---------------------------------------------------------------------------
