@@ -176,6 +176,15 @@ def test_alpha_is_tight_on_the_boundary(seed):
     r = _input_ratio(ti.K, np.broadcast_to(u, (ti.K.shape[0],)), X)
     assert r <= 1.0
     assert r >= 1.0 - 1e-6
+    # against the exact largest level min_i u_i^2 / (K_i Q_f^-1 K_i^T) (sympy, rationals): proven below it, and the
+    # documented first shrink 1e-9 is enough, so within 2e-9 of it
+    Qf = sympy.Matrix([[sympy.Rational(v) for v in row] for row in ti.Q_f])
+    uu = np.broadcast_to(u, (ti.K.shape[0],))
+    best = min(sympy.Rational(float(uu[i])) ** 2
+               / (sympy.Matrix([[sympy.Rational(v) for v in ti.K[i]]]) * Qf.inv() * sympy.Matrix([sympy.Rational(v) for v in ti.K[i]]))[0]
+               for i in range(ti.K.shape[0]))
+    assert ti.alpha_exact and sympy.Rational(ti.alpha) <= best
+    assert sympy.Rational(ti.alpha) >= best * (1 - sympy.Rational(2, 10**9))
 
 
 def test_alpha_higher_dimension_sampled_and_maximiser():
@@ -348,6 +357,10 @@ def test_verdicts_for_given_ingredients():
     assert assumption1_verdict(good)["verdict"] == "certified"
     edge = TerminalIngredients("given", K, P, 1.0, 1e-12, False, True, {})
     assert assumption1_verdict(edge)["verdict"] == "inconclusive"
+    # the documented float threshold 1e-9 between "not proven" and "clearly violated"
+    for margin, verdict in [(5e-10, "inconclusive"), (1e-9, "inconclusive"), (2e-9, "refuted"), (5e-9, "refuted")]:
+        v = assumption1_verdict(TerminalIngredients("given", K, P, 1.0, margin, False, True, {}))
+        assert v["verdict"] == verdict and v["lhs"] == margin and v["margin"] == -margin
     no_alpha = TerminalIngredients("given", K, P, 1.0, -1e-3, True, False, {})
     assert assumption1_verdict(no_alpha)["verdict"] == "inconclusive"
 
@@ -382,13 +395,18 @@ def test_frozen_and_read_only():
 
 
 @pytest.mark.parametrize("kw", [
-    {"u_prime": 0.0}, {"u_prime": [0.1, 0.2]}, {"R": -np.eye(1)}, {"Q": -np.eye(2)},
+    {"u_prime": 0.0}, {"u_prime": -0.1}, {"u_prime": math.inf}, {"u_prime": math.nan}, {"u_prime": [0.1, 0.2]},
+    {"R": -np.eye(1)}, {"Q": -np.eye(2)}, {"A": np.array([[1.0, math.nan], [0.0, 1.0]])},
     {"B": np.zeros((3, 1))}, {"Q": np.eye(3)},
 ])
 def test_bad_input_raises_value_error(kw):
     args = {"A": A_P, "B": B_P, "Q": Q_P, "R": R_P, "u_prime": U_P}
     args.update(kw)
-    with pytest.raises(ValueError):
+    name = next(iter(kw))
+    with pytest.raises(ValueError, match=name):
         dare_terminal(**args)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=name):
         lmi_terminal(**args)
+    if name == "u_prime":
+        with pytest.raises(ValueError, match="u_prime"):
+            terminal_alpha(np.array([[1.0, 2.0]]), np.eye(2), kw["u_prime"])
