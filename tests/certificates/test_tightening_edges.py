@@ -171,6 +171,19 @@ def test_fs_support_upper_takes_the_exact_sum_when_the_intervals_wrap():
         assert Q(float(u)) >= ref and (Q(float(u)) - ref) <= ref * Q(1, 10**9)
 
 
+def test_fs_support_upper_when_the_interval_rows_overflow():
+    """A_K = 0.9 [[10, 101], [-1, -10]] (A_K^2 = -0.81 I: the rows shrink) has |A_K| of spectral radius about 18,
+    so the interval rows overflow after about 250 of the 400 terms. The bound must still cover every term (a sum
+    stopped at the overflow would miss the last 150, small but positive): it is the exact sum, rounded up."""
+    A_K = 0.9 * np.array([[10.0, 101.0], [-1.0, -10.0]])
+    s = 400
+    dirs = np.array([[1.0, 0.0], [0.0, -1.0]])
+    fs = T._fs_support_upper(Dyadic.of(A_K), BOX, dirs, s)
+    for a, u in zip(dirs, fs):
+        ref = _reference_fs(A_K, BOX, a, s)
+        assert smallest_float_above(float(u), ref)
+
+
 def test_rakovic_support_upper_rounds_the_division_by_one_minus_alpha_up(monkeypatch):
     """fs exactly 1 and alpha = 0.3: h_Z(a) = 1/0.7 exactly, not a float; the bound is the smallest float above."""
     Z = minimal_rpi_outer(np.array([[0.5]]), BoxSet([-1.0], [1.0]), eps=1e-3)
