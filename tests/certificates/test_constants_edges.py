@@ -71,23 +71,33 @@ def test_shor_certificate_against_the_matrix_it_stands_for():
 G1, E1, H1, P1, R1, B1 = np.array([[2.0]]), np.array([[1.0]]), np.array([[3.0]]), np.array([[4.0]]), [0.5], [0.25]
 
 
-@pytest.mark.parametrize("kind", ["box", "ball"])
-def test_triangle_bound_of_a_one_dimensional_gradient_map_is_exact(kind):
-    L = np.hstack([G1, G1 @ E1, H1])
-    bound, info = C.gradient_norm_bound_triangle(L, 1, P1, 1.0, E1, R1, kind, B1)
-    assert info["triangle"] == "proven part by part"
-    assert Q(11, 4) <= Q(bound) <= Q(11, 4) * (1 + Q(1, 10**14))
+# max |G (y + E v) + H u| over 4 y^2 <= level, |v| <= 1/2, |u| <= 1/4 with G = 2, E = 1, H = 3: sqrt(level) + 1 + 3/4,
+# times the scale of G and H.  Levels 1/4 and 4 (not only 1, where level and 1/level agree); a small scale makes
+# the multipliers and G^T G small, so a bound that clamps them at 1 shows.
+LEVELS = [(0.25, Q(9, 4)), (1.0, Q(11, 4)), (4.0, Q(15, 4))]
 
 
 @pytest.mark.parametrize("kind", ["box", "ball"])
 @pytest.mark.parametrize("scale", [1.0, 1e-2])
-def test_sdp_bound_of_a_one_dimensional_gradient_map_is_the_maximum(kind, scale):
-    """The Shor relaxation is exact in one dimension: the proven bound is the maximum 11/4 (times the scale of G and
-    H; a small scale has small multipliers, so a repair that inflates them by a constant shows)."""
-    bound, info = C.gradient_norm_bound_sdp(G1 * scale, H1 * scale, P1, 1.0, E1, R1, kind, B1)
+@pytest.mark.parametrize("level, maximum", LEVELS)
+def test_triangle_bound_of_a_one_dimensional_gradient_map_is_exact(kind, scale, level, maximum):
+    G, H = G1 * scale, H1 * scale
+    L = np.hstack([G, G @ E1, H])
+    bound, info = C.gradient_norm_bound_triangle(L, 1, P1, level, E1, R1, kind, B1)
+    assert info["triangle"] == "proven part by part"
+    exact = maximum * Q(scale)
+    assert exact * (1 - Q(1, 10**15)) <= Q(bound) <= exact * (1 + Q(1, 10**14))
+
+
+@pytest.mark.parametrize("kind", ["box", "ball"])
+@pytest.mark.parametrize("scale", [1.0, 1e-2])
+@pytest.mark.parametrize("level, maximum", LEVELS)
+def test_sdp_bound_of_a_one_dimensional_gradient_map_is_the_maximum(kind, scale, level, maximum):
+    """The Shor relaxation is exact in one dimension: the proven bound is the maximum."""
+    bound, info = C.gradient_norm_bound_sdp(G1 * scale, H1 * scale, P1, level, E1, R1, kind, B1)
     assert info["exact"] is True
-    exact = Q(11, 4) * Q(scale)
-    assert exact <= Q(bound) <= exact * (1 + Q(1, 10**6))
+    exact = maximum * Q(scale)
+    assert exact * (1 - Q(1, 10**15)) <= Q(bound) <= exact * (1 + Q(1, 10**6))
 
 
 # ---------------------------------------------------------------------------- the empirical side: witnesses
