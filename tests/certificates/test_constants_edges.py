@@ -368,3 +368,25 @@ def test_c_details_the_float_levels_the_faces_and_the_timings(runs):
         t = vc.timings
         assert all(0 <= v <= t["total_s"] for n, v in t.items() if n.endswith("_s"))
     assert runs["default_dirs"].samples["X_c"].shape == (256, 2)  # the documented default in 2-D
+
+
+def test_directions_in_higher_dimensions_are_unit_and_include_every_signed_axis():
+    D = C._directions(3, 10, np.random.default_rng(0))
+    assert D.shape == (16, 3) and np.allclose(np.linalg.norm(D, axis=1), 1.0, rtol=1e-15)
+    for row in np.vstack([np.eye(3), -np.eye(3)]):
+        assert any(np.array_equal(row, r) for r in D)
+
+
+def test_mpc_solves_counts_every_solve(monkeypatch):
+    """timings["mpc_solves"] is the number of MPC solves value_constants made (a count kept beside the solver)."""
+    from controller.tracking_mpc import TrackingMPC
+    from tests.certificates.test_constants import _ingredients
+
+    calls = []
+    solve = TrackingMPC.solve
+    monkeypatch.setattr(TrackingMPC, "solve", lambda self, *a, **k: calls.append(1) or solve(self, *a, **k))
+    p = PLANT
+    ing = _ingredients(p["A"], p["B"], p["Q"], p["R"], p["u_max"], p["ua_max"], np.array([0.1]))
+    vc = C.value_constants(p["A"], p["B"], p["Q"], p["R"], p["N"], p["u_max"], ing, -p["x_max"], p["x_max"], W_SMALL,
+                           n_dirs=8)
+    assert vc.timings["mpc_solves"] == len(calls) > 8
