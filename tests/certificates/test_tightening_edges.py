@@ -309,6 +309,10 @@ def test_outer_directions_are_the_documented_ones():
     assert np.allclose(angles, np.arange(8) * np.pi / 4)
     D3 = T._outer_directions(3, 5)
     assert D3.shape == (6 + 12 + 5, 3) and np.allclose(np.linalg.norm(D3, axis=1), 1.0)
+    pairs = {tuple(np.round(r * math.sqrt(2.0), 12)) for r in D3[6:18]}  # the 12 rows +-(e_i +- e_j)/sqrt(2)
+    assert pairs == {tuple(si * np.eye(3)[i] + sj * np.eye(3)[j]) for i, j in itertools.combinations(range(3), 2)
+                     for si in (1.0, -1.0) for sj in (1.0, -1.0)}
+    assert np.array_equal(T._outer_directions(1, 5), [[1.0], [-1.0]])  # one dimension: the two axis directions only
     assert np.allclose(T._check_directions(1, 10, 0), [[1.0], [-1.0]])
     D = T._check_directions(3, 4, 0)
     assert np.allclose(D[:6], np.vstack([np.eye(3), -np.eye(3)])) and np.allclose(np.linalg.norm(D, axis=1), 1.0)
@@ -430,3 +434,51 @@ def test_feasibility_threshold_of_the_tightened_sets_is_1e_12(margin, feasible):
     assert xt.proven and xt.feasible is feasible
     ut = T.tighten_inputs([h + margin, h + margin], np.eye(2), _FixedSupport(h))
     assert ut.proven and ut.feasible is feasible
+
+
+def _h_box_exact(lo, hi, c) -> Fraction:
+    return sum((max(ci * Q(h), ci * Q(low)) for ci, low, h in zip(c, lo, hi)), Q(0))
+
+
+def _rakovic_criterion(A_K: np.ndarray, W: BoxSet, s: int) -> tuple[Fraction, Fraction]:
+    """alpha(s) = max_j h_W((A_K^s)^T f_j) / g_j and M(s) = max_j h_{F_s}(+-e_j), exactly (Rakovic et al. 2005)."""
+    d = A_K.shape[0]
+    A = [[Q(v) for v in row] for row in A_K]
+
+    def times(row):  # row^T A_K, exactly
+        return [sum((row[t] * A[t][j] for t in range(d)), Q(0)) for j in range(d)]
+
+    F, g = W.hrep()
+    M = Q(0)
+    for e in np.vstack([np.eye(d), -np.eye(d)]):
+        row, acc = [Q(v) for v in e], Q(0)
+        for _ in range(s):
+            acc += _h_box_exact(W.lo, W.hi, row)
+            row = times(row)
+        M = max(M, acc)
+    alpha = Q(0)
+    for f, gj in zip(F, g):
+        row = [Q(v) for v in f]
+        for _ in range(s):
+            row = times(row)
+        alpha = max(alpha, _h_box_exact(W.lo, W.hi, row) / Q(gj))
+    return alpha, M
+
+
+@pytest.mark.parametrize("A_K, W", [
+    (np.array([[0.6, 0.3], [-0.1, 0.5]]), BOX),
+    (np.array([[0.2, 0.9], [-0.5, 0.3]]), BoxSet([-0.1, -0.05], [0.4, 0.2])),
+    (np.array([[0.5, 0.1, 0.0], [0.0, 0.4, 0.2], [0.1, 0.0, 0.6]]), BoxSet([-1.0, -0.2, -0.5], [0.3, 0.6, 2.0])),
+])
+@pytest.mark.parametrize("eps", [1e-2, 1e-4, 1e-6])
+def test_rakovic_s_is_the_smallest_that_meets_the_eps_criterion(A_K, W, eps):
+    """Z = F_s / (1 - alpha) is within eps of F_inf in every coordinate when alpha(s)/(1 - alpha(s)) M(s) <= eps,
+    with M(s) over both signs of every axis (W is asymmetric) and alpha over the faces of W (offsets other than 1);
+    s is the smallest such."""
+    Z = minimal_rpi_outer(A_K, W, eps=eps)
+    assert Z.method == "rakovic2005"
+    alpha, M = _rakovic_criterion(A_K, W, Z.s)
+    assert alpha < 1 and alpha / (1 - alpha) * M <= Q(eps) * (1 + Q(1, 10**9))
+    assert Q(Z.alpha) >= alpha and smallest_float_above(Z.alpha, alpha)
+    a_prev, M_prev = _rakovic_criterion(A_K, W, Z.s - 1)
+    assert a_prev >= 1 or a_prev / (1 - a_prev) * M_prev > Q(eps) * (1 - Q(1, 10**9))
