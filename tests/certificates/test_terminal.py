@@ -396,7 +396,7 @@ def test_frozen_and_read_only():
 
 @pytest.mark.parametrize("kw", [
     {"u_prime": 0.0}, {"u_prime": -0.1}, {"u_prime": math.inf}, {"u_prime": math.nan}, {"u_prime": [0.1, 0.2]},
-    {"R": -np.eye(1)}, {"Q": -np.eye(2)}, {"A": np.array([[1.0, math.nan], [0.0, 1.0]])},
+    {"R": -np.eye(1)}, {"Q": -np.eye(2)}, {"A": np.array([[1.0, math.nan], [0.0, 1.0]])}, {"A": np.ones((2, 3))},
     {"B": np.zeros((3, 1))}, {"Q": np.eye(3)},
 ])
 def test_bad_input_raises_value_error(kw):
@@ -410,3 +410,10 @@ def test_bad_input_raises_value_error(kw):
     if name == "u_prime":
         with pytest.raises(ValueError, match="u_prime"):
             terminal_alpha(np.array([[1.0, 2.0]]), np.eye(2), kw["u_prime"])
+
+
+def test_a_one_dimensional_B_is_one_input():
+    """B given as a vector of d entries is the single input's column."""
+    flat, col = dare_terminal(A_P, B_P.ravel(), Q_P, R_P, U_P), dare_terminal(A_P, B_P, Q_P, R_P, U_P)
+    assert flat.K.shape == (1, 2) and np.array_equal(flat.K, col.K) and np.array_equal(flat.Q_f, col.Q_f)
+    assert flat.alpha == col.alpha and flat.exact
