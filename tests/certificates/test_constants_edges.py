@@ -390,3 +390,47 @@ def test_mpc_solves_counts_every_solve(monkeypatch):
     vc = C.value_constants(p["A"], p["B"], p["Q"], p["R"], p["N"], p["u_max"], ing, -p["x_max"], p["x_max"], W_SMALL,
                            n_dirs=8)
     assert vc.timings["mpc_solves"] == len(calls) > 8
+
+
+def test_level_set_points_keep_a_ray_point_that_is_already_inside():
+    """P = 4 x (a lower bound of V_m) draws E(level) inside the level set: every ray's point on E(level) is kept
+    as it is (V there is at most level, no bisection)."""
+    A, B = np.array([[1.0, 0.05], [0.0, 1.0]]), np.array([[0.0], [0.05]])
+    Q, R, Qf, N = np.eye(2), np.eye(1), 20.0 * np.eye(2), 10
+    reg = C._Regulator(A, B, Q, R, Qf, N, np.array([1.0]), np.array([0.8]))
+    P, level = 4.0 * C.riccati_value(A, B, Q, R, Qf, N), 0.05
+    boundary, _ = C.level_set_points(reg, P, level, 8, np.random.default_rng(0))
+    for y in boundary:
+        assert float(y @ P @ y) == pytest.approx(level, rel=1e-12)  # on E(level): the ray's point itself
+        assert reg.value(y) <= level
+
+
+def test_min_value_on_faces_with_later_inputs_bounded():
+    """N = 2, x+ = 3 x + u, |u_0| <= 1, |u_1| <= 1/2, X = [-2, 1]: the bound on u_1 is active (alone, u_1 would be
+    -1.5 x_1); the face x = 1 against a second method (scipy's bounded minimiser on the two inputs)."""
+    from scipy.optimize import minimize
+
+    one = np.eye(1)
+
+    def cost(u):
+        x1 = 3.0 + u[0]
+        x2 = 3.0 * x1 + u[1]
+        return 1.0 + u[0] ** 2 + x1**2 + u[1] ** 2 + x2**2
+
+    ref = minimize(cost, np.zeros(2), bounds=[(-1.0, 1.0), (-0.5, 0.5)], method="L-BFGS-B", options={"ftol": 1e-15})
+    val, arg = C._min_value_on_faces(3 * one, one, one, one, one, 2, np.array([-2.0]), np.array([1.0]),
+                                     np.array([1.0]), np.array([0.5]))
+    assert abs(ref.x[1]) == pytest.approx(0.5) and val == pytest.approx(ref.fun, rel=1e-7)
+    assert arg == pytest.approx([1.0], abs=1e-9)
+
+
+def test_default_number_of_directions_in_three_dimensions():
+    """96 d random directions plus the 2 d signed axes (documented in value_constants)."""
+    from tests.certificates.test_constants import _ingredients
+
+    A, B = np.diag([0.9, 0.8, 0.7]), np.array([[0.1], [0.0], [0.1]]) + np.array([[0.0], [0.1], [0.0]])
+    Q, R, u_max, ua_max = 0.1 * np.eye(3), np.eye(1), np.array([1.0]), np.array([0.1])
+    ing = _ingredients(A, B, Q, R, u_max, ua_max, np.array([0.05]))
+    x_max = np.array([2.0, 2.0, 2.0])
+    vc = C.value_constants(A, B, Q, R, 2, u_max, ing, -x_max, x_max, (0.01, 0.01, 0.01))
+    assert vc.samples["X_c"].shape == (96 * 3 + 6, 3)
