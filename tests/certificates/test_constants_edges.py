@@ -211,13 +211,15 @@ def test_empirical_gradient_norm_is_attained_at_its_witness():
     assert C._empirical_gradient_norm(np.zeros((2, 2)), np.zeros((2, 3)), b, ys, wpts) == (0.0, None)
 
 
-def test_min_value_on_faces_of_an_unstable_scalar_plant():
-    """x+ = 3 x + u, V = x^2 + u^2 + x+^2 (N = 1), |u| <= 1, X = [-2, 1]: on x = 1, u = -1 gives 1 + 1 + 4 = 6 (and
-    x+ = 2 leaves X, which must not matter: X constrains x_0 only); on x = -2, 4 + 1 + 25 = 30."""
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_min_value_on_faces_of_an_unstable_scalar_plant(sign):
+    """x+ = 3 x + u, V = x^2 + u^2 + x+^2 (N = 1), |u| <= 1, X = [-2, 1] (and its mirror): on x = 1, u = -1 gives
+    1 + 1 + 4 = 6 (and x+ = 2 leaves X, which must not matter: X constrains x_0 only); on x = -2, 4 + 1 + 25 = 30."""
     one = np.eye(1)
-    val, arg = C._min_value_on_faces(3 * one, one, one, one, one, 1, np.array([-2.0]), np.array([1.0]),
+    lo, hi = sorted([sign * -2.0, sign * 1.0])
+    val, arg = C._min_value_on_faces(3 * one, one, one, one, one, 1, np.array([lo]), np.array([hi]),
                                      np.array([1.0]), np.array([0.5]))
-    assert val == pytest.approx(6.0, rel=1e-7) and arg == pytest.approx([1.0], abs=1e-9)
+    assert val == pytest.approx(6.0, rel=1e-7) and arg == pytest.approx([sign], abs=1e-9)
 
 
 # ---- value_constants: each empirical value is attained at the witness it reports
@@ -434,3 +436,101 @@ def test_default_number_of_directions_in_three_dimensions():
     x_max = np.array([2.0, 2.0, 2.0])
     vc = C.value_constants(A, B, Q, R, 2, u_max, ing, -x_max, x_max, (0.01, 0.01, 0.01))
     assert vc.samples["X_c"].shape == (96 * 3 + 6, 3)
+
+
+# ---- value_constants: the other branches (no W, no sound w', a singular Q, unproven pieces, other boxes X)
+
+
+def _run(monkeypatch=None, *, Q=None, W="matched", w_prime=W_SMALL, x_max=None, x_min=None, n_dirs=16):
+    from tests.certificates.test_constants import _ingredients
+
+    p = PLANT
+    Q = p["Q"] if Q is None else Q
+    ing = _ingredients(p["A"], p["B"], Q, p["R"], p["u_max"], p["ua_max"], np.array([0.1]))
+    if W is None:
+        ing.W = None
+    x_max = p["x_max"] if x_max is None else np.asarray(x_max, float)
+    x_min = -x_max if x_min is None else np.asarray(x_min, float)
+    t0 = __import__("time").perf_counter()
+    vc = C.value_constants(p["A"], p["B"], Q, p["R"], p["N"], p["u_max"], ing, x_min, x_max, w_prime, n_dirs=n_dirs)
+    return vc, __import__("time").perf_counter() - t0, ing
+
+
+def test_without_W_the_disturbance_is_the_ball_of_the_sound_w_prime():
+    vc, _, _ = _run(W=None, w_prime=(0.02, 0.015, 0.025))
+    c3 = vc.constants["c3"]
+    assert c3.details["exact"] and np.linalg.norm(c3.details["witness"]["w"]) == pytest.approx(0.02, rel=1e-14)
+    vc, _, _ = _run(W=None, w_prime=(None, 0.015, 0.025))  # no sound w': no sound c3, the witness takes w = 0
+    c3 = vc.constants["c3"]
+    assert c3.sound is None and "disturbance" in c3.details["not_proven"] and not any(c3.details["witness"]["w"])
+    assert vc.constants["c_bar"].sound is None and vc.constants["c_bar"].empirical is not None
+
+
+def test_a_singular_Q_gives_c1_zero_and_no_c_bar():
+    """Q = diag(0.05, 0) is PSD, not PD: lambda_min(Q) = 0, proven; gamma = 1 exactly; c_bar needs c1 > 0."""
+    vc, _, _ = _run(Q=np.diag([0.05, 0.0]))
+    k = vc.constants
+    assert k["c1"].sound == 0.0 and k["gamma"].sound == 1.0
+    assert k["c_bar"].sound is None and k["c3_hat"].details["c_hat_sound"] == k["c"].sound
+
+
+def test_without_a_proven_lower_bound_of_V_no_level_and_no_c3(monkeypatch):
+    """riccati_lower_bound fails: no outer ellipsoid, so no sound c (and no sound c3); the samples are taken at the
+    float level min(c_X, c_K) of the float Riccati matrix."""
+    def fail(*a, **k):
+        raise C.ProofFailed("stage 2 not proven")
+
+    monkeypatch.setattr(C, "riccati_lower_bound", fail)
+    vc, _, ing = _run()
+    k, d = vc.constants, vc.constants["c"].details
+    assert k["c"].sound is None and d["not_proven"] == "no proven quadratic lower bound of V_m: stage 2 not proven"
+    assert k["c3"].sound is None and "no proven level" in k["c3"].details["not_proven"]
+    level = min(d["c_X_float"], d["c_K_float"])
+    assert d["c_K_float"] < d["c_X_float"] or d["c_X_float"] < d["c_K_float"]  # the min decides
+    for x in vc.samples["X_c"]:
+        V, _ = _V(x, PLANT["u_max"], ing.terminal.Q_f)
+        assert V <= level * (1 + 1e-6) and V >= level * (1 - 1e-5)
+
+
+def test_with_a_proven_lower_bound_but_no_proven_level_no_c3(monkeypatch):
+    def fail(*a, **k):
+        raise C.ProofFailed("face 1 not proven")
+
+    monkeypatch.setattr(C, "level_in_box", fail)
+    vc, _, _ = _run()
+    k = vc.constants
+    assert k["c"].sound is None and k["c"].details["not_proven"] == "face 1 not proven"
+    assert vc.matrices["P_ell"] is not None
+    assert k["c3"].sound is None and "no proven level" in k["c3"].details["not_proven"] and k["c3"].empirical > 0
+
+
+@pytest.mark.parametrize("x_min, x_max", [([-0.8, -0.5], [0.9, 0.7]), ([-100.0, -3.0], [100.0, 3.0])])
+def test_c_on_other_boxes_and_the_face_minimum_with_the_first_input_in_its_wide_box(x_min, x_max):
+    """A box with faces below 1 (and asymmetric) and a wide one, where V's minimum over the faces of X (on
+    x_2 = +-3) needs the first input at its bound u_max + u^a_max = 1.2 (the adaptive input may take up to u^a_max
+    of u_max)."""
+    vc, wall, ing = _run(x_min=x_min, x_max=x_max)
+    c, d = vc.constants["c"], vc.constants["c"].details
+    Pi = np.linalg.inv(vc.matrices["P_ell"])
+    faces = [lim**2 / Pi[j, j] for j in range(2) for lim in (x_min[j], x_max[j])]
+    assert d["c_X_float"] == pytest.approx(min(faces), rel=1e-12) and d["c_X"] <= d["c_X_float"] * (1 + 1e-12)
+    assert d["c_K"] <= d["c_K_float"] * (1 + 1e-9) and d["c_K_float"] == pytest.approx(d["c_K"], rel=1e-9)
+    x = np.array(d["argmin_on_faces"])
+    V, u = _V(x, PLANT["u_max"] + PLANT["ua_max"], ing.terminal.Q_f)
+    assert d["min_V_on_faces"] == pytest.approx(V, rel=1e-6)
+    if x_max[0] > 1:
+        assert abs(u[0, 0]) == pytest.approx(1.2, rel=1e-6)  # the wide first box is active
+        assert _V(x, PLANT["u_max"], ing.terminal.Q_f)[0] > V * (1 + 1e-3)  # a narrower box would not do
+    assert vc.timings["total_s"] <= wall
+
+
+def test_c_hat_empirical_and_the_plotted_c_bar_level_set(runs):
+    for w in (W_SMALL, W_LARGE):
+        vc = runs[w]
+        k = vc.constants
+        assert k["c3_hat"].details["c_hat_empirical"] == min(k["c"].empirical, k["c_bar"].empirical)
+        pts = vc.samples["X_c_bar"]  # plotted in 2-D: points of the boundary of {V_m <= c_bar}
+        assert len(pts) >= 16
+        level = k["c_bar"].sound
+        Vs = [_V(x, PLANT["u_max"], runs["ing"].terminal.Q_f)[0] for x in pts[:8]]
+        assert all(v <= level * (1 + 1e-6) for v in Vs) and max(Vs) >= level * (1 - 1e-5)
