@@ -340,11 +340,13 @@ def _empirical_gradient_norm(G: np.ndarray, H: np.ndarray, b: np.ndarray, ys, wp
     return best, witness
 
 
-def _ratio_witness(values: np.ndarray, pts: np.ndarray, pick) -> tuple[float, dict]:
+def _ratio_witness(values: np.ndarray, pts: np.ndarray, pick) -> tuple[float | None, dict]:
     """``pick`` (``np.argmin`` or ``np.argmax``) of ``values / |x|^2`` over the sample points away from 0, and the
-    state ``x`` where it is attained."""
+    state ``x`` where it is attained; None without such a point (a level of 0)."""
     nrm2 = np.sum(pts**2, axis=1)
     ok = np.flatnonzero(nrm2 > 1e-16)
+    if not ok.size:
+        return None, {"x": None, "reason": "no sample away from the origin (the level is 0)"}
     i = ok[pick(values[ok] / nrm2[ok])]
     return float(values[i] / nrm2[i]), {"x": [float(v) for v in pts[i]]}
 

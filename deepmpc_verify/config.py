@@ -326,9 +326,9 @@ class System(Strict):
 class Constraints(Strict):
     """The state box X = {x_min <= x <= x_max} and the input box U = {|u_i| <= u_max_i}."""
 
-    x_min: Vector = Field(description=_doc("Lower bound of each state in X, one per state, below x_max",
+    x_min: Vector = Field(description=_doc("Lower bound of each state in X, one per state, below 0 (X contains the origin) and below x_max",
                                            unit="the state's own"))
-    x_max: Vector = Field(description=_doc("Upper bound of each state in X, one per state", unit="the state's own"))
+    x_max: Vector = Field(description=_doc("Upper bound of each state in X, one per state, above 0", unit="the state's own"))
     u_max: Num | Vector = Field(description=_doc("Input bound, positive: one value for every input or one per input; "
                                                  "U = {|u_i| <= u_max_i}", unit="the input's own"))
 
@@ -978,6 +978,11 @@ def _check_numbers(cfg: Config) -> None:
     if np.any(dz.x_min >= dz.x_max):
         i = int(np.argmax(dz.x_min >= dz.x_max))
         raise ConfigError(f"constraints.x_min[{i}]: must be below x_max[{i}] ({dz.x_min[i]:g} >= {dz.x_max[i]:g})")
+    for name, bad in (("x_min", dz.x_min >= 0), ("x_max", dz.x_max <= 0)):
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise ConfigError(f"constraints.{name}[{i}]: X must contain the origin (the regulation point) inside it, "
+                              f"got {name}[{i}] = {getattr(dz, name)[i]:g}")
     if np.any(dz.u_max <= 0):
         raise ConfigError(f"constraints.u_max: must be positive, got {dz.u_max.tolist()}")
     if np.any(dz.W_bar <= 0):

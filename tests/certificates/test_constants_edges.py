@@ -534,3 +534,12 @@ def test_c_hat_empirical_and_the_plotted_c_bar_level_set(runs):
         level = k["c_bar"].sound
         Vs = [_V(x, PLANT["u_max"], runs["ing"].terminal.Q_f)[0] for x in pts[:8]]
         assert all(v <= level * (1 + 1e-6) for v in Vs) and max(Vs) >= level * (1 - 1e-5)
+
+
+def test_ratio_witness_without_a_point_away_from_the_origin():
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    vals = np.array([5.0, 3.0, 4.0])  # ratios 3 and 1 (the origin is left out)
+    assert C._ratio_witness(vals, pts, np.argmin) == (1.0, {"x": [0.0, 2.0]})
+    assert C._ratio_witness(vals, pts, np.argmax) == (3.0, {"x": [1.0, 0.0]})
+    val, wit = C._ratio_witness(np.zeros(2), np.zeros((2, 2)), np.argmin)
+    assert val is None and wit["x"] is None and "level is 0" in wit["reason"]

@@ -50,6 +50,7 @@ def _mutate(path, old, new):
     ("Q: [[1, 0], [0, 1]]", "Q: [[1, 0], [0, -1]]", "mpc.Q: must be symmetric positive semi-definite (eigenvalue -1)"),
     ("B: [[0], [0.05]]", "B: [[0], [0.05], [1]]", "system.B: must be 2 x 1"),
     ("x0: [pi/30, pi/12]", "x0: [pi, pi/12]", "simulation.x0[0]: 3.14159 lies outside X"),
+    ("x_min: [-pi/6, -pi/3]", "x_min: [0, -pi/3]", "constraints.x_min[0]: X must contain the origin (the regulation point) inside it, got x_min[0] = 0"),
     ("u_max: pi/4", "u_max: __import__('os')", "constraints.u_max"),
     ("activations: [relu, relu, tanh]", "activations: [relu, relu, tahn]", "did you mean 'tanh'"),
     ("layers: [2, 5, 5, 3]", "layers: [3, 5, 5, 3]", "network.layers: first layer must equal the number of states (2)"),
