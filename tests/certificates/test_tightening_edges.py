@@ -217,6 +217,9 @@ def test_summary_half_widths_of_an_asymmetric_set_are_per_direction():
         assert d["h_Z_plus_e_upper"][i] == Z.support_upper(eye[i])
         assert d["h_Z_minus_e_upper"][i] == Z.support_upper(-eye[i])
         assert d["h_Z_plus_e_upper"][i] != d["h_Z_minus_e_upper"][i]
+        assert d["h_Z_plus_e"][i] == pytest.approx(Z.support(eye[i]), rel=1e-14)
+        assert d["h_Z_minus_e"][i] == pytest.approx(Z.support(-eye[i]), rel=1e-14)
+        assert d["h_Z_plus_e"][i] <= d["h_Z_plus_e_upper"][i] and d["h_Z_minus_e"][i] <= d["h_Z_minus_e_upper"][i]
 
 
 # ---------------------------------------------------------------------------- tightened boxes
@@ -314,6 +317,8 @@ def test_outer_directions_are_the_documented_ones():
                      for si in (1.0, -1.0) for sj in (1.0, -1.0)}
     assert np.array_equal(T._outer_directions(1, 5), [[1.0], [-1.0]])  # one dimension: the two axis directions only
     assert np.allclose(T._check_directions(1, 10, 0), [[1.0], [-1.0]])
+    C2 = T._check_directions(2, 12, 0)  # 2-D: an equally spaced angle grid
+    assert C2.shape == (12, 2) and np.allclose(np.mod(np.arctan2(C2[:, 1], C2[:, 0]), 2 * np.pi), np.arange(12) * np.pi / 6)
     D = T._check_directions(3, 4, 0)
     assert np.allclose(D[:6], np.vstack([np.eye(3), -np.eye(3)])) and np.allclose(np.linalg.norm(D, axis=1), 1.0)
 
@@ -482,3 +487,137 @@ def test_rakovic_s_is_the_smallest_that_meets_the_eps_criterion(A_K, W, eps):
     assert Q(Z.alpha) >= alpha and smallest_float_above(Z.alpha, alpha)
     a_prev, M_prev = _rakovic_criterion(A_K, W, Z.s - 1)
     assert a_prev >= 1 or a_prev / (1 - a_prev) * M_prev > Q(eps) * (1 - Q(1, 10**9))
+
+
+def test_fs_support_upper_of_one_term_is_the_support_of_W():
+    """s = 1: F_1 = W, so the bound is h_W(a) itself (a few roundings above it); s = 0 is the set {0}."""
+    dirs = np.array([[1.0, 0.0], [0.3, -0.7], [-1.0 / 3.0, 0.2]])
+    A = Dyadic.of(np.array([[0.5, 0.1], [0.0, 0.4]]))
+    for W, exact in [(BOX, lambda c: _exact_box_support(BOX.lo, BOX.hi, c)),
+                     (MatchedBox(np.array([[1.0, 0.5, 0.0], [0.25, 1.0, 2.0]]), [0.1, 0.3, 0.05]),
+                      lambda c: _exact_matched_support(np.array([[1.0, 0.5, 0.0], [0.25, 1.0, 2.0]]), [0.1, 0.3, 0.05], c))]:
+        one = T._fs_support_upper(A, W, dirs, 1)
+        for a, u in zip(dirs, one):
+            h = exact(np.array([Q(v) for v in a], dtype=object))
+            assert h <= Q(float(u)) <= h * (1 + Q(1, 10**14))
+    assert list(T._fs_support_upper(A, BOX, dirs, 0)) == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("B", [np.array([[1.0, 0.5, 0.0], [0.25, 1.0, 2.0]]), np.array([[1.0], [0.5], [-2.0]])])
+def test_exact_support_of_a_matched_box_with_more_or_fewer_channels_than_states(B):
+    r = [0.1, 0.3, 0.05][: B.shape[1]]
+    W = MatchedBox(B, r)
+    for c in ([0.3, -0.7, 0.2][: B.shape[0]], [-1.0 / 3.0, 0.2, 1.0][: B.shape[0]]):
+        row = Dyadic.of(np.array([c]))
+        assert T._hw_exact_upper(W, row) == _exact_matched_support(B, r, np.array([Q(v) for v in c], dtype=object))
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: T.tighten_box([-1.0, 0.5], [1.0, 0.5], _FixedSupport(0.1)), "x_min < x_max"),
+    (lambda: T.tighten_box([-1.0, -1.0, -1.0], [1.0, 1.0], _FixedSupport(0.1)), "x_min < x_max"),
+    (lambda: T.tighten_inputs([1.0, 0.0], np.eye(2), _FixedSupport(0.1)), "u_prime must be positive"),
+    (lambda: minimal_rpi_outer(np.array([[0.5, 0.1], [0.0, 0.4]]), BOX, eps=0.0), "eps must be positive"),
+])
+def test_tightening_refuses_degenerate_boxes_and_parameters(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_default_accuracy_and_check_directions():
+    """Documented defaults: eps = 1e-3 for Z and 3600 check directions for verify_rpi (2-D: the angle grid)."""
+    A_K = np.array([[0.5, 0.1], [0.0, 0.4]])
+    Z = minimal_rpi_outer(A_K, BOX)
+    assert Z.eps == 1e-3
+    v = T.verify_rpi(Z, A_K, BOX)
+    assert v.n_directions == 3600 and v.condition_holds and v.exact and v.sampled_min_margin >= -1e-12
+
+
+@pytest.mark.parametrize("method, W", [("rakovic2005", BOX), ("ellipsoidal_tail", MatchedBox(np.array([[0.0], [1.0]]), [0.3])),
+                                       ("ellipsoidal_tail", Ball(0.2, 2))])
+def test_s_max_is_the_largest_number_of_terms_tried(method, W):
+    A_K = np.array([[0.6, 0.3], [-0.1, 0.5]])
+    Z = minimal_rpi_outer(A_K, W, eps=1e-4, method=method)
+    assert Z.s >= 2
+    assert minimal_rpi_outer(A_K, W, eps=1e-4, method=method, s_max=Z.s).s == Z.s
+    with pytest.raises(ValueError, match="raise s_max or eps"):
+        minimal_rpi_outer(A_K, W, eps=1e-4, method=method, s_max=Z.s - 1)
+
+
+def _max_p_norm_vertices(V: np.ndarray, M: np.ndarray, P: np.ndarray):
+    """max_k |P^{1/2} M v_k| in mpmath (50 digits) from the exact floats."""
+    import mpmath as mp
+
+    with mp.workdps(50):
+        Pm, Mm = mp.matrix(P.tolist()), mp.matrix(M.tolist())
+        best = mp.mpf(0)
+        for v in V:
+            y = Mm * mp.matrix(v.tolist())
+            best = max(best, (y.T * Pm * y)[0])
+        return mp.sqrt(best)
+
+
+@pytest.mark.parametrize("W", [MatchedBox(np.array([[0.0], [1.0]]), [0.3]), BoxSet([-0.1, -0.3], [0.2, 0.1])])
+@pytest.mark.parametrize("eps", [1e-2, 1e-4])
+def test_ellipsoidal_tail_s_rho_and_the_eps_criterion(W, eps):
+    """rho >= r_s / (1 - lam) with r_s >= max_w |P^{1/2} A_K^s w| (mpmath over the vertices); the tail's half-width
+    rho max_j |P^{-1/2} e_j| meets eps; one term fewer would not (in floats)."""
+    import mpmath as mp
+
+    A_K = np.array([[0.6, 0.3], [-0.1, 0.5]])
+    Z = minimal_rpi_outer(A_K, W, eps=eps, method="ellipsoidal_tail")
+    P = np.asarray(Z.P)
+    V = np.asarray(W.vertices())
+    true_r = _max_p_norm_vertices(V, np.linalg.matrix_power(A_K, Z.s), P)
+    assert mp.mpf(Z.r_s) >= true_r and (mp.mpf(Z.r_s) - true_r) <= 1e-12 * true_r
+    assert smallest_float_above(Z.rho, Q(Z.r_s) / (1 - Q(Z.lam)))
+    c = math.sqrt(float(np.max(np.diag(np.linalg.inv(P)))))
+    assert Z.rho * c <= eps * (1 + 1e-9)
+    prev = float(_max_p_norm_vertices(V, np.linalg.matrix_power(A_K, Z.s - 1), P)) / (1 - Z.lam)
+    assert prev * c > eps * (1 - 1e-9)
+
+
+class _DuckBox:
+    """An H-polytope W that is not a :class:`Box`: verify_rpi's Rakovic check runs in floats (LPs)."""
+
+    def __init__(self, box: BoxSet) -> None:
+        self._b, self.dim = box, box.dim
+
+    def hrep(self):
+        return self._b.hrep()
+
+    def support(self, a):
+        return self._b.support(a)
+
+
+def test_verify_rpi_margins_against_exact_values():
+    """Rakovic: margin alpha - max_j h_W((A^s)^T f_j)/g_j (exact, and by LPs for an H-polytope that is not a Box); a
+    too-small alpha fails both. Ellipsoidal: margin (1 - lam) rho - max_w |A^s w|_P (vertices; a ball)."""
+    import dataclasses
+
+    import mpmath as mp
+
+    A_K = np.array([[0.6, 0.3], [-0.1, 0.5]])
+    Z = minimal_rpi_outer(A_K, BOX, eps=1e-4)
+    alpha, _ = _rakovic_criterion(A_K, BOX, Z.s)
+    for W, exact in [(BOX, True), (_DuckBox(BOX), False)]:
+        v = T.verify_rpi(Z, A_K, W, n_directions=64)
+        assert v.condition_holds and v.exact is exact
+        assert v.condition_margin == pytest.approx(float(Q(Z.alpha) - alpha), abs=1e-12)
+        small = dataclasses.replace(Z, alpha=float(alpha) * 0.9)
+        assert not T.verify_rpi(small, A_K, W, n_directions=64).condition_holds
+    for W in (MatchedBox(np.array([[0.0], [1.0]]), [0.3]), Ball(0.2, 2)):
+        Z = minimal_rpi_outer(A_K, W, eps=1e-4, method="ellipsoidal_tail")
+        P, As = np.asarray(Z.P), np.linalg.matrix_power(A_K, Z.s)
+        if isinstance(W, Ball):
+            with mp.workdps(50):
+                G = mp.matrix(As.T.tolist()) * mp.matrix(P.tolist()) * mp.matrix(As.tolist())
+                true_r = mp.mpf(0.2) * mp.sqrt(max(mp.eigsy(G)[0]))
+        else:
+            true_r = _max_p_norm_vertices(np.asarray(W.vertices()), As, P)
+        v = T.verify_rpi(Z, A_K, W, n_directions=64)
+        assert v.condition_holds and v.exact
+        target = (1 - mp.mpf(Z.lam)) * mp.mpf(Z.rho)
+        assert v.condition_margin == pytest.approx(float(target - true_r), abs=1e-12) and v.condition_margin >= 0
+        small = dataclasses.replace(Z, rho=Z.rho * 0.5)
+        vs = T.verify_rpi(small, A_K, W, n_directions=64)
+        assert not vs.condition_holds and vs.condition_margin < 0
