@@ -417,3 +417,33 @@ def test_a_one_dimensional_B_is_one_input():
     flat, col = dare_terminal(A_P, B_P.ravel(), Q_P, R_P, U_P), dare_terminal(A_P, B_P, Q_P, R_P, U_P)
     assert flat.K.shape == (1, 2) and np.array_equal(flat.K, col.K) and np.array_equal(flat.Q_f, col.Q_f)
     assert flat.alpha == col.alpha and flat.exact
+
+
+@pytest.mark.parametrize("Q, ok", [
+    (np.diag([1.0, -5e-13]), True), (np.diag([1.0, -5e-12]), False),  # rounding noise of 1e-12 |Q| is allowed
+    (np.diag([1000.0, -5e-10]), True), (np.diag([1000.0, -5e-9]), False),  # relative to the largest eigenvalue
+    (np.diag([1e-3, -5e-13]), True), (np.diag([1e-3, -5e-12]), False),  # and at least 1e-12 absolute
+])
+def test_q_psd_tolerance_is_relative_to_the_largest_eigenvalue(Q, ok):
+    args = (A_P, np.array([[0.0, 0.1], [0.05, 0.0]]), Q, np.eye(2), 0.3)
+    if ok:
+        terminal_module._validate(*args)
+    else:
+        with pytest.raises(ValueError, match="Q must be positive semidefinite"):
+            terminal_module._validate(*args)
+
+
+@pytest.mark.parametrize("R", [np.zeros((2, 2)), np.diag([1.0, -1.0]), np.diag([1.0, 0.0])])
+def test_r_must_be_positive_definite(R):
+    with pytest.raises(ValueError, match="R must be positive definite"):
+        terminal_module._validate(A_P, np.array([[0.0, 0.1], [0.05, 0.0]]), Q_P, R, 0.3)
+
+
+@pytest.mark.parametrize("shrink, ok", [(0.0, True), (0.5, True), (1.0, False), (-1e-9, False), (math.nan, False)])
+def test_alpha_shrink_must_lie_in_0_1(shrink, ok):
+    K, Q_f = np.array([[1.0, 2.0]]), np.eye(2)
+    if ok:  # u^2 / (K Q_f^-1 K^T) = 0.09 / 5, times (1 - shrink)
+        assert terminal_alpha(K, Q_f, 0.3, shrink=shrink) == pytest.approx(0.09 / 5 * (1 - shrink), rel=1e-15)
+    else:
+        with pytest.raises(ValueError, match="shrink"):
+            terminal_alpha(K, Q_f, 0.3, shrink=shrink)
