@@ -466,9 +466,11 @@ def test_without_W_the_disturbance_is_the_ball_of_the_sound_w_prime():
     assert vc.constants["c_bar"].sound is None and vc.constants["c_bar"].empirical is not None
 
 
-def test_a_singular_Q_gives_c1_zero_and_no_c_bar():
-    """Q = diag(0.05, 0) is PSD, not PD: lambda_min(Q) = 0, proven; gamma = 1 exactly; c_bar needs c1 > 0."""
-    vc, _, _ = _run(Q=np.diag([0.05, 0.0]))
+@pytest.mark.parametrize("Q", [np.diag([0.05, 0.0]), np.outer([0.25, 0.625], [0.25, 0.625])])
+def test_a_singular_Q_gives_c1_zero_and_no_c_bar(Q):
+    """A PSD, not PD, Q: lambda_min(Q) = 0, proven (for the rank-one Q the float eigenvalue is -7e-18 and the proven
+    lower bound is negative, so c1 = 0 comes from the exact PSD test); gamma = 1 exactly; c_bar needs c1 > 0."""
+    vc, _, _ = _run(Q=Q)
     k = vc.constants
     assert k["c1"].sound == 0.0 and k["gamma"].sound == 1.0
     assert k["c_bar"].sound is None and k["c3_hat"].details["c_hat_sound"] == k["c"].sound
@@ -502,6 +504,14 @@ def test_with_a_proven_lower_bound_but_no_proven_level_no_c3(monkeypatch):
     assert k["c"].sound is None and k["c"].details["not_proven"] == "face 1 not proven"
     assert vc.matrices["P_ell"] is not None
     assert k["c3"].sound is None and "no proven level" in k["c3"].details["not_proven"] and k["c3"].empirical > 0
+
+
+def test_a_box_with_the_origin_on_a_face_has_level_0():
+    """E(c) inside X with 0 on a face of X: only c = 0 (the config refuses such an X; the function does not fail)."""
+    vc, _, _ = _run(x_min=[0.0, -2.0], x_max=[1.5, 2.0])
+    c = vc.constants["c"]
+    assert c.sound == 0.0 and c.details["c_X_float"] == 0.0 and c.details["c_X"] == 0.0
+    assert vc.constants["c1"].empirical is None and vc.constants["c1"].details["witness"]["x"] is None
 
 
 @pytest.mark.parametrize("x_min, x_max", [([-0.8, -0.5], [0.9, 0.7]), ([-100.0, -3.0], [100.0, 3.0])])
