@@ -447,3 +447,33 @@ def test_alpha_shrink_must_lie_in_0_1(shrink, ok):
     else:
         with pytest.raises(ValueError, match="shrink"):
             terminal_alpha(K, Q_f, 0.3, shrink=shrink)
+
+
+@pytest.mark.parametrize("alpha", [0.0, -1.0, math.nan])
+def test_alpha_inclusion_is_false_for_a_non_positive_or_nan_level(alpha):
+    assert alpha_inclusion_exact(np.array([[1.0, 2.0]]), np.eye(2), 0.3, alpha) is False
+
+
+@pytest.mark.parametrize("inflation", [-1e-6, math.inf, math.nan])
+def test_dare_inflation_must_be_finite_and_nonnegative(inflation):
+    with pytest.raises(ValueError, match="inflation"):
+        dare_terminal(A_P, B_P, Q_P, R_P, U_P, inflation=inflation)
+
+
+def test_dare_details_default_inflation_spectral_radius_and_log_volume():
+    """Documented: Q_f = (1 + 1e-6) P by default; the closed loop's spectral radius; log vol X_f / vol(ball) =
+    d/2 log alpha - 1/2 log det Q_f (mpmath); no volume without a positive definite Q_f."""
+    import mpmath as mp
+
+    ti = dare_terminal(A_P, B_P, Q_P, R_P, U_P)
+    P = sla.solve_discrete_are(A_P, B_P, Q_P, R_P)
+    assert ti.details["inflation"] == 1e-6 and ti.details["backoff"]["chosen"]["eps"] == 0.0
+    np.testing.assert_allclose(ti.Q_f, (1 + 1e-6) * P, rtol=1e-12)
+    eig = np.linalg.eigvals(A_P + B_P @ ti.K)
+    assert ti.details["closed_loop_spectral_radius"] == pytest.approx(max(abs(eig)), rel=1e-12)
+    assert max(abs(eig)) < 1
+    with mp.workdps(30):
+        ref = mp.mpf(2) / 2 * mp.log(mp.mpf(ti.alpha)) - mp.log(mp.det(mp.matrix(ti.Q_f.tolist()))) / 2  # d = 2
+    assert ti.details["log_volume"] == pytest.approx(float(ref), rel=1e-12)
+    bad = assess_terminal(A_P, B_P, Q_P, R_P, ti.K, -np.eye(2), U_P)
+    assert not bad.exact and bad.details["log_volume"] is None
