@@ -477,3 +477,24 @@ def test_dare_details_default_inflation_spectral_radius_and_log_volume():
     assert ti.details["log_volume"] == pytest.approx(float(ref), rel=1e-12)
     bad = assess_terminal(A_P, B_P, Q_P, R_P, ti.K, -np.eye(2), U_P)
     assert not bad.exact and bad.details["log_volume"] is None
+
+
+@pytest.mark.parametrize("u", [U_P, 2.0])
+def test_lmi_set_at_level_one_meets_the_input_bound(u):
+    """The LMI enforces K_i S K_i^T <= u_i^2 on {x^T S^-1 x <= 1}, so the largest admissible level of Q_f = S^-1
+    (backed off upwards) is at least 1; on the paper's plant with u' = 0.2854 the input bound is what limits S
+    (the level is within 2 % of 1)."""
+    ti = lmi_terminal(A_P, B_P, Q_P, R_P, u)
+    assert ti.alpha_exact and ti.alpha >= 1 - 1e-8
+    if u == U_P:
+        assert ti.alpha <= 1.02
+    eig = np.linalg.eigvals(A_P + B_P @ ti.K)
+    assert ti.details["closed_loop_spectral_radius"] == pytest.approx(max(abs(eig)), rel=1e-12)
+    assert 0.0 <= ti.details["timings"]["solve_s"] < 60.0
+
+
+@pytest.mark.parametrize("K, Q_f", [(np.zeros((1, 2)), np.eye(3)), (np.zeros((1, 2)), np.array([[1.0, math.nan], [0.0, 1.0]])),
+                                    (np.array([[math.inf, 0.0]]), np.eye(2)), (np.zeros((2, 2)), np.eye(2))])
+def test_assess_terminal_refuses_malformed_ingredients(K, Q_f):
+    with pytest.raises(ValueError, match="K must be|Q_f must be"):
+        assess_terminal(A_P, B_P, Q_P, R_P, K, Q_f, U_P)
