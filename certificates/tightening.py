@@ -504,9 +504,10 @@ def _rows_times(rl, rh, Al, Ah) -> tuple[np.ndarray, np.ndarray]:
     k, d = rl.shape
     lo = np.zeros((k, Al.shape[1]))
     hi = np.zeros((k, Al.shape[1]))
-    for t in range(d):
-        pl, ph = _interval_mul(rl[:, t:t + 1], rh[:, t:t + 1], Al[t][None, :], Ah[t][None, :])
-        lo, hi = _next_down(lo + pl), _next_up(hi + ph)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow gives +-inf (or NaN), which callers test for
+        for t in range(d):
+            pl, ph = _interval_mul(rl[:, t:t + 1], rh[:, t:t + 1], Al[t][None, :], Ah[t][None, :])
+            lo, hi = _next_down(lo + pl), _next_up(hi + ph)
     return lo, hi
 
 
