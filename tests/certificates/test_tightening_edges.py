@@ -474,8 +474,9 @@ def _rakovic_criterion(A_K: np.ndarray, W: BoxSet, s: int) -> tuple[Fraction, Fr
     (np.array([[0.6, 0.3], [-0.1, 0.5]]), BOX),
     (np.array([[0.2, 0.9], [-0.5, 0.3]]), BoxSet([-0.1, -0.05], [0.4, 0.2])),
     (np.array([[0.5, 0.1, 0.0], [0.0, 0.4, 0.2], [0.1, 0.0, 0.6]]), BoxSet([-1.0, -0.2, -0.5], [0.3, 0.6, 2.0])),
+    (0.9 * np.eye(2), BoxSet([-1.0, -1.0], [1.0, 1.0])),  # slow: with eps = 5, alpha = 0.9^7 at the stop, not small
 ])
-@pytest.mark.parametrize("eps", [1e-2, 1e-4, 1e-6])
+@pytest.mark.parametrize("eps", [1e-2, 1e-4, 1e-6, 5.0])
 def test_rakovic_s_is_the_smallest_that_meets_the_eps_criterion(A_K, W, eps):
     """Z = F_s / (1 - alpha) is within eps of F_inf in every coordinate when alpha(s)/(1 - alpha(s)) M(s) <= eps,
     with M(s) over both signs of every axis (W is asymmetric) and alpha over the faces of W (offsets other than 1);
@@ -621,3 +622,21 @@ def test_verify_rpi_margins_against_exact_values():
         small = dataclasses.replace(Z, rho=Z.rho * 0.5)
         vs = T.verify_rpi(small, A_K, W, n_directions=64)
         assert not vs.condition_holds and vs.condition_margin < 0
+
+
+class _TwoSided:
+    """A tube with support 0.5 along directions with a positive sum and 1 - 2.5e-13 along the others."""
+
+    dim = 2
+
+    def support(self, D):
+        D = np.atleast_2d(D)
+        return np.where(D.sum(axis=1) > 0, 0.5, 1.0 - 2.5e-13)
+
+    support_upper = support
+
+
+def test_the_lower_face_of_U_r_has_its_own_threshold():
+    """U' = [-1, 1]: the upper face keeps 0.5, the lower one 2.5e-13 < 1e-12: not feasible (each face decides)."""
+    ut = T.tighten_inputs([1.0, 1.0], np.eye(2), _TwoSided())
+    assert ut.proven and not ut.feasible and "-u_prime[0]" in ut.reason and "u_prime[0] - h_Z" not in ut.reason
