@@ -479,15 +479,15 @@ def test_dare_details_default_inflation_spectral_radius_and_log_volume():
     assert not bad.exact and bad.details["log_volume"] is None
 
 
-@pytest.mark.parametrize("u", [U_P, 2.0])
+@pytest.mark.parametrize("u", [0.05, U_P, 2.0])
 def test_lmi_set_at_level_one_meets_the_input_bound(u):
     """The LMI enforces K_i S K_i^T <= u_i^2 on {x^T S^-1 x <= 1}, so the largest admissible level of Q_f = S^-1
-    (backed off upwards) is at least 1; on the paper's plant with u' = 0.2854 the input bound is what limits S
-    (the level is within 2 % of 1)."""
+    (backed off upwards) is at least 1. With u' = 0.05 the input bound is what limits S (the level is 1 within
+    1e-3; with 0.2854 the decrease condition limits it first, 1 % below the input bound)."""
     ti = lmi_terminal(A_P, B_P, Q_P, R_P, u)
     assert ti.alpha_exact and ti.alpha >= 1 - 1e-8
-    if u == U_P:
-        assert ti.alpha <= 1.02
+    if u == 0.05:
+        assert ti.alpha <= 1.001
     eig = np.linalg.eigvals(A_P + B_P @ ti.K)
     assert ti.details["closed_loop_spectral_radius"] == pytest.approx(max(abs(eig)), rel=1e-12)
     assert 0.0 <= ti.details["timings"]["solve_s"] < 60.0
