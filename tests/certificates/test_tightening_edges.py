@@ -640,3 +640,12 @@ def test_the_lower_face_of_U_r_has_its_own_threshold():
     """U' = [-1, 1]: the upper face keeps 0.5, the lower one 2.5e-13 < 1e-12: not feasible (each face decides)."""
     ut = T.tighten_inputs([1.0, 1.0], np.eye(2), _TwoSided())
     assert ut.proven and not ut.feasible and "-u_prime[0]" in ut.reason and "u_prime[0] - h_Z" not in ut.reason
+
+
+@pytest.mark.parametrize("lam, holds", [(0.4, False), (0.5, False), (0.5000001, True), (0.6, True)])
+def test_contraction_proof_decides_lam_squared_P_minus_A_T_P_A(lam, holds):
+    """A_K = [[0.5, 0], [0, 0.25]], P = I: lam^2 P - A_K^T P A_K > 0 exactly iff lam > 0.5 (the test the certificate's
+    lam rests on, alone: the float pre-screen around it would hide a vacuous exact test)."""
+    A = Dyadic.of(np.diag([0.5, 0.25]))
+    assert T._contraction_holds(A, np.eye(2), lam) is holds
+    assert T._contraction_holds(A, -np.eye(2), 0.6) is False  # P must be positive definite
