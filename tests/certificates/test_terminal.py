@@ -422,7 +422,7 @@ def test_a_one_dimensional_B_is_one_input():
 @pytest.mark.parametrize("Q, ok", [
     (np.diag([1.0, -5e-13]), True), (np.diag([1.0, -5e-12]), False),  # rounding noise of 1e-12 |Q| is allowed
     (np.diag([1000.0, -5e-10]), True), (np.diag([1000.0, -5e-9]), False),  # relative to the largest eigenvalue
-    (np.diag([1e-3, -5e-13]), True), (np.diag([1e-3, -5e-12]), False),  # and at least 1e-12 absolute
+    (np.diag([1e-3, -5e-13]), True), (np.diag([1e-3, -1.5e-12]), False),  # and at least 1e-12 absolute
 ])
 def test_q_psd_tolerance_is_relative_to_the_largest_eigenvalue(Q, ok):
     args = (A_P, np.array([[0.0, 0.1], [0.05, 0.0]]), Q, np.eye(2), 0.3)
@@ -498,3 +498,43 @@ def test_lmi_set_at_level_one_meets_the_input_bound(u):
 def test_assess_terminal_refuses_malformed_ingredients(K, Q_f):
     with pytest.raises(ValueError, match="K must be|Q_f must be"):
         assess_terminal(A_P, B_P, Q_P, R_P, K, Q_f, U_P)
+
+
+@pytest.mark.parametrize("short", [1e-7, 1e-5])
+def test_dare_back_off_reports_the_step_it_took(monkeypatch, short):
+    """A solution too small by `short`: the steps below it fail, the first that covers it holds, and it is the one
+    reported (the last tried)."""
+    true_dare = terminal_module.sla.solve_discrete_are
+    monkeypatch.setattr(terminal_module.sla, "solve_discrete_are", lambda *a: true_dare(*a) * (1 - short))
+    ti = dare_terminal(A_P, B_P, Q_P, R_P, U_P, inflation=0.0)
+    tried, chosen = ti.details["backoff"]["tried"], ti.details["backoff"]["chosen"]
+    assert chosen is tried[-1] and chosen["decrease_holds"] and ti.exact
+    assert all(not t["decrease_holds"] for t in tried[:-1])
+    assert short < chosen["eps"] <= 100 * short  # the first documented step above the shortfall (1e-6 or 1e-4)
+    assert [t["eps"] for t in tried[1:]] == sorted(t["eps"] for t in tried[1:])
+
+
+def test_dare_lyapunov_back_off_grows_until_the_decrease_holds(monkeypatch):
+    """Singular P (a stable mode unseen by Q and the input) 1e-6 too small: (1 + eps) P is never > 0, so the
+    Lyapunov bump runs; its first steps make Q_f > 0 but do not yet cover the shortfall, and must not be taken."""
+    A = np.array([[0.5, 0.0], [0.0, 1.1]])
+    B = np.array([[0.0], [1.0]])
+    Q = np.diag([0.0, 1.0])
+    true_dare = terminal_module.sla.solve_discrete_are
+    monkeypatch.setattr(terminal_module.sla, "solve_discrete_are", lambda *a: true_dare(*a) * (1 - 1e-6))
+    ti = dare_terminal(A, B, Q, R_P, 1.0, inflation=0.0)
+    tried, chosen = ti.details["backoff"]["tried"], ti.details["backoff"]["chosen"]
+    lyap = [t for t in tried if t["form"].startswith("Q_f + eps")]
+    assert chosen is tried[-1] and chosen["form"].startswith("Q_f + eps") and ti.exact and ti.alpha_exact
+    assert len(lyap) >= 2 and lyap[0]["Q_f_pd"] and not lyap[0]["decrease_holds"]
+    assert _sympy_decrease_nsd(A, B, Q, R_P, ti.K, ti.Q_f) == (True, True)
+
+
+@pytest.mark.parametrize("design", [dare_terminal, lmi_terminal])
+def test_closed_loop_spectral_radius_is_the_largest_modulus(design):
+    """A plant whose closed-loop eigenvalues differ in modulus (the paper's are a conjugate pair)."""
+    A, B, Q, R, u = _random_plant(5, 2)
+    ti = design(A, B, Q, R, u)
+    moduli = np.abs(np.linalg.eigvals(A + B @ ti.K))
+    assert moduli.max() > moduli.min() * (1 + 1e-3)
+    assert ti.details["closed_loop_spectral_radius"] == pytest.approx(moduli.max(), rel=1e-12)
