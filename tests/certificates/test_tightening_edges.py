@@ -540,8 +540,20 @@ def test_s_max_is_the_largest_number_of_terms_tried(method, W):
     Z = minimal_rpi_outer(A_K, W, eps=1e-4, method=method)
     assert Z.s >= 2
     assert minimal_rpi_outer(A_K, W, eps=1e-4, method=method, s_max=Z.s).s == Z.s
-    with pytest.raises(ValueError, match="raise s_max or eps"):
+    with pytest.raises(ValueError, match="raise s_max or eps") as exc:
         minimal_rpi_outer(A_K, W, eps=1e-4, method=method, s_max=Z.s - 1)
+    if method == "ellipsoidal_tail":  # the message quotes the tail's half-width rho c at s_max = s - 1
+        import mpmath as mp
+
+        P, As = np.asarray(Z.P), np.linalg.matrix_power(A_K, Z.s - 1)
+        if isinstance(W, Ball):
+            with mp.workdps(50):
+                G = mp.matrix(As.T.tolist()) * mp.matrix(P.tolist()) * mp.matrix(As.tolist())
+                r = float(mp.mpf(W.radius) * mp.sqrt(max(mp.eigsy(G)[0])))
+        else:
+            r = float(_max_p_norm_vertices(np.asarray(W.vertices()), As, P))
+        c = math.sqrt(float(np.max(np.diag(np.linalg.inv(P)))))
+        assert f"tail half-width {r / (1 - Z.lam) * c:.3g} > eps" in str(exc.value)
 
 
 def _max_p_norm_vertices(V: np.ndarray, M: np.ndarray, P: np.ndarray):
