@@ -300,6 +300,13 @@ def _stop(pool: ProcessPoolExecutor, timeout: float = 2.0) -> None:
     import time
 
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    calls = getattr(pool, "_call_queue", None)
+    if calls is not None:
+        # Tasks already in the call queue's pipe are never read once the workers are gone: its feeder thread may be
+        # blocked writing them, and the pool's shutdown (and the interpreter's exit) would wait for it forever. Do
+        # not wait for it, and close this process's read end so the blocked write fails (as CPython does for a
+        # broken pool).
+        calls.cancel_join_thread()
     for proc in procs:
         try:
             proc.terminate()
@@ -314,6 +321,11 @@ def _stop(pool: ProcessPoolExecutor, timeout: float = 2.0) -> None:
                 proc.kill()
                 proc.join(1.0)
         except Exception:  # noqa: BLE001 - already gone or reaped by the pool's thread
+            pass
+    if calls is not None:
+        try:
+            calls._reader.close()
+        except Exception:  # noqa: BLE001 - closed already by the pool's thread
             pass
 
 
