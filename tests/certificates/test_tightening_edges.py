@@ -404,8 +404,7 @@ def test_ball_max_norm_after_upper_is_above_the_exact_norm():
             r, p = float(rng.uniform(0.01, 3.0)), float(rng.uniform(0.5, 5.0))
             M = np.array([[1.0, float(rng.uniform(-0.5, 0.5))], [0.0, 1.0]])
             P = np.diag([p, 0.3])
-            G = mp.matrix(M.T.tolist()) * mp.matrix(P.tolist()) * mp.matrix(M.tolist())
-            exact = mp.mpf(r) * mp.sqrt(max(mp.eigsy(G)[0]))
+            exact = _max_p_norm(Ball(r, 2), M, P)
             got = Ball(r, 2).max_norm_after_upper(M, P)
             assert mp.mpf(got) >= exact and (mp.mpf(got) - exact) / exact < 1e-14
 
@@ -543,15 +542,8 @@ def test_s_max_is_the_largest_number_of_terms_tried(method, W):
     with pytest.raises(ValueError, match="raise s_max or eps") as exc:
         minimal_rpi_outer(A_K, W, eps=1e-4, method=method, s_max=Z.s - 1)
     if method == "ellipsoidal_tail":  # the message quotes the tail's half-width rho c at s_max = s - 1
-        import mpmath as mp
-
-        P, As = np.asarray(Z.P), np.linalg.matrix_power(A_K, Z.s - 1)
-        if isinstance(W, Ball):
-            with mp.workdps(50):
-                G = mp.matrix(As.T.tolist()) * mp.matrix(P.tolist()) * mp.matrix(As.tolist())
-                r = float(mp.mpf(W.radius) * mp.sqrt(max(mp.eigsy(G)[0])))
-        else:
-            r = float(_max_p_norm_vertices(np.asarray(W.vertices()), As, P))
+        P = np.asarray(Z.P)
+        r = float(_max_p_norm(W, np.linalg.matrix_power(A_K, Z.s - 1), P))
         c = math.sqrt(float(np.max(np.diag(np.linalg.inv(P)))))
         assert f"tail half-width {r / (1 - Z.lam) * c:.3g} > eps" in str(exc.value)
 
@@ -567,6 +559,18 @@ def _max_p_norm_vertices(V: np.ndarray, M: np.ndarray, P: np.ndarray):
             y = Mm * mp.matrix(v.tolist())
             best = max(best, (y.T * Pm * y)[0])
         return mp.sqrt(best)
+
+
+def _max_p_norm(W, M: np.ndarray, P: np.ndarray):
+    """max_{w in W} |P^{1/2} M w| in mpmath (50 digits): radius sqrt(lambda_max(M^T P M)) for a ball, else over the
+    vertices."""
+    import mpmath as mp
+
+    if not isinstance(W, Ball):
+        return _max_p_norm_vertices(np.asarray(W.vertices()), M, P)
+    with mp.workdps(50):
+        G = mp.matrix(M.T.tolist()) * mp.matrix(P.tolist()) * mp.matrix(M.tolist())
+        return mp.mpf(W.radius) * mp.sqrt(max(mp.eigsy(G)[0]))
 
 
 @pytest.mark.parametrize("W", [MatchedBox(np.array([[0.0], [1.0]]), [0.3]), BoxSet([-0.1, -0.3], [0.2, 0.1])])
@@ -620,13 +624,7 @@ def test_verify_rpi_margins_against_exact_values():
         assert not T.verify_rpi(small, A_K, W, n_directions=64).condition_holds
     for W in (MatchedBox(np.array([[0.0], [1.0]]), [0.3]), Ball(0.2, 2)):
         Z = minimal_rpi_outer(A_K, W, eps=1e-4, method="ellipsoidal_tail")
-        P, As = np.asarray(Z.P), np.linalg.matrix_power(A_K, Z.s)
-        if isinstance(W, Ball):
-            with mp.workdps(50):
-                G = mp.matrix(As.T.tolist()) * mp.matrix(P.tolist()) * mp.matrix(As.tolist())
-                true_r = mp.mpf(0.2) * mp.sqrt(max(mp.eigsy(G)[0]))
-        else:
-            true_r = _max_p_norm_vertices(np.asarray(W.vertices()), As, P)
+        true_r = _max_p_norm(W, np.linalg.matrix_power(A_K, Z.s), np.asarray(Z.P))
         v = T.verify_rpi(Z, A_K, W, n_directions=64)
         assert v.condition_holds and v.exact
         target = (1 - mp.mpf(Z.lam)) * mp.mpf(Z.rho)
