@@ -9,15 +9,24 @@ the class::
 The bounds ``W_bar_i`` range over 0.01 .. 10 (below and above 1, where
 ``|K|^2`` and ``|K|`` compare differently with ``W_bar`` and ``W_bar^2``) and
 the updates are large enough that the projection is often active.
+
+The certificate's premises ``|K^(i)| <= W_bar_i`` and ``|u^a_i| <= W_bar_i
+sqrt(n)`` (``n = n_L + 1``) are checked exactly, in rational arithmetic, on
+the floats the class computes, with saturated features aligned to the column
+(the margin ``kappa_n`` of ``projection_margin`` makes them hold; without it
+they fail by a few ulps).
 """
 
 from __future__ import annotations
+
+from fractions import Fraction
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from controller.adaptive import AdaptiveLaw, project_columns
+import controller.adaptive as adaptive
+from controller.adaptive import AdaptiveLaw, project_columns, projection_margin
 
 
 def _hand_projection(K: np.ndarray, W_bar: np.ndarray) -> np.ndarray:
@@ -165,3 +174,136 @@ def test_theta_inside_the_open_unit_interval_is_accepted(theta):
 def test_a_bound_that_is_not_positive_is_refused(W_bar):
     with pytest.raises(ValueError, match="every W_bar_i must be positive"):
         AdaptiveLaw(3, len(W_bar), 0.5, W_bar)
+
+
+# --------------------------------------------------------------------------- exact: |K^(i)| <= W_bar_i, |u^a_i| <= W_bar_i sqrt(n)
+
+
+def _sq_norm(w: np.ndarray) -> Fraction:
+    """``sum w_j^2`` exactly (the floats' binary values over a common power-of-two denominator)."""
+    pairs = [float(v).as_integer_ratio() for v in w]
+    D = max(d for _, d in pairs)
+    return Fraction(sum((p * (D // d)) ** 2 for p, d in pairs), D * D)
+
+
+def _aligned(w: np.ndarray) -> np.ndarray:
+    """Saturated features ``[1, +-1, ...]`` with ``|phi . w| = sum |w_j|`` (the largest for ``|phi_j| <= 1``)."""
+    s0 = 1.0 if w[0] >= 0 else -1.0
+    phi = np.where(w >= 0, s0, -s0)
+    phi[0] = 1.0
+    return phi
+
+
+def _search(trials: int, seed: int):
+    """Adversarial steps, checked exactly: ``{(path, claim): [worst excess, inputs, count]}`` of the violations.
+
+    ``n`` from 2 to 300, ``W_bar`` in 0.01 .. 10 (not powers of two), columns
+    pushed to the boundary by the constructor (a large aligned ``K0``) and by
+    updates up to ``1e6`` times the ball along saturated features.  Also
+    returns how many checked columns lay within ``1e-12`` of their bound.
+    """
+    rng = np.random.default_rng(seed)
+    found: dict = {}
+    at_boundary = checked = 0
+
+    def check(law, n, W_bar, phi, path, what):
+        nonlocal at_boundary, checked
+        W = -law.K
+        for i in range(W.shape[1]):
+            W2 = Fraction(float(W_bar[i])) ** 2
+            sq = _sq_norm(W[:, i])
+            checked += 1
+            at_boundary += int(sq >= W2 * (1 - Fraction(1, 10**12)))
+            excesses = [("K_column_norms", sq - W2, None)]
+            for p in (_aligned(W[:, i]), phi):
+                if p is not None:
+                    excesses += [("ua_bound", Fraction(float(u)) ** 2 - Fraction(float(W_bar[k])) ** 2 * n, k)
+                                 for k, u in enumerate(law.control(p))]
+            for claim, ex, k in excesses:
+                if ex > 0:
+                    entry = found.setdefault((path, claim), [ex, None, 0])
+                    entry[2] += 1
+                    if ex >= entry[0]:
+                        entry[0], entry[1] = ex, (what, n, float(W_bar[i if k is None else k]))
+
+    for trial in range(trials):
+        n = int(round(np.exp(rng.uniform(np.log(2), np.log(300)))))
+        m = 1 if trial % 2 == 0 else int(rng.integers(2, 4))
+        path = "one input" if m == 1 else "several inputs"
+        W_bar = 10.0 ** rng.uniform(-2.0, 1.0, m)
+        theta = rng.uniform(0.05, 0.95)
+        K0 = None
+        if rng.uniform() < 0.5:  # the constructor projects a large column along saturated features
+            signs = np.concatenate([[1.0], rng.choice([-1.0, 1.0], n - 1)])
+            K0 = np.outer(signs, -W_bar * rng.choice([-1.0, 1.0], m) * 10.0 ** rng.uniform(0.0, 6.0, m))
+        law = AdaptiveLaw(n, m, theta, W_bar, K0=K0)
+        check(law, n, W_bar, None, path, "constructor")
+        for _ in range(2):
+            if rng.uniform() < 0.8:
+                phi = np.concatenate([[1.0], np.tanh(rng.choice([-40.0, 40.0], n - 1))])  # saturated: exactly +-1
+            else:
+                phi = np.concatenate([[1.0], np.tanh(rng.normal(0.0, 3.0, n - 1))])
+            u = rng.choice([-1.0, 1.0], m) * W_bar * np.sqrt(n) / theta * 10.0 ** rng.uniform(-0.3, 6.0, m)
+            law.update(phi, u)
+            check(law, n, W_bar, phi, path, "update")
+    return found, at_boundary, checked
+
+
+def test_the_column_and_input_bounds_hold_exactly_in_floats_on_adversarial_inputs():
+    """``sum w_j^2 <= W_bar_i^2`` and ``u^a_i^2 <= W_bar_i^2 n`` in exact arithmetic, both code paths."""
+    found, at_boundary, checked = _search(3000, seed=0)
+    assert not found, {k: (float(v[0]), v[1], v[2]) for k, v in found.items()}
+    assert at_boundary > 0.6 * checked  # the columns did sit at their bounds (a check on the test itself)
+
+
+def test_without_the_margin_the_same_search_finds_exact_violations(monkeypatch):
+    """The paper's projection in floats (``kappa = 0``) beats both bounds by a few ulps, on both paths."""
+    monkeypatch.setattr(adaptive, "projection_margin", lambda n: Fraction(0))
+    found, _, _ = _search(300, seed=0)
+    for path in ("one input", "several inputs"):
+        for claim in ("K_column_norms", "ua_bound"):
+            assert found.get((path, claim), [0, None, 0])[2] > 0, (path, claim, sorted(found))
+
+
+def test_a_column_along_saturated_features_beats_the_bound_by_an_ulp_without_the_margin(monkeypatch):
+    """``n = 2``, ``W_bar = 1.1``, ``phi = [1, 1]``, a large step from 0: the paper's projection gives
+    ``u^a = 1.5556349186104048 > 1.1 sqrt(2)``; with the margin the bound holds."""
+    phi, u = np.ones(2), np.array([-1000.0])
+    for m in (1, 2):
+        law = AdaptiveLaw(2, m, 0.5, np.full(m, 1.1))
+        law.update(phi, np.full(m, u[0]))
+        for i, ua in enumerate(law.control(phi)):
+            assert Fraction(float(ua)) ** 2 <= Fraction(1.1) ** 2 * 2
+            assert _sq_norm(-law.K[:, i]) <= Fraction(1.1) ** 2
+    monkeypatch.setattr(adaptive, "projection_margin", lambda n: Fraction(0))
+    for m in (1, 2):
+        law = AdaptiveLaw(2, m, 0.5, np.full(m, 1.1))
+        law.update(phi, np.full(m, u[0]))
+        ua = law.control(phi)
+        assert float(ua[0]) == 1.5556349186104048
+        assert Fraction(float(ua[0])) ** 2 - Fraction(1.1) ** 2 * 2 == Fraction(8592503115994969, 2**104)
+        assert _sq_norm(-law.K[:, 0]) - Fraction(1.1) ** 2 == Fraction(8592503115994969, 2**105)
+
+
+def test_the_margin_is_tiny_and_closes_the_rounding_analysis_exactly():
+    """``0 < kappa_n < 1e-12`` for ``n <= 1000`` (about ``(3 n + 7) u / 2``), and ``(1 - kappa_n)^2 <= Q_n``."""
+    u = Fraction(1, 2**53)
+    for n in list(range(1, 50)) + [99, 101, 256, 500, 999, 1000]:
+        kappa = projection_margin(n)
+        assert 0 < kappa < Fraction(1, 10**12)
+        assert abs(kappa / ((3 * n + 7) * u / 2) - 1) < Fraction(1, 10**9)
+        gamma = n * u / (1 - n * u)
+        R = (1 + u) ** 4 / ((1 - u) ** 2 * (1 - gamma))  # |w|^2 <= R W_eff^2 after a projection
+        assert (1 - kappa) ** 2 * (1 + u) * (1 + gamma) ** 2 * R <= 1
+    law = AdaptiveLaw(6, 3, 0.5, [0.3, 1.1, 7.7])
+    for W_bar, W_eff in zip(law.W_bar, law._W_eff):
+        shrunk = Fraction(float(W_bar)) * (1 - projection_margin(6))
+        assert Fraction(float(W_eff)) <= shrunk < Fraction(np.nextafter(W_eff, np.inf))  # rounded down
+        assert 1 - 1e-14 < W_eff / W_bar < 1
+
+
+@pytest.mark.parametrize("W_bar", [[2.0**-301], [1e-100], [2.0**301], [float("inf")], [float("nan")]])
+def test_a_bound_outside_the_premise_of_the_margin_is_refused(W_bar):
+    """The rounding analysis assumes ``2^-300 <= W_bar_i <= 2^300`` (no underflow of ``W_bar_i^2``)."""
+    with pytest.raises(ValueError, match=r"must lie in \[2\^-300, 2\^300\]"):
+        AdaptiveLaw(3, 1, 0.5, W_bar)
