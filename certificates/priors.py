@@ -205,12 +205,17 @@ class LinearPrior(Prior):
         return solve_governor(self.A, self.B, Q, R, x0, N, F, g, u_r)
 
     def tracking_mpc(self, Q, R, Q_f, N, u_max, u_prime, reference, solver=None):
+        """The tracking MPC on the exact condensed data rounded to nearest (:func:`certificates.condensed.condensed_qp`):
+        the law the transient proof and the direct route bound is the law this controller computes."""
         from controller.tracking_mpc import TrackingMPC
 
+        from .condensed import condensed_qp
+
+        data = condensed_qp(self.A, self.B, Q, R, Q_f, N).floats()
         if solver is None:
-            return TrackingMPC(self.A, self.B, Q, R, Q_f, N, u_max, u_prime, reference)
+            return TrackingMPC(self.A, self.B, Q, R, Q_f, N, u_max, u_prime, reference, condensed=data)
         return TrackingMPC(self.A, self.B, Q, R, Q_f, N, u_max, u_prime, reference, solver=solver,
-                           fallback="osqp" if solver != "osqp" else "daqp")
+                           fallback="osqp" if solver != "osqp" else "daqp", condensed=data)
 
     def value_ellipsoid(self, Q, R, Q_f, N) -> np.ndarray:
         from .value_function import riccati_lower_bound

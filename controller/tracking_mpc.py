@@ -88,6 +88,11 @@ class TrackingMPC:
         for tube MPC, which has no adaptive input).
     reference : the governor's trajectory.
     solver : primary QP backend; ``fallback`` the second one.
+    condensed : optional ``{"H", "Fx", "GQ2", "Rbar2"}``: the QP's data (``H``, ``F_x``,
+        ``2 Gamma^T Qbar``, ``2 Rbar``) to use instead of computing them here in floats.
+        The certificate passes the exact data rounded to nearest
+        (:func:`certificates.condensed.condensed_qp`), so that the law it bounds is
+        the law this controller computes, on every machine.
     """
 
     def __init__(
@@ -103,6 +108,7 @@ class TrackingMPC:
         reference: Reference,
         solver: str = "daqp",
         fallback: str | None = "osqp",
+        condensed: dict | None = None,
     ) -> None:
         A = np.asarray(A, float)
         B = np.asarray(B, float)
@@ -125,12 +131,20 @@ class TrackingMPC:
         Rbar = np.kron(np.eye(N), self.R)
         self.Phi, self.Gamma, self._Qbar, self._Rbar = Phi, Gamma, Qbar, Rbar
         GQ = Gamma.T @ Qbar
-        self.H = 2.0 * (GQ @ Gamma + Rbar)
-        self.H = 0.5 * (self.H + self.H.T)
-        self._Fx = 2.0 * GQ @ Phi
-        self._GQ2 = 2.0 * GQ
         self._PhiQ2 = 2.0 * Phi.T @ Qbar
-        self._Rbar2 = 2.0 * Rbar
+        if condensed is None:
+            self.H = 2.0 * (GQ @ Gamma + Rbar)
+            self.H = 0.5 * (self.H + self.H.T)
+            self._Fx = 2.0 * GQ @ Phi
+            self._GQ2 = 2.0 * GQ
+            self._Rbar2 = 2.0 * Rbar
+        else:
+            self.H, self._Fx, self._GQ2, self._Rbar2 = (
+                np.array(condensed[k], dtype=float) for k in ("H", "Fx", "GQ2", "Rbar2"))
+            shapes = {"H": (N * m, N * m), "Fx": (N * m, d), "GQ2": (N * m, N * d), "Rbar2": (N * m, N * m)}
+            for k, M in zip(shapes, (self.H, self._Fx, self._GQ2, self._Rbar2)):
+                if M.shape != shapes[k]:
+                    raise ValueError(f"condensed[{k!r}] has shape {M.shape}, expected {shapes[k]}")
 
         # f_ref(t) for every t at which the reference is still moving; after
         # N_g + 1 steps it is identically zero.

@@ -211,8 +211,13 @@ def _h_bound_premise(cert: dict) -> tuple[str, bool]:
     return text, not bad
 
 
-def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]]) -> dict[str, Claim]:
-    """All claims over all runs of all controllers in ``arrays`` (stacked trajectories)."""
+def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]], transients=None) -> dict[str, Claim]:
+    """All claims over all runs of all controllers in ``arrays`` (stacked trajectories).
+
+    ``transients`` (:class:`deepmpc_verify.safety.Transients`) are the proven transients of the certified
+    controller's runs: ``x_in_X`` is then certified at every step of a proven run, and the transient's own
+    claims are checked along it.
+    """
     dz = plan.dz
     certified_name = cert["controller"]
     consts = cert["constants"]
@@ -224,9 +229,16 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
     construction = ("construction of the controller", True)
     in_X = "x_t in X (observed), where sup |h| and the bounds of g hold"
     reg = "t >= N_g (the reference has reached 0) and the controller is the certified one"
+    p1_route = p1[1] and c_lvl is not None
+    direct_route = cert["conditions"].get("direct_invariance", {}).get("verdict") == CERTIFIED
+    entries = direct_entries(plan, cert, arrays) if direct_route else None
     claims = {
-        "x_in_X": Claim("x_in_X", "x_t in X", [p1, ("X_c(0) inside X: E(c) inside X, proven exactly", c_lvl is not None)],
-                        [reg, "V_m(x_s) <= c at some N_g <= s <= t (then x_t stays in X_c(0), inside X)"]),
+        "x_in_X": Claim("x_in_X", "x_t in X",
+                        [("a route keeps x_t in X: Proposition 1 certified with X_c(0) inside X (E(c) inside X, "
+                          "proven exactly), or the direct invariance route certified", p1_route or direct_route)],
+                        ["the certified controller, and one of: the run's transient proven (every t >= 0, then the "
+                         "direct route); x_s in S at some N_g <= s <= t, decided conservatively (the direct route); "
+                         "V_m(x_s) <= c at some N_g <= s <= t (Proposition 1: then x_t stays in X_c(0), inside X)"]),
         "u_in_U": Claim("u_in_U", "u_t in U", [("construction of the controller (first-input constraint)", True)]),
         "ua_bound": Claim("ua_bound", "|u^a_t,i| <= W_bar_i sigma (<= u^a_max)",
                           [("construction of the controller (projection, bounded last activation)", True)]),
@@ -268,12 +280,17 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
             tsx = np.arange(T + 1)
             slack_x = np.minimum(x - dz.x_min, dz.x_max - x).min(axis=1)
             inside_X = slack_x >= 0  # an observed step premise: exact comparison, no tolerance
-            # x_in_X, certified from the first s >= N_g with V_m(x_s) <= c on (Proposition 1: invariance).
+            # x_in_X: every step of a run whose transient is proven (then the direct route), or from an entry
+            # into S (the direct route) or into X_c(0) (Proposition 1: invariance) at some s >= N_g.
             entered = np.zeros(T + 1, bool)
-            if is_cert and c_lvl is not None:
+            if is_cert and p1_route:
                 hit = np.nonzero((np.arange(T) >= Ng) & (V <= c_lvl))[0]
                 if hit.size:
                     entered[hit[0]:] = True
+            if is_cert and entries is not None and entries["first_entry"][run] is not None:
+                entered[entries["first_entry"][run]:] = True
+            if is_cert and direct_route and transients is not None and transients.proven(run):
+                entered[:] = True
             claims["x_in_X"].add(name, run, tsx, slack_x, _tol(dz.x_max.max()), entered)
             claims["u_in_U"].add(name, run, ts, (dz.u_max - np.abs(u)).min(axis=1), _tol(dz.u_max.max()))
             claims["first_input"].add(name, run, ts, (dz.u_max - np.abs(um + ua)).min(axis=1), _tol(dz.u_max.max()))
@@ -300,7 +317,9 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
                 claims["lemma_value_i"].add(name, run, ts[inside], (alpha - cf)[inside], _tol(alpha), c_lvl <= alpha)
             if is_cert:
                 _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X)
-    _direct_claims(plan, cert, arrays, claims)
+    _direct_claims(plan, cert, arrays, claims, entries)
+    if transients is not None and direct_route:
+        _transient_claims(plan, cert, arrays, claims, transients)
     return claims
 
 
@@ -311,8 +330,9 @@ LAW_TOL = 1e-6
 def direct_entries(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]]) -> dict | None:
     """First entry ``t_e`` into the direct route's ``S`` of each run of the certified controller (None: never).
 
-    ``t_e`` is the first ``t >= N_g`` with ``x_t`` in ``S``, an exact comparison (no tolerance). None when the
-    certificate has no ``S`` or the certified controller was not simulated.
+    ``t_e`` is the first ``t >= N_g`` with ``x_t`` surely in ``S``: every row's float product plus a bound
+    of its rounding error below the row's bound (:func:`surely_inside`). None when the certificate has no
+    ``S`` or the certified controller was not simulated.
     """
     direct, name = cert["sets"].get("direct"), cert["controller"]
     if not direct or not (direct.get("S") or {}).get("proven") or name not in arrays:
@@ -323,23 +343,76 @@ def direct_entries(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarra
     for run in range(x.shape[0]):
         T = x.shape[1] - 1  # the last state has no input: entry at t < T
         Ng = plan.reference(name, run).horizon
-        with np.errstate(invalid="ignore"):
-            inside = np.all(x[run, :T] @ F.T <= g, axis=1) & (np.arange(T) >= Ng)
+        inside = surely_inside(F, g, x[run, :T]) & (np.arange(T) >= Ng)
         hit = np.nonzero(inside)[0]
         first.append(int(hit[0]) if hit.size else None)
     return {"controller": name, "first_entry": first, "runs": len(first),
             "entered_runs": sum(t is not None for t in first),
-            "rule": "t_e = the first t >= N_g with x_t in S (exact comparison)"}
+            "rule": "t_e = the first t >= N_g with x_t in S, decided conservatively (F x_t plus a bound of its "
+                    "rounding error at most g)"}
 
 
-def _direct_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]], claims: dict[str, Claim]) -> None:
+def surely_inside(F: np.ndarray, g: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Which rows of ``X`` (n, d) lie in ``{x : F x <= g}`` for certain: ``fl(F x) + gamma_d |F| |x| <= g``
+    with the bound rounded up (rows with NaN are not inside)."""
+    from certificates.condensed import gamma, nonneg_matvec_up
+
+    X = np.atleast_2d(np.asarray(X, float))
+    with np.errstate(invalid="ignore", over="ignore"):
+        y = X @ F.T
+        err = nonneg_matvec_up(np.abs(F), np.abs(X).T).T * gamma(F.shape[1])
+        ok = np.nextafter(y + np.nextafter(err, np.inf), np.inf) <= g
+    return np.all(ok, axis=1) & np.all(np.isfinite(X), axis=1)
+
+
+def _transient_claims(plan: Plan, cert: dict, arrays: dict, claims: dict[str, Claim], transients) -> None:
+    """The transient's claims along each proven run, up to its entry step ``T`` (docs/DIRECT_ROUTE.md).
+
+    ``transient_tube``: ``|x_t,i - xbar_t,i| <= h_{F_t}(e_i)``, the proven reachable set on each state;
+    ``transient_law``: ``u^m_t = K_0 x_t + k_t`` within ``eps_t``: the MPC applied the affine law of the proof
+    (no constraint of its QP active; a violation means the solver premise failed).
+    """
+    name = transients.controller
+    if name not in arrays or transients.law is None:
+        return
+    premises = [("the run's transient proven (conditions.transient, per run)", True), _h_bound_premise(cert),
+                ("construction (projection, bounded features)", True)]
+    upto = "t <= T, the run's proven entry into S, for the certified controller"
+    made = {
+        "transient_tube": Claim("transient_tube", "|x_t,i - xbar_t,i| <= h_{F_t}(e_i): x_t in the proven reachable "
+                                "set of the transient", premises, [upto]),
+        "transient_law": Claim("transient_law", f"u^m_t = K_0 x_t + k_t within eps_t (+ {LAW_TOL:g} relative): the "
+                               "MPC applied the affine law of the transient proof", premises, [upto]),
+    }
+    claims.update(made)
+    K0 = transients.law.L[:transients.law.m]
+    x_all, um_all = arrays[name]["x"], arrays[name]["u_m"]
+    for claim in made.values():
+        claim.note_runs(name, x_all.shape[0])
+    for r in transients.runs:
+        if not r.proven or r.run >= x_all.shape[0]:
+            continue
+        p, x, um = r.proof, x_all[r.run], um_all[r.run]
+        T = min(p.entry_step, x.shape[0] - 1)
+        ts = np.arange(T + 1)
+        dev = np.abs(x[ts] - p.nominal[ts])
+        made["transient_tube"].add(name, r.run, ts, (p.supports_X[ts] - dev).min(axis=1), _tol(np.abs(p.nominal).max()))
+        tu = np.arange(min(p.entry_step, um.shape[0]))
+        if tu.size:
+            gap = np.abs(um[tu] - (x[tu] @ K0.T + p.offsets[tu])).max(axis=1)
+            allowed = p.eps_steps[tu] + LAW_TOL * np.maximum(1.0, np.abs(um[tu]).max(axis=1))
+            made["transient_law"].add(name, r.run, tu, allowed - gap, 0.0)
+
+
+def _direct_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]], claims: dict[str, Claim],
+                   entries: dict | None = None) -> None:
     """The direct route's claims from ``t_e`` on (docs/DIRECT_ROUTE.md): ``x_t in S``, the ultimate bound, the law.
 
     From the first entry ``t_e`` into ``S`` the closed loop is ``x+ = A_0 x + w`` with ``w`` in the matched box
     ``W_d``, so ``x_{t_e+k} = A_0^k x_{t_e} + sum_{i<k} A_0^i w`` lies in ``A_0^k x_{t_e} (+) Z``: the distance
     to ``Z`` is at most ``|A_0^k x_{t_e}|``, which contracts to 0. The MPC's first input is ``K_0 x_t``.
     """
-    entries = direct_entries(plan, cert, arrays)
+    entries = entries if entries is not None else direct_entries(plan, cert, arrays)
     if entries is None:
         return
     name, direct = entries["controller"], cert["sets"]["direct"]

@@ -540,10 +540,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true",
                    help="print the certificate JSON to stdout, and nothing else there (the verdict table goes to "
                         "stderr, unless --quiet)")
-    c.add_argument("--require", default="safety", metavar="safety|all|NAME,...",
+    c.add_argument("--require", default="safety", metavar="safety|eventual|all|NAME,...",
                    help="what must be certified for exit 0: safety (default: assumption1, assumption2, the tightening "
-                        "when a tube is derived, proposition1 or direct_invariance), all (the paper's assumption1-3, "
-                        "proposition1, theorem1), or condition names, comma separated; always: no defect")
+                        "when a tube is derived, proposition1 or direct_invariance, and the transient of every run: "
+                        "x_t in X from t = 0), eventual (safety without the transient: x_t in X once it has entered "
+                        "the route's set), all (the paper's assumption1-3, proposition1, theorem1), or condition "
+                        "names, comma separated; always: no defect")
     c.add_argument("--confidence", type=float, default=0.99, metavar="P",
                    help="confidence of the Clopper-Pearson bounds on what is not proven, 0 < P < 1 (default 0.99)")
     c.set_defaults(func=cmd_certify)

@@ -356,6 +356,7 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
     """
     from .claims import check_claims, defects, direct_entries, verdict_statistics
     from .observed import empirical_beta, ultimate_bounds, witnesses
+    from .safety import run_transients
 
     confidence, require = check_confidence(confidence), check_require(require)
     if proved.proof is None:
@@ -364,7 +365,8 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
         return _judged(plan, proved.proof, require)
     t0 = time.perf_counter()
     cert0 = proved.data
-    claims = check_claims(plan, cert0, simulation.arrays)
+    transients = run_transients(plan, cert0, simulation.runs, simulation.arrays)
+    claims = check_claims(plan, cert0, simulation.arrays, transients)
     ctrl = cert0["controller"]
     arr = simulation.arrays.get(ctrl)
     beta = updates = ub = None
@@ -387,10 +389,28 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
         "verdict_statistics": verdict_statistics(data, claims, confidence),
         "direct_invariance": direct_entries(plan, cert0, simulation.arrays),
     }
-    data["choices"] = choices(plan)
-    data["require"] = evaluate_requirement(data, require)
+    from .claims import CLAIM_RTOL
+    from .safety import leaving_X
+
+    dz = plan.dz
+    leaving = leaving_X(arr, dz.x_min, dz.x_max, dz.states, CLAIM_RTOL * max(1.0, float(np.abs(dz.x_max).max())))
+    _safety(plan, data, transients, require, leaving)
     return Certificate(data=data, proof=proved.proof, plan=plan, simulation=simulation, claims=claims,
                        timings={**proved.timings, "judge_s": time.perf_counter() - t0})
+
+
+def _safety(plan: Plan, data: dict, transients, require: str, leaving: list[int]) -> None:
+    """The transient condition, the sets each run's governor used, the requirement and the guarantee (into ``data``)."""
+    from .safety import governor_uses, guarantee
+
+    cond = transients.condition(data["conditions"]["direct_invariance"]["verdict"], leaving)
+    data["conditions"]["transient"] = cond
+    data["verdicts"]["transient"] = cond["verdict"]
+    data["transient"] = transients.to_dict()
+    data["sets"]["governor_uses"], data["sets"]["governor_uses_per_run"] = governor_uses(plan, data, transients)
+    data["choices"] = choices(plan)
+    data["require"] = evaluate_requirement(data, require)
+    data["guarantee"] = guarantee(data, transients)
 
 
 def write_simulation(plan: Plan, result, out: str | Path) -> Path:
@@ -557,9 +577,10 @@ def statistics_header(confidence: float) -> dict:
 
 
 def _judged(plan: Plan, proof: Proof, require: str = "safety") -> Certificate:
+    from .safety import run_transients
+
     data = judge_proof(proof)
-    data["choices"] = choices(plan)
-    data["require"] = evaluate_requirement(data, require)
+    _safety(plan, data, run_transients(plan, data, None), require, [])
     return Certificate(data=data, proof=proof, plan=plan, timings=dict(proof.timings))
 
 

@@ -12,9 +12,16 @@ no sound side beaten by its own witness (tripwire breach), no diverged run.
 - ``safety`` (the default): ``assumption1``, ``assumption2``, the
   tightening when a tube is derived (``mpc.tightening: rpi``: the
   ``tightening`` condition, or without it ``sets.tightening`` feasible and
-  proven), and
-  ``proposition1 or direct_invariance``: what keeps the state in ``X`` and
-  the input in ``U``;
+  proven), ``proposition1 or direct_invariance`` (a route that keeps the
+  state in ``X`` once it has entered the route's set), and ``transient``:
+  for every run of the certified controller the steps before that entry are
+  proven too, from ``t = 0`` (``conditions.transient``). Met, it says: from
+  each simulated start, for every admissible disturbance, ``x_t`` stays in
+  ``X`` and ``u_t`` in ``U`` at every ``t >= 0``;
+- ``eventual``: ``safety`` without ``transient``. It says less: *once* a
+  run's state has entered the route's set (an entry observed in simulation,
+  not proven), it stays in ``X``; nothing is said about the steps before.
+  Never the default;
 - ``NAME,...``: those conditions (the keywords may be listed too).
 
 A condition missing from the certificate is not certified.
@@ -31,14 +38,15 @@ CERTIFIED = "certified"
 #: The paper's conditions (``--require all``).
 PAPER_CONDITIONS = ("assumption1", "assumption2", "assumption3", "proposition1", "theorem1")
 #: Every condition ``--require`` may name.
-CONDITIONS = PAPER_CONDITIONS + ("theorem1_strengthened", "direct_invariance", "tightening")
-KEYWORDS = ("safety", "all")
+CONDITIONS = PAPER_CONDITIONS + ("theorem1_strengthened", "direct_invariance", "tightening", "transient")
+KEYWORDS = ("safety", "eventual", "all")
 #: ``sets.tightening.method`` of a derived tube (then ``safety`` requires the ``tightening`` condition):
 #: ``mpc.tightening: rpi`` gives the RPI tube of a linear prior, a Lipschitz tube for a nonlinear one.
 TUBE_METHODS = ("rpi", "lipschitz")
 
-#: Which alternatives an item of ``safety`` accepts.
-_SAFETY = (("assumption1",), ("assumption2",), ("tightening",), ("proposition1", "direct_invariance"))
+#: Which alternatives an item of ``eventual`` accepts; ``safety`` adds the transient of every run.
+_EVENTUAL = (("assumption1",), ("assumption2",), ("tightening",), ("proposition1", "direct_invariance"))
+_SAFETY = _EVENTUAL + (("transient",),)
 
 
 def valid_names() -> str:
@@ -73,9 +81,9 @@ def _items(cert: dict, spec: str) -> tuple[list[tuple[str, ...]], list[str]]:
     for name in spec.split(","):
         if name == "all":
             items += [(n,) for n in PAPER_CONDITIONS]
-        elif name == "safety":
+        elif name in ("safety", "eventual"):
             method = cert.get("sets", {}).get("tightening", {}).get("method")
-            for alt in _SAFETY:
+            for alt in (_SAFETY if name == "safety" else _EVENTUAL):
                 if alt == ("tightening",) and method not in TUBE_METHODS:
                     notes.append(f"tightening not required: mpc.tightening is {method} (no tube is derived)")
                     continue
@@ -132,7 +140,8 @@ def evaluate(cert: dict, spec: str | None = "safety") -> dict:
         status[label] = CERTIFIED if ok else (verdicts[alt[0]] if len(alt) == 1
                                                else ", ".join(f"{n} {v}" for n, v in verdicts.items()))
         if not ok:
-            unmet.append(f"{label}: {status[label]}")
+            why = cert.get("conditions", {}).get(label, {}).get("reason") if label == "transient" else None
+            unmet.append(f"{label}: {status[label]}" + (f" ({why})" if why else ""))
     checks = _defect_checks(cert)
     unmet += [f"{name}: {why}" for name, why in checks.items() if why is not None]
     return {"spec": spec, "conditions": [" or ".join(a) for a in items], "status": status, "also": list(checks),
