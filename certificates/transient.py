@@ -371,7 +371,7 @@ def prove_transient(law: TransientLaw, ref, x0, max_extra_steps: int = 1000) -> 
         if np.any(s < 0):
             j = int(np.argmin(s))
             stage, i = divmod(j, m)
-            what = "first input (with u^a)" if stage == 0 else f"input {stage} steps ahead"
+            what = "the first input, with u^a" if stage == 0 else f"the input {stage} steps ahead"
             row = f"|u_(t+{stage}|t)[{law.input_names[i]}]| <= {law.b[j]:.6g} ({what})"
             return result(INCONCLUSIVE, None, _failure(t, "input", row, lhs[j], law.b[j]),
                           f"a constraint of the MPC's QP can be active at step {t}")

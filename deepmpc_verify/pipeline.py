@@ -443,7 +443,14 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
     write_text(out / "config.yaml", text if text is not None else plan.text)
     write_json(out / "certificate.json", cert.data)
     if sim is not None:
-        write_json(out / "simulation.json", sim.summary)
+        summary = sim.summary
+        if "transient" in cert.data:  # the runs the proof covers from t = 0, and those it does not, by name
+            t = cert.data["transient"]
+            summary = {**summary, "transient": {
+                "controller": t["controller"], "proven_runs": t["proven_runs"], "unproven_runs": t["unproven_runs"],
+                "governor_fallback_runs": t["governor_fallback_runs"],
+                "unproven": [{"run": r["run"], "why": r.get("failure_text")} for r in t["runs"] if not r["proven"]]}}
+        write_json(out / "simulation.json", summary)
         flat = {f"{name}/{k}": v for name, arrs in sim.arrays.items() for k, v in arrs.items()}
         write_npz(out / "trajectories.npz", flat)
     info = dict(run_info if run_info is not None else (sim.run_info if sim is not None else {}))

@@ -82,6 +82,8 @@ CERT_SPEC = {
     "tripwire?": {"breaches?": {"*": {"role": str, "sound": _NUM, "empirical": _NUM}}, "not_certifiable?": list},
     "assumptions?": [{"name": str, "statement": str, "used_by": [str]}],
     "notes?": [str],
+    "guarantee?": {"text": str, "holds": bool},
+    "transient?": {"runs": [{"run": int, "proven": bool}], "proven_runs": [int], "unproven_runs": [int]},
 }
 SIM_SPEC = {
     "controllers": {"*": {"runs": int, "rms_state": _NUM, "rms_state_std": _NUM, "max_state_violation": _NUM,
@@ -381,6 +383,9 @@ _KNOBS = {
     "gamma_squared": "c1/c2 > 1 - 1/sqrt(2) = 0.293 (gamma = 1 - c1/c2)",
     "gamma_below_1": "c1/c2 > 0",
     "beta": "a proven beta (nothing proves Assumption 3 here)",
+    "transient": "starts farther from the faces of X, or not heading toward them (simulation.x0, "
+                 "monte_carlo.initial_state), a smaller disturbance, or a longer mpc.governor.horizon (a plan that "
+                 "asks less of U' at the start)",
 }
 
 
@@ -747,6 +752,11 @@ def _route_items(cert: dict, frontier: dict | None) -> list[str]:
                 if d["verdict"] == "certified" else "")
         margin = f", margin {_fmt(d['margin'])}" if _finite(d.get("margin")) else ""
         out.append(f"**Direct invariance route**: {d['verdict']}{margin}{what}{ran} (see Direct invariance route).")
+    tr = conds.get("transient")
+    if tr is not None:
+        out.append(f"**Transient** (from t = 0 to the entry into S, per run): {tr['verdict']}"
+                   + (f"; {tr['reason']}" if tr.get("reason") else f" for all {tr.get('runs')} runs")
+                   + f" (see {TRANSIENT_TITLE}).")
     t = cert["sets"]["tightening"]
     tv = conds.get("tightening", {}).get("verdict") or ("feasible" if t["feasible"] else "infeasible")
     out.append(f"**Tube** ({t['method']}): {tv}; the governor uses {cert['sets']['governor_uses']} (see Sets).")
@@ -925,6 +935,40 @@ def _claim_rows(cert: dict) -> list[list[str]]:
 
 
 REQUIRE_TITLE = "Required for exit 0"
+TRANSIENT_TITLE = "Transient (each run from t = 0 to its proven entry into S)"
+TRANSIENT_HEADER = ["run", "x0", "governor sets", "proven", "entry step T", "least slack (X, QP rows, S)",
+                    "where the proof fails"]
+#: Runs listed in the transient's table (the unproven ones first); the certificate has them all.
+TRANSIENT_ROWS = 12
+
+
+def _transient_blocks(cert: dict) -> list[tuple]:
+    """The transient: what it proves, then one row per run (unproven runs first), with where a proof fails."""
+    c, tr = cert["conditions"].get("transient"), cert.get("transient")
+    if c is None or tr is None:
+        return []
+    lines = [f"verdict **{c['verdict']}**" + (f": {c['reason']}" if c.get("reason") else ""),
+             "what it proves, per run: along the governor's plan the MPC's unconstrained law is affine in the state; "
+             "the reachable set xbar_t (+) F_t of the state under every admissible disturbance stays in X, no "
+             "constraint of the MPC's QP is active on it (so the affine law is the MPC), and it lies inside S at "
+             "the entry step T, from where the direct route keeps the state in S",
+             f"method: {tr['method']}; argument and premises: docs/DIRECT_ROUTE.md (The transient)"]
+    if tr.get("governor_fallback_runs"):
+        n = len(tr["governor_fallback_runs"])
+        lines.append(f"the governor could not plan inside X_r, U_r from the start of {n} of {len(tr['runs'])} runs "
+                     "and used X, U' (a proven transient does not need X_r)")
+    runs = sorted(tr["runs"], key=lambda r: (r["proven"], r["run"]))
+    rows = []
+    for r in runs[:TRANSIENT_ROWS]:
+        sl = r.get("min_slack") or {}
+        slack = ", ".join("—" if sl.get(k) is None else _fmt(sl[k]) for k in ("state", "input", "entry"))
+        rows.append([str(r["run"]), "[" + ", ".join(_fmt(v) for v in r["x0"]) + "]", r["governor_uses"],
+                     "yes" if r["proven"] else "**no**", "—" if r.get("entry_step") is None else str(r["entry_step"]),
+                     slack, "" if r["proven"] else r.get("failure_text", "")])
+    blocks: list[tuple] = [("ul", lines), ("table", TRANSIENT_HEADER, rows, {})]
+    if len(runs) > TRANSIENT_ROWS:
+        blocks.append(("p", f"{len(runs) - TRANSIENT_ROWS} more runs in certificate.json (transient.runs)."))
+    return blocks
 DEEP_VS_SHALLOW_TITLE = "Deep against shallow MPC"
 DIRECT_TITLE = "Direct invariance route (the closed loop where the MPC is linear)"
 STAT_TITLE = "Statistical bounds (not proven)"
@@ -1126,6 +1170,8 @@ def _section(title: str, *blocks) -> list[tuple]:
 def _top_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[tuple]:
     """The headline area: the verdict and its exit code, why and what would move it, then the summary."""
     out = [("h1", f"Design report: {cert['name']}"), ("p", _headline(cert))]
+    if cert.get("guarantee"):
+        out.append(("p", f"**Guarantee**: {cert['guarantee']['text']}"))
     out += [("p", line) for line in _why_lines(cert, frontier)]
     out += [("p", _controller_line(cert)), ("p", "; ".join(f"{k}: **{v}**" for k, v in cert["verdicts"].items()))]
     comp = (sim or {}).get("comparison", {})
@@ -1150,6 +1196,9 @@ def _route_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[t
     direct = _direct_lines(cert, sim)
     if direct:
         out += _section(DIRECT_TITLE, ("ul", direct))
+    transient = _transient_blocks(cert)
+    if transient:
+        out += _section(TRANSIENT_TITLE, *transient)
     if frontier:
         out += _section(FRONTIER_TITLE, ("ul", _frontier_lines(cert, frontier)),
                         ("table", FRONTIER_HEADER, _frontier_rows(frontier), {}))

@@ -39,7 +39,7 @@ CERTIFIED = "certified"
 PAPER_CONDITIONS = ("assumption1", "assumption2", "assumption3", "proposition1", "theorem1")
 #: Every condition ``--require`` may name.
 CONDITIONS = PAPER_CONDITIONS + ("theorem1_strengthened", "direct_invariance", "tightening", "transient")
-KEYWORDS = ("safety", "eventual", "all")
+KEYWORDS = ("safety", "all", "eventual")
 #: ``sets.tightening.method`` of a derived tube (then ``safety`` requires the ``tightening`` condition):
 #: ``mpc.tightening: rpi`` gives the RPI tube of a linear prior, a Lipschitz tube for a nonlinear one.
 TUBE_METHODS = ("rpi", "lipschitz")
@@ -50,7 +50,8 @@ _SAFETY = _EVENTUAL + (("transient",),)
 
 
 def valid_names() -> str:
-    return ", ".join(KEYWORDS + CONDITIONS)
+    # The keywords of the first releases first, then the conditions, then the later keyword (a stable prefix).
+    return ", ".join(KEYWORDS[:2] + CONDITIONS + KEYWORDS[2:])
 
 
 def parse(spec: str | None) -> str:

@@ -105,6 +105,7 @@ def summarise(plan: Plan, trajectories: dict[str, list[Trajectory]], text_sha: s
             "qp_fallbacks": int(sum(tr.qp_fallbacks for tr in trajs)),
             "diverged_runs": diverged,
             "trainer_died_runs": [r for r, tr in enumerate(trajs) if any(e["status"] == "trainer_died" for e in tr.events)],
+            "governor_sets_per_run": ["X_r, U_r" if plan.sets(name, r).tightened else "X, U'" for r in range(len(trajs))],
         }
         if cfg.simulation.episodes > 1:
             controllers[name]["rms_tracking_per_episode"] = episode_means([tr.episode_rms_tracking for tr in trajs])

@@ -26,7 +26,8 @@ C, I, R = "certified", "inconclusive", "refuted"
 
 def _cert(method: str = "rpi", **verdicts: str) -> dict:
     """A certificate with the given verdicts (default: every condition certified, no defect)."""
-    names = {n: C for n in ("assumption1", "assumption2", "assumption3", "proposition1", "theorem1", "tightening")}
+    names = {n: C for n in ("assumption1", "assumption2", "assumption3", "proposition1", "theorem1", "tightening",
+                            "transient")}
     names.update(verdicts)
     conditions = {n: {"verdict": v} for n, v in names.items() if v is not None}
     return {
@@ -75,10 +76,27 @@ def test_a_bad_spec_is_one_line_listing_the_valid_names(spec):
 def test_safety_needs_the_assumptions_the_tube_and_an_invariance_route():
     req = evaluate(_cert(assumption3=R, theorem1=R), "safety")
     assert req["satisfied"] and req["unmet"] == []
-    assert req["conditions"] == ["assumption1", "assumption2", "tightening", "proposition1 or direct_invariance"]
-    for name in ("assumption1", "assumption2", "tightening"):
+    assert req["conditions"] == ["assumption1", "assumption2", "tightening", "proposition1 or direct_invariance",
+                                 "transient"]
+    for name in ("assumption1", "assumption2", "tightening", "transient"):
         req = evaluate(_cert(**{name: I}), "safety")
         assert not req["satisfied"] and req["unmet"] == [f"{name}: inconclusive"]
+
+
+def test_safety_needs_the_transient_of_every_run_and_eventual_does_not():
+    """``safety`` asks for the proof from t = 0 (``transient``), naming the first unproven run and step;
+    ``eventual`` is the same without it (a route from an observed entry on), and never the default."""
+    why = "1 of 20 runs not proven; first: run 3, step 1: a constraint of the MPC's QP can be active"
+    cert = _cert(transient=I)
+    cert["conditions"]["transient"]["reason"] = why
+    req = evaluate(cert, "safety")
+    assert req["unmet"] == [f"transient: inconclusive ({why})"]
+    assert evaluate(cert, "eventual")["satisfied"]
+    assert "transient" not in evaluate(cert, "eventual")["conditions"]
+    assert evaluate(_cert(transient=None), "safety")["unmet"] == ["transient: not in the certificate"]
+    assert evaluate(_cert(transient=R), "eventual")["satisfied"] and parse(None) == "safety"
+    assert evaluate(_cert(transient=I, proposition1=R), "eventual")["unmet"] == [
+        "proposition1 or direct_invariance: proposition1 refuted, direct_invariance not in the certificate"]
 
 
 def test_direct_invariance_can_stand_in_for_proposition1():
