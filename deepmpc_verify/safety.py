@@ -153,12 +153,12 @@ def _law(plan: Plan, data: dict) -> TransientLaw | str:
     name = data["controller"]
     direct = data["sets"].get("direct") or {}
     S = direct.get("S")
-    if data["conditions"].get("direct_invariance", {}).get("verdict") != CERTIFIED or not S or not S.get("proven"):
-        return ("the transient is proven into the direct route's set S, and the direct route is not certified "
-                f"({data['conditions'].get('direct_invariance', {}).get('reason') or 'no proven S'})")
     if plan.prior.kind != "linear":
         return ("the transient proof needs the MPC's unconstrained law to be affine in the state, which holds for a "
                 "linear prior only; for a nonlinear prior it is not proven")
+    if data["conditions"].get("direct_invariance", {}).get("verdict") != CERTIFIED or not S or not S.get("proven"):
+        return ("the transient is proven into the direct route's set S, and the direct route is not certified "
+                f"({data['conditions'].get('direct_invariance', {}).get('reason') or 'no proven S'})")
     key = (name, np.asarray(S["A"], float).tobytes(), np.asarray(S["b"], float).tobytes())
     cache = plan.__dict__.setdefault("_transient_laws", {})
     if key not in cache:
