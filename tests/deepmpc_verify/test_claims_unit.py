@@ -383,10 +383,12 @@ def test_x_in_X_is_certified_from_the_first_step_from_N_g_with_V_at_most_c(real_
     V_(N_g) = c exactly (and a small V before N_g, which does not count), the certified steps are t >= N_g; a
     controller other than the certified one has none."""
     plan, cert, arrays = real_run
+    assert check_claims(plan, cert, arrays)["x_in_X"].certified
+    cert = copy.deepcopy(cert)  # Proposition 1 alone: the direct route (certified here too) would also start at N_g
+    cert["conditions"]["direct_invariance"]["verdict"] = "inconclusive"
     c_lvl = cert["constants"]["c"]["sound"]
     Ng = plan.reference("deep", 0).horizon
     T = arrays["deep"]["u"].shape[1]
-    assert check_claims(plan, cert, arrays)["x_in_X"].certified
     bad = copy.deepcopy(arrays)
     V = bad["deep"]["V"][0]
     V[:] = 2 * c_lvl
@@ -400,6 +402,26 @@ def test_x_in_X_is_certified_from_the_first_step_from_N_g_with_V_at_most_c(real_
     other = copy.deepcopy(cert)
     other["controller"] = "tube"
     assert check_claims(plan, other, arrays)["x_in_X"].certified_steps == 0
+
+
+def test_x_in_X_is_certified_from_t0_on_a_run_whose_transient_is_proven(real_run):
+    """With the run's transient proven every step is certified (then the direct route); without it, the direct
+    route certifies from the first step t >= N_g with x_t surely in S; with neither route, none."""
+    from deepmpc_verify.safety import run_transients
+
+    plan, cert, arrays = real_run
+    T = arrays["deep"]["u"].shape[1]
+    Ng = plan.reference("deep", 0).horizon
+    tr = run_transients(plan, cert, 1, arrays)
+    assert tr.proven(0)
+    assert check_claims(plan, cert, arrays, tr)["x_in_X"].certified_steps == T + 1
+    entry = check_claims(plan, cert, arrays)["x_in_X"].certified_steps
+    assert Ng <= T + 1 - entry < T + 1
+    none = copy.deepcopy(cert)
+    for name in ("direct_invariance", "proposition1"):
+        none["conditions"][name]["verdict"] = "inconclusive"
+    c = check_claims(plan, none, arrays, tr)["x_in_X"]
+    assert not c.certified and c.certified_steps == 0
 
 
 def test_the_real_run_keeps_every_lemma_claim(real_run):
@@ -656,8 +678,8 @@ def test_lemma2_i_uses_the_error_to_the_reference_and_includes_V_equal_c_and_c_e
 
 
 def test_direct_entries_is_the_first_step_from_N_g_with_the_state_in_S_before_the_last_state():
-    """t_e = the first t >= N_g with x_t in S, for t < T (the last state has no input): checked on a box S and
-    hand-made runs against the entries read off by hand."""
+    """t_e = the first t >= N_g with x_t surely in S, for t < T (the last state has no input): checked on a box S
+    and hand-made runs against the entries read off by hand."""
     from types import SimpleNamespace
 
     from deepmpc_verify.claims import direct_entries
@@ -669,7 +691,8 @@ def test_direct_entries_is_the_first_step_from_N_g_with_the_state_in_S_before_th
     x = np.full((4, T + 1, 2), 5.0)  # outside S everywhere ...
     x[0, [1, 5, 6, 8]] = 0.5         # ... inside before N_g (1), then at 5 and 6, and at the last state
     x[1, T] = 0.0                    # only the last state: no entry
-    x[2, 7] = [1.0, -1.0]            # on the boundary at t = T - 1: inside (exact comparison)
+    x[2, 7] = [1.0 - 2**-49, -1.0 + 2**-49]  # just inside at t = T - 1, by more than the rounding bound
+    x[2, 6] = [1.0, -1.0]            # on the boundary at t = 6: not surely inside (decided conservatively)
     x[3, 4] = [1.0 + 2**-52, 0.0]    # one ulp outside at t = 4: no entry
     got = direct_entries(plan, cert, {"deep": {"x": x}})
     assert got["first_entry"] == [5, None, 7, None]
