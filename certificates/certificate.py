@@ -18,6 +18,7 @@ import copy
 import math
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
@@ -26,11 +27,12 @@ from .conditions import CERTIFIED, INCONCLUSIVE, REFUTED, Condition, combine
 from .conditions import judge as judge_condition
 from .constants import Constant
 from .design import Ingredients
+from .exact import exact_schur_stable, minimal_rpi_support_exceeds
 from .jsonable import jsonable
 from .priors import Prior
-from .rounding import Bracket
+from .rounding import Bracket, float_down
 from .terminal import assumption1_verdict
-from .tightening import verify_rpi
+from .tightening import Ball, MatchedBox, RPISet, verify_rpi
 from .tripwire import RTOL as TRIPWIRE_RTOL
 from .tripwire import bound_breaches, breaches
 
@@ -39,6 +41,12 @@ SCHEMA = "deepmpc-verify/certificate/v1"
 #: The paper's conditions: ``all_certified`` (and ``--require all``) is about these; the toolkit's additions
 #: (``theorem1_strengthened``, ``direct_invariance``, ``tightening``) are judged beside them.
 PAPER_CONDITIONS = ("assumption1", "assumption2", "assumption3", "proposition1", "theorem1")
+
+#: Cap of the exact refutation of the tube (:func:`_tube_refutation`): the work summed over the faces tried
+#: (bit length of the row times d (d + m) per term, about 0.2 ns a unit), and the terms per face as a multiple
+#: of the terms the float series needs to converge.
+_TUBE_REFUTE_WORK = 1.5e9
+_TUBE_REFUTE_TERMS_FACTOR = 2
 
 
 @dataclass
@@ -397,9 +405,9 @@ def _tightening_condition(sets: dict, x_width: np.ndarray, u_prime: np.ndarray) 
     ``X_r`` over that of ``X`` per state, and each face of ``U_r`` over
     ``u'`` per input (rounded down; negative when the tube does not fit).
     Certified when the tightening is built from the proven RPI set and fits;
-    refuted when even the minimal RPI set cannot fit (``Z`` is within ``eps``
-    of it per coordinate, so a shortfall beyond that is a fact, not an
-    artefact of the outer approximation); inconclusive otherwise.
+    refuted when even the minimal RPI set cannot fit, as decided exactly in
+    the prove stage (``sets.tightening.refutation``, :func:`_tube_refutation`;
+    only for ``rpi``: a Lipschitz tube is not minimal); inconclusive otherwise.
     """
     t = sets["tightening"]
     base = {"condition": "X (-) Z and U' (-) K Z nonempty, Z robust positively invariant (proven)",
@@ -419,15 +427,105 @@ def _tightening_condition(sets: dict, x_width: np.ndarray, u_prime: np.ndarray) 
            "relative_margins": rel.tolist()}
     if proven and t["feasible"]:
         return {**out, "verdict": CERTIFIED}
-    if proven and t["method"] == "rpi" and _tube_surely_short(x["margins"], float(Z["eps"])):
-        return {**out, "verdict": REFUTED, "reason": t.get("reason")}
+    refutation = t.get("refutation") if t["method"] == "rpi" else None
+    if refutation is not None:
+        out["refutation"] = copy.deepcopy(refutation)
+        if refutation.get("refuted"):
+            return {**out, "verdict": REFUTED, "reason": t.get("reason")}
     return {**out, "verdict": INCONCLUSIVE, "reason": t.get("not_proven_because") or t.get("reason")}
 
 
-def _tube_surely_short(x_widths, eps: float) -> bool:
-    """A face of ``X_r`` short by more than ``2 eps``: since ``F_inf`` is inside ``Z`` and ``Z`` inside
-    ``F_inf (+) eps B_inf``, it is then short for the minimal RPI set too (a Lipschitz tube is not minimal)."""
-    return bool(np.any(np.asarray(x_widths, float) < -2 * eps * (1 + 1e-6) - 1e-12))
+def _tube_refutation(Z, K, x_min, x_max, u_prime, state_names=None, input_names=None) -> dict:
+    """Does even the minimal RPI set of the tube's error dynamics leave no room? Decided exactly (plain JSON data).
+
+    ``Z`` is RPI for ``e+ = A_K e + w``, ``w in W`` (``A_K = A + B K`` exact,
+    ``W`` a :class:`~certificates.tightening.MatchedBox` or a
+    :class:`~certificates.tightening.Ball`); every RPI set of it contains the
+    minimal one ``F_inf = sum_{i >= 0} A_K^i W`` when ``A_K`` is Schur stable
+    (decided exactly, :func:`~certificates.exact.exact_schur_stable`), and
+    ``F_inf`` contains every partial sum ``F_s``.  So no
+    tube fits when ``X (-) F_s`` is empty, ``h_{F_s}(e_i) + h_{F_s}(-e_i) >
+    x_max_i - x_min_i`` for a state, or ``U' (-) K F_s`` is,
+    ``h_{F_s}(K_i^T) + h_{F_s}(-K_i^T) > 2 u'_i`` for an input.  ``W`` is
+    symmetric, so ``F_s`` is and both sides are twice ``h_{F_s}(c)``: the
+    test is ``h_{F_s}(c) > half-width``, decided by
+    :func:`~certificates.exact.minimal_rpi_support_exceeds` (exact ``A_K``,
+    the float ``K`` rows and radii at their binary values; for a ball the
+    square roots bounded below).  The faces whose float partial sums (to
+    convergence, an estimate) exceed the half-width or fall short of it by
+    less than a relative 1e-9 are tried, largest relative excess first;
+    ``_TUBE_REFUTE_WORK`` caps the work over the faces.
+
+    Returns
+    -------
+    dict
+        ``refuted``; ``face``, ``direction``, ``lower_bound`` (a proven lower
+        bound of ``h_{F_s}(c) + h_{F_s}(-c)``, rounded down), ``width`` (the
+        width it exceeds), ``terms`` (``s``) of the refuting face (or of the
+        face tried first when not refuted, None when no float sum exceeds);
+        ``method``; ``reason``; ``faces_tried``.
+    """
+    W = Z.W
+    if not isinstance(W, (MatchedBox, Ball)):
+        return {"refuted": False, "face": None, "direction": None, "lower_bound": None, "width": None, "terms": None,
+                "method": None, "reason": f"no exact support for a disturbance set of type {type(W).__name__}",
+                "faces_tried": []}
+    A_exact = Z.A_K_exact
+    d = A_exact.shape[0]
+    if not exact_schur_stable(A_exact):
+        return {"refuted": False, "face": None, "direction": None, "lower_bound": None, "width": None, "terms": None,
+                "method": None, "faces_tried": [],
+                "reason": "A_K is not Schur stable (decided exactly): the minimal RPI argument does not apply"}
+    K = np.atleast_2d(np.asarray(K, float))
+    lo, hi, up = (np.asarray(v, float).reshape(-1) for v in (x_min, x_max, u_prime))
+    snames = list(state_names) if state_names is not None else [f"x[{i}]" for i in range(d)]
+    inames = list(input_names) if input_names is not None else [f"u[{i}]" for i in range(len(up))]
+    rows = np.vstack([np.eye(d), K])
+    widths = [Fraction(float(h)) - Fraction(float(lw)) for lw, h in zip(lo, hi)] + [2 * Fraction(float(u)) for u in up]
+    faces = [f"{n}: X (-) F_s empty" for n in snames] + [f"{n}: U' (-) K F_s empty" for n in inames]
+    directions = [f"e_{i}" for i in range(d)] + [f"K_{i}^T" for i in range(len(up))]
+    # Float partial sums to convergence (an estimate, to choose and order the faces).
+    A_f = A_exact.to_float()
+    total, r, n_terms = np.zeros(len(rows)), rows.copy(), 0
+    for n_terms in range(1, 20001):
+        term = np.asarray(W.support(r), float).reshape(-1)
+        total += term
+        r = r @ A_f
+        if (n_terms > d and np.all(term <= 1e-17 * np.maximum(total, 1e-300))) or not np.all(np.isfinite(r)):
+            break
+    half = np.array([float(w / 2) for w in widths])
+    excess = (total - half) / np.maximum(np.abs(half), 1e-300)
+    order = [int(k) for k in np.argsort(-excess, kind="stable") if excess[k] > -1e-9]  # the floats only choose
+    roots = "; square roots bounded below" if isinstance(W, Ball) else ""
+    method = ("exact partial sums sum_{i<s} h_W((A_K^i)^T c) with the exact A_K = A + B K and W "
+              f"({type(W).__name__}, radii at their binary values{roots}), doubled (W symmetric) and compared "
+              "exactly with the width: every RPI set contains F_s")
+    out = {"refuted": False, "face": None, "direction": None, "lower_bound": None, "width": None, "terms": None,
+           "method": method, "reason": "no float partial sum of the minimal RPI set comes within 1e-9 of a half-width",
+           "faces_tried": []}
+    budget = _TUBE_REFUTE_WORK
+    B, radius = (W.B, W.radius) if isinstance(W, MatchedBox) else (None, W.radius)
+    for k in order:
+        res = minimal_rpi_support_exceeds(A_exact, rows[k], widths[k] / 2, radius=radius, B=B,
+                                          max_terms=_TUBE_REFUTE_TERMS_FACTOR * n_terms, max_work=budget)
+        budget -= res.work
+        entry = {"face": faces[k], "direction": directions[k], "refuted": res.exceeds,
+                 "lower_bound": float_down(2 * res.lower), "width": float(widths[k]), "terms": res.terms,
+                 "float_estimate": float(2 * total[k]), "stopped": res.stopped}
+        out["faces_tried"].append(entry)
+        if res.exceeds or budget <= 0:
+            break
+    if out["faces_tried"]:
+        pick = out["faces_tried"][-1] if out["faces_tried"][-1]["refuted"] else out["faces_tried"][0]
+        out.update({key: pick[key] for key in ("refuted", "face", "direction", "lower_bound", "width", "terms")})
+        out["reason"] = (f"along {pick['direction']} the exact partial sum of {pick['terms']} terms gives "
+                         f"h(c) + h(-c) >= {pick['lower_bound']:.10g} > {pick['width']:.10g}: no RPI set of the "
+                         "error dynamics fits, so no tube does" if pick["refuted"] else
+                         f"not refuted: along {pick['direction']} the float partial sums come to "
+                         f"{pick['float_estimate']:.10g} against the width {pick['width']:.10g}, but the exact sum "
+                         f"of {pick['terms']} terms gives only {pick['lower_bound']:.10g} (stopped at "
+                         f"{pick['stopped']})")
+    return out
 
 
 def _theorem1_strengthened(consts: dict[str, Constant], breached: set[str], paper_parts: dict) -> dict:
@@ -553,6 +651,9 @@ def _sets(inp: CertificateInputs, ing: Ingredients) -> dict:
     if ing.x_tight is not None:
         out["tightening"]["x"] = ing.x_tight.to_dict()
         out["tightening"]["u"] = ing.u_tight.to_dict()
+    if ing.tightening == "rpi" and isinstance(ing.Z, RPISet) and not ing.tightening_feasible:
+        out["tightening"]["refutation"] = _tube_refutation(ing.Z, ing.terminal.K, inp.x_min, inp.x_max, ing.u_prime,
+                                                           inp.state_names, inp.input_names)
     if ing.Z is not None:
         Z = ing.Z
         ver = _Verified(Z.verification()) if hasattr(Z, "verification") else verify_rpi(Z, Z.A_K_exact, ing.W)

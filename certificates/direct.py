@@ -51,7 +51,7 @@ from scipy.optimize import linprog
 from controller.tracking_mpc import condense
 
 from .conditions import CERTIFIED, INCONCLUSIVE, REFUTED
-from .exact import exact_psd
+from .exact import exact_psd, exact_schur_stable, minimal_rpi_support_exceeds
 from .polytope import HPolytope
 from .rounding import float_down, float_up, sqrt_up
 from .tightening import MatchedBox, RPISet, exact_closed_loop, minimal_rpi_outer
@@ -109,8 +109,13 @@ _LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_toleranc
 #: Relative inflation of the disturbance radius and relative shrink per level of the maximal RPI iteration.
 _W_INFLATION = 1e-6
 _SHRINK = 1e-8
-#: A row of C leaves the minimal RPI set by more than this (relative) -> refuted.
-_REFUTE_REL = 1e-9
+#: Cap of the exact refutation (:func:`~certificates.exact.minimal_rpi_support_exceeds`): the work summed
+#: over the rows tried (bit length of the row times d (d + m) per term; about 0.2 ns a unit, so ~0.3 s),
+#: and the terms per row, as a multiple of the terms the float series needs to converge.
+_REFUTE_WORK = 1.5e9
+_REFUTE_TERMS_FACTOR = 2
+#: The rows tried exactly: float sum above the exact bound less this (relative; the floats only choose the rows).
+_REFUTE_TRY_REL = 1e-9
 
 
 # --------------------------------------------------------------------------
@@ -620,28 +625,36 @@ def _hw_exact(F: np.ndarray, W: MatchedBox) -> list[Fraction]:
 
 
 def _fs_support_float(A_0: np.ndarray, W: MatchedBox, F: np.ndarray, max_terms: int = 20000) -> tuple[np.ndarray, int]:
-    """``sum_{i<s} h_W(A_0^{iT} F_k)`` in floats (a lower bound of the minimal RPI set's support), to convergence."""
+    """``sum_{i<s} h_W(A_0^{iT} F_k)`` in floats, to convergence (an estimate: the exact side is
+    :func:`~certificates.exact.minimal_rpi_support_exceeds`); ``s`` is the number of terms summed."""
     total = np.zeros(len(F))
     rows = F.astype(float).copy()
     for s in range(1, max_terms + 1):
         term = np.asarray(W.support(rows), float)
         total += term
-        if np.all(term <= 1e-17 * np.maximum(total, 1e-300)):
+        # s > d: a row with c A_0^i B = 0 for every i < d has it for every i (Cayley-Hamilton), not before.
+        if s > A_0.shape[0] and np.all(term <= 1e-17 * np.maximum(total, 1e-300)):
             return total, s
         rows = rows @ A_0
+        if not np.all(np.isfinite(rows)):
+            return total, s
     return total, max_terms
 
 
 def _contraction(A0_exact: Dyadic, A0: np.ndarray, k_max: int = 200) -> dict:
-    """Spectral radius, ``|A_0^k|_2`` in floats (empirical), and one proven ``|A_0^k|_2`` bound."""
+    """Schur stability decided exactly; spectral radius and ``|A_0^k|_2`` in floats (empirical); one proven
+    ``|A_0^k|_2`` bound."""
     rho = float(np.max(np.abs(np.linalg.eigvals(A0))))
+    stable = exact_schur_stable(A0_exact)
     norms, P = [], np.eye(A0.shape[0])
     for _ in range(k_max):
         P = P @ A0
         norms.append(float(np.linalg.norm(P, 2)))
         if norms[-1] < 1e-3 or not math.isfinite(norms[-1]):
             break
-    out = {"spectral_radius": rho, "norm2_powers_empirical": norms, "norm2_power_upper": None}
+    out = {"spectral_radius": rho, "schur_stable": stable,
+           "schur_stable_method": "Schur-Cohn recursion on the exact characteristic polynomial of the exact A_0",
+           "norm2_powers_empirical": norms, "norm2_power_upper": None}
     k = next((i + 1 for i, n in enumerate(norms) if n < 0.5), None)
     if k is not None:
         try:
@@ -730,9 +743,10 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     -------
     DirectRoute
         ``certified`` when every proof passes; ``refuted`` when ``A_0`` is not
-        Schur stable or a float partial sum of the minimal RPI set for
-        ``ua_max + h_sup`` (no ``eps_L``) already leaves ``O ∩ X`` by more
-        than a relative 1e-9; else ``inconclusive`` with the reason.
+        Schur stable or a partial sum of the minimal RPI set for
+        ``ua_max + h_sup`` (no ``eps_L``) already leaves ``O ∩ X``, both
+        decided exactly (:func:`_contraction`, :func:`_refutation`); else
+        ``inconclusive`` with the reason.
     """
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -775,14 +789,17 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     details["disturbance"] = {"W_d_radius": radius.tolist(), "ua_max": ua_max.tolist(), "h_sup": h_sup.tolist(),
                               "eps_L": eps_L, "set": "MatchedBox {B v : |v_i| <= ua_max_i + h_sup_i + eps_L}"}
 
-    # 3. Stability and the refutation (empirical sides: float A_0, no eps_L).
+    # 3. Stability and the refutation, both decided exactly (the float spectral radius and margins: empirical).
     details["contraction"] = _contraction(A0_exact, A_0)
-    if not details["contraction"]["spectral_radius"] < 1.0:
-        return done(REFUTED, f"A_0 = A + B K_0 is not Schur stable (spectral radius "
-                             f"{details['contraction']['spectral_radius']:.10g}): no bounded RPI set exists",
+    if not details["contraction"]["schur_stable"]:
+        return done(REFUTED, f"A_0 = A + B K_0 is not Schur stable (proven exactly: "
+                             f"{details['contraction']['schur_stable_method']}; spectral radius "
+                             f"{details['contraction']['spectral_radius']:.10g} in floats): no bounded RPI set exists",
                     K_0=K_0, A_0=A_0)
     t = time.perf_counter()
-    details["refutation"], refutation = _refutation(A_0, W_0, region)
+    details["refutation"], refutation, undecided = _refutation(
+        A0_exact, W_0, [Fraction(a) + Fraction(h) for a, h in zip(ua_max, h_sup)], region,
+        _exact_row_bounds(region, u_max, u_prime, ua_max))
     timings["refutation"] = time.perf_counter() - t
 
     # 4. Z and Z ⊂ C, with the margin (also when refuted: the margin is what a bisection follows).
@@ -791,7 +808,7 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     Z, hz, why = _outer_rpi(A0_exact, W_d, region.F, eps_abs)
     timings["Z"] = time.perf_counter() - t
     if hz is None:
-        return done(REFUTED if refutation else INCONCLUSIVE, refutation or why, None, K_0, A_0, Z=Z)
+        return done(REFUTED if refutation else INCONCLUSIVE, refutation or _and(why, undecided), None, K_0, A_0, Z=Z)
     rel = (region.b - hz) / np.maximum(np.abs(region.b), 1e-300)
     margin, worst = float(np.min(rel)), int(np.argmin(rel))
     details["Z"] = _z_dict(Z)
@@ -801,8 +818,8 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     if refutation:
         return done(REFUTED, refutation, margin, K_0, A_0, Z=Z)
     if not z_in_c:
-        return done(INCONCLUSIVE, f"Z is not proven inside C = O' ∩ X: along {region.labels[worst]} h_Z <= "
-                                  f"{hz[worst]:.6g} > {region.b[worst]:.6g}", margin, K_0, A_0, Z=Z)
+        return done(INCONCLUSIVE, _and(f"Z is not proven inside C = O' ∩ X: along {region.labels[worst]} h_Z <= "
+                                       f"{hz[worst]:.6g} > {region.b[worst]:.6g}", undecided), margin, K_0, A_0, Z=Z)
 
     # 5. S: the maximal RPI set of a slightly inflated disturbance, then its proofs.
     S, why = _invariant_set(A0_exact, W_d, Z, region, x_min, x_max, max_iterations, details, timings)
@@ -811,22 +828,109 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     return done(CERTIFIED, None, margin, K_0, A_0, S=S, Z=Z)
 
 
-def _refutation(A_0: np.ndarray, W_0: MatchedBox, region: LinearRegion) -> tuple[dict, str | None]:
-    """The empirical side: does ``sum_{i<s} A_0^i W_0`` (floats, no ``eps_L``) already leave ``O ∩ X``?"""
-    h_fs, s_terms = _fs_support_float(A_0, W_0, region.F)
+def _refutation(A0_exact: Dyadic, W_0: MatchedBox, radius_exact: list[Fraction], region: LinearRegion,
+                bounds_exact: list[Fraction]) -> tuple[dict, str | None, str | None]:
+    """Does the minimal RPI set of ``x+ = A_0 x + w``, ``w in {B v : |v_i| <= ua_max_i + h_sup_i}``, leave ``O ∩ X``?
+
+    Empirical side (``margin_empirical``): the float partial sums of
+    :func:`_fs_support_float` with the float ``A_0`` and ``W_0``.  The
+    refutation is decided exactly: for the rows whose float sum exceeds the
+    exact bound, or falls short of it by less than ``_REFUTE_TRY_REL``
+    relative (largest relative excess first),
+    :func:`~certificates.exact.minimal_rpi_support_exceeds` sums
+    ``h_W((A_0^i)^T c)`` with the exact ``A_0``, the exact radii
+    ``ua_max_i + h_sup_i`` and the exact row ``c`` until the sum is above the
+    exact bound (``bounds_exact``), within ``_REFUTE_WORK`` (shared by the
+    rows) and ``_REFUTE_TERMS_FACTOR`` times the terms the float series needs.
+
+    Returns
+    -------
+    details : JSON-ready (``exact``: the exact check, None when no row is tried).
+    refutation : the reason of a proven refutation, or None.
+    undecided : why a refutation the floats suggest (a float sum above the bound) is not proven, or None.
+    """
+    bounds_float = np.array([float(b) for b in bounds_exact])
+    h_fs, s_terms = _fs_support_float(A0_exact.to_float(), W_0, region.F)
     scale = np.maximum(np.abs(region.b0), 1e-300)
     rel0 = (region.b0 - h_fs) / scale
     out = {"F_s_terms": s_terms, "margin_empirical": float(np.min(rel0)),
            "worst_row": region.labels[int(np.argmin(rel0))],
            "meaning": "relative slack in O ∩ X of sum_{i<s} A_0^i W (radius ua_max + h_sup, floats): no RPI "
-                      "set of the route can have more"}
-    bad = np.flatnonzero(h_fs > region.b0 + _REFUTE_REL * scale)
-    if not bad.size:
-        return out, None
-    k = int(bad[np.argmin(rel0[bad])])
-    return out, (f"the minimal RPI set of x+ = A_0 x + w (w in {{B v : |v_i| <= ua_max_i + h_sup_i}}) leaves "
-                 f"the region where the MPC law is linear: along {region.labels[k]} its support is >= "
-                 f"{h_fs[k]:.6g} > {region.b0[k]:.6g}, and every RPI set contains it")
+                      "set of the route can have more",
+           "exact": None}
+    excess = (h_fs - bounds_float) / np.maximum(np.abs(bounds_float), 1e-300)
+    rows = [int(k) for k in np.argsort(-excess, kind="stable") if excess[k] > -_REFUTE_TRY_REL]
+    if not rows:
+        return out, None, None
+    budget, tried, seen = _REFUTE_WORK, [], set()
+    for k in rows:
+        key = (tuple(region.F[k]), bounds_exact[k])
+        if (tuple(-region.F[k]), bounds_exact[k]) in seen:
+            continue  # W_0 is symmetric: h(-c) = h(c), the same sums
+        seen.add(key)
+        res = minimal_rpi_support_exceeds(A0_exact, region.F[k], bounds_exact[k], radius=radius_exact, B=W_0.B,
+                                          max_terms=_REFUTE_TERMS_FACTOR * s_terms, max_work=budget)
+        budget -= res.work
+        entry = {"row": region.labels[k], "exceeds": res.exceeds, "terms": res.terms,
+                 "lower_bound": float_down(res.lower), "bound": float(bounds_exact[k]),
+                 "bound_exact": f"{bounds_exact[k].numerator}/{bounds_exact[k].denominator}",
+                 "float_sum": float(h_fs[k]), "stopped": res.stopped}
+        tried.append(entry)
+        if res.exceeds or budget <= 0:
+            break
+    out["exact"] = {"method": "exact partial sum sum_{i<s} h_W((A_0^i)^T c), exact A_0, exact radii ua_max + h_sup, "
+                              "compared exactly with the exact bound of the row (every term >= 0: a lower bound of the "
+                              "support of the minimal RPI set)",
+                    "work_cap": _REFUTE_WORK, "rows_tried": tried}
+    last = tried[-1]
+    lo, hi = _distinct(last["lower_bound"], last["bound"])
+    if last["exceeds"]:
+        return out, (f"the minimal RPI set of x+ = A_0 x + w (w in {{B v : |v_i| <= ua_max_i + h_sup_i}}) leaves "
+                     f"the region where the MPC law is linear: along {last['row']} its support is >= "
+                     f"{lo} > {hi} (exact sum of its first {last['terms']} terms), and every RPI set "
+                     f"contains it"), None
+    first = tried[0]
+    if not first["float_sum"] > first["bound"]:
+        return out, None, None  # tried within _REFUTE_TRY_REL below the bound: nothing was suggested
+    lo, hi = _distinct(first["lower_bound"], first["bound"])
+    return out, None, (f"not refuted: along {first['row']} the float partial sums of the minimal RPI set exceed the "
+                       f"bound ({first['float_sum']:.10g} > {first['bound']:.10g}), but the exact sum of "
+                       f"{first['terms']} terms is {lo} <= {hi} (stopped at {first['stopped']})")
+
+
+def _distinct(a: float, b: float) -> tuple[str, str]:
+    """``a`` and ``b`` with the fewest digits (6 to 17) that tell them apart."""
+    for p in range(6, 18):
+        sa, sb = f"{a:.{p}g}", f"{b:.{p}g}"
+        if sa != sb:
+            return sa, sb
+    return f"{a:.17g}", f"{b:.17g}"
+
+
+def _and(reason: str | None, undecided: str | None) -> str | None:
+    """``reason``, with the undecided refutation after it."""
+    return "; ".join(r for r in (reason, undecided) if r) or None
+
+
+def _exact_row_bounds(region: LinearRegion, u_max, u_prime, ua_max) -> list[Fraction]:
+    """The exact bounds of ``O ∩ X`` row by row, without the rounding up of ``region.b0``.
+
+    X's rows (the first ``2 d``): their float bounds, exact.  A row of ``O``:
+    ``b0`` is one of the exact numbers ``u_max_i - ua_max_i``, ``u'_i``
+    rounded up; the largest of them that rounds up to ``b0`` is taken (it is
+    at least the row's own; ``b0`` itself when none does), so a refutation
+    against it is sound.
+    """
+    d = region.F.shape[1]
+    cands = [Fraction(float(u)) - Fraction(float(a)) for u, a in zip(u_max, ua_max)]
+    cands += [Fraction(float(u)) for u in u_prime]
+    out = []
+    for k, b in enumerate(region.b0):
+        bq = Fraction(float(b))
+        if k >= 2 * d:
+            bq = max((c for c in cands if float_up(c) == float(b)), default=bq)
+        out.append(bq)
+    return out
 
 
 def _invariant_set(A0_exact: Dyadic, W_d: MatchedBox, Z: RPISet, region: LinearRegion, x_min: np.ndarray,

@@ -22,6 +22,10 @@ Public API
 ``exact_nsd(M, strict=False)`` -> :class:`ExactCheck` of ``-M``
 ``rational_matmul``, ``rational_symmetric_part``: exact helpers used by the
 certificate modules.
+``exact_schur_stable(A)``     -> bool, all eigenvalues strictly inside the unit disk
+``minimal_rpi_support_exceeds(A, c, bound, ...)`` -> :class:`PartialSupport`,
+                              an exact partial sum of the support of the minimal
+                              RPI set compared with a bound (the refutations)
 """
 
 from __future__ import annotations
@@ -41,6 +45,9 @@ __all__ = [
     "exact_nsd",
     "rational_matmul",
     "rational_symmetric_part",
+    "exact_schur_stable",
+    "PartialSupport",
+    "minimal_rpi_support_exceeds",
 ]
 
 
@@ -277,3 +284,251 @@ def exact_nsd(M: Any, strict: bool = False) -> ExactCheck:
     ``min_pivot`` is a pivot of ``-M``.
     """
     return exact_psd(-to_rational(M), strict=strict)
+
+
+# ---------------------------------------------------------------------------
+# Schur stability, decided exactly
+# ---------------------------------------------------------------------------
+
+
+def _integer_matrix(M: Any) -> tuple[list[list[int]], int]:
+    """``(N, D)`` with ``M = N / D`` exactly: ``N`` integers, ``D > 0`` the lcm of the denominators.
+
+    ``M``: floats (binary values), ints, Fractions, or an exact dyadic matrix
+    (anything with ``to_fractions()``, e.g. :class:`certificates.verified.Dyadic`).
+    """
+    if hasattr(M, "to_fractions"):
+        M = M.to_fractions()
+    rows = _as_rows(M)
+    D = 1
+    for row in rows:
+        for v in row:
+            D = D * v.denominator // math.gcd(D, v.denominator)
+    return [[int(v * D) for v in row] for row in rows], D
+
+
+def _charpoly_integer(N: list[list[int]]) -> list[int]:
+    """Coefficients ``c_0, ..., c_n`` (``c_n = 1``) of ``det(z I - N)`` for an integer matrix (Faddeev-LeVerrier).
+
+    ``N_0 = 0``; ``N_k = N N_{k-1} + c_{n-k+1} I``; ``c_{n-k} = -tr(N N_k) / k``.  The
+    coefficients of an integer matrix are integers, so each division is exact
+    (checked).  ``n`` products of ``n x n`` integer matrices.
+    """
+    n = len(N)
+    c = [0] * (n + 1)
+    c[n] = 1
+    cols = [[N[t][j] for t in range(n)] for j in range(n)]
+    Nk = [[0] * n for _ in range(n)]
+    for k in range(1, n + 1):
+        # N_k = N N_{k-1} + c_{n-k+1} I
+        Nk_cols = [[Nk[t][j] for t in range(n)] for j in range(n)]
+        Nk = [[sum(a * b for a, b in zip(N[i], Nk_cols[j]) if a and b) for j in range(n)] for i in range(n)]
+        for i in range(n):
+            Nk[i][i] += c[n - k + 1]
+        tr = sum(sum(a * b for a, b in zip(Nk[i], cols[i]) if a and b) for i in range(n))  # tr(N_k N) = tr(N N_k)
+        q, r = divmod(-tr, k)
+        if r:
+            raise ArithmeticError("Faddeev-LeVerrier: inexact division (not an integer matrix?)")
+        c[n - k] = q
+    return c
+
+
+def exact_schur_stable(A: Any) -> bool:
+    """Whether every eigenvalue of the exact matrix ``A`` lies strictly inside the unit disk, decided exactly.
+
+    ``A``: a square matrix of floats (taken at their binary values), ints,
+    Fractions, or an exact dyadic matrix (``to_fractions()``, e.g. a
+    :class:`certificates.verified.Dyadic` from ``exact_closed_loop``).  An
+    empty matrix is stable.
+
+    Method: the Schur-Cohn recursion on the exact characteristic polynomial.
+    ``A = N / D`` with ``N`` an integer matrix; ``det(z I - A)`` is, up to the
+    factor ``D^-n``, ``p(z) = sum_k c_k D^k z^k`` with ``c_k`` the integer
+    coefficients of ``det(z I - N)`` (Faddeev-LeVerrier with exact divisions).
+    For a real ``p`` of degree ``n >= 1`` with ``p*(z) = z^n p(1/z)``:
+
+    * if ``|p_0| >= |p_n|``, the product of the roots has modulus ``>= 1``: not stable;
+    * else ``q(z) = (p_n p(z) - p_0 p*(z)) / z`` has degree ``n - 1`` (leading
+      coefficient ``p_n^2 - p_0^2 > 0``), and ``p`` is stable iff ``q`` is:
+      on ``|z| = 1``, ``|p*(z)| = |p(z)|``, so ``|p_0 p*| < |p_n p|`` where
+      ``p`` has no zero, and Rouche gives ``p`` one zero more in the disk than
+      ``q``; a zero ``z_0`` of ``p`` on the circle is a zero of ``p*``, hence
+      of ``q``, and then neither is stable.
+
+    Each ``q`` is divided by the gcd of its coefficients (a positive factor
+    does not move the roots), which keeps the integers polynomial in size
+    (about 11,000 bits for ``d = 10`` and 108-bit dyadic entries).
+
+    Why not the discrete Lyapunov equation ``A^T P A - P = -I`` (stable iff
+    it has a positive definite solution)? It is as exact, but it is a
+    ``d(d+1)/2`` linear system: ``O(d^6)`` operations on long rationals,
+    then an exact ``LDL^T``.  The characteristic polynomial costs ``d``
+    integer matrix products (``O(d^4)``) and the recursion ``O(d^2)``: a few
+    milliseconds for ``d = 10``.  The tests compare both, and mpmath
+    eigenvalues at 50 digits (``tests/certificates/test_refutations_exact.py``).
+    """
+    N, D = _integer_matrix(A)
+    n = len(N)
+    if any(len(r) != n for r in N):
+        raise ValueError(f"expected a square matrix, got shape {np.shape(A)}")
+    if n == 0:
+        return True
+    c = _charpoly_integer(N)
+    p = [ck * D ** k for k, ck in enumerate(c)]  # p(z) = D^n det(z I - A)
+    while len(p) > 1:
+        a0, an = p[0], p[-1]
+        if abs(a0) >= abs(an):
+            return False
+        m = len(p) - 1
+        q = [an * p[k + 1] - a0 * p[m - 1 - k] for k in range(m)]
+        g = 0
+        for v in q:
+            g = math.gcd(g, v)
+        p = [v // g for v in q] if g > 1 else q
+    return True
+
+
+# ---------------------------------------------------------------------------
+# Lower bounds of the support of the minimal RPI set, decided exactly
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PartialSupport:
+    """Outcome of :func:`minimal_rpi_support_exceeds`.
+
+    exceeds  proven: ``sum_{i<terms} h_W((A^i)^T c) > bound`` (exact comparison).
+    lower    a Fraction ``<=`` that partial sum (the exact sum, or for a ball
+             a proven lower bound of it, cut to about 128 significant bits,
+             rounded down): for the report; the comparison used the full value.
+    terms    the number of terms ``s`` summed.
+    stopped  why the sum stopped without exceeding (None when it exceeds).
+    work     the work spent (bit length of the row times ``d (d + m)``, summed).
+    """
+
+    exceeds: bool
+    lower: Fraction
+    terms: int
+    stopped: str | None
+    work: int
+
+
+def _lcm_denominator(values) -> int:
+    D = 1
+    for v in values:
+        D = D * v.denominator // math.gcd(D, v.denominator)
+    return D
+
+
+def _small_lower(num: int, den: int, bits: int = 128) -> Fraction:
+    """A Fraction ``<= num / den`` (``num >= 0``, ``den > 0``) with about ``bits`` significant bits."""
+    k = max(0, min(num.bit_length(), den.bit_length()) - bits)
+    if k == 0:
+        return Fraction(num, den)
+    return Fraction(num >> k, (den >> k) + 1)
+
+
+def _norm_lower(row: list[int], bits: int = 64) -> int:
+    """An integer ``<= sqrt(sum row_k^2)``: the entries cut to their top ``bits`` bits, then ``isqrt``."""
+    top = max((abs(v).bit_length() for v in row), default=0)
+    t = max(0, top - bits)
+    return math.isqrt(sum((abs(v) >> t) ** 2 for v in row)) << t
+
+
+def minimal_rpi_support_exceeds(A: Any, c: Any, bound: Any, *, radius: Any, B: Any = None, max_terms: int,
+                                max_work: int | float = math.inf) -> PartialSupport:
+    """Decide exactly whether a partial sum ``sum_{i<s} h_W((A^i)^T c)``, ``s <= max_terms``, exceeds ``bound``.
+
+    Every term is ``>= 0``, so each partial sum is a proven lower bound of
+    ``h_{F_inf}(c)``, the support of the minimal RPI set
+    ``F_inf = sum_{i >= 0} A^i W`` of ``x+ = A x + w``, ``w in W``, which every
+    closed RPI set of a Schur stable ``A`` contains.  ``W`` is the matched box
+    ``{B v : |v_j| <= radius_j}`` (``B`` given) or the ball
+    ``{|w|_2 <= radius}`` (``B`` None).
+
+    Exact: ``A``, ``c``, ``B``, the radii and ``bound`` are taken as exact
+    rationals (floats at their binary values, Fractions, a dyadic matrix with
+    ``to_fractions()``); the rows ``c A^i`` are kept as integers over
+    ``D_c D^i`` (``D`` the common denominator of ``A``), so no rounding
+    happens.  For the box ``h_W(r) = sum_j radius_j |r B_j|`` is exact; for
+    the ball ``radius |r|_2`` is bounded below by an integer square root of
+    the row cut to its top 64 bits (the row carries 64 extra bits from the
+    start: a relative loss below ``2^-60`` per term).  The
+    sum is compared with ``bound`` after every term, exactly.
+
+    The entries of ``c A^i`` grow by the bit length of ``D`` at each term:
+    ``max_work`` caps the sum of (bit length of the row) times ``d (d + m)``
+    over the terms (about 0.2 ns of CPython integer arithmetic per unit).
+
+    Returns
+    -------
+    PartialSupport
+        ``exceeds`` True with the first ``s`` whose partial sum is above
+        ``bound``; otherwise ``stopped`` says which cap ended the sum
+        (``max_terms`` or ``max_work``).
+    """
+    MA, D = _integer_matrix(A)
+    n = len(MA)
+    if hasattr(c, "to_fractions"):
+        c = c.to_fractions()
+    cq = [_to_fraction(v) for v in np.asarray(c, dtype=object).reshape(-1)]
+    if len(cq) != n or any(len(r) != n for r in MA):
+        raise ValueError(f"A must be square and c must have {n} entries")
+    ball = B is None
+    Dc = _lcm_denominator(cq) << (64 if ball else 0)  # a ball: 64 more bits for the integer square roots
+    row = [int(v * Dc) for v in cq]  # c A^i = row / (Dc D^i)
+    if ball:
+        rq = [_to_fraction(radius)]
+        MB, DB, m = None, 1, 1
+    else:
+        MB, DB = _integer_matrix(B if hasattr(B, "to_fractions") else np.atleast_2d(np.asarray(B, dtype=object)))
+        m = len(MB[0]) if MB else 0
+        if len(MB) != n:
+            raise ValueError(f"B must have {n} rows")
+        rq = [_to_fraction(v) for v in np.asarray(radius, dtype=object).reshape(-1)]
+        if len(rq) != m:
+            raise ValueError(f"radius has {len(rq)} entries, B has {m} columns")
+    if any(r < 0 for r in rq):
+        raise ValueError("radius must be nonnegative")
+    Q = _lcm_denominator(rq)
+    R = [int(r * Q) for r in rq]
+    bq = _to_fraction(bound)
+    bn, bd = bq.numerator, bq.denominator
+    shift = D.bit_length() - 1 if D & (D - 1) == 0 else None  # D = 2^shift: multiply by shifts
+    base = bn * Q * Dc * DB  # the sum exceeds iff bd sum_j R_j acc_j > base D^(s-1)
+    if 0 > bq:
+        return PartialSupport(True, Fraction(0), 0, None, 0)
+    acc = [0] * m
+    den_pow = 1  # D^(s-1)
+    work = 0
+    colsB = None if ball else [[MB[k][j] for k in range(n)] for j in range(m)]
+    colsA = [[MA[k][j] for k in range(n)] for j in range(n)]
+    s = 0
+    stopped = "max_terms"
+    while s < max_terms:
+        # term s: the row c A^s (integers over Dc D^s)
+        if ball:
+            terms = [_norm_lower(row)]
+        else:
+            terms = [abs(sum(a * b for a, b in zip(row, col) if a and b)) for col in colsB]
+        if s == 0:
+            acc = terms
+        elif shift is not None:
+            acc = [(a << shift) + t for a, t in zip(acc, terms)]
+            den_pow <<= shift
+        else:
+            acc = [a * D + t for a, t in zip(acc, terms)]
+            den_pow *= D
+        s += 1
+        total = sum(r * a for r, a in zip(R, acc))
+        if bd * total > base * den_pow:
+            return PartialSupport(True, _small_lower(total, Q * Dc * DB * den_pow), s, None, work)
+        bits = max((abs(v).bit_length() for v in row), default=0)
+        work += bits * n * (n + m)
+        if work > max_work:
+            stopped = "max_work"
+            break
+        if s < max_terms:
+            row = [sum(a * b for a, b in zip(row, col) if a and b) for col in colsA]
+    total = sum(r * a for r, a in zip(R, acc))
+    return PartialSupport(False, _small_lower(total, Q * Dc * DB * den_pow), s, stopped, work)
