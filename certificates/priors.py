@@ -138,6 +138,12 @@ class Prior(ABC):
     def direct_route(self, Q, R, N: int, u_max, ingredients: Ingredients, h_sup, x_min, x_max):
         """The direct invariance route (:mod:`certificates.direct`) of the closed loop with these ingredients."""
 
+    @abstractmethod
+    def transient_law(self, Q, R, N: int, u_max, ingredients: Ingredients, h_sup, x_min, x_max, S_F, S_g,
+                      state_names=None, input_names=None):
+        """What the transient proofs of this controller share (:func:`certificates.transient.transient_law`),
+        handing over to the direct route's set ``S = {S_F x <= S_g}``; or a string saying why there is none."""
+
     # ---- words --------------------------------------------------------------------------------------
 
     def describe(self, terminal: str, tightening, disturbance_set: str) -> tuple[str, str]:
@@ -233,6 +239,13 @@ class LinearPrior(Prior):
         return direct_invariance(self.A, self.B, Q, R, ingredients.terminal.Q_f, N, u_max, ingredients.u_prime,
                                  ingredients.bounds.ua_max_i, h_sup, x_min, x_max)
 
+    def transient_law(self, Q, R, N, u_max, ingredients, h_sup, x_min, x_max, S_F, S_g, state_names=None,
+                      input_names=None):
+        from .transient import transient_law
+
+        return transient_law(self.A, self.B, Q, R, ingredients.terminal.Q_f, N, u_max, ingredients.u_prime,
+                             ingredients.bounds.ua_max_i, h_sup, x_min, x_max, S_F, S_g, state_names, input_names)
+
 
 class ControlAffinePrior(Prior):
     """Expressions ``f(x)``, ``g(x)`` (a :class:`controller.system.NonlinearPrior`), analysed over ``X``.
@@ -316,6 +329,11 @@ class ControlAffinePrior(Prior):
         return nonlinear_not_covered(
             "the direct route needs the MPC law to be linear where no constraint is active, which holds for a "
             "linear prior only; for a nonlinear prior it is not proven (no analogue is implemented)")
+
+    def transient_law(self, Q, R, N, u_max, ingredients, h_sup, x_min, x_max, S_F, S_g, state_names=None,
+                      input_names=None):
+        return ("the transient proof needs the MPC's unconstrained law to be affine in the state, which holds for a "
+                "linear prior only; for a nonlinear prior it is not proven (no analogue is implemented)")
 
     def describe(self, terminal, tightening, disturbance_set) -> tuple[str, str]:
         term = ("terminal ingredients: DARE on the linearisation at 0 with the stage weight Q + lambda_min(Q) I; alpha "

@@ -1170,9 +1170,9 @@ def _section(title: str, *blocks) -> list[tuple]:
 def _top_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[tuple]:
     """The headline area: the verdict and its exit code, why and what would move it, then the summary."""
     out = [("h1", f"Design report: {cert['name']}"), ("p", _headline(cert))]
+    out += [("p", line) for line in _why_lines(cert, frontier)]
     if cert.get("guarantee"):
         out.append(("p", f"**Guarantee**: {cert['guarantee']['text']}"))
-    out += [("p", line) for line in _why_lines(cert, frontier)]
     out += [("p", _controller_line(cert)), ("p", "; ".join(f"{k}: **{v}**" for k, v in cert["verdicts"].items()))]
     comp = (sim or {}).get("comparison", {})
     if comp:

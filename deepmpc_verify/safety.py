@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from certificates.conditions import CERTIFIED, INCONCLUSIVE, REFUTED
-from certificates.transient import METHOD, PREMISES, TransientLaw, TransientProof, prove_transient, transient_law
+from certificates.transient import METHOD, PREMISES, TransientLaw, TransientProof, prove_transient
 
 from .build import Plan
 
@@ -151,21 +151,17 @@ class Transients:
 def _law(plan: Plan, data: dict) -> TransientLaw | str:
     """The shared part of the proofs for the certified controller (cached on the plan), or why there is none."""
     name = data["controller"]
-    direct = data["sets"].get("direct") or {}
-    S = direct.get("S")
-    if plan.prior.kind != "linear":
-        return ("the transient proof needs the MPC's unconstrained law to be affine in the state, which holds for a "
-                "linear prior only; for a nonlinear prior it is not proven")
-    if data["conditions"].get("direct_invariance", {}).get("verdict") != CERTIFIED or not S or not S.get("proven"):
+    S = (data["sets"].get("direct") or {}).get("S")
+    route = data["conditions"].get("direct_invariance", {})
+    if route.get("verdict") != CERTIFIED or not S or not S.get("proven"):
         return ("the transient is proven into the direct route's set S, and the direct route is not certified "
-                f"({data['conditions'].get('direct_invariance', {}).get('reason') or 'no proven S'})")
+                f"({route.get('reason') or 'no proven S'})")
     key = (name, np.asarray(S["A"], float).tobytes(), np.asarray(S["b"], float).tobytes())
     cache = plan.__dict__.setdefault("_transient_laws", {})
     if key not in cache:
         dz, ing = plan.dz, plan.ingredients[name]
-        cache[key] = transient_law(dz.A, dz.B, dz.Q, dz.R, ing.terminal.Q_f, dz.N, dz.u_max, ing.u_prime,
-                                   ing.bounds.ua_max_i, plan.h_bound.sound, dz.x_min, dz.x_max, S["A"], S["b"],
-                                   dz.states, dz.inputs)
+        cache[key] = dz.prior.transient_law(dz.Q, dz.R, dz.N, dz.u_max, ing, plan.h_bound.sound, dz.x_min, dz.x_max,
+                                            S["A"], S["b"], dz.states, dz.inputs)
     return cache[key]
 
 

@@ -53,6 +53,9 @@ class ThirdKind(Prior):
     def direct_route(self, *args):
         return self._inner.direct_route(*args)
 
+    def transient_law(self, *args):
+        return self._inner.transient_law(*args)
+
 
 def test_a_third_kind_of_prior_goes_through_every_stage_unchanged(monkeypatch):
     path = EXAMPLES / "wing-rock-small.yaml"

@@ -17,14 +17,20 @@ from tests.conftest import EXAMPLES
 
 PAPER = {"assumption1": "certified", "assumption2": "certified", "assumption3": "refuted", "theorem1": "refuted",
          "theorem1_strengthened": "refuted"}
+#: ``transient`` is judged at the design's start x0 here (no simulation): proven where the direct route is certified.
 SHIPPED = {
-    "wing-rock": {**PAPER, "proposition1": "refuted", "direct_invariance": "refuted", "tightening": "refuted"},
-    "wing-rock-small": {**PAPER, "proposition1": "certified", "direct_invariance": "certified", "tightening": "certified"},
-    "wing-rock-direct": {**PAPER, "proposition1": "refuted", "direct_invariance": "certified", "tightening": "certified"},
-    "wing-rock-episodes": {**PAPER, "proposition1": "refuted", "direct_invariance": "refuted", "tightening": "refuted"},
-    "pendulum": {**PAPER, "proposition1": "refuted", "direct_invariance": "inconclusive", "tightening": "inconclusive"},
+    "wing-rock": {**PAPER, "proposition1": "refuted", "direct_invariance": "refuted", "tightening": "refuted",
+                  "transient": "inconclusive"},
+    "wing-rock-small": {**PAPER, "proposition1": "certified", "direct_invariance": "certified", "tightening": "certified",
+                        "transient": "certified"},
+    "wing-rock-direct": {**PAPER, "proposition1": "refuted", "direct_invariance": "certified", "tightening": "certified",
+                         "transient": "certified"},
+    "wing-rock-episodes": {**PAPER, "proposition1": "refuted", "direct_invariance": "refuted", "tightening": "refuted",
+                           "transient": "inconclusive"},
+    "pendulum": {**PAPER, "proposition1": "refuted", "direct_invariance": "inconclusive", "tightening": "inconclusive",
+                 "transient": "inconclusive"},
     "wing-rock-nonlinear-g": {**PAPER, "proposition1": "refuted", "direct_invariance": "inconclusive",
-                              "tightening": "inconclusive"},
+                              "tightening": "inconclusive", "transient": "inconclusive"},
 }
 
 DUFFING = """
