@@ -50,6 +50,7 @@ from scipy.optimize import linprog
 
 from controller.tracking_mpc import condense
 
+from .condensed import condensed_qp, data_error
 from .conditions import CERTIFIED, INCONCLUSIVE, REFUTED
 from .exact import exact_psd, exact_schur_stable, minimal_rpi_support_exceeds
 from .polytope import HPolytope
@@ -85,7 +86,8 @@ CONDITION = (
     "Z ⊂ S ⊂ C = O' ∩ X with S robust positively invariant for x+ = A_0 x + w, w in W_d: "
     "O' = {x : |(L x)_{0,i}| <= u_max_i - ua_max_i - eps_L, |(L x)_{j,i}| <= u'_i - eps_L (j >= 1)} "
     "is where the exact MPC law is unconstrained (linear), A_0 = A + B K_0 exactly, "
-    "W_d = {B v : |v_i| <= ua_max_i + h_sup_i + eps_L}, Z a proven RPI outer approximation of the minimal RPI set"
+    "W_d = {B v : |v_i| <= ua_max_i + h_sup_i + eps_L}, Z a proven RPI outer approximation of the minimal RPI set; "
+    "eps_L bounds the distance of the controller's applied law (its float data) to the float K_0"
 )
 
 PREMISES = [
@@ -95,7 +97,7 @@ PREMISES = [
     "|h_i(x)| <= h_sup_i for x in X (the bound used: proven, or stated as an assumption)",
     ("the QP of e:MPC is solved exactly (its exact minimiser for the float data; "
      "the simulated check catches solver inexactness)"),
-    "x_t in S at some t_e >= N_g",
+    "x_t in S at some t_e >= N_g (observed, or proven by the transient proof: certificates/transient.py)",
 ]
 
 CLAIMS = [
@@ -775,7 +777,17 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
     details["law"] = {"L_rows": int(L.shape[0]), **bound.to_dict()}
     if bound.eps_L is None:
         return done(INCONCLUSIVE, f"the error of the float law is not proven: {bound.reason}", K_0=K_0, A_0=A_0)
-    eps_L = bound.eps_L
+    # The controller solves the QP with its own float data (the exact data's enclosures, pinned): delta bounds the
+    # distance of that minimiser to the exact one, on X, for every admissible u^a (reference 0).
+    box = np.concatenate([u_max, np.tile(u_prime, N - 1)])
+    x_abs = np.maximum(np.abs(x_min), np.abs(x_max))
+    delta = data_error(condensed_qp(A, B, Q, R, Q_f, N), x_abs, ua_max, box, bound.lambda_min_H_lower)
+    details["law"].update(delta=_finite(delta), delta_meaning="|v_c - v*|_2 <= delta: the controller's float-data "
+                          "minimiser against the exact one (certificates.condensed.data_error)")
+    if not math.isfinite(delta):
+        return done(INCONCLUSIVE, "the controller's float data are not proven close enough to the exact QP "
+                                  "(|H_f - H| >= lambda_min(H))", K_0=K_0, A_0=A_0)
+    eps_L = float_up(Fraction(bound.eps_L) + Fraction(delta))  # every error of the applied law, per input
 
     # 2. The region C = O' ∩ X and the disturbance sets.
     region = linear_region(L, m, u_max, u_prime, ua_max, eps_L, x_min, x_max)
@@ -787,7 +799,9 @@ def direct_invariance(A, B, Q, R, Q_f, N, u_max, u_prime, ua_max, h_sup, x_min, 
                          "first_input_bound": [float(u - a) for u, a in zip(u_max, ua_max)],
                          "later_input_bound": u_prime.tolist()}
     details["disturbance"] = {"W_d_radius": radius.tolist(), "ua_max": ua_max.tolist(), "h_sup": h_sup.tolist(),
-                              "eps_L": eps_L, "set": "MatchedBox {B v : |v_i| <= ua_max_i + h_sup_i + eps_L}"}
+                              "eps_L": eps_L, "eps_L_parts": {"float_law": bound.eps_L, "float_data": delta},
+                              "set": "MatchedBox {B v : |v_i| <= ua_max_i + h_sup_i + eps_L}, eps_L the error of the "
+                                     "float law plus that of the controller's float data"}
 
     # 3. Stability and the refutation, both decided exactly (the float spectral radius and margins: empirical).
     details["contraction"] = _contraction(A0_exact, A_0)
