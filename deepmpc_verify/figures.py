@@ -997,6 +997,10 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
             for s in sets:
                 art = _draw_set(ax, s)
                 handles.setdefault(s.key, art)
+            if kind == "main":
+                art = _draw_transient(ax, cert, i, j)
+                if art is not None:
+                    handles.setdefault("transient", art)
             for n in names:
                 x = np.asarray(arrays[n]["x"], dtype=float)
                 for r in range(min(x.shape[0], 12)):
@@ -1048,6 +1052,11 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
     order = [k for k in SET_STYLES if k in handles]
     hs = [handles[k] for k in order]
     ls = [labels[k] for k in order]
+    tube = (cert.get("transient") or {}).get("tube")
+    if "transient" in handles and tube:
+        hs.append(handles["transient"])
+        ls.append(f"transient of run {tube['run']}: the proven reachable boxes xbar_t (+) F_t, t = 0 .. {tube['steps']}"
+                  + ("" if tube["proven"] else " (its proof fails at the last one)"))
     for n in names:
         if f"traj:{n}" in handles:
             runs = np.asarray(arrays[n]["x"]).shape[0]
@@ -1065,6 +1074,22 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
     title = "Phase plane" if d == 2 else f"Phase plane: exact projections of the {d}-state sets on pairs of states"
     fig.suptitle(title, fontsize=11)
     return fig
+
+
+def _draw_transient(ax, cert: dict, i: int, j: int):
+    """The transient's reachable boxes of one run on the states ``(i, j)`` (one rectangle per step), or None."""
+    tube = (cert.get("transient") or {}).get("tube")
+    if not tube:
+        return None
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    c, h = np.asarray(tube["nominal"], float), np.asarray(tube["half_widths"], float)
+    boxes = [Rectangle((c[t, i] - h[t, i], c[t, j] - h[t, j]), 2 * h[t, i], 2 * h[t, j]) for t in range(len(h))]
+    art = PatchCollection(boxes, facecolor="#ff7f0e", edgecolor="#ff7f0e", alpha=0.10, lw=0.4, zorder=3)
+    ax.add_collection(art)
+    line, = ax.plot(c[:, i], c[:, j], color="#ff7f0e", lw=1.0, ls="--", zorder=3)
+    return line
 
 
 def _phase_1d(plt, arrays: dict, names: list[str], cert: dict, meta: dict):

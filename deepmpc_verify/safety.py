@@ -135,6 +135,19 @@ class Transients:
                     "reason": f"{len(bad)} of {len(self.runs)} runs not proven; first: {first.failure_text()}"}
         return {**base, "verdict": CERTIFIED, "reason": None}
 
+    def tube(self) -> dict | None:
+        """The proven reachable boxes ``xbar_t +- h_{F_t}(e_i)`` of the first run with a proof (for the figures),
+        up to its entry step, or up to where its proof fails."""
+        r = next((r for r in self.runs if r.proof is not None and len(r.proof.supports_X)), None)
+        if r is None or self.reason is not None:
+            return None
+        p = r.proof
+        n = len(p.supports_X)
+        return {"run": r.run, "proven": r.proven, "steps": n - 1,
+                "nominal": np.round(p.nominal[:n], 12).tolist(), "half_widths": np.round(p.supports_X, 12).tolist(),
+                "meaning": "x_t in the box nominal[t] +- half_widths[t] for every admissible disturbance (proven "
+                           "while the proof holds; half-widths rounded to 12 decimals for the figure)"}
+
     def to_dict(self) -> dict:
         entries = [r.proof.entry_step for r in self.runs if r.proven]
         return {
@@ -145,6 +158,7 @@ class Transients:
             "unproven_runs": [r.run for r in self.runs if not (r.proven and self.reason is None)],
             "governor_fallback_runs": [r.run for r in self.runs if r.governor_uses != "X_r, U_r"],
             "entry_steps": [min(entries), max(entries)] if entries else None,
+            "tube": self.tube(),
         }
 
 
