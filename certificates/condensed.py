@@ -41,7 +41,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from .rounding import float_up, sqrt_up
+from .rounding import float_up
 from .tightening import _rows_times
 
 __all__ = ["CondensedQP", "U_ROUND", "condensed_qp", "costate_enclosure", "data_error", "gamma", "nonneg_matvec_up",

@@ -55,8 +55,8 @@ from scipy.linalg import cho_factor, cho_solve
 
 from .condensed import CondensedQP, data_error, gamma, nonneg_matvec_up, norm2_up, reference_error, U_ROUND
 from .conditions import CERTIFIED, INCONCLUSIVE
-from .rounding import float_down, float_up
-from .tightening import _interval_mul, _rows_times, exact_closed_loop
+from .rounding import float_down
+from .tightening import _rows_times, exact_closed_loop
 from .verified import Dyadic
 
 __all__ = ["PREMISES", "TransientLaw", "TransientProof", "transient_law", "prove_transient"]
@@ -349,7 +349,7 @@ def prove_transient(law: TransientLaw, ref, x0, max_extra_steps: int = 1000) -> 
             return result(INCONCLUSIVE, None, fail, f"run leaves the proven part of X at step {t}")
         # The entry into S, once the reference has reached 0.
         if t >= Ng:
-            Sl, Sh = _interval_row_times(xl, xh, law.S_F)
+            _, Sh = _interval_row_times(xl, xh, law.S_F)
             lhs = _up(Sh + hS)
             s = law.S_g - lhs
             slack["entry"] = float(np.min(s)) if nS else None
@@ -379,11 +379,9 @@ def prove_transient(law: TransientLaw, ref, x0, max_extra_steps: int = 1000) -> 
         # xbar_{t+1} = A_0 xbar_t + B k_t (enclosed).
         k_t = off[:m]
         offsets.append(k_t)
-        al, ah = _interval_row_times(xl, xh, law.A0_lo) if np.array_equal(law.A0_lo, law.A0_hi) else \
-            _rows_times(xl[None, :], xh[None, :], law.A0_lo.T, law.A0_hi.T)
-        al, ah = np.atleast_1d(np.squeeze(al)), np.atleast_1d(np.squeeze(ah))
+        al, ah = _rows_times(xl[None, :], xh[None, :], law.A0_lo.T, law.A0_hi.T)  # (A_0 x)^T = x^T A_0^T
         bl, bh = _interval_row_times(k_t, k_t, law.B)
-        xl, xh = _down(al + bl), _up(ah + bh)
+        xl, xh = _down(al[0] + bl), _up(ah[0] + bh)
         nominal.append(0.5 * (xl + xh))
     raise AssertionError("unreachable")  # pragma: no cover - the loop returns at its last step
 

@@ -274,7 +274,7 @@ def guarantee(data: dict, transients: Transients | None) -> dict:
     It says from which initial states, for which disturbances, which properties hold at which times, and by
     which route; or, when safety is not proven for every run, what is missing.
     """
-    bounds, hb = data["bounds"], data["bounds"]["h_bound"]
+    hb = data["bounds"]["h_bound"]
     h_sup = hb.get("sound")
     ua = data.get("controllers", {}).get(data["controller"], {}).get("ua_max") or []
     how = "stated in the config, assumed" if hb.get("assumed") else "proven over X, noise included"

@@ -64,6 +64,23 @@ def _ignored_signals() -> set:
     return {k + 1 for k in range(64) if mask >> k & 1}
 
 
+def exact_solve(M, rhs) -> list[list[Fraction]]:
+    """``M^{-1} rhs`` in exact rationals by Gauss-Jordan elimination (``M`` square, ``rhs`` rows; entries anything
+    ``Fraction`` takes exactly: ints, floats, Fractions)."""
+    n = len(M)
+    aug = [[Fraction(x) for x in M[i]] + [Fraction(x) for x in rhs[i]] for i in range(n)]
+    for c in range(n):
+        p = next(r for r in range(c, n) if aug[r][c] != 0)
+        aug[c], aug[p] = aug[p], aug[c]
+        piv = aug[c][c]
+        aug[c] = [v / piv for v in aug[c]]
+        for r in range(n):
+            if r != c and aug[r][c] != 0:
+                f = aug[r][c]
+                aug[r] = [vr - f * vc for vr, vc in zip(aug[r], aug[c])]
+    return [row[n:] for row in aug]
+
+
 @pytest.fixture
 def paper_plant():
     """Wing-rock prior of the paper's Section 4."""

@@ -51,7 +51,7 @@ from certificates.terminal import dare_terminal
 from controller import system
 from controller.governor import Reference
 from controller.tracking_mpc import TrackingMPC
-from tests.conftest import random_stabilisable, smallest_float_above
+from tests.conftest import exact_solve, random_stabilisable, smallest_float_above
 
 REPO = Path(__file__).resolve().parents[2]
 ETA = 2.0 ** -1074  # the smallest positive subnormal
@@ -124,17 +124,7 @@ def _as_ints(values) -> tuple[np.ndarray, int]:
 def _exact_inverse(H) -> tuple[np.ndarray, int]:
     """``H^{-1} = K / D`` exactly (Gauss-Jordan elimination in Fractions), ``K`` an integer object array."""
     n = H.shape[0]
-    M = [[Fraction(x) for x in H[i]] + [Fraction(int(i == j)) for j in range(n)] for i in range(n)]
-    for c in range(n):
-        p = next(r for r in range(c, n) if M[r][c] != 0)
-        M[c], M[p] = M[p], M[c]
-        piv = M[c][c]
-        M[c] = [x / piv for x in M[c]]
-        for r in range(n):
-            if r != c and M[r][c] != 0:
-                f = M[r][c]
-                M[r] = [x - f * y for x, y in zip(M[r], M[c])]
-    inv = [row[n:] for row in M]
+    inv = exact_solve([list(H[i]) for i in range(n)], [[int(i == j) for j in range(n)] for i in range(n)])
     D = _lcm_den(x for row in inv for x in row)
     K = np.array([[x.numerator * (D // x.denominator) for x in row] for row in inv], dtype=object)
     return K, D

@@ -40,7 +40,7 @@ from certificates.tightening import MatchedBox, minimal_rpi_outer
 from certificates.verified import Dyadic
 from controller.governor import Reference
 from controller.tracking_mpc import TrackingMPC
-from tests.conftest import random_stabilisable
+from tests.conftest import exact_solve, random_stabilisable
 
 # --------------------------------------------------------------------------
 # Plants and independent helpers
@@ -126,17 +126,7 @@ def _exact_law(A, B, Q, R, Q_f, N):
         for a in range(m):
             for b in range(m):
                 H[j * m + a][j * m + b] += 2 * Rq[a][b]
-    aug = [H[i] + [-v for v in F[i]] for i in range(n)]
-    for c in range(n):
-        p = next(r for r in range(c, n) if aug[r][c] != 0)
-        aug[c], aug[p] = aug[p], aug[c]
-        piv = aug[c][c]
-        aug[c] = [v / piv for v in aug[c]]
-        for r in range(n):
-            if r != c and aug[r][c] != 0:
-                f = aug[r][c]
-                aug[r] = [vr - f * vc for vr, vc in zip(aug[r], aug[c])]
-    return [row[n:] for row in aug]
+    return exact_solve(H, [[-v for v in row] for row in F])
 
 
 def _region(L, m, u_max, u_prime, ua_max, eps_L, lo, hi):
