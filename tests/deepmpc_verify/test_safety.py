@@ -151,9 +151,9 @@ def test_a_simulated_run_that_is_not_the_proven_one_is_not_covered(shipped):
     plan, sim = shipped.plan, shipped.simulation
     arrays = copy.deepcopy(sim.arrays)
     arrays["deep"]["x_ref"][1, 5, 0] = np.nextafter(arrays["deep"]["x_ref"][1, 5, 0], np.inf)
-    tr = run_transients(plan, dv.prove(plan).data, 2, arrays)
+    tr = run_transients(plan, shipped.data, 2, arrays)
     assert tr.proven(0) and not tr.proven(1)
     assert "another reference" in tr.get(1).failure_text()
     arrays["deep"]["x"][0, 0, 1] += 1e-12
-    tr = run_transients(plan, dv.prove(plan).data, 2, arrays)
+    tr = run_transients(plan, shipped.data, 2, arrays)
     assert not tr.proven(0) and "start differs" in tr.get(0).failure_text()
