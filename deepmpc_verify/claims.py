@@ -211,12 +211,14 @@ def _h_bound_premise(cert: dict) -> tuple[str, bool]:
     return text, not bad
 
 
-def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]], transients=None) -> dict[str, Claim]:
+def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]], transients=None,
+                 entries: dict | None = None) -> dict[str, Claim]:
     """All claims over all runs of all controllers in ``arrays`` (stacked trajectories).
 
     ``transients`` (:class:`deepmpc_verify.safety.Transients`) are the proven transients of the certified
     controller's runs: ``x_in_X`` is then certified at every step of a proven run, and the transient's own
-    claims are checked along it.
+    claims are checked along it. ``entries`` are the runs' entries into ``S`` (:func:`direct_entries`; computed
+    here when not given).
     """
     dz = plan.dz
     certified_name = cert["controller"]
@@ -231,7 +233,9 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
     reg = "t >= N_g (the reference has reached 0) and the controller is the certified one"
     p1_route = p1[1] and c_lvl is not None
     direct_route = cert["conditions"].get("direct_invariance", {}).get("verdict") == CERTIFIED
-    entries = direct_entries(plan, cert, arrays) if direct_route else None
+    if entries is None and direct_route:
+        entries = direct_entries(plan, cert, arrays)
+    entries = entries if direct_route else None
     claims = {
         "x_in_X": Claim("x_in_X", "x_t in X",
                         [("a route keeps x_t in X: Proposition 1 certified with X_c(0) inside X (E(c) inside X, "

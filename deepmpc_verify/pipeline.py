@@ -354,9 +354,9 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
     ConfigError
         ``confidence`` outside (0, 1), or an unknown name in ``require``.
     """
-    from .claims import check_claims, defects, direct_entries, verdict_statistics
+    from .claims import CLAIM_RTOL, check_claims, defects, direct_entries, verdict_statistics
     from .observed import empirical_beta, ultimate_bounds, witnesses
-    from .safety import run_transients
+    from .safety import leaving_X, run_transients
 
     confidence, require = check_confidence(confidence), check_require(require)
     if proved.proof is None:
@@ -366,7 +366,8 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
     t0 = time.perf_counter()
     cert0 = proved.data
     transients = run_transients(plan, cert0, simulation.runs, simulation.arrays)
-    claims = check_claims(plan, cert0, simulation.arrays, transients)
+    entries = direct_entries(plan, cert0, simulation.arrays)
+    claims = check_claims(plan, cert0, simulation.arrays, transients, entries)
     ctrl = cert0["controller"]
     arr = simulation.arrays.get(ctrl)
     beta = updates = ub = None
@@ -387,11 +388,8 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
         "observed": {"ultimate_bounds": ub, "beta": beta},
         "statistics": statistics_header(confidence),
         "verdict_statistics": verdict_statistics(data, claims, confidence),
-        "direct_invariance": direct_entries(plan, cert0, simulation.arrays),
+        "direct_invariance": entries,
     }
-    from .claims import CLAIM_RTOL
-    from .safety import leaving_X
-
     dz = plan.dz
     leaving = leaving_X(arr, dz.x_min, dz.x_max, dz.states, CLAIM_RTOL * max(1.0, float(np.abs(dz.x_max).max())))
     _safety(plan, data, transients, require, leaving)
@@ -399,7 +397,7 @@ def judge(plan: Plan, proved: Certificate, simulation=None, *, confidence: float
                        timings={**proved.timings, "judge_s": time.perf_counter() - t0})
 
 
-def _safety(plan: Plan, data: dict, transients, require: str, leaving: list[int]) -> None:
+def _safety(plan: Plan, data: dict, transients, require: str, leaving: list[dict]) -> None:
     """The transient condition, the sets each run's governor used, the requirement and the guarantee (into ``data``)."""
     from .safety import governor_uses, guarantee
 
