@@ -51,13 +51,14 @@ MAX_WORKERS = 256
 
 #: The files a results folder gets (none of them may be a folder).
 RESULT_FILES = ("config.yaml", "certificate.json", "simulation.json", "trajectories.npz", "run.json", "report.md",
-                "report.html", "fig_states.png", "fig_inputs.png", "fig_learned.png", "fig_phase.png", "fig_value.png")
+                "report.html", "fig_states.png", "fig_inputs.png", "fig_learned.png", "fig_phase.png", "fig_value.png",
+                "manifest.json")
 #: What each command writes into its folder (besides the hidden ``.runs``); a ``fig_*.png`` is a figure of the
 #: report, redrawn by ``certify`` (and ``report``).
 WRITES = {
     "certify": RESULT_FILES,
     "simulate": ("simulation.json", "trajectories.npz", "run.json", "fig_states.png", "fig_inputs.png",
-                 "fig_learned.png"),
+                 "fig_learned.png", "manifest.json"),
     "frontier": ("frontier.json", "frontier.png"),
 }
 

@@ -58,9 +58,7 @@ import difflib
 import hashlib
 import json
 import math
-import os
 import re
-import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args
 
@@ -1367,29 +1365,9 @@ def read_config_file(source: str | Path) -> str:
     for files whose size is not known in advance), text that is not UTF-8.
     Newlines are read as by :meth:`pathlib.Path.read_text`.
     """
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
-    try:
-        fd = os.open(os.fspath(source), flags)
-    except (FileNotFoundError, NotADirectoryError):
-        raise ConfigError(f"{source}: no such file") from None
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read ({exc.strerror or type(exc).__name__})") from None
-    except ValueError as exc:  # an embedded NUL byte
-        raise ConfigError(f"{source}: cannot read ({exc})") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            os.close(fd)
-            raise ConfigError(f"{source}: not a file")
-        if info.st_size > MAX_CONFIG_BYTES:
-            os.close(fd)
-            raise ConfigError(f"{source}: larger than {MAX_CONFIG_BYTES} bytes")
-        with os.fdopen(fd, "rb") as fh:
-            data = fh.read(MAX_CONFIG_BYTES + 1)
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read ({exc.strerror or type(exc).__name__})") from None
-    if len(data) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"{source}: larger than {MAX_CONFIG_BYTES} bytes")
+    from .output import read_guarded
+
+    data = read_guarded(source, MAX_CONFIG_BYTES)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:

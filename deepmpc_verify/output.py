@@ -83,8 +83,58 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
     return write_bytes(path, buf.getvalue())
 
 
+#: The most a saved JSON file of the tool may hold (a certificate of 100000 runs is well below it).
+MAX_JSON_BYTES = 256 * 2**20
+#: The most a saved array file (``trajectories.npz``, a saved run) may hold.
+MAX_NPZ_BYTES = 4 * 2**30
+
+
+def read_guarded(path: Path | str, max_bytes: int) -> bytes:
+    """The bytes of a regular file, read once and never past ``max_bytes`` + 1 bytes.
+
+    Nothing can make a read hang or exhaust memory: the file is opened
+    without blocking (a FIFO is refused, not waited on), anything but a
+    regular file is refused (``/dev/zero``, a directory, a socket), and so is
+    a file larger than ``max_bytes``, by its size before reading and by what
+    is read.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file: no such file, not a file, larger than the limit, or cannot read.
+    """
+    import stat
+
+    from .config import ConfigError
+
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(os.fspath(path), flags)
+    except (FileNotFoundError, NotADirectoryError):
+        raise ConfigError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
+    except ValueError as exc:  # an embedded NUL byte
+        raise ConfigError(f"{path}: cannot read ({exc})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            os.close(fd)
+            raise ConfigError(f"{path}: not a file")
+        if info.st_size > max_bytes:
+            os.close(fd)
+            raise ConfigError(f"{path}: larger than {max_bytes} bytes")
+        with os.fdopen(fd, "rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
+    if len(data) > max_bytes:
+        raise ConfigError(f"{path}: larger than {max_bytes} bytes")
+    return data
+
+
 def read_json(path: Path) -> dict:
-    """A saved JSON object (``certificate.json``, ``simulation.json``, ``run.json``).
+    """A saved JSON object (``certificate.json``, ``simulation.json``, ``run.json``), read by :func:`read_guarded`.
 
     Raises
     ------
@@ -95,11 +145,9 @@ def read_json(path: Path) -> dict:
 
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_guarded(path, MAX_JSON_BYTES).decode("utf-8")
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not UTF-8 text") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -116,3 +164,80 @@ def _json_kind(value) -> str:
         return "boolean"
     return {dict: "object", list: "array", str: "string", int: "number", float: "number", type(None): "null"}.get(
         type(value), type(value).__name__)
+
+
+# --------------------------------------------------------------------------- one generation per results folder
+
+#: The file that says which job wrote a results folder, and what each of its files held.
+MANIFEST = "manifest.json"
+MANIFEST_SCHEMA = "deepmpc-verify/manifest/v1"
+#: The data files of a results folder (the report and the figures are drawn from them).
+DATA_FILES = ("config.yaml", "certificate.json", "simulation.json", "trajectories.npz", "run.json")
+#: Drawn from the data files: removed first when a job starts writing, so a folder never shows a stale one.
+REPORT_FILES = ("report.md", "report.html")
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    limit = MAX_NPZ_BYTES if path.suffix == ".npz" else MAX_JSON_BYTES
+    return hashlib.sha256(read_guarded(path, limit)).hexdigest()
+
+
+def begin_generation(out: Path) -> None:
+    """Before a job writes its files into ``out``: the manifest and the report of the previous job are removed,
+    so that a job killed while writing leaves a folder without a manifest (which ``report DIR`` refuses),
+    never one whose report or manifest speaks for other files."""
+    for name in (MANIFEST, *REPORT_FILES):
+        try:
+            (Path(out) / name).unlink()
+        except FileNotFoundError:
+            pass
+
+
+def write_manifest(out: Path, names=DATA_FILES, **meta) -> Path:
+    """The manifest of the data files ``names`` the job wrote into ``out`` (written last, atomically): their
+    SHA-256 and sizes. A data file of another job left in the folder is not in it (``report DIR`` refuses it)."""
+    out = Path(out)
+    files = {}
+    for name in names:
+        p = out / name
+        if p.is_file():
+            files[name] = {"sha256": _sha256(p), "bytes": p.stat().st_size}
+    return write_json(out / MANIFEST, {"schema": MANIFEST_SCHEMA, **meta, "files": files})
+
+
+def manifest_problems(out: Path) -> list[str]:
+    """What does not belong to the job recorded in ``out``'s manifest: each data file that differs from its
+    recorded SHA-256, is missing, or is present but not recorded; or that there is no (readable) manifest."""
+    from .config import ConfigError
+
+    out = Path(out)
+    try:
+        man = read_json(out / MANIFEST)
+    except ConfigError as exc:
+        if not (out / MANIFEST).exists() and not (out / MANIFEST).is_symlink():
+            return [f"no {MANIFEST}: the job that wrote this folder did not finish (or predates it)"]
+        return [str(exc)]
+    files = man.get("files")
+    if man.get("schema") != MANIFEST_SCHEMA or not isinstance(files, dict):
+        return [f"{out / MANIFEST}: not a manifest of this tool"]
+    problems = []
+    for name in DATA_FILES:
+        p, rec = out / name, files.get(name)
+        present = p.exists() or p.is_symlink()
+        if rec is None:
+            if present:
+                problems.append(f"{name} is not part of the job that wrote {MANIFEST}")
+            continue
+        if not present:
+            problems.append(f"{name} is missing")
+            continue
+        try:
+            same = isinstance(rec, dict) and _sha256(p) == rec.get("sha256")
+        except ConfigError as exc:
+            problems.append(str(exc))
+            continue
+        if not same:
+            problems.append(f"{name} differs from what the job that wrote {MANIFEST} saved")
+    return problems

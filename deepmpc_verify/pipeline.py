@@ -48,7 +48,7 @@ from .config import (
     config_text,
     load_config_source,
 )
-from .output import dumps, write_json, write_npz, write_text
+from .output import begin_generation, dumps, write_json, write_manifest, write_npz, write_text
 
 __all__ = [
     "Certificate",
@@ -438,6 +438,7 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plan, sim = cert.plan, cert.simulation
+    begin_generation(out)
     write_text(out / "config.yaml", text if text is not None else plan.text)
     write_json(out / "certificate.json", cert.data)
     if sim is not None:
@@ -455,6 +456,7 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
     if info:
         write_json(out / "run.json", info)
     render(out)
+    write_manifest(out, command="certify", config_sha256=cert.data.get("config_sha256"))
     cert.out = out
     return out
 
@@ -538,6 +540,7 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
         run_info["timings"]["stages"]["report_s"] = time.perf_counter() - t_judge
         run_info["timings"]["total_s"] = time.perf_counter() - t0
         write_json(Path(out) / "run.json", run_info)
+        write_manifest(out, command="certify", config_sha256=cert.data.get("config_sha256"))  # run.json changed
         cache.clear()
     return cert
 
