@@ -111,6 +111,9 @@ DT_RANGE = (1e-6, 1e6)
 MAX_NAME_LENGTH = 200
 #: ``uncertainty.scale`` lies in ``(0, MAX_SCALE]``.
 MAX_SCALE = 1e6
+#: The projection radii the adaptive law accepts (``controller/adaptive.py``: its rounding margin is proven there),
+#: for ``adaptive.W_bar`` and for it times ``uncertainty.scale``.
+W_BAR_RANGE = (2.0 ** -300, 2.0 ** 300)
 
 
 def one_line(text: str) -> str:
@@ -983,8 +986,20 @@ def _check_numbers(cfg: Config) -> None:
                               f"got {name}[{i}] = {getattr(dz, name)[i]:g}")
     if np.any(dz.u_max <= 0):
         raise ConfigError(f"constraints.u_max: must be positive, got {dz.u_max.tolist()}")
-    if np.any(dz.W_bar <= 0):
-        raise ConfigError(f"adaptive.W_bar: every W_bar_i must be positive, got {dz.W_bar.tolist()}")
+    raw = np.broadcast_to(np.asarray(cfg.adaptive.W_bar, float), (dz.m,))
+    if np.any(raw <= 0):
+        raise ConfigError(f"adaptive.W_bar: every W_bar_i must be positive, got {raw.tolist()}")
+    where = (f"outside [{W_BAR_RANGE[0]:.3g}, {W_BAR_RANGE[1]:.3g}] (2^-300 to 2^300), the range where the adaptive "
+             "law's projection is proven to keep |u^a_i| <= W_bar_i sigma")
+    for scaled in (False, True):
+        values = dz.W_bar if scaled else raw
+        bad = (values < W_BAR_RANGE[0]) | (values > W_BAR_RANGE[1])
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            if scaled:
+                raise ConfigError(f"uncertainty.scale: {dz.scale:g} times adaptive.W_bar[{i}] = {raw[i]:g} gives "
+                                  f"{values[i]:g}, {where}")
+            raise ConfigError(f"adaptive.W_bar[{i}]: {raw[i]:g} lies {where}")
     outside = (dz.x0 < dz.x_min) | (dz.x0 > dz.x_max)
     if np.any(outside):
         i = int(np.argmax(outside))
