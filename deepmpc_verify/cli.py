@@ -587,11 +587,49 @@ def main(argv: list[str] | None = None) -> int:
     args_list = sys.argv[1:] if argv is None else list(argv)
     debug = "--debug" in args_list
     _CREATED.clear()
+    _ascii_fallback()
     with _warnings_hidden(not debug):
         code = _run(args_list, debug)
     if code != 0:
         _remove_created(code)
     return code
+
+
+#: What a terminal that cannot take the tool's non-ASCII characters (``LC_ALL=C``) gets instead.
+ASCII = {"\u2014": "-", "\u2013": "-", "\u2212": "-", "\u2264": "<=", "\u2265": ">=", "\u2282": "in", "\u2286": "in",
+         "\u2229": "cap", "\u222a": "cup", "\u2295": "(+)", "\u2296": "(-)", "\u00b1": "+-", "\u00d7": "x",
+         "\u2192": "->", "\u2026": "...", "\u2208": "in", "\u221e": "inf", "\u00b7": ".", "\u2248": "~",
+         "\u2018": "'", "\u2019": "'", "\u201c": '"', "\u201d": '"', "\u00b5": "u", "\u03b8": "theta",
+         "\u03b1": "alpha", "\u03b2": "beta", "\u03b3": "gamma", "\u03b5": "eps", "\u03c3": "sigma", "\u2500": "-",
+         "\u2502": "|", "\u2501": "-", "\u2588": "#", "\u2591": ".", "\u2592": ":", "\u2593": "%"}
+
+
+def _ascii_replace(err: UnicodeEncodeError):
+    text = err.object[err.start:err.end]
+    return "".join(ASCII.get(c, "?") for c in text), err.end
+
+
+def _ascii_fallback() -> None:
+    """Make stdout and stderr take every character the tool prints: where the stream's encoding cannot encode
+    one (``LC_ALL=C PYTHONUTF8=0`` gives ASCII), it is written as its ASCII stand-in (:data:`ASCII`, else ``?``)
+    instead of failing after the work is done."""
+    import codecs
+
+    try:
+        codecs.lookup_error("deepmpc_ascii")
+    except LookupError:
+        codecs.register_error("deepmpc_ascii", _ascii_replace)
+    for stream in (sys.stdout, sys.stderr):
+        enc = getattr(stream, "encoding", None)
+        if not enc or not hasattr(stream, "reconfigure"):
+            continue
+        try:
+            "\u2014\u2264\u2282".encode(enc)
+        except (UnicodeEncodeError, LookupError):
+            try:
+                stream.reconfigure(errors="deepmpc_ascii")
+            except (ValueError, OSError, TypeError):
+                pass
 
 
 @contextmanager
