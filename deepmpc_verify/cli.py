@@ -32,7 +32,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import traceback
 import warnings
 from contextlib import contextmanager
@@ -41,26 +40,15 @@ from pathlib import Path
 
 from .build import DesignFailure
 from .config import MAX_RUNS as MAX_CONFIG_RUNS
+from .config import MAX_WORKERS
 from .config import CONTROLLERS, ConfigError
+from .output import RESULT_FILES, WRITES, check_out_folder, check_writable, os_reason
 
 EXAMPLES = ("wing-rock", "wing-rock-small", "wing-rock-direct", "wing-rock-episodes", "pendulum", "wing-rock-nonlinear-g")
 
 #: Upper limits of ``--runs`` (the config's own limit of ``monte_carlo.runs``) and ``--workers`` (stated in ``--help``).
 MAX_RUNS = MAX_CONFIG_RUNS
-MAX_WORKERS = 256
 
-#: The files a results folder gets (none of them may be a folder).
-RESULT_FILES = ("config.yaml", "certificate.json", "simulation.json", "trajectories.npz", "run.json", "report.md",
-                "report.html", "fig_states.png", "fig_inputs.png", "fig_learned.png", "fig_phase.png", "fig_value.png",
-                "manifest.json")
-#: What each command writes into its folder (besides the hidden ``.runs``); a ``fig_*.png`` is a figure of the
-#: report, redrawn by ``certify`` (and ``report``).
-WRITES = {
-    "certify": RESULT_FILES,
-    "simulate": ("simulation.json", "trajectories.npz", "run.json", "fig_states.png", "fig_inputs.png",
-                 "fig_learned.png", "manifest.json"),
-    "frontier": ("frontier.json", "frontier.png"),
-}
 
 #: Folders this invocation created for its output, top first (removed again if it fails).
 _CREATED: list[Path] = []
@@ -149,76 +137,15 @@ def _path_argument(option: str, text: str) -> Path:
     return Path(text)
 
 
-def _probe(folder: Path) -> None:
-    """Create and remove a file in ``folder`` (raises ``OSError`` where that is not possible)."""
-    fd, name = tempfile.mkstemp(prefix=".deepmpc-verify-probe-", dir=folder)
-    os.close(fd)
-    os.unlink(name)
-
-
-def _reason(exc: OSError) -> str:
-    return exc.strerror or type(exc).__name__
-
-
-def _existing_ancestor(path: Path, option: str) -> tuple[Path, list[Path]]:
-    """The nearest existing folder of ``path`` (itself or an ancestor) and the missing folders below it, top first."""
-    shown = one_line(path)
-    missing: list[Path] = []
-    p = path
-    while True:
-        at = "" if p == path else f": {one_line(p)}"
-        try:
-            if p.is_symlink() and not p.exists():
-                raise ConfigError(f"{option}: {shown}{at} is a symbolic link to nothing (dangling)")
-            if p.exists():
-                if not p.is_dir():
-                    raise ConfigError(f"{option}: {shown} exists and is not a folder" if p == path
-                                      else f"{option}: {shown}{at} is a file, not a folder")
-                return p, missing[::-1]
-        except OSError as exc:
-            raise ConfigError(f"{option}: {shown}: cannot access {one_line(p)} ({_reason(exc)})") from None
-        missing.append(p)
-        if p.parent == p:
-            raise ConfigError(f"{option}: {shown}: no existing folder above it")
-        p = p.parent
-
-
 def _check_writable(folder: Path, path: Path, option: str) -> None:
-    try:
-        _probe(folder)
-    except OSError as exc:
-        where = "" if folder == path else f" (cannot create files in {one_line(folder)})"
-        raise ConfigError(f"{option}: {one_line(path)}: not writable{where}: {_reason(exc)}") from None
+    check_writable(folder, path, option)
 
 
 def _check_out(out: Path, option: str = "--out") -> None:
-    """Refuse an output folder that cannot be written, before any work, then create it.
-
-    Refused: a path under a file, a dangling symbolic link, an existing
-    file, a folder (or the nearest existing ancestor of a new one) where a
-    probe file cannot be created and removed (read-only folder or file
-    system), a result file that is a folder. The folders created are
-    recorded in ``_CREATED`` so that :func:`main` removes them if the job fails.
-    """
-    base, missing = _existing_ancestor(out, option)
-    _check_writable(base, out, option)
-    for folder in missing:
-        try:
-            folder.mkdir()
-        except FileExistsError:
-            if not folder.is_dir():
-                raise ConfigError(f"{option}: {one_line(out)}: {one_line(folder)} exists and is not a folder") from None
-            continue
-        except OSError as exc:
-            raise ConfigError(f"{option}: {one_line(out)}: cannot create {one_line(folder)} ({_reason(exc)})") from None
-        _CREATED.append(folder)
-    if not missing:
-        for name in RESULT_FILES:
-            if (out / name).is_dir():
-                raise ConfigError(f"{option}: {one_line(out / name)} is a folder; the results need that name for a file")
-        runs = out / ".runs"
-        if (runs.exists() or runs.is_symlink()) and not runs.is_dir():
-            raise ConfigError(f"{option}: {one_line(runs)} is not a folder; finished runs are kept there")
+    """Refuse an output folder that cannot be written, before any work, then create it (:func:`~deepmpc_verify.
+    output.check_out_folder`); the folders created are recorded in ``_CREATED`` so that :func:`main` removes them
+    if the job fails."""
+    check_out_folder(out, option, RESULT_FILES, _CREATED)
 
 
 def _remove_created(code: int) -> None:
@@ -460,7 +387,7 @@ def cmd_report(args) -> int:
         if not directory.is_dir():
             raise ConfigError(f"{shown}: not a folder")
     except OSError as exc:
-        raise ConfigError(f"{shown}: cannot access ({_reason(exc)})") from None
+        raise ConfigError(f"{shown}: cannot access ({os_reason(exc)})") from None
     _check_writable(directory, directory, "report")
     for name in ("report.md", "report.html"):
         if (directory / name).is_dir():

@@ -884,6 +884,32 @@ def work_estimate(cfg: Config) -> dict[str, int | float | None]:
     }
 
 
+#: The most local worker processes (``--workers``, ``workers=``).
+MAX_WORKERS = 256
+
+
+def check_workers(workers: int | None, option: str = "workers") -> None:
+    """Refuse a number of workers (``--workers``, ``certify(workers=...)``) that is not an integer from 1 to
+    :data:`MAX_WORKERS`; None (the default: the cores) passes."""
+    if workers is None:
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_WORKERS:
+        raise ConfigError(f"{option}: must be an integer from 1 to {MAX_WORKERS}, got {workers!r}")
+
+
+def check_controllers(names, option: str = "controllers") -> list[str] | None:
+    """The controllers asked for (``--controllers``, ``design(config, controllers)``), checked: names from
+    :data:`CONTROLLERS`, at least one; duplicates dropped. None passes (the config's own list)."""
+    if names is None:
+        return None
+    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"{option}: expected a list of names from {', '.join(CONTROLLERS)}, got {names!r}")
+    bad = [n for n in names if n not in CONTROLLERS]
+    if bad or not names:
+        raise ConfigError(f"{option}: unknown controller(s) {bad or list(names)!r}; choose from {', '.join(CONTROLLERS)}")
+    return list(dict.fromkeys(names))
+
+
 def check_runs(cfg: Config, runs: int | None) -> None:
     """Refuse ``runs`` Monte Carlo runs (``--runs``, ``certify(runs=...)``) past the work budgets of the config."""
     if runs is None:

@@ -241,3 +241,104 @@ def manifest_problems(out: Path) -> list[str]:
         if not same:
             problems.append(f"{name} differs from what the job that wrote {MANIFEST} saved")
     return problems
+
+
+# --------------------------------------------------------------------------- an output folder, checked before any work
+
+#: The files a results folder gets (none of them may be a folder).
+RESULT_FILES = ("config.yaml", "certificate.json", "simulation.json", "trajectories.npz", "run.json", "report.md",
+                "report.html", "fig_states.png", "fig_inputs.png", "fig_learned.png", "fig_phase.png", "fig_value.png",
+                "manifest.json")
+#: What each command writes into its folder (besides the hidden ``.runs``); a ``fig_*.png`` is a figure of the
+#: report, redrawn by ``certify`` (and ``report``).
+WRITES = {
+    "certify": RESULT_FILES,
+    "simulate": ("simulation.json", "trajectories.npz", "run.json", "fig_states.png", "fig_inputs.png",
+                 "fig_learned.png", "manifest.json"),
+    "frontier": ("frontier.json", "frontier.png"),
+}
+
+
+def os_reason(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def _probe(folder: Path) -> None:
+    """Create and remove a file in ``folder`` (raises ``OSError`` where that is not possible)."""
+    fd, name = tempfile.mkstemp(prefix=".deepmpc-verify-probe-", dir=folder)
+    os.close(fd)
+    os.unlink(name)
+
+
+def _existing_ancestor(path: Path, option: str) -> tuple[Path, list[Path]]:
+    """The nearest existing folder of ``path`` (itself or an ancestor) and the missing folders below it, top first."""
+    from .config import ConfigError, one_line
+
+    shown = one_line(str(path))
+    missing: list[Path] = []
+    p = path
+    while True:
+        at = "" if p == path else f": {one_line(str(p))}"
+        try:
+            if p.is_symlink() and not p.exists():
+                raise ConfigError(f"{option}: {shown}{at} is a symbolic link to nothing (dangling)")
+            if p.exists():
+                if not p.is_dir():
+                    raise ConfigError(f"{option}: {shown} exists and is not a folder" if p == path
+                                      else f"{option}: {shown}{at} is a file, not a folder")
+                return p, missing[::-1]
+        except OSError as exc:
+            raise ConfigError(f"{option}: {shown}: cannot access {one_line(str(p))} ({os_reason(exc)})") from None
+        missing.append(p)
+        if p.parent == p:
+            raise ConfigError(f"{option}: {shown}: no existing folder above it")
+        p = p.parent
+
+
+def check_writable(folder: Path, path: Path, option: str) -> None:
+    """``folder`` takes a new file (a probe is created and removed), else a ``ConfigError`` naming ``option``."""
+    from .config import ConfigError, one_line
+
+    try:
+        _probe(folder)
+    except OSError as exc:
+        where = "" if folder == path else f" (cannot create files in {one_line(str(folder))})"
+        raise ConfigError(f"{option}: {one_line(str(path))}: not writable{where}: {os_reason(exc)}") from None
+
+
+def check_out_folder(out: Path, option: str, result_files: tuple[str, ...], created: list | None = None) -> None:
+    """Refuse an output folder that cannot be written, before any work, then create it.
+
+    Refused (a ``ConfigError`` naming ``option``): a path under a file, a
+    dangling symbolic link, an existing file, a folder (or the nearest
+    existing ancestor of a new one) where a probe file cannot be created and
+    removed (read-only folder or file system), a result file that is a
+    folder, a ``.runs`` that is not a folder. The folders created are
+    appended to ``created`` (the CLI removes them again when the job fails).
+    """
+    from .config import ConfigError, one_line
+
+    out = Path(out)
+    base, missing = _existing_ancestor(out, option)
+    check_writable(base, out, option)
+    for folder in missing:
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            if not folder.is_dir():
+                raise ConfigError(f"{option}: {one_line(str(out))}: {one_line(str(folder))} exists and is not a "
+                                  "folder") from None
+            continue
+        except OSError as exc:
+            raise ConfigError(f"{option}: {one_line(str(out))}: cannot create {one_line(str(folder))} "
+                              f"({os_reason(exc)})") from None
+        if created is not None:
+            created.append(folder)
+    if not missing:
+        for name in result_files:
+            if (out / name).is_dir():
+                raise ConfigError(f"{option}: {one_line(str(out / name))} is a folder; the results need that name for "
+                                  "a file")
+        runs = out / ".runs"
+        if (runs.exists() or runs.is_symlink()) and not runs.is_dir():
+            raise ConfigError(f"{option}: {one_line(str(runs))} is not a folder; finished runs are kept there")

@@ -43,12 +43,14 @@ from .build import DesignFailure, Plan, make_plan, network_spec, network_stream,
 from .config import (
     Config,
     ConfigError,
+    check_controllers,
     check_runs,
+    check_workers,
     config_sha256,
     config_text,
     load_config_source,
 )
-from .output import begin_generation, dumps, write_json, write_manifest, write_npz, write_text
+from .output import RESULT_FILES, begin_generation, check_out_folder, dumps, write_json, write_manifest, write_npz, write_text
 
 __all__ = [
     "Certificate",
@@ -227,6 +229,7 @@ def design(config: Config | str | Path | dict, controllers: list[str] | None = N
     DesignFailure
         A valid config without a design (an empty ``U'``, an infeasible governor, ...).
     """
+    controllers = check_controllers(controllers)
     if not isinstance(config, Config):
         config, text = load_config_source(config)
     plan = make_plan(config, controllers)
@@ -289,8 +292,12 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
     from .montecarlo import WorkerDied, make_executor, sigterm_as_interrupt
     from .simulation import run_simulation
 
-    names = list(controllers or plan.ingredients)
+    names = check_controllers(controllers) or list(plan.ingredients)
+    missing = [n for n in names if n not in plan.ingredients]
+    if missing:
+        raise ConfigError(f"controllers: {missing!r} not designed in this plan (it has {', '.join(plan.ingredients)})")
     check_runs(plan.cfg, runs)
+    check_workers(workers)
     n_runs = runs or plan.cfg.monte_carlo.runs
     if not plan.text:  # a plan made without the design stage: the workers rebuild it from the config's YAML
         plan.text = config_text(plan.cfg)
@@ -436,7 +443,7 @@ def report(cert: Certificate, out: str | Path, *, text: str | None = None, run_i
     from .reporting import render
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_out_folder(out, "out", RESULT_FILES)
     plan, sim = cert.plan, cert.simulation
     begin_generation(out)
     write_text(out / "config.yaml", text if text is not None else plan.text)
@@ -508,8 +515,11 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     """
     t0 = time.perf_counter()
     confidence, require = check_confidence(confidence), check_require(require)
+    check_workers(workers)
     cfg, canonical = load_config_source(config)
     check_runs(cfg, runs)
+    if out is not None:  # refused before any work, as the CLI's --out
+        check_out_folder(Path(out), "out", RESULT_FILES)
     text = text if (text is not None and isinstance(config, Config)) else canonical
     t_load = time.perf_counter()
     plan = design(cfg, text=text)

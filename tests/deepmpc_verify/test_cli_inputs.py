@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 import deepmpc_verify
-from deepmpc_verify import cli
+from deepmpc_verify import cli, output
 from deepmpc_verify.cli import MAX_RUNS, MAX_WORKERS, main
 from deepmpc_verify.config import ConfigError
 
@@ -121,7 +121,7 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_
         probed.append(Path(folder))
         raise OSError(err, reason)
 
-    monkeypatch.setattr(cli, "_probe", probe)
+    monkeypatch.setattr(output, "_probe", probe)
     out = tmp_path / "ro" / "out"
     if exists:
         out.mkdir(parents=True)
@@ -216,13 +216,13 @@ def test_report_refuses_a_folder_it_cannot_use(tmp_path, monkeypatch, capsys, ca
     (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
     (tmp_path / "res" / "report.md").mkdir(parents=True)
     (tmp_path / "ok").mkdir()
-    monkeypatch.setattr(cli, "_probe", lambda folder: (_ for _ in ()).throw(OSError(errno.EROFS, "Read-only file system")))
+    monkeypatch.setattr(output, "_probe", lambda folder: (_ for _ in ()).throw(OSError(errno.EROFS, "Read-only file system")))
     arg, fragment = {"empty": ("", "report: empty path"), "missing": ("nope", "nope: no such results folder"),
                      "a file": ("file", "file: not a folder"), "dangling symlink": ("dangling", "dangling: a symbolic link to nothing"),
                      "not writable": ("ok", "report: ok: not writable: Read-only file system"),
                      "report.md a folder": ("res", "")}[case]
     if case == "report.md a folder":
-        monkeypatch.setattr(cli, "_probe", lambda folder: None)
+        monkeypatch.setattr(output, "_probe", lambda folder: None)
         fragment = "report.md is a folder"
     assert main(["report", arg]) == 2
     assert fragment in _one_error_line(capsys)
