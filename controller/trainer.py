@@ -52,7 +52,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import multiprocessing as mp
+import os
 import queue
+import signal
+import sys
 import time
 from dataclasses import dataclass
 
@@ -688,9 +691,39 @@ class DeterministicTrainer:
         self._pending = None
 
 
-def _background_worker(requests, results) -> None:  # pragma: no cover - runs in a child process
+#: How often an idle background trainer checks that the process that started it is still alive (seconds).
+ORPHAN_POLL_S = 0.5
+
+
+def _die_with_parent() -> None:
+    """Linux: have the kernel kill this process when its parent dies (``PR_SET_PDEATHSIG``), even by SIGKILL."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # pragma: no cover - no prctl: the poll below still ends an idle orphan
+        pass
+
+
+def _background_worker(requests, results, parent: int | None = None) -> None:  # pragma: no cover - a child process
+    """Train the jobs of ``requests`` until ``None`` arrives, or until the parent ``parent`` is gone.
+
+    A parent killed without closing the trainer (``kill -9``) leaves no orphan: the kernel kills this process
+    with it (Linux), and elsewhere an idle worker sees its parent process change and exits.
+    """
+    _die_with_parent()
+    if parent is not None and os.getppid() != parent:
+        return
     while True:
-        item = requests.get()
+        try:
+            item = requests.get(timeout=ORPHAN_POLL_S)
+        except queue.Empty:
+            if parent is not None and os.getppid() != parent:
+                return
+            continue
         if item is None:
             return
         job_id, job = item
@@ -713,7 +746,8 @@ class BackgroundTrainer:
         ctx = mp.get_context(start_method)
         self._requests = ctx.Queue()
         self._results = ctx.Queue()
-        self.process = ctx.Process(target=_background_worker, args=(self._requests, self._results), daemon=True)
+        self.process = ctx.Process(target=_background_worker, args=(self._requests, self._results, os.getpid()),
+                                   daemon=True)
         self.process.start()
         self._job_id = 0
         self._inflight: tuple[int, TrainingEvent] | None = None

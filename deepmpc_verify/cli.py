@@ -515,7 +515,10 @@ def main(argv: list[str] | None = None) -> int:
     debug = "--debug" in args_list
     _CREATED.clear()
     _ascii_fallback()
-    with _warnings_hidden(not debug):
+    from .montecarlo import sigterm_as_interrupt
+
+    # SIGTERM is handled like Ctrl-C in every stage: one line, exit 130, nothing half-written, a rerun resumes.
+    with _warnings_hidden(not debug), sigterm_as_interrupt():
         code = _run(args_list, debug)
     if code != 0:
         _remove_created(code)

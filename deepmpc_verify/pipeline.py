@@ -522,15 +522,17 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
         check_out_folder(Path(out), "out", RESULT_FILES)
     text = text if (text is not None and isinstance(config, Config)) else canonical
     t_load = time.perf_counter()
-    plan = design(cfg, text=text)
-    t_design = time.perf_counter()
     names = list(cfg.simulation.controllers)
     cache = run_cache(Path(out), cfg, names) if out is not None else None
-    proved, resumed = _prove_or_resume(plan, cache, reporter)
+    with _interruptible("during the design or the proof", cache, out):
+        plan = design(cfg, text=text)
+        t_design = time.perf_counter()
+        proved, resumed = _prove_or_resume(plan, cache, reporter)
     t_prove = time.perf_counter()
     sim = simulate(plan, runs, workers=workers, scheduler=scheduler, reporter=reporter, resume=out)
     t_sim = time.perf_counter()
-    cert = judge(plan, proved, sim, confidence=confidence, require=require)
+    with _interruptible("while judging", cache, out):
+        cert = judge(plan, proved, sim, confidence=confidence, require=require)
     t_judge = time.perf_counter()
     run_info = dict(sim.run_info)
     run_info["timings"] = {
@@ -546,13 +548,33 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     run_info["choices"] = cert.data["choices"]
     cert.timings = run_info["timings"]
     if out is not None:
-        report(cert, out, text=text, run_info=run_info)
-        run_info["timings"]["stages"]["report_s"] = time.perf_counter() - t_judge
-        run_info["timings"]["total_s"] = time.perf_counter() - t0
-        write_json(Path(out) / "run.json", run_info)
-        write_manifest(out, command="certify", config_sha256=cert.data.get("config_sha256"))  # run.json changed
+        with _interruptible("while writing the results", cache, out):
+            report(cert, out, text=text, run_info=run_info)
+            run_info["timings"]["stages"]["report_s"] = time.perf_counter() - t_judge
+            run_info["timings"]["total_s"] = time.perf_counter() - t0
+            write_json(Path(out) / "run.json", run_info)
+            write_manifest(out, command="certify", config_sha256=cert.data.get("config_sha256"))  # run.json changed
         cache.clear()
     return cert
+
+
+@contextmanager
+def _interruptible(stage: str, cache, out):
+    """Ctrl-C (or SIGTERM, which the CLI turns into it) in a stage: :class:`Interrupted` with one line saying
+    where it stopped, what is saved and that a rerun resumes; a results folder being written is left without
+    ``manifest.json``, so it cannot pass for a finished job (``report DIR`` refuses it)."""
+    try:
+        yield
+    except Interrupted:
+        raise
+    except KeyboardInterrupt:
+        if cache is None:
+            saved = "nothing is saved (no results folder)"
+        else:
+            saved = f"{cache.count()} finished runs are saved in {cache.folder}"
+        folder = (f"; {out} holds no finished results (no manifest.json)" if stage == "while writing the results"
+                  else "")
+        raise Interrupted(f"interrupted {stage}: {saved}{folder}; rerun the same command to resume") from None
 
 
 # --------------------------------------------------------------------------- helpers of the stages
