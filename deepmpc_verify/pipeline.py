@@ -160,8 +160,10 @@ class Certificate:
         """
         from .requirements import evaluate
 
+        # Recomputed from the verdicts (a stored flag, e.g. of a certificate read back from disk, is not believed).
         saved = self.data.get("require")
-        return saved if saved is not None else evaluate(self.data, "safety")
+        spec = saved.get("spec", "safety") if isinstance(saved, dict) else "safety"
+        return evaluate(self.data, spec)
 
     @property
     def exit_code(self) -> int:

@@ -174,6 +174,16 @@ def test_exit_code_honours_the_recorded_requirement():
         assert cert.exit_code == code and cert.requirement["spec"] == spec
 
 
+def test_exit_code_is_recomputed_from_the_verdicts_not_read_from_a_stored_flag():
+    """A certificate read back with ``require.satisfied`` flipped (or ``unmet`` emptied) keeps its real exit code."""
+    data = _cert(proposition1=R)
+    forged = {**data, "require": {**evaluate(data, "safety"), "satisfied": True, "unmet": []}}
+    cert = pipeline.Certificate(data=forged)
+    assert cert.exit_code == 1 and not cert.requirement["satisfied"] and cert.requirement["unmet"]
+    honest = pipeline.Certificate(data={**_cert(), "require": {**evaluate(_cert(), "all"), "satisfied": False}})
+    assert honest.exit_code == 0 and honest.requirement["spec"] == "all"
+
+
 # --------------------------------------------------------------------------- end to end
 
 
