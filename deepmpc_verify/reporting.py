@@ -4,10 +4,31 @@ Everything is rendered from the files in the results folder
 (``certificate.json``, ``simulation.json``, ``run.json``,
 ``trajectories.npz`` and, when ``deepmpc-verify frontier`` wrote one
 there, ``frontier.json``), so ``deepmpc-verify report DIR`` redraws it without
-recomputing anything. Those files are checked first (:func:`load_results`):
+recomputing the proofs. Those files are checked first (:func:`load_results`):
 one that is damaged, or lacks what the report reads, is a
 :class:`~deepmpc_verify.config.ConfigError` naming the file, and nothing
-in the folder is changed.
+in the folder is changed. Every file is read once through
+:func:`~deepmpc_verify.output.read_guarded` (``trajectories.npz`` too, as
+bytes: :func:`read_arrays`), so a FIFO, a device or an oversized file is
+refused at once, never waited on or read whole.
+
+A results folder is one generation. ``report DIR`` (:func:`rerender`) draws
+only files of one job (:func:`check_generation`): with ``manifest.json``,
+each data file must be the one it recorded (by SHA-256, compared with the
+bytes the report read); without one (a job that did not finish, or an
+older version), the files must be tied together by their config_sha256,
+the recorded statistics of the runs and the choices, and the report then
+says it was not verified by a manifest. Anything else is refused: exit 2,
+one line naming the files. :func:`render` (what ``certify`` calls before it
+writes the manifest) does not check.
+
+What the report says is recomputed from the verdicts (:func:`assess`), never
+taken from a stored summary: the headline and the exit code it implies,
+"Required for exit 0", what is unmet, whether the guarantee holds. A stored
+flag that disagrees (``require.satisfied``, ``all_certified``,
+``guarantee.holds``, ...) is listed under DEFECTS and makes the requirement
+unmet; the certificate's sentence of guarantee is printed only when the
+recomputation says it holds, else a "No guarantee ..." line says why.
 
 The text is written for a reviewer of the control design: a headline
 first (the verdict ``certify``'s exit code implies, and when not certified
@@ -21,7 +42,10 @@ knows ("Proposition 1 (invariant and attractive tubes)").
 from __future__ import annotations
 
 import base64
+import hashlib
 import html
+import io
+import json
 import math
 import os
 import re
@@ -31,8 +55,8 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError
-from .output import read_json, write_text
-from .simulation import figures_from_saved, load_arrays
+from .output import DATA_FILES, MANIFEST, MAX_JSON_BYTES, MAX_NPZ_BYTES, manifest_problems, read_guarded, read_json, write_text
+from .simulation import figures_from_saved
 
 VERDICT_COLORS = {"certified": "#1a7f37", "inconclusive": "#9a6700", "refuted": "#cf222e"}
 
@@ -158,12 +182,85 @@ def structure_problem(value, spec, where: str = "") -> str | None:
     return None
 
 
-def _read(path: Path, spec) -> dict:
-    data = read_json(path)
-    problem = structure_problem(data, spec)
+def _json_object(path: Path, data: bytes) -> dict:
+    """The JSON object ``data`` read from ``path`` (the messages of :func:`~deepmpc_verify.output.read_json`)."""
+    from .output import _json_kind
+
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text") from None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid JSON (nested too deeply)") from None
+    if not isinstance(obj, dict):
+        raise ConfigError(f"{path}: wrong structure: expected an object, got a JSON {_json_kind(obj)}")
+    return obj
+
+
+def _read(path: Path, spec, digests: dict | None = None) -> dict:
+    """A saved JSON file checked against ``spec``, read once through :func:`read_guarded` (a FIFO, a device or a
+    file above :data:`MAX_JSON_BYTES` is refused, never waited on); its SHA-256 goes to ``digests``."""
+    data = read_guarded(path, MAX_JSON_BYTES)
+    if digests is not None:
+        digests[Path(path).name] = hashlib.sha256(data).hexdigest()
+    obj = _json_object(path, data)
+    problem = structure_problem(obj, spec)
     if problem:
         raise ConfigError(f"{path}: wrong structure: {problem}")
-    return data
+    return obj
+
+
+def read_arrays(path: Path, digests: dict | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """``trajectories.npz`` as ``{controller: {field: array}}``, read once through :func:`read_guarded`.
+
+    The checks of :func:`deepmpc_verify.simulation.load_arrays` (no pickle, numeric ``controller/field``
+    arrays, every array loaded now), on the bytes read: a FIFO or a file above :data:`MAX_NPZ_BYTES` is
+    refused, never waited on. Its SHA-256 goes to ``digests``.
+
+    Raises
+    ------
+    ConfigError
+        Not a readable npz of numeric ``controller/field`` arrays; the message names the file.
+    """
+    import zipfile
+    import zlib
+
+    path = Path(path)
+    data = read_guarded(path, MAX_NPZ_BYTES)
+    if digests is not None:
+        digests[path.name] = hashlib.sha256(data).hexdigest()
+    magic = data[:6]
+    if magic.startswith(b"\x93NUMPY"):
+        raise ConfigError(f"{path}: not an npz archive (a single array)")
+    if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+        raise ConfigError(f"{path}: not an npz archive" + ("" if magic else " (empty)"))
+    out: dict[str, dict[str, np.ndarray]] = {}
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            for key in npz.files:
+                name, sep, field = key.partition("/")
+                if not (sep and name and field):
+                    raise ConfigError(f"{path}: array {key!r} is not named controller/field")
+                try:
+                    arr = npz[key]
+                except ValueError as exc:
+                    if "pickle" in str(exc).lower():
+                        raise ConfigError(f"{path}: array {key!r} holds objects (pickled data, which is not loaded)") from None
+                    raise
+                if arr.dtype.kind not in "biuf":
+                    raise ConfigError(f"{path}: array {key!r} holds {arr.dtype} values, not numbers")
+                out.setdefault(name, {})[field] = arr
+    except ConfigError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, NotImplementedError) as exc:
+        raise ConfigError(f"{path}: damaged or not an npz archive ({type(exc).__name__}: {exc})") from None
+    if not out:
+        raise ConfigError(f"{path}: holds no arrays")
+    return out
 
 
 def _check_meta(path: Path, sim: dict) -> None:
@@ -199,8 +296,24 @@ def _check_arrays(path: Path, arrays: dict, sim: dict, cert: dict | None) -> Non
                 raise ConfigError(f"{path}: {name}/{field} has shape {arr[field].shape}, expected {shape}")
 
 
+def _check_cert(path: Path, cert: dict) -> None:
+    """What the structure check cannot say: a ``require.spec`` that :func:`deepmpc_verify.requirements.parse` takes."""
+    from .requirements import parse
+
+    req = cert.get("require")
+    if req is not None:
+        try:
+            parse(req["spec"])
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: wrong structure: require.spec: {exc}") from None
+
+
 def load_results(directory: Path) -> dict:
-    """The saved results of ``directory``: ``{"dir", "cert", "sim", "run", "frontier", "arrays"}`` (None for a missing file).
+    """The saved results of ``directory``: ``{"dir", "cert", "sim", "run", "frontier", "arrays", "sha256"}``
+    (None for a missing file; ``sha256``: the digest of the bytes read of each file).
+
+    Every file is read once, through :func:`~deepmpc_verify.output.read_guarded`: a FIFO, a device, a folder
+    or a file above the size limit is refused, never waited on or read whole.
 
     Raises
     ------
@@ -208,18 +321,159 @@ def load_results(directory: Path) -> dict:
         A file is damaged or does not hold what the report reads (its name and what is wrong).
     """
     d = Path(directory)
-    out = {"dir": d}
+    out: dict = {"dir": d, "sha256": {}}
     for key, name, spec in (("cert", "certificate.json", CERT_SPEC), ("sim", "simulation.json", SIM_SPEC),
                             ("run", "run.json", RUN_SPEC), ("frontier", "frontier.json", FRONTIER_SPEC)):
         p = d / name
-        out[key] = _read(p, spec) if (p.exists() or p.is_symlink()) else None
+        out[key] = _read(p, spec, out["sha256"]) if (p.exists() or p.is_symlink()) else None
+    if out["cert"] is not None:
+        _check_cert(d / "certificate.json", out["cert"])
     if out["sim"] is not None:
         _check_meta(d / "simulation.json", out["sim"])
     npz = d / "trajectories.npz"
-    out["arrays"] = load_arrays(npz) if (npz.exists() or npz.is_symlink()) else None
+    out["arrays"] = read_arrays(npz, out["sha256"]) if (npz.exists() or npz.is_symlink()) else None
     if out["arrays"] is not None and out["sim"] is not None:
         _check_arrays(npz, out["arrays"], out["sim"], out["cert"])
     return out
+
+
+# --------------------------------------------------------------------------- one generation
+
+#: What the report says of a folder without a manifest that passed :func:`check_generation`.
+LEGACY_NOTE = ("**Not verified by a manifest**: this folder has no manifest.json (written by a job that did not "
+               "finish, or by an older version). Its files were tied together instead: config.yaml, certificate.json "
+               "and simulation.json by their config_sha256, trajectories.npz by the per-run RMS and constraint "
+               "violations simulation.json recorded of it, run.json by the choices certificate.json recorded.")
+
+
+def _close(a, b) -> bool:
+    """Two recorded numbers the same (both not finite, or within 1e-9 relative)."""
+    fa = _float_or_none(a)
+    fb = _float_or_none(b)
+    if fa is None or fb is None or not (math.isfinite(fa) and math.isfinite(fb)):
+        return (fa is None or not math.isfinite(fa)) and (fb is None or not math.isfinite(fb))
+    return abs(fa - fb) <= 1e-9 * max(1.0, abs(fa), abs(fb))
+
+
+def _float_or_none(v) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        return float(v)
+    except OverflowError:
+        return None
+
+
+def _arrays_problems(arrays: dict, sim: dict) -> list[str]:
+    """Whether ``trajectories.npz`` is the one ``simulation.json`` summarised: its runs, the RMS |x| of each run
+    and the largest constraint violations, recomputed from the arrays."""
+    from .simulation import input_violation, state_violation
+
+    meta, out = sim["meta"], []
+    x_min, x_max = np.asarray(meta["x_min"], float), np.asarray(meta["x_max"], float)
+    u_max = np.asarray(meta["u_max"], float)
+    for name, arr in arrays.items():
+        rec = sim["controllers"][name]
+        x, u = np.asarray(arr["x"], float), np.asarray(arr["u"], float)
+        if x.shape[0] != rec["runs"]:
+            out.append(f"trajectories.npz has {x.shape[0]} runs of {name}, simulation.json {rec['runs']}")
+            continue
+        with np.errstate(all="ignore"):
+            rms = [float(np.sqrt(np.mean(np.sum(x[r] ** 2, axis=1)))) if np.all(np.isfinite(x[r])) else math.inf
+                   for r in range(x.shape[0])]
+            per_run = rec.get("rms_state_per_run")
+            same = (len(per_run) == len(rms) and all(_close(a, b) for a, b in zip(per_run, rms))
+                    if isinstance(per_run, list) else _close(rec["rms_state"], float(np.mean(rms))))
+            finite = [r for r in range(x.shape[0]) if np.all(np.isfinite(x[r]))]
+            if finite:
+                same = same and _close(rec["max_state_violation"], max(state_violation(x[r], x_min, x_max) for r in finite))
+                same = same and _close(rec["max_input_violation"], max(input_violation(u[r], u_max) for r in finite))
+        if not same:
+            out.append(f"trajectories.npz's runs of {name} are not those simulation.json summarised")
+    return out
+
+
+def _legacy_problems(d: Path, res: dict) -> list[str]:
+    """Why the files of a folder without a manifest cannot be shown to be one job's (empty: they can)."""
+    from .config import config_sha256, load_config
+
+    cert, sim, run, arrays = res["cert"], res["sim"], res["run"], res["arrays"]
+    sha, out = cert["config_sha256"], []
+    try:
+        cfg_sha = config_sha256(load_config(d / "config.yaml"))
+        if cfg_sha != sha:
+            out.append("config.yaml is another config than certificate.json's (config_sha256 differs)")
+    except ConfigError as exc:
+        out.append(f"config.yaml cannot be tied to certificate.json ({exc})")
+    judged = isinstance(cert.get("simulation"), dict) and bool(cert["simulation"])
+    if sim is None:
+        if judged or arrays is not None or run is not None:
+            out.append("simulation.json is missing")
+    else:
+        if sim.get("config_sha256") != sha:
+            out.append("simulation.json is of another config than certificate.json (config_sha256 differs)")
+        runs, ctrl = (cert.get("simulation") or {}).get("runs"), cert["controller"]
+        if ctrl in sim["controllers"] and isinstance(runs, int) and sim["controllers"][ctrl]["runs"] != runs:
+            out.append(f"simulation.json has {sim['controllers'][ctrl]['runs']} runs of {ctrl}, certificate.json "
+                       f"judged {runs}")
+        if arrays is None:
+            out.append("trajectories.npz is missing")
+        else:
+            out += _arrays_problems(arrays, sim)
+        if run is None:
+            out.append("run.json is missing")
+    if run is not None:
+        if "choices" in cert and run.get("choices") != cert["choices"]:
+            out.append("run.json's choices are not certificate.json's")
+        for name, per_run in (run.get("training_events") or {}).items():
+            rec = (sim or {}).get("controllers", {}).get(name)
+            if rec is None or len(per_run) != rec["runs"]:
+                out.append(f"run.json's training events of {name} are not of simulation.json's runs")
+    return out
+
+
+def check_generation(directory: Path, res: dict) -> str | None:
+    """That the files :func:`load_results` read are one job's: None when ``manifest.json`` says so, else
+    :data:`LEGACY_NOTE` for a folder without a manifest whose files can be tied together.
+
+    The rule, for ``deepmpc-verify report DIR``:
+
+    - with ``manifest.json``: every data file (``config.yaml``, ``certificate.json``, ``simulation.json``,
+      ``trajectories.npz``, ``run.json``) must be the one the manifest recorded, by SHA-256, and every one it
+      recorded present (:func:`~deepmpc_verify.output.manifest_problems`); the bytes the report read are
+      compared with the manifest too (a file swapped while the report reads it). ``frontier.json`` and the
+      report files are not in it (the report checks frontier.json's own config_sha256);
+    - without one (a job that did not finish, or an older version): accepted only when every file can be
+      tied to the same job: ``config.yaml`` loads and its config_sha256 equals ``certificate.json``'s and
+      ``simulation.json``'s; ``simulation.json`` has the runs certificate.json judged; ``trajectories.npz``
+      reproduces the per-run RMS ``|x|`` and the largest state and input violations ``simulation.json``
+      recorded; ``run.json`` holds ``certificate.json``'s choices and training events of those runs; and
+      no file of a simulated job is missing. The report then says it was not verified by a manifest;
+    - a manifest that cannot be read, or any other problem: refused.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the files that do not belong together (``report DIR`` exits 2).
+    """
+    d = Path(directory)
+    man = d / MANIFEST
+    problems = manifest_problems(d)
+    if problems and not (man.exists() or man.is_symlink()):
+        legacy = _legacy_problems(d, res)
+        if not legacy:
+            return LEGACY_NOTE
+        problems = [f"no {MANIFEST} (the job that wrote this folder did not finish, or predates it), and its files "
+                    f"are not one job's: " + "; ".join(legacy)]
+    if not problems:
+        recorded = (read_json(man).get("files") or {})
+        changed = [n for n, digest in res["sha256"].items()
+                   if n in DATA_FILES and (recorded.get(n) or {}).get("sha256") != digest]
+        problems = [f"{n} changed while the report read it" for n in changed]
+    if problems:
+        text = "; ".join(problems).replace("\n", " ")
+        raise ConfigError(f"{d}: the files are not the results of one job: {text}; run certify again")
+    return None
 
 
 def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
@@ -581,6 +835,223 @@ def _verdict_rows(cert: dict, direct_section: bool = False) -> list[list[str]]:
     return rows
 
 
+# --------------------------------------------------------------------------- the verdicts, recomputed
+
+CERTIFIED = "certified"
+#: The unmet item that says a stored summary of certificate.json disagrees with its verdicts.
+CONSISTENT = "consistent certificate"
+
+
+def _combined(parts: dict) -> str:
+    """A conjunction's verdict from its parts (:func:`certificates.conditions.combine`)."""
+    verdicts = [p.get("verdict") for p in parts.values() if isinstance(p, dict)]
+    if verdicts and all(v == CERTIFIED for v in verdicts):
+        return CERTIFIED
+    return "refuted" if "refuted" in verdicts else "inconclusive"
+
+
+def _condition_doubt(name: str, c: dict, cert: dict, verdicts: dict) -> str | None:
+    """Why a condition stored as certified is not certified by its own data, or None."""
+    if c["verdict"] != CERTIFIED:
+        return None
+    subs = c.get("sub_conditions")
+    if subs:
+        parts = _combined(subs)
+        if parts != CERTIFIED:
+            return f"its parts give {parts}"
+    elif isinstance(c.get("sound"), dict) and "holds" in c["sound"] and c["sound"]["holds"] is not True:
+        return "its sound side does not hold"
+    if c.get("defect"):
+        return "it uses a constant the tripwire breached"
+    if name == "transient":
+        tr = cert.get("transient") or {}
+        runs = [r for r in tr.get("runs") or [] if isinstance(r, dict)]
+        unproven = [r.get("run") for r in runs if r.get("proven") is not True] + list(tr.get("unproven_runs") or [])
+        if unproven:
+            return f"transient.runs has unproven runs ({_fmt(sorted(set(map(str, unproven))))})"
+        if c.get("observed_outside_X"):
+            return "a simulated run leaves X"
+        route = c.get("route") if isinstance(c.get("route"), str) else "direct_invariance"
+        if verdicts.get(route) != CERTIFIED:
+            return f"the route it hands over to, {route}, is {verdicts.get(route, 'not in the certificate')}"
+    return None
+
+
+def _recomputed_defects(cert: dict) -> set[str]:
+    """The certified claims violated in simulation, from each claim's counts (or its own flag)."""
+    claims = (cert.get("simulation") or {}).get("claims") or {}
+    out = set()
+    for n, c in claims.items():
+        bad = c.get("certified_violated")
+        if c.get("defect") is True or (isinstance(bad, (int, float)) and not isinstance(bad, bool) and bad > 0):
+            out.add(n)
+    return out
+
+
+def _recomputed_breaches(cert: dict) -> dict[str, dict]:
+    """The constants whose sound side a witness beats (:func:`certificates.tripwire.breach`), from the constants."""
+    from certificates.tripwire import breach
+
+    out = {}
+    for name, k in cert["constants"].items():
+        s, e = _float_or_none(k.get("sound")), _float_or_none(k.get("empirical"))
+        if k.get("role") in ("upper", "lower") and s is not None and e is not None:
+            excess = breach(s, e, k["role"])
+            if excess is not None:
+                out[name] = {"role": k["role"], "sound": s, "empirical": e, "excess": excess}
+    return out
+
+
+def _recomputed_diverged(cert: dict, sim: dict | None, arrays: dict | None) -> dict[str, list]:
+    """Per controller, the diverged runs: those certificate.json or simulation.json name, and every run whose
+    saved state is not finite."""
+    out: dict[str, set] = {}
+    for name, runs in ((cert.get("simulation") or {}).get("diverged_runs") or {}).items():
+        out.setdefault(name, set()).update(runs if isinstance(runs, list) else [runs])
+    for name, c in ((sim or {}).get("controllers") or {}).items():
+        if isinstance(c.get("diverged_runs"), list) and c["diverged_runs"]:
+            out.setdefault(name, set()).update(c["diverged_runs"])
+    for name, arr in (arrays or {}).items():
+        x = np.asarray(arr.get("x", np.zeros((0, 1, 1))), dtype=float)
+        bad = [int(r) for r in np.flatnonzero(~np.all(np.isfinite(x.reshape(x.shape[0], -1)), axis=1))] if x.ndim >= 2 else []
+        if bad:
+            out.setdefault(name, set()).update(bad)
+    return {n: sorted(r, key=str) for n, r in out.items() if r}
+
+
+def _said(v) -> str:
+    """A stored value in a DEFECTS line (short)."""
+    text = json.dumps(v, default=str)
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+def assess(cert: dict, sim: dict | None = None, arrays: dict | None = None) -> dict:
+    """What the report says, recomputed from the verdicts and the data of the results, never from a stored summary.
+
+    The condition verdicts are the data (a conjunction's own verdict must follow from its parts, a leaf's from
+    its sound side, ``transient`` from its runs and its route; a stored ``certified`` that does not is taken
+    as not certified); the defects from the claims' counts, the tripwire breaches from the constants
+    (:func:`certificates.tripwire.breach`), the diverged runs from both files and the saved states. The
+    requirement ``require.spec`` is then judged again (:func:`deepmpc_verify.requirements.evaluate`), and so
+    is whether the guarantee holds (the transient certified, no defect, the requirement met). Every stored
+    summary that disagrees (``require.satisfied``, ``unmet``, ``conditions``, ``status``, ``all_certified``,
+    ``verdicts``, ``guarantee.holds``, ``simulation.defects``, ``tripwire.breaches``) is listed in
+    ``inconsistent``; any disagreement makes the requirement unmet (item :data:`CONSISTENT`), since the tool
+    never writes one.
+
+    Returns
+    -------
+    dict
+        ``{"verdicts": {name: verdict}, "conditions": {name: condition, the verdict recomputed},
+        "require": the recomputed requirement (None without ``require``), "safety": the same for ``safety``,
+        "holds": bool, "guarantee": the sentence to print, "inconsistent": [lines], "exit_code": 0 | 1 | None}``.
+    """
+    from .requirements import PAPER_CONDITIONS, evaluate
+
+    inconsistent: list[str] = []
+    stored = {n: c["verdict"] for n, c in cert["conditions"].items()}
+    verdicts = dict(stored)
+    conditions = {}
+    for _ in range(2):  # the transient's route may itself be downgraded first
+        for name, c in cert["conditions"].items():
+            why = _condition_doubt(name, {**c, "verdict": stored[name]}, cert, verdicts)
+            verdicts[name] = "inconclusive" if why else stored[name]
+    for name, c in cert["conditions"].items():
+        why = _condition_doubt(name, c, cert, verdicts)
+        if why:
+            inconsistent.append(f"conditions.{name} says certified, but {why}: taken as not certified")
+            reason = f"certificate.json says certified, but {why}"
+            c = {**c, "verdict": verdicts[name], "reason": f"{c['reason']}; {reason}" if c.get("reason") else reason}
+        conditions[name] = c
+    sim_part = cert.get("simulation") if isinstance(cert.get("simulation"), dict) else {}
+    defects = _recomputed_defects(cert)
+    stored_defects = set(map(str, sim_part.get("defects") or []))
+    if stored_defects != defects and "defects" in sim_part:
+        inconsistent.append(f"simulation.defects says {_said(sorted(stored_defects))}, but the claims' counts give "
+                            f"{_said(sorted(defects))}")
+    breaches = _recomputed_breaches(cert)
+    stored_breaches = (cert.get("tripwire") or {}).get("breaches") or {}
+    missed = sorted(set(breaches) - set(stored_breaches))
+    if missed:
+        inconsistent.append(f"tripwire.breaches misses {', '.join(missed)}: its sound side is beaten by its "
+                            "empirical value")
+    claims = {n: ({**c, "defect": True} if n in defects else c) for n, c in (sim_part.get("claims") or {}).items()}
+    sets = cert["sets"]
+    z = sets.get("Z") if isinstance(sets.get("Z"), dict) else {}
+    eff = {"conditions": {n: {**c, "verdict": verdicts[n]} for n, c in conditions.items()},
+           "sets": {"tightening": sets["tightening"],
+                    "Z": {"rpi_verification": z["rpi_verification"]} if isinstance(z.get("rpi_verification"), dict) else {}},
+           "simulation": {"defects": sorted(defects | stored_defects),
+                          "diverged_runs": _recomputed_diverged(cert, sim, arrays)},
+           "tripwire": {"breaches": {**stored_breaches, **breaches}}}
+    req = cert.get("require")
+    spec = req["spec"] if req else None
+    recomputed = evaluate(eff, spec) if req else None
+    safety = evaluate(eff, "safety")
+    if req:
+        for key in ("satisfied", "unmet", "conditions", "status"):
+            if key in req and req[key] != recomputed[key]:
+                inconsistent.append(f"require.{key} says {_said(req[key])}, but the verdicts give {_said(recomputed[key])}")
+    if "all_certified" in cert:
+        every = all(verdicts.get(n) == CERTIFIED for n in PAPER_CONDITIONS)
+        if cert["all_certified"] != every:
+            inconsistent.append(f"all_certified says {_said(cert['all_certified'])}, but the verdicts give {_said(every)}")
+    for name, v in (cert.get("verdicts") or {}).items():
+        if v != stored.get(name, v if name not in stored else None):
+            inconsistent.append(f"verdicts.{name} says {_said(v)}, but conditions.{name} is {_said(stored.get(name))}")
+    checks = [u for u in safety["unmet"] if u.split(": ", 1)[0] in ("no defect", "no tripwire breach", "no diverged run")]
+    transient = verdicts.get("transient")
+    holds = transient == CERTIFIED and not checks
+    g = cert.get("guarantee") if isinstance(cert.get("guarantee"), dict) else None
+    said_holds = transient == CERTIFIED and not (checks if req else [])  # safety.guarantee's rule
+    if g is not None and "holds" in g and g["holds"] is not said_holds:
+        inconsistent.append(f"guarantee.holds says {_said(g['holds'])}, but the verdicts give {_said(said_holds)}")
+    met = None
+    if recomputed is not None:
+        if inconsistent:
+            recomputed = {**recomputed, "satisfied": False,
+                          "unmet": recomputed["unmet"] + [f"{CONSISTENT}: {len(inconsistent)} stored "
+                                                          f"{'summary disagrees' if len(inconsistent) == 1 else 'summaries disagree'} "
+                                                          "with its verdicts"]}
+        met = recomputed["satisfied"]
+    # The sentence of guarantee: certificate.json's only when everything it rests on is recomputed true.
+    if holds and safety["satisfied"] and met is not False and not inconsistent and g is not None \
+            and g.get("holds") is True and isinstance(g.get("text"), str):
+        sentence = g["text"]
+    elif transient == CERTIFIED and checks:
+        sentence = ("No guarantee: the proofs hold, but the simulation found a defect, which voids them "
+                    f"({'; '.join(checks)}).")
+    elif transient is not None and transient != CERTIFIED:
+        why = conditions["transient"].get("reason") or f"the transient is {transient}"
+        sentence = f"No guarantee that the state stays in X for all t >= 0: {why}."
+    elif transient is None:
+        sentence = "No guarantee that the state stays in X for all t >= 0: the transient was not judged."
+    elif not safety["satisfied"]:
+        sentence = ("No guarantee that the state stays in X for all t >= 0: the safety requirement is not met ("
+                    + "; ".join(safety["unmet"]) + ").")
+    else:
+        unmet = (recomputed or {}).get("unmet") or [f"{CONSISTENT}: see DEFECTS"]
+        sentence = f"No guarantee stated: --require {spec or 'safety'} is not met ({'; '.join(unmet)})."
+    return {"verdicts": verdicts, "conditions": eff["conditions"], "require": recomputed, "safety": safety,
+            "holds": holds and not inconsistent, "guarantee": sentence, "inconsistent": inconsistent,
+            "claims": claims, "exit_code": None if met is None else (0 if met else 1)}
+
+
+def _assessed(cert: dict, sim: dict | None, arrays: dict | None) -> dict:
+    """``cert`` as the report shows it: its verdicts, requirement, claims' defects and guarantee recomputed by
+    :func:`assess`, and the disagreements for the DEFECTS block (``_inconsistent``)."""
+    a = assess(cert, sim, arrays)
+    out = {**cert, "conditions": a["conditions"], "verdicts": dict(a["verdicts"]), "_inconsistent": a["inconsistent"]}
+    if a["require"] is not None:
+        out["require"] = a["require"]
+    if isinstance(cert.get("simulation"), dict):
+        out["simulation"] = {**cert["simulation"], "claims": a["claims"]}
+    if cert.get("guarantee") is not None or "transient" in cert["conditions"]:
+        out["guarantee"] = {**(cert.get("guarantee") if isinstance(cert.get("guarantee"), dict) else {}),
+                            "text": a["guarantee"], "holds": a["holds"]}
+    return out
+
+
 # --------------------------------------------------------------------------- the headline and why
 
 #: What each route's relative margin measures the room of.
@@ -646,7 +1117,7 @@ def _condition_reason(name: str, cert: dict) -> str:
 
 def _defect_reasons(cert: dict) -> list[str]:
     req = cert.get("require") or {}
-    checks = ("no defect", "no tripwire breach", "no diverged run")
+    checks = ("no defect", "no tripwire breach", "no diverged run", CONSISTENT)
     return [f"{u.split(': ', 1)[1]} (see DEFECTS)" for u in req.get("unmet", []) if u.split(": ", 1)[0] in checks
             and ": " in u]
 
@@ -1109,8 +1580,10 @@ def _choices(cert: dict, sim: dict | None, run: dict | None) -> list[str]:
 
 
 def _defect_items(cert: dict) -> list[str]:
-    """Tripwire breaches (sound sides beaten by witnesses), then certified claims violated in simulation."""
-    out = []
+    """Stored summaries of certificate.json that its verdicts contradict, tripwire breaches (sound sides beaten
+    by witnesses), then certified claims violated in simulation."""
+    out = [f"certificate.json contradicts itself: {line} (the report follows the verdicts)"
+           for line in cert.get("_inconsistent", [])]
     for name, b in cert.get("tripwire", {}).get("breaches", {}).items():
         rel = "below" if b["role"] == "upper" else "above"
         where = f" (witness at x = {_fmt(b['witness']['x'])})" if "witness" in b else ""
@@ -1121,7 +1594,7 @@ def _defect_items(cert: dict) -> list[str]:
         if c.get("defect"):
             bad = c.get("certified_violated", c["violated"])
             out.append(f"{n}: {c['statement']}: certified, but violated {bad} times in simulation, worst slack "
-                       f"{_fmt(c['min_slack'])} at {c['worst']}")
+                       f"{_fmt(c['min_slack'])} at {_fmt(c.get('worst'))}")
     return out
 
 
@@ -1170,6 +1643,8 @@ def _section(title: str, *blocks) -> list[tuple]:
 def _top_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[tuple]:
     """The headline area: the verdict and its exit code, why and what would move it, then the summary."""
     out = [("h1", f"Design report: {cert['name']}"), ("p", _headline(cert))]
+    if cert.get("_provenance"):
+        out.append(("p", cert["_provenance"]))
     out += [("p", line) for line in _why_lines(cert, frontier)]
     if cert.get("guarantee"):
         out.append(("p", f"**Guarantee**: {cert['guarantee']['text']}"))
@@ -1393,7 +1868,8 @@ def _table_blocks(cert: dict, sim: dict | None, arrays: dict | None = None) -> l
 def report_blocks(res: dict, figs: dict[str, Path]) -> list[tuple]:
     """The report as blocks (``("h1"|"h2"|"p", text)``, ``("ul", items)``, ``("table", header, rows, opts)``,
     ``("defects", items)``, ``("img", title, path)``), rendered by :func:`markdown` and :func:`html_report`."""
-    cert, sim, run, frontier = res["cert"], res["sim"], res["run"], res.get("frontier")
+    sim, run, frontier = res["sim"], res["run"], res.get("frontier")
+    cert = {**_assessed(res["cert"], sim, res.get("arrays")), "_provenance": res.get("provenance")}
     out = _top_blocks(cert, sim, frontier) + _route_blocks(cert, sim, frontier) + _table_blocks(cert, sim, res.get("arrays"))
     out += _training_blocks(run, figs)
     for key, title in FIGURES:
@@ -1515,15 +1991,19 @@ def html_report(res: dict, figs: dict[str, Path]) -> str:
     return "\n".join(parts)
 
 
-def render(directory: Path) -> tuple[Path, Path]:
+def render(directory: Path, *, res: dict | None = None, provenance: str | None = None) -> tuple[Path, Path]:
     """Draw the figures and write ``report.md`` and ``report.html`` from the files of ``directory``.
 
-    Everything is drawn in a temporary folder first, so a failure leaves the folder as it was.
+    Everything is drawn in a temporary folder first, so a failure leaves the folder as it was. No manifest
+    check: ``certify`` calls it after writing its files and before it writes ``manifest.json``;
+    ``report DIR`` goes through :func:`rerender`, which checks. ``res`` (:func:`load_results` of
+    ``directory``) spares a second read; ``provenance`` is a line the report prints under its headline.
     """
     d = Path(directory)
-    res = load_results(d)
+    res = load_results(d) if res is None else res
     if res["cert"] is None:
         raise ConfigError(f"{directory}: no certificate.json (run certify first)")
+    res = {**res, "provenance": provenance}
     with tempfile.TemporaryDirectory(prefix=".report-", dir=d) as tmp:
         figs = make_report_figures(res, Path(tmp))
         md_text, html_text = markdown(res, figs), html_report(res, figs)
@@ -1539,9 +2019,17 @@ _RENDER_ERRORS = (KeyError, TypeError, ValueError, IndexError, AttributeError, Z
 
 
 def rerender(directory: Path) -> None:
-    """``deepmpc-verify report DIR``: :func:`render`, with a damaged folder a ``ConfigError`` naming its files."""
+    """``deepmpc-verify report DIR``: the files read (:func:`load_results`), checked to be one job's
+    (:func:`check_generation`: a mixed folder, or one without a manifest whose files cannot be tied together,
+    is refused), then :func:`render`. Every refusal is a ``ConfigError`` naming its files (exit 2). The
+    manifest is not touched: it records the data files, not the report."""
+    d = Path(directory)
     try:
-        render(directory)
+        res = load_results(d)
+        if res["cert"] is None:
+            raise ConfigError(f"{directory}: no certificate.json (run certify first)")
+        note = check_generation(d, res)
+        render(d, res=res, provenance=note)
     except ConfigError:
         raise
     except _RENDER_ERRORS as exc:
