@@ -5,18 +5,25 @@ text (cached per process), builds the controller for that run and
 simulates it. Results depend only on ``(config, controller, run)``, so any
 executor (in-process, local processes, a Dask cluster) gives the same
 trajectories.
+
+Finished runs and the proof kept for a resume are checked against the job
+and their checksums before any reuse, and anything else is recomputed
+(:class:`RunCache`).
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
+import math
 import os
 import signal
 import sys
 import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -24,7 +31,7 @@ import numpy as np
 
 from controller.closed_loop import Trajectory, simulate
 
-from .build import Plan, make_controller, make_plan, make_uncertainty, run_seeds
+from .build import Plan, make_controller, make_plan, make_uncertainty, network_spec, run_seeds
 from .config import ConfigError, load_config_text
 
 
@@ -32,6 +39,14 @@ from .config import ConfigError, load_config_text
 class Task:
     controller: str
     run: int
+
+
+def _shown(text: object) -> str:
+    """``text`` on one line: control and line-breaking characters escaped (paths and addresses in notes)."""
+    s = str(text)
+    if s.isprintable():
+        return s
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in s)
 
 
 _PLANS: dict[tuple[str, tuple[str, ...]], Plan] = {}
@@ -457,60 +472,539 @@ class _Runner:
         return run_task(self.text, self.controllers, task, self.trainer_mode)
 
 
-class RunCache:
-    """Finished runs saved in ``folder`` (``.npz`` and ``.json``, no pickle), keyed by config hash.
+#: The envelope of a saved run's ``.json`` and of the saved proof (``.runs/<key>.proof.json``).
+RUN_SCHEMA = "deepmpc-verify/saved-run/v2"
+PROOF_SCHEMA = "deepmpc-verify/saved-proof/v2"
+#: The metadata of a saved run (its ``.json`` payload); the arrays are in its ``.npz``.
+_INFO_FIELDS = ("events", "qp_fallbacks", "diverged_at", "run_s", "episodes", "episode_rms_tracking", "diagnostics_s")
+#: Where a loaded run's state may be, at most (the closed loop's divergence limit).
+_STATE_LIMIT = 1e9
 
-    An interrupted job rerun with the same output folder loads these
-    instead of recomputing them; the results are the same because every
-    run is a function of ``(config, controller, run)``.
+
+def canonical_json(obj, allow_nan: bool = False) -> bytes:
+    """The bytes a checksum is taken over: compact JSON, sorted keys, ASCII."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=allow_nan).encode()
+
+
+def sha256_hex(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+@dataclass(frozen=True)
+class CacheIdentity:
+    """What a saved run or proof is reused for: the config's hash, the job's controllers and the code's fingerprint.
+
+    :attr:`key` hashes the three (the file names carry its first 16
+    characters); a saved entry holds all four, and each is compared on its
+    own before reuse, so a notice can say which one differs.
     """
 
-    def __init__(self, folder: Path, key: str) -> None:
+    config_sha256: str | None
+    controllers: tuple[str, ...]
+    code: str | None
+
+    @property
+    def key(self) -> str:
+        return hashlib.sha256(f"{self.config_sha256}|{','.join(self.controllers)}|{self.code}".encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class RunShape:
+    """The shape every saved run of a config must have (``Trajectory``'s arrays, ``controller/closed_loop.py``).
+
+    ``steps`` T, ``states`` d, ``inputs`` m, ``horizon`` N, ``episodes`` and,
+    per controller, ``features`` (the length of ``phi``: ``n_L + 1``, 1 for tube MPC).
+    """
+
+    steps: int
+    states: int
+    inputs: int
+    horizon: int
+    episodes: int
+    features: dict = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, cfg, controllers) -> "RunShape":
+        return cls(steps=int(cfg.simulation.steps), states=len(cfg.system.states), inputs=len(cfg.system.inputs),
+                   horizon=int(cfg.mpc.horizon), episodes=int(cfg.simulation.episodes),
+                   features={c: 1 if c == "tube" else int(network_spec(cfg, c)[0][-1]) + 1 for c in controllers})
+
+    def npz_bytes(self, controller: str) -> int:
+        """A bound on a saved run's ``.npz`` (its arrays uncompressed, plus the archive's overhead)."""
+        T, d, m, N = self.steps, self.states, self.inputs, self.horizon
+        k = self.features.get(controller, 1)
+        values = (T + 1) * d + 7 * T * m + 3 * T * d + 2 * T + T * N * m + T * k
+        return 8 * values + 64 * 1024
+
+
+class _Unusable(Exception):
+    """A saved entry that is not used: ``reason`` for the notice, ``path`` the file at fault; ``mismatch``: it is
+    intact but of another job or edited (the notice says "does not match this job"), else damaged ("is damaged")."""
+
+    def __init__(self, reason: str, path: Path | None = None, mismatch: bool = False) -> None:
+        super().__init__(reason)
+        self.reason, self.path, self.mismatch = reason, path, mismatch
+
+
+def check_cache_folder(folder: Path) -> None:
+    """Refuse a folder of saved runs (``--out``'s ``.runs``) that cannot be listed or written, before any work.
+
+    Absent is fine (it is created when the first run is saved). Raises a
+    one-line :class:`ConfigError` naming the folder: not a folder, a dangling
+    link, cannot be read (listed) or written (a probe file cannot be created
+    and removed). The CLI exits 2 with it.
+    """
+    import tempfile
+
+    folder = Path(folder)
+    shown = _shown(folder)
+    try:
+        if not os.path.lexists(folder):
+            return
+        if not os.path.isdir(folder):
+            if os.path.islink(folder) and not os.path.exists(folder):
+                raise ConfigError(f"{shown} is a symbolic link to nothing (dangling); finished runs are kept there")
+            raise ConfigError(f"{shown} is not a folder; finished runs are kept there")
+    except OSError as exc:
+        raise ConfigError(f"{shown}: cannot access the folder of saved runs ({exc.strerror or type(exc).__name__})") from None
+    try:
+        os.listdir(folder)
+    except OSError as exc:
+        raise ConfigError(f"{shown}: cannot read the folder of saved runs ({exc.strerror or type(exc).__name__}); "
+                          "fix its permissions or remove it") from None
+    try:
+        fd, name = tempfile.mkstemp(prefix=".deepmpc-verify-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise ConfigError(f"{shown}: cannot write in the folder of saved runs ({exc.strerror or type(exc).__name__}); "
+                          "fix its permissions or remove it") from None
+
+
+def _remove(path: Path) -> None:
+    """Delete a cache entry of any kind (a file, a link, a FIFO; a folder in its place with what it holds)."""
+    import shutil
+
+    try:
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            os.unlink(path)
+    except FileNotFoundError:
+        pass
+    except OSError:
+        pass  # left as it is: the rewrite of the entry replaces it, or the entry is recomputed again next time
+
+
+def _read_cache_file(path: Path, limit: int) -> bytes:
+    """The bytes of a cache file by :func:`~deepmpc_verify.output.read_guarded` (no read can hang or exhaust memory)."""
+    from .output import read_guarded
+
+    try:
+        return read_guarded(path, limit)
+    except ConfigError as exc:
+        text = str(exc)
+        prefix = f"{path}: "
+        raise _Unusable(text[len(prefix):] if text.startswith(prefix) else text, path) from None
+
+
+def _read_envelope(path: Path, schema: str, limit: int) -> dict:
+    from .output import MAX_JSON_BYTES
+
+    data = _read_cache_file(path, min(limit, MAX_JSON_BYTES))
+    try:
+        env = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise _Unusable("not UTF-8 text", path) from None
+    except json.JSONDecodeError as exc:
+        raise _Unusable(f"not valid JSON: {exc.msg} at line {exc.lineno}", path) from None
+    except RecursionError:
+        raise _Unusable("not valid JSON: nested too deeply", path) from None
+    if not isinstance(env, dict) or "payload" not in env:
+        raise _Unusable("not a saved entry of this tool (no envelope)", path, mismatch=True)
+    if env.get("schema") != schema:
+        raise _Unusable(f"saved in another format ({_shown(str(env.get('schema')))[:60]}, expected {schema})", path,
+                        mismatch=True)
+    return env
+
+
+def _check_identity(env: dict, identity: CacheIdentity, path: Path) -> None:
+    """Each part of the key compared on its own (the notice names which differs), then the key itself."""
+    if env.get("config_sha256") != identity.config_sha256:
+        raise _Unusable("saved for another config: config hash differs", path, mismatch=True)
+    saved = env.get("controllers")
+    if not (isinstance(saved, list) and saved == list(identity.controllers)):
+        what = ",".join(map(str, saved)) if isinstance(saved, list) else _shown(saved)[:60]
+        raise _Unusable(f"saved for controllers {what}, this job runs {','.join(identity.controllers)}", path,
+                        mismatch=True)
+    if env.get("code") != identity.code:
+        raise _Unusable("saved by other code: code fingerprint differs", path, mismatch=True)
+    if env.get("key") != identity.key:
+        raise _Unusable("cache key differs", path, mismatch=True)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _load_arrays(data: bytes, path: Path, limit: int) -> dict[str, np.ndarray]:
+    """The arrays of a saved run's ``.npz`` bytes: exactly the trajectory's fields, float64, nothing pickled."""
+    import zipfile
+    import zlib
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            if not hasattr(npz, "files"):
+                raise _Unusable("not an npz archive (a single array)", path)
+            names = list(npz.files)
+            if sorted(names) != sorted(_ARRAY_FIELDS):
+                missing = [f for f in _ARRAY_FIELDS if f not in names]
+                extra = [n for n in names if n not in _ARRAY_FIELDS]
+                raise _Unusable("arrays " + "; ".join(p for p in (
+                    f"missing {', '.join(missing)}" if missing else "",
+                    f"not of a run: {_shown(', '.join(extra))[:80]}" if extra else "") if p), path)
+            inflated = sum(info.file_size for info in npz.zip.infolist())
+            if inflated > limit:
+                raise _Unusable(f"its arrays hold {inflated} bytes, more than a run of this config ({limit})", path)
+            arrays = {}
+            for name in _ARRAY_FIELDS:
+                arr = npz[name]
+                if arr.dtype != np.float64:
+                    raise _Unusable(f"{name} holds {arr.dtype} values, not float64", path)
+                arrays[name] = arr
+            return arrays
+    except _Unusable:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, TypeError, AttributeError,
+            NotImplementedError, RuntimeError) as exc:
+        raise _Unusable(f"damaged arrays ({type(exc).__name__}: {' '.join(str(exc).split())[:120]})", path) from None
+
+
+def _validated_run(info, arrays: dict[str, np.ndarray], shape: RunShape | None, controller: str, path: Path) -> Trajectory:
+    """A loaded run as a ``Trajectory``, every field checked (names, dtypes, shapes, ranges); else :class:`_Unusable`."""
+
+    def bad(text: str) -> _Unusable:
+        return _Unusable(text, path)
+
+    if not isinstance(info, dict) or sorted(info) != sorted(_INFO_FIELDS):
+        keys = sorted(info) if isinstance(info, dict) else type(info).__name__
+        raise bad(f"its metadata has the fields {_shown(keys)[:120]}, expected {', '.join(_INFO_FIELDS)}")
+    x, u = arrays["x"], arrays["u"]
+    if x.ndim != 2 or u.ndim != 2 or x.shape[0] < 2:
+        raise bad(f"x has shape {x.shape} and u {u.shape}, expected (T + 1, d) and (T, m)")
+    T, d, m = x.shape[0] - 1, x.shape[1], u.shape[1]
+    N = arrays["mpc_inputs"].shape[1] if arrays["mpc_inputs"].ndim == 3 else -1
+    k = arrays["phi"].shape[1] if arrays["phi"].ndim == 2 else -1
+    if shape is not None:
+        want = {"steps": (T, shape.steps), "states": (d, shape.states), "inputs": (m, shape.inputs),
+                "horizon": (N, shape.horizon), "features": (k, shape.features.get(controller, k))}
+        for what, (have, expected) in want.items():
+            if have != expected:
+                raise bad(f"its arrays have {what} {have}, the config {expected} "
+                          f"(x {x.shape}, u {u.shape}, mpc_inputs {arrays['mpc_inputs'].shape}, phi {arrays['phi'].shape})")
+    expected_shapes = {"x": (T + 1, d), "u": (T, m), "u_a": (T, m), "u_m": (T, m), "h": (T, m), "h_det": (T, m),
+                       "x_ref": (T, d), "u_ref": (T, m), "V": (T,), "K_norms": (T, m), "predicted_next": (T, d),
+                       "terminal": (T, d), "mpc_inputs": (T, N, m), "phi": (T, k), "step_us": (T,)}
+    for name, want_shape in expected_shapes.items():
+        if arrays[name].shape != want_shape:
+            raise bad(f"{name} has shape {arrays[name].shape}, expected {want_shape}")
+    dv = info["diverged_at"]
+    if dv is not None and not (_is_int(dv) and 1 <= dv <= T):
+        raise bad(f"diverged_at is {_shown(repr(dv))[:40]}, not null or a step from 1 to {T}")
+    # Finite where the closed loop writes numbers: every row of a run that did not diverge; before the divergence
+    # of one that did (the state up to the last finite one, the other series up to the step before).
+    rows_x, rows = (T + 1, T) if dv is None else (dv, dv - 1)
+    for name in ("x_ref", "u_ref", "step_us"):
+        if not np.isfinite(arrays[name]).all():
+            raise bad(f"{name} holds values that are not finite")
+    if (arrays["step_us"] < 0).any():
+        raise bad("step_us holds negative times")
+    if not (np.isfinite(x[:rows_x]).all() and (np.abs(x[:rows_x]) < _STATE_LIMIT).all()):
+        raise bad("x holds values that are not finite (or beyond the divergence limit) in a run that "
+                  + ("did not diverge" if dv is None else f"diverged only at step {dv}"))
+    series = ("u", "u_a", "u_m", "h", "h_det", "K_norms", "mpc_inputs", "phi")
+    series += ("V", "predicted_next", "terminal") if dv is None else ()
+    for name in series:
+        if not np.isfinite(arrays[name][:rows]).all():
+            raise bad(f"{name} holds values that are not finite in a run that "
+                      + ("did not diverge" if dv is None else f"diverged only at step {dv}"))
+    if (arrays["K_norms"][:rows] < 0).any():
+        raise bad("K_norms holds negative norms")
+    episodes = info["episodes"]
+    most = shape.episodes if shape is not None else None
+    if not (_is_int(episodes) and episodes >= 1 and (most is None or episodes <= most)):
+        raise bad(f"episodes is {_shown(repr(episodes))[:40]}, not an episode count" + (f" from 1 to {most}" if most else ""))
+    if dv is None and most is not None and episodes != most:
+        raise bad(f"episodes is {episodes} in a run that did not diverge, the config has {most}")
+    rms = info["episode_rms_tracking"]
+    if not (isinstance(rms, list) and len(rms) == episodes):
+        raise bad(f"episode_rms_tracking is not a list of {episodes} value{'s' if episodes != 1 else ''}")
+    for i, v in enumerate(rms):
+        last_diverged = dv is not None and i == episodes - 1
+        if last_diverged and v is not None:
+            raise bad("episode_rms_tracking has a value for the episode that diverged")
+        if not last_diverged and not (_is_number(v) and v >= 0):
+            raise bad(f"episode_rms_tracking[{i}] is {_shown(repr(v))[:40]}, not a finite RMS")
+    if not (_is_int(info["qp_fallbacks"]) and info["qp_fallbacks"] >= 0):
+        raise bad(f"qp_fallbacks is {_shown(repr(info['qp_fallbacks']))[:40]}, not a count")
+    for name in ("run_s", "diagnostics_s"):
+        v = info[name]
+        if v is not None and not (_is_number(v) and v >= 0):
+            raise bad(f"{name} is {_shown(repr(v))[:40]}, not null or a finite number of seconds")
+    _check_events(info["events"], episodes, bad)
+    return Trajectory(**arrays, events=info["events"], qp_fallbacks=info["qp_fallbacks"], diverged_at=dv,
+                      run_s=info["run_s"], episodes=episodes,
+                      episode_rms_tracking=[float("inf") if v is None else float(v) for v in rms],
+                      diagnostics_s=info["diagnostics_s"])
+
+
+def _check_events(events, episodes: int, bad) -> None:
+    """The retraining events: a list of dicts with the fields of ``TrainingEvent.to_dict`` (and ``episode``)."""
+    from controller.trainer import TrainingEvent
+
+    counts = {"t_start", "t_applied", "epochs", "n_train", "n_held", "episode"}
+    allowed = set(TrainingEvent.FIELDS) | {"episode"}
+    if not isinstance(events, list):
+        raise bad(f"events is a {type(events).__name__}, not a list")
+    for i, e in enumerate(events):
+        if not isinstance(e, dict):
+            raise bad(f"events[{i}] is a {type(e).__name__}, not an object")
+        extra = sorted(set(e) - allowed)
+        if extra or "t_start" not in e or "status" not in e:
+            raise bad(f"events[{i}] has the fields {_shown(sorted(e))[:120]}, not those of a retraining")
+        if not isinstance(e["status"], str):
+            raise bad(f"events[{i}].status is not a string")
+        for name, v in e.items():
+            if name == "status" or (v is None and name != "t_start"):
+                continue
+            if name in counts:
+                if not (_is_int(v) and v >= 0):
+                    raise bad(f"events[{i}].{name} is {_shown(repr(v))[:40]}, not a count")
+            elif not _is_number(v):
+                raise bad(f"events[{i}].{name} is {_shown(repr(v))[:40]}, not null or a finite number")
+        if e.get("episode") is not None and e["episode"] >= episodes:
+            raise bad(f"events[{i}].episode is {e['episode']}, the run has {episodes} episodes")
+
+
+class RunCache:
+    """Finished runs (and the proof) saved in ``folder`` for a resume, keyed by the job; never trusted unchecked.
+
+    A run is two files, ``<key>-<controller>-<run>.npz`` (its arrays, no
+    pickle) and ``.json``, written in that order (each atomically): an
+    envelope ``{"schema", "key", "config_sha256", "controllers", "code",
+    "controller", "run", "npz_sha256", "sha256", "payload"}`` whose
+    ``payload`` is the run's metadata, ``sha256`` the SHA-256 of the
+    payload's canonical JSON (:func:`canonical_json`) and ``npz_sha256`` the
+    SHA-256 of the ``.npz`` bytes. The proof is ``<key>.proof.json``, the
+    same envelope around ``Proof.to_dict()`` (without ``controller``, ``run``,
+    ``npz_sha256``).
+
+    Before an entry is reused it is read by
+    :func:`~deepmpc_verify.output.read_guarded` (regular files only, never
+    blocking, size-capped: a FIFO or ``/dev/zero`` is refused, not read);
+    the envelope's config hash, controllers and code fingerprint are
+    compared each with this job's (the notice says which differs), then the
+    key, the checksums, and for a run every field against the config's
+    shape (:func:`_validated_run`). Anything that does not pass gets one
+    line through ``note`` (``note: PATH: saved run deep 3 does not match
+    this job (content checksum differs): recomputed``), is deleted, and is
+    recomputed; it is never used and never fails a later rerun.
+
+    The checksums catch damage and edits; they are no signature: someone
+    who rewrites an entry and its checksums is not detected.
+    """
+
+    def __init__(self, folder: Path, key: str, identity: CacheIdentity | None = None, shape: RunShape | None = None,
+                 note: Callable[[str], None] | None = None) -> None:
         self.folder = Path(folder)
+        self.identity = identity if identity is not None else CacheIdentity(None, (), None)
+        self.full_key = identity.key if identity is not None else key
         self.key = key[:16]
+        self.shape = shape
+        self.note = note or (lambda text: None)
+        self._loaded: dict[Task, Trajectory] = {}
+        self._put_failed = False
+
+    def _identity(self, path: Path, env: dict) -> None:
+        if self.identity.controllers or self.identity.config_sha256 is not None or self.identity.code is not None:
+            _check_identity(env, self.identity, path)
+        elif env.get("key") != self.full_key:
+            raise _Unusable("cache key differs", path, mismatch=True)
+
+    def _envelope(self) -> dict:
+        return {"key": self.full_key, "config_sha256": self.identity.config_sha256,
+                "controllers": list(self.identity.controllers), "code": self.identity.code}
+
+    # ----------------------------------------------------------------- runs
 
     def _stem(self, task: Task) -> Path:
         return self.folder / f"{self.key}-{task.controller}-{task.run}"
 
-    def get(self, task: Task) -> Trajectory | None:
+    def _paths(self, task: Task) -> tuple[Path, Path]:
         stem = self._stem(task)
-        npz, meta = stem.with_suffix(".npz"), stem.with_suffix(".json")
-        if not (npz.exists() and meta.exists()):
+        return stem.with_suffix(".json"), stem.with_suffix(".npz")
+
+    def get(self, task: Task) -> Trajectory | None:
+        """The saved run of ``task`` if it passes every check, else None (a bad entry noted and deleted)."""
+        if task in self._loaded:
+            return self._loaded.pop(task)
+        return self._load(task)
+
+    def _load(self, task: Task) -> Trajectory | None:
+        meta, npz = self._paths(task)
+        has_meta, has_npz = os.path.lexists(meta), os.path.lexists(npz)
+        if not has_meta:
+            if has_npz:
+                _remove(npz)  # an interrupted save (the .npz is written first, the .json last): nothing to say
             return None
         try:
-            info = json.loads(meta.read_text())
-            # Diverged episodes (an infinite tracking error) are saved as null.
-            info["episode_rms_tracking"] = [float("inf") if v is None else float(v)
-                                            for v in info.get("episode_rms_tracking", [])]
-            with np.load(npz, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-            return Trajectory(**arrays, **info)
-        except (OSError, ValueError, TypeError, KeyError):
-            return None  # a damaged file: recompute the run
+            return self._checked(task, meta, npz, has_npz)
+        except _Unusable as bad:
+            what = "does not match this job" if bad.mismatch else "is damaged"
+            self.note(f"note: {_shown(bad.path or meta)}: saved run {_shown(task.controller)} {task.run} {what} "
+                      f"({_shown(bad.reason)}): recomputed")
+            _remove(meta)
+            _remove(npz)
+            return None
+
+    def _checked(self, task: Task, meta: Path, npz: Path, has_npz: bool) -> Trajectory:
+        from .output import MAX_JSON_BYTES, MAX_NPZ_BYTES
+
+        env = _read_envelope(meta, RUN_SCHEMA, MAX_JSON_BYTES)
+        self._identity(meta, env)
+        if env.get("controller") != task.controller or env.get("run") != task.run:
+            raise _Unusable(f"it holds run {_shown(env.get('controller'))[:40]} {_shown(env.get('run'))[:20]}", meta,
+                            mismatch=True)
+        payload = env["payload"]
+        try:
+            digest = sha256_hex(canonical_json(payload))
+        except (TypeError, ValueError):
+            digest = None
+        if digest is None or env.get("sha256") != digest:
+            raise _Unusable("content checksum differs", meta, mismatch=True)
+        if not has_npz:
+            raise _Unusable("its arrays are missing", npz)
+        limit = MAX_NPZ_BYTES if self.shape is None else min(MAX_NPZ_BYTES, 2 * self.shape.npz_bytes(task.controller))
+        data = _read_cache_file(npz, limit)
+        if env.get("npz_sha256") != sha256_hex(data):
+            raise _Unusable("content checksum of the arrays differs", npz, mismatch=True)
+        inflated = MAX_NPZ_BYTES if self.shape is None else self.shape.npz_bytes(task.controller)
+        arrays = _load_arrays(data, npz, inflated)
+        return _validated_run(payload, arrays, self.shape, task.controller, npz)
 
     def put(self, task: Task, tr: Trajectory) -> None:
-        from .output import write_json, write_npz
+        """Save a finished run (the ``.npz``, then the ``.json`` envelope); a failure to save is noted once, not fatal."""
+        from certificates.jsonable import jsonable
 
-        stem = self._stem(task)
-        arrays = {f: getattr(tr, f) for f in _ARRAY_FIELDS}
-        write_npz(stem.with_suffix(".npz"), arrays)
-        write_json(stem.with_suffix(".json"), {"events": tr.events, "qp_fallbacks": tr.qp_fallbacks, "diverged_at": tr.diverged_at,
-                                                "run_s": tr.run_s, "episodes": tr.episodes,
-                                                "episode_rms_tracking": tr.episode_rms_tracking,
-                                                "diagnostics_s": tr.diagnostics_s})
+        from .output import dumps, write_bytes
+
+        meta, npz = self._paths(task)
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **{f: np.asarray(getattr(tr, f), dtype=np.float64) for f in _ARRAY_FIELDS})
+        data = buf.getvalue()
+        payload = jsonable({"events": tr.events, "qp_fallbacks": tr.qp_fallbacks, "diverged_at": tr.diverged_at,
+                            "run_s": tr.run_s, "episodes": tr.episodes,
+                            "episode_rms_tracking": tr.episode_rms_tracking, "diagnostics_s": tr.diagnostics_s})
+        env = {"schema": RUN_SCHEMA, **self._envelope(), "controller": task.controller, "run": task.run,
+               "npz_sha256": sha256_hex(data), "sha256": sha256_hex(canonical_json(payload)), "payload": payload}
+        try:
+            write_bytes(npz, data)
+            write_bytes(meta, dumps(env).encode())
+        except OSError as exc:
+            if not self._put_failed:
+                self._put_failed = True
+                self.note(f"note: {_shown(self.folder)}: cannot save finished runs ({exc.strerror or type(exc).__name__}); "
+                          "the job goes on, but an interruption would lose them")
 
     def saved(self, controllers: list[str], runs: int) -> int:
-        """How many of these runs are saved (both files present)."""
-        return sum(1 for c in controllers for r in range(runs)
-                   if self._stem(Task(c, r)).with_suffix(".npz").exists() and self._stem(Task(c, r)).with_suffix(".json").exists())
+        """How many of these runs are saved and pass every check (each is loaded now; a bad one is noted and deleted)."""
+        n = 0
+        for c in controllers:
+            for r in range(runs):
+                task = Task(c, r)
+                if task in self._loaded:
+                    n += 1
+                    continue
+                tr = self._load(task)
+                if tr is not None:
+                    self._loaded[task] = tr
+                    n += 1
+        return n
 
     def count(self) -> int:
-        return len(list(self.folder.glob(f"{self.key}-*.json"))) if self.folder.exists() else 0
+        """Saved runs of this key in the folder (``.json`` files)."""
+        try:
+            return len(list(self.folder.glob(f"{self.key}-*.json"))) if self.folder.is_dir() else 0
+        except OSError:
+            return 0
+
+    # ----------------------------------------------------------------- the proof
+
+    @property
+    def proof_path(self) -> Path:
+        return self.folder / f"{self.key}.proof.json"
+
+    def get_proof(self, header: dict | None = None) -> dict | None:
+        """The saved proof's payload (``Proof.to_dict()``) if it passes every check, else None (noted and deleted).
+
+        ``header``: fields the payload's own ``header`` must have (the config's
+        hash, the certified controller).
+        """
+        from .output import MAX_JSON_BYTES
+
+        path = self.proof_path
+        if not os.path.lexists(path):
+            return None
+        try:
+            env = _read_envelope(path, PROOF_SCHEMA, MAX_JSON_BYTES)
+            self._identity(path, env)
+            payload = env["payload"]
+            try:
+                digest = sha256_hex(canonical_json(payload, allow_nan=True))
+            except (TypeError, ValueError):
+                digest = None
+            if digest is None or env.get("sha256") != digest:
+                raise _Unusable("content checksum differs", path, mismatch=True)
+            saved = payload.get("header") if isinstance(payload, dict) else None
+            if not isinstance(saved, dict):
+                raise _Unusable("not a proof (no header)", path)
+            for name, want in (header or {}).items():
+                if saved.get(name) != want:
+                    what = {"config_sha256": "config: its header's config hash differs",
+                            "controller": f"controller: its header names {_shown(saved.get(name))[:40]}"}.get(name, name)
+                    raise _Unusable(f"a proof of another {what}", path, mismatch=True)
+            return payload
+        except _Unusable as bad:
+            self.reject_proof(bad.reason, bad.mismatch)
+            return None
+
+    def reject_proof(self, reason: str, mismatch: bool = False) -> None:
+        """Note that the saved proof is not used, and delete it."""
+        what = "does not match this job" if mismatch else "is damaged"
+        self.note(f"note: {_shown(self.proof_path)}: the saved proof {what} ({_shown(reason)}): proved again")
+        _remove(self.proof_path)
+
+    def put_proof(self, payload: dict) -> None:
+        """Save the proof (``Proof.to_dict()``) in its envelope; a failure to save is noted, not fatal."""
+        from .output import write_bytes
+
+        env = {"schema": PROOF_SCHEMA, **self._envelope(), "sha256": sha256_hex(canonical_json(payload, allow_nan=True)),
+               "payload": payload}
+        try:
+            write_bytes(self.proof_path, json.dumps(env, sort_keys=True, allow_nan=True).encode())
+        except OSError as exc:
+            self.note(f"note: {_shown(self.folder)}: cannot save the proof ({exc.strerror or type(exc).__name__}); "
+                      "the job goes on, but a rerun would prove again")
 
     def clear(self) -> None:
-        if self.folder.exists():
-            for p in [*self.folder.glob(f"{self.key}-*"), self.folder / f"{self.key}.proof.json"]:
-                p.unlink(missing_ok=True)
+        """Remove this job's runs, its proof and any temporary file of an interrupted save; the folder if empty."""
+        if self.folder.is_dir():
+            for p in [*self.folder.glob(f"{self.key}-*"), *self.folder.glob(f".{self.key}*.tmp"), self.proof_path]:
+                _remove(p)
             try:
                 self.folder.rmdir()
             except OSError:

@@ -304,7 +304,7 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
     if not plan.text:  # a plan made without the design stage: the workers rebuild it from the config's YAML
         plan.text = config_text(plan.cfg)
     reporter = reporter or Reporter()
-    cache = run_cache(Path(resume), plan.cfg, names) if resume is not None else None
+    cache = run_cache(Path(resume), plan.cfg, names, reporter) if resume is not None else None
     executor = make_executor(workers) if scheduler is None else _dask_executor(scheduler)
 
     def saved() -> str:
@@ -317,7 +317,7 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
             if hasattr(executor, "connect"):  # a Dask scheduler: a bad address fails here, before any progress
                 executor.connect()
             total = n_runs * len(names)
-            kept = cache.saved(names, n_runs) if cache is not None else 0
+            kept = cache.saved(names, n_runs) if cache is not None else 0  # each saved run checked (and noted) now
             if kept:
                 reporter.note(f"resuming: {kept} of {total} runs are saved in {cache.folder}")
             with reporter.runs(label, total, expected_trainings(plan.cfg, names, n_runs)) as tick:
@@ -627,29 +627,54 @@ def _judged(plan: Plan, proof: Proof, require: str = "safety") -> Certificate:
 
 
 def _prove_or_resume(plan: Plan, cache, reporter: Reporter | None = None) -> tuple[Certificate, bool]:
-    """The proof of an interrupted job with the same config when it is saved, else a new one (saved)."""
-    path = cache.folder / f"{cache.key}.proof.json" if cache is not None else None
-    if path is not None and path.exists():
-        try:
-            proof = Proof.from_dict(json.loads(path.read_text()))
-            (reporter or Reporter()).note(f"resuming: the proof saved in {cache.folder} is used (not proved again)")
-            return _judged(plan, proof), True
-        except (OSError, ValueError, TypeError, KeyError):
-            pass  # a damaged file: prove again
-    proved = prove(plan)
-    if path is not None:
-        from .output import write_bytes
+    """The proof of an interrupted job with the same config when it is saved and passes every check, else a new one
+    (saved).
 
-        write_bytes(path, json.dumps(proved.proof.to_dict(), sort_keys=True).encode())
+    The saved proof is used only if its envelope names this job (the
+    config's hash, the controllers and the code fingerprint, each compared
+    on its own), its checksum matches its content, its header names this
+    config and certified controller, and it reads back as a proof
+    (:meth:`~deepmpc_verify.montecarlo.RunCache.get_proof`); anything else gets
+    one notice line through ``reporter``, is deleted, and the proof is
+    computed again. No saved file can make this fail or hang.
+    """
+    reporter = reporter or Reporter()
+    if cache is not None:
+        cache.note = reporter.note
+        payload = cache.get_proof({"config_sha256": config_sha256(plan.cfg), "controller": certified_controller(plan.cfg)})
+        if payload is not None:
+            try:
+                proved = _judged(plan, Proof.from_dict(payload))
+            except Exception as exc:  # noqa: BLE001 - a payload this code cannot judge: prove again
+                cache.reject_proof(f"not a proof this code reads: {type(exc).__name__}")
+            else:
+                reporter.note(f"resuming: the proof saved in {cache.folder} is used (not proved again)")
+                return proved, True
+    proved = prove(plan)
+    if cache is not None:
+        cache.put_proof(proved.proof.to_dict())
     return proved, False
 
 
-def run_cache(out: Path, cfg: Config, names: list[str]):
-    """Where finished runs (and the proof) are kept until the job completes (resume after an interruption)."""
-    from .montecarlo import RunCache
+def run_cache(out: Path, cfg: Config, names: list[str], reporter: Reporter | None = None):
+    """Where finished runs (and the proof) are kept until the job completes (resume after an interruption).
 
-    key = hashlib.sha256((config_sha256(cfg) + "|" + ",".join(names) + "|" + code_fingerprint()).encode()).hexdigest()
-    return RunCache(Path(out) / ".runs", key)
+    ``out/.runs``, keyed by the config's hash, the controllers and the code
+    fingerprint; every saved entry is checked against them, its checksums
+    and the config's shapes before reuse (:class:`~deepmpc_verify.montecarlo.RunCache`).
+
+    Raises
+    ------
+    ConfigError
+        ``out/.runs`` exists but is not a folder, cannot be listed or cannot be written (one line naming it).
+    """
+    from .montecarlo import CacheIdentity, RunCache, RunShape, check_cache_folder
+
+    identity = CacheIdentity(config_sha256(cfg), tuple(names), code_fingerprint())
+    folder = Path(out) / ".runs"
+    check_cache_folder(folder)
+    return RunCache(folder, identity.key, identity=identity, shape=RunShape.of(cfg, names),
+                    note=reporter.note if reporter is not None else None)
 
 
 def code_fingerprint() -> str:
