@@ -6,9 +6,10 @@ simulates it. Results depend only on ``(config, controller, run)``, so any
 executor (in-process, local processes, a Dask cluster) gives the same
 trajectories.
 
-Finished runs and the proof kept for a resume are checked against the job
-and their checksums before any reuse, and anything else is recomputed
-(:class:`RunCache`).
+A Dask cluster's faults end in bounded time with one line
+(:class:`DaskExecutor`). Finished runs and the proof kept for a resume are
+checked against the job and their checksums before any reuse, and anything
+else is recomputed (:class:`RunCache`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -31,7 +33,7 @@ import numpy as np
 
 from controller.closed_loop import Trajectory, simulate
 
-from .build import Plan, make_controller, make_plan, make_uncertainty, network_spec, run_seeds
+from .build import DesignFailure, Plan, make_controller, make_plan, make_uncertainty, network_spec, run_seeds
 from .config import ConfigError, load_config_text
 
 
@@ -385,24 +387,117 @@ def check_scheduler_address(address) -> str:
     return address
 
 
+#: Seconds the Monte Carlo waits while no Dask worker is connected: at the start (then ``ConfigError``, exit 2) and
+#: after every worker left mid-run (then :class:`ClusterLost`, exit 1). ``DEEPMPC_DASK_WAIT_S`` overrides it.
+DASK_WAIT_S = 60.0
+#: The least stall limit: the seconds without a finished run while workers are connected (:func:`dask_stall_limit`).
+#: ``DEEPMPC_DASK_STALL_S`` sets the limit outright.
+DASK_STALL_MIN_S = 600.0
+#: How often the run loop looks at the futures and the cluster, and the bound on one query of the scheduler.
+DASK_POLL_S = 0.5
+DASK_QUERY_S = 5.0
+#: Loggers silenced while this process holds its own Dask client (their lines would break the CLI's one-line errors).
+DASK_LOGGERS = ("distributed", "tornado", "asyncio")
+#: Upper estimates of one closed-loop step and one SGD step, in seconds (for the default stall limit only).
+STEP_S_BOUND = 5e-3
+SGD_S_BOUND = 1e-4
+
+
+def env_seconds(name: str, default: float | None) -> float | None:
+    """A positive number of seconds from the environment variable ``name``, else ``default``; ConfigError if not one."""
+    text = os.environ.get(name)
+    if text is None or not text.strip():
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name}: expected a positive number of seconds, got {_shown(text)}")
+    return value
+
+
+def dask_stall_limit(cfg) -> float:
+    """The most a Dask job waits without a finished run while workers are connected.
+
+    ``DEEPMPC_DASK_STALL_S`` when set; else ten times an upper estimate of
+    one run of this config (its pacing, :data:`STEP_S_BOUND` per step and
+    :data:`SGD_S_BOUND` per SGD step of its trainings), and at least
+    :data:`DASK_STALL_MIN_S`.
+    """
+    env = env_seconds("DEEPMPC_DASK_STALL_S", None)
+    if env is not None:
+        return env
+    from .config import work_estimate
+
+    w, sim = work_estimate(cfg), cfg.simulation
+    steps = sim.steps * sim.episodes
+    per_run = steps * ((w["pace_s"] or 0.0) + STEP_S_BOUND) + w["trainings_per_run"] * w["sgd_steps_per_training"] * SGD_S_BOUND
+    return max(DASK_STALL_MIN_S, 10.0 * per_run)
+
+
+class ClusterLost(DesignFailure):
+    """The Dask cluster stopped running the Monte Carlo part-way: the scheduler was lost, every worker left and
+    none came back within the wait, or no run finished within the stall limit.
+
+    The CLI prints it as one line, ``failed: ...``, and exits 1 (it derives
+    from :class:`~deepmpc_verify.build.DesignFailure` for that exit code
+    only: it is no fault of the design). The runs finished before are saved
+    in ``.runs`` as each finishes, and :func:`deepmpc_verify.pipeline.simulate`
+    names them; rerunning the same command resumes from them.
+    """
+
+
 class DaskExecutor:
     """Runs the tasks on a Dask distributed cluster (``dask.distributed.Client``).
 
     Each Dask worker builds the plan once from the config text (cached per
     worker process) and simulates the runs it is given; the results depend
     only on ``(config, controller, run)``, so they equal a local run's.
+
+    Every wait is bounded, and every fault is one line:
+
+    - an address that is bad or does not answer: ``ConfigError`` within
+      :data:`CONNECT_TIMEOUT_S` (exit 2);
+    - no worker connected at the start: a note ``waiting for Dask workers at
+      ADDRESS (none connected yet; giving up after 60 s)``, then a
+      ``ConfigError`` after :data:`DASK_WAIT_S` (exit 2: the cluster given
+      cannot run the job; nothing but the proof was computed);
+    - mid-run, every worker gone: a note ``waiting for Dask workers at
+      ADDRESS (every worker left after K of N runs; giving up after 60 s)``,
+      then :class:`ClusterLost` (exit 1) if none comes back in time;
+    - mid-run, the scheduler lost: :class:`ClusterLost` at once (exit 1);
+    - workers connected but no run finishing for ``stall_s``
+      (:func:`dask_stall_limit`): :class:`ClusterLost` (exit 1);
+    - a run that killed its worker as often as Dask allows (``KilledWorker``):
+      :class:`WorkerDied`, as for local workers.
+
+    The runs finished before a fault are saved (``on_done`` saves each as it
+    finishes); the futures still pending are cancelled on any fault and on
+    Ctrl-C. ``wait_s`` and ``stall_s`` default to ``DEEPMPC_DASK_WAIT_S``
+    (else :data:`DASK_WAIT_S`) and ``DEEPMPC_DASK_STALL_S`` (else
+    :data:`DASK_STALL_MIN_S`). ``note`` receives the waiting lines
+    (:meth:`deepmpc_verify.pipeline.Reporter.note`).
     """
 
-    def __init__(self, address: str | object) -> None:
+    def __init__(self, address: str | object, *, wait_s: float | None = None, stall_s: float | None = None,
+                 note: Callable[[str], None] | None = None) -> None:
         self.address = address
         self._client = None
         self._own = not hasattr(address, "submit")
+        self.wait_s, self.stall_s = wait_s, stall_s
+        self.note = note or (lambda text: None)
+        self._levels: dict | None = None
 
     def close(self) -> None:
-        """Close the client this executor opened (not one it was given)."""
-        if self._client is not None and self._own:
-            self._client.close()
-        self._client = None
+        """Close the client this executor opened (not one it was given), within a few seconds."""
+        client, self._client = self._client, None
+        if client is not None and self._own:
+            try:
+                client.close(timeout=DASK_QUERY_S)
+            except BaseException:  # noqa: BLE001 - a lost scheduler: the client is closed as far as it can be
+                pass
+        self._restore_logging()
 
     def __enter__(self) -> "DaskExecutor":
         return self
@@ -410,8 +505,22 @@ class DaskExecutor:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @property
+    def shown(self) -> str:
+        """The scheduler's address, for messages."""
+        if hasattr(self.address, "submit"):
+            return _shown(getattr(getattr(self.address, "scheduler", None), "address", None) or "the given client")
+        return _shown(self.address)
+
+    def limits(self) -> tuple[float, float]:
+        """``(wait_s, stall_s)``: the arguments, else the environment, else the defaults (ConfigError if bad)."""
+        wait = self.wait_s if self.wait_s is not None else env_seconds("DEEPMPC_DASK_WAIT_S", DASK_WAIT_S)
+        stall = self.stall_s if self.stall_s is not None else env_seconds("DEEPMPC_DASK_STALL_S", DASK_STALL_MIN_S)
+        return float(wait), float(stall)
+
     def connect(self):
         """The client, connected now (a bad or unreachable address is a ConfigError within a few seconds)."""
+        self.limits()  # a bad DEEPMPC_DASK_* is bad input too, before any work
         return self._connect()
 
     def _connect(self):
@@ -424,12 +533,34 @@ class DaskExecutor:
                     from distributed import Client
                 except ImportError:
                     raise ConfigError("--scheduler: needs the Dask distributed package (pip install distributed)") from None
+                self._quiet_logging()
                 try:
                     self._client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
                 except Exception as exc:  # noqa: BLE001 - refused, timed out, not a Dask scheduler, no ucx, ...
+                    self._restore_logging()
                     detail = " ".join(str(exc).split())[:200] or type(exc).__name__
                     raise ConfigError(f"--scheduler: cannot reach a Dask scheduler at {address!r} ({detail})") from None
         return self._client
+
+    def _quiet_logging(self) -> None:
+        """Silence Dask's loggers while this executor's own client lives (its reconnect errors, tracebacks)."""
+        import logging
+
+        if self._levels is None:
+            # distributed configures a level and a handler on several of its loggers (distributed.client, ...):
+            # each existing one is raised, not only the top ones.
+            names = [n for n in list(logging.root.manager.loggerDict)
+                     if any(n == top or n.startswith(top + ".") for top in DASK_LOGGERS)]
+            self._levels = {name: logging.getLogger(name).level for name in {*DASK_LOGGERS, *names}}
+            for name in self._levels:
+                logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+    def _restore_logging(self) -> None:
+        import logging
+
+        levels, self._levels = self._levels, None
+        for name, level in (levels or {}).items():
+            logging.getLogger(name).setLevel(level)
 
     @property
     def workers(self) -> int:
@@ -438,19 +569,138 @@ class DaskExecutor:
         except Exception:  # noqa: BLE001 - informational only
             return 0
 
+    def _connected(self, client) -> bool:
+        return getattr(client, "status", "running") == "running"
+
+    def _worker_count(self, client) -> int | None:
+        """Workers connected to the scheduler now, or None if it does not answer within :data:`DASK_QUERY_S`."""
+        for kwargs in ({"n_workers": 0}, {}):
+            try:
+                info = client.sync(client.scheduler.identity, callback_timeout=DASK_QUERY_S, **kwargs)
+            except Exception:  # noqa: BLE001 - an older scheduler without n_workers, or no answer
+                continue
+            n = info.get("n_workers")
+            return int(n if n is not None else len(info.get("workers") or {}))
+        return None
+
+    def wait_for_workers(self) -> int:
+        """Return once a worker is connected; ConfigError (exit 2) after ``wait_s`` without one, with a note first."""
+        client = self._connect()
+        wait, _ = self.limits()
+        n = self._worker_count(client)
+        if n:
+            return n
+        self.note(f"waiting for Dask workers at {self.shown} (none connected yet; giving up after {wait:g} s)")
+        deadline = time.monotonic() + wait
+        while True:
+            if not self._connected(client):
+                raise ConfigError(f"--scheduler: lost the Dask scheduler at {self.shown} while waiting for workers")
+            if n:
+                return n
+            if time.monotonic() >= deadline:
+                why = "the scheduler does not answer" if n is None else "no worker connected"
+                raise ConfigError(f"--scheduler: {why} at {self.shown} within {wait:g} s; start workers "
+                                  f"('dask worker {self.shown}') or run without --scheduler")
+            time.sleep(min(DASK_POLL_S, max(0.0, deadline - time.monotonic())))
+            n = self._worker_count(client)
+
     def run(self, fn, tasks, on_done=None):
+        """Run ``tasks`` on the cluster; every wait bounded (see the class), the pending runs cancelled on a fault."""
         from distributed import as_completed as dask_completed
 
         client = self._connect()
+        wait_s, stall_s = self.limits()
         futures = client.map(fn, tasks, pure=False)
         index = {f.key: k for k, f in enumerate(futures)}
         results: list = [None] * len(tasks)
-        for fut in dask_completed(futures):
-            k = index[fut.key]
-            results[k] = fut.result()
-            if on_done:
-                on_done(k, results[k])
+        pending = {f.key: f for f in futures}
+        completed = dask_completed(futures)  # each future's completion tracked once, polled without blocking
+        finished = 0
+        last_progress = time.monotonic()
+        next_look = last_progress + DASK_POLL_S
+        alone_since: float | None = None
+
+        def progress() -> str:
+            return f"after {finished} of {len(tasks)} runs"
+
+        try:
+            while pending:
+                done = completed.next_batch(block=False)
+                if not done and time.monotonic() < next_look:
+                    time.sleep(0.05)
+                    continue
+                next_look = time.monotonic() + DASK_POLL_S
+                for fut in done:
+                    pending.pop(fut.key, None)
+                    k = index[fut.key]
+                    if fut.status == "finished":
+                        try:  # bounded: a result lost with its worker would wait for a worker to recompute it
+                            results[k] = fut.result(timeout=wait_s + DASK_QUERY_S)
+                        except Exception as err:  # noqa: BLE001 - a timeout, or the scheduler lost meanwhile
+                            raise ClusterLost(f"could not fetch a finished run from the Dask cluster at {self.shown} "
+                                              f"{progress()} ({type(err).__name__})") from None
+                        finished += 1
+                        last_progress = time.monotonic()
+                        if on_done:
+                            on_done(k, results[k])
+                    elif fut.status == "cancelled" or not self._connected(client):
+                        raise ClusterLost(f"lost the Dask scheduler at {self.shown} {progress()}")
+                    else:
+                        self._failed(fut, progress())
+                if done:
+                    continue
+                if not self._connected(client):
+                    raise ClusterLost(f"lost the Dask scheduler at {self.shown} {progress()}")
+                now = time.monotonic()
+                n = self._worker_count(client)
+                if not n:
+                    if alone_since is None:
+                        alone_since = now
+                        who = "the scheduler does not answer" if n is None else "every worker left"
+                        self.note(f"waiting for Dask workers at {self.shown} ({who} {progress()}; "
+                                  f"giving up after {wait_s:g} s)")
+                    elif now - alone_since >= wait_s:
+                        who = "the scheduler did not answer" if n is None else "no Dask worker was connected"
+                        raise ClusterLost(f"{who} at {self.shown} for {wait_s:g} s (every worker left {progress()})")
+                else:
+                    alone_since = None
+                    if now - last_progress >= stall_s:
+                        raise ClusterLost(f"no Monte Carlo run finished on the {n} Dask worker{'s' if n != 1 else ''} "
+                                          f"at {self.shown} for {stall_s:g} s ({progress()}; DEEPMPC_DASK_STALL_S "
+                                          "sets this limit)")
+        except BaseException:
+            self._cancel(client, list(pending.values()))
+            raise
         return results
+
+    def _failed(self, fut, progress: str) -> None:
+        """A run that ended in an error on the cluster: a killed worker is :class:`WorkerDied`; else its error."""
+        try:
+            exc = fut.exception(timeout=DASK_QUERY_S)
+        except Exception as err:  # noqa: BLE001 - the error could not be fetched: the cluster is gone
+            raise ClusterLost(f"lost the Dask scheduler at {self.shown} {progress} ({type(err).__name__})") from None
+        if type(exc).__name__ == "KilledWorker":
+            raise WorkerDied(f"a Monte Carlo run killed its Dask worker as often as Dask allows {progress} "
+                             f"({' '.join(str(exc).split())[:200]})") from None
+        if isinstance(exc, ImportError):
+            raise ClusterLost(f"the Dask workers at {self.shown} cannot run the Monte Carlo ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())[:200]}; install deepmpc-verify on them) {progress}") from None
+        raise exc
+
+    def _cancel(self, client, futures) -> None:
+        """Cancel ``futures`` on the cluster if it is still there: best effort, for at most :data:`DASK_QUERY_S`."""
+        if not futures or not self._connected(client):
+            return
+
+        def cancel() -> None:
+            try:
+                client.cancel(list(futures))
+            except BaseException:  # noqa: BLE001 - the job ends anyway
+                pass
+
+        worker = threading.Thread(target=cancel, name="deepmpc-verify-dask-cancel", daemon=True)
+        worker.start()
+        worker.join(DASK_QUERY_S)
 
 
 def default_workers() -> int:

@@ -291,7 +291,7 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
     Interrupted
         Ctrl-C; the message says how many runs are saved.
     """
-    from .montecarlo import WorkerDied, make_executor, sigterm_as_interrupt
+    from .montecarlo import ClusterLost, WorkerDied, dask_stall_limit, make_executor, sigterm_as_interrupt
     from .simulation import run_simulation
 
     names = check_controllers(controllers) or list(plan.ingredients)
@@ -305,7 +305,13 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
         plan.text = config_text(plan.cfg)
     reporter = reporter or Reporter()
     cache = run_cache(Path(resume), plan.cfg, names, reporter) if resume is not None else None
-    executor = make_executor(workers) if scheduler is None else _dask_executor(scheduler)
+    if scheduler is None:
+        executor = make_executor(workers)
+    else:  # every wait on the cluster bounded and noted (montecarlo.DaskExecutor)
+        executor = _dask_executor(scheduler)
+        executor.note = reporter.note
+        if executor.stall_s is None:
+            executor.stall_s = dask_stall_limit(plan.cfg)
 
     def saved() -> str:
         if cache is None:
@@ -320,12 +326,16 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
             kept = cache.saved(names, n_runs) if cache is not None else 0  # each saved run checked (and noted) now
             if kept:
                 reporter.note(f"resuming: {kept} of {total} runs are saved in {cache.folder}")
+            if kept < total and hasattr(executor, "wait_for_workers"):  # no Dask worker yet: a bounded, noted wait
+                executor.wait_for_workers()
             with reporter.runs(label, total, expected_trainings(plan.cfg, names, n_runs)) as tick:
                 return run_simulation(plan.cfg, plan.text, plan, names, n_runs, executor, on_done=tick, cache=cache)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted: {saved()}") from None
     except WorkerDied as exc:
         raise RuntimeError(f"{exc}; {saved()}") from None
+    except ClusterLost as exc:  # the cluster stopped mid-run: exit 1 from the CLI, one line naming what is saved
+        raise ClusterLost(f"{exc}; {saved()}") from None
     finally:
         if hasattr(executor, "close"):
             executor.close()
