@@ -6,10 +6,13 @@ simulates it. Results depend only on ``(config, controller, run)``, so any
 executor (in-process, local processes, a Dask cluster) gives the same
 trajectories.
 
-A Dask cluster's faults end in bounded time with one line
-(:class:`DaskExecutor`). Finished runs and the proof kept for a resume are
-checked against the job and their checksums before any reuse, and anything
-else is recomputed (:class:`RunCache`).
+Local worker processes never import the caller's ``__main__``
+(:class:`LocalProcesses`): the Monte Carlo runs the same from a script
+without an ``if __name__ == "__main__"`` guard, ``python -c``, stdin, a
+notebook or pytest. A Dask cluster's faults end in bounded time with one
+line (:class:`DaskExecutor`). Finished runs and the proof kept for a resume
+are checked against the job and their checksums before any reuse, and
+anything else is recomputed (:class:`RunCache`).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import hashlib
 import io
 import json
 import math
+import multiprocessing.context as _mp_context
 import os
 import signal
 import sys
@@ -80,7 +84,8 @@ def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: 
     start = time.perf_counter()
     plan = _plan_from_text(text, controllers)
     seeds = run_seeds(plan.cfg.seed, task.run)
-    ctrl = make_controller(plan, task.controller, task.run, trainer_mode=trainer_mode)
+    with _main_hidden():  # a background trainer is a spawned process: it must not run the caller's __main__ either
+        ctrl = make_controller(plan, task.controller, task.run, trainer_mode=trainer_mode)
     unc = make_uncertainty(plan.cfg, plan.dz)
     sim = plan.cfg.simulation
     mode = trainer_mode or plan.cfg.network.trainer
@@ -231,13 +236,92 @@ def start_forkserver() -> bool:
     return True
 
 
+_MAIN_LOCK = threading.Lock()
+
+
+@contextmanager
+def _main_hidden():
+    """While a worker process is launched: the caller's ``__main__`` without ``__file__`` and ``__spec__``.
+
+    CPython's ``spawn`` and ``forkserver`` start a child by sending it
+    ``multiprocessing.spawn.get_preparation_data()``, which names the
+    parent's main module (``init_main_from_name`` from
+    ``__main__.__spec__``, else ``init_main_from_path`` from
+    ``__main__.__file__``); the child's ``spawn.prepare`` then runs that
+    module again as ``__mp_main__`` before it unpickles its work. A script
+    without an ``if __name__ == "__main__"`` guard starts the Monte Carlo
+    again in every worker (which multiprocessing refuses: the worker dies),
+    and stdin (``__file__ == "<stdin>"``) cannot be run again at all. The
+    workers need nothing from ``__main__`` (the task, the initializer and the
+    plans are all importable from this package), so the two attributes are
+    absent while the preparation data is taken and the process object
+    pickled, and restored right after: the child is told of no main module
+    and imports only what it unpickles. A module without either attribute
+    (``python -c``, a notebook's ``__main__``) is left as it is.
+    """
+    main = sys.modules.get("__main__")
+    names = ("__file__", "__spec__")
+    with _MAIN_LOCK:
+        if main is None or not any(getattr(main, n, None) is not None for n in names):
+            yield
+            return
+        saved = {n: main.__dict__[n] for n in names if n in main.__dict__}
+        try:
+            main.__dict__.pop("__file__", None)
+            main.__dict__["__spec__"] = None
+            yield
+        finally:
+            main.__dict__.pop("__spec__", None)
+            main.__dict__.update(saved)
+
+
+if hasattr(_mp_context, "ForkServerProcess"):  # POSIX
+    class _ForkServerWorker(_mp_context.ForkServerProcess):
+        """A forkserver process whose launch does not name the caller's ``__main__`` (:func:`_main_hidden`)."""
+
+        @staticmethod
+        def _Popen(process_obj):
+            with _main_hidden():
+                return _mp_context.ForkServerProcess._Popen(process_obj)
+
+    class _ForkServerWorkers(_mp_context.ForkServerContext):
+        Process = _ForkServerWorker
+
+
+class _SpawnWorker(_mp_context.SpawnProcess):
+    """A spawned process whose launch does not name the caller's ``__main__`` (:func:`_main_hidden`)."""
+
+    @staticmethod
+    def _Popen(process_obj):
+        with _main_hidden():
+            return _mp_context.SpawnProcess._Popen(process_obj)
+
+
+class _SpawnWorkers(_mp_context.SpawnContext):
+    Process = _SpawnWorker
+
+
+def worker_context():
+    """The multiprocessing context of the Monte Carlo's workers: ``forkserver`` where there is one, else
+    ``spawn``; either way a worker never runs the caller's ``__main__`` again (:func:`_main_hidden`)."""
+    import multiprocessing as mp
+
+    if "forkserver" in mp.get_all_start_methods():
+        return _ForkServerWorkers()
+    return _SpawnWorkers()  # pragma: no cover - not Linux
+
+
 class LocalProcesses:
     """A pool of local worker processes.
 
     ``forkserver`` where available (children fork from a clean server
     process with the package preloaded: quick to start and safe with torch),
-    ``spawn`` otherwise. The parent's plans are sent to every worker once,
-    so no worker recomputes the design.
+    ``spawn`` otherwise; plain ``fork`` never (a copy of a parent that runs
+    torch's and BLAS's threads can deadlock). The parent's plans are sent to
+    every worker once, so no worker recomputes the design. A worker is told
+    of no main module (:func:`worker_context`): however the caller runs (a
+    script without a ``__main__`` guard, ``python -c``, stdin, a notebook,
+    pytest), the workers import only this package.
     """
 
     def __init__(self, workers: int) -> None:
@@ -245,13 +329,9 @@ class LocalProcesses:
         self._pool: ProcessPoolExecutor | None = None
 
     def _make_pool(self) -> ProcessPoolExecutor:
-        import multiprocessing as mp
-
-        if "forkserver" in mp.get_all_start_methods():
-            ctx = mp.get_context("forkserver")
+        ctx = worker_context()
+        if ctx.get_start_method() == "forkserver":
             start_forkserver()
-        else:  # pragma: no cover - not Linux
-            ctx = mp.get_context("spawn")
         plans = [(t, c, p) for (t, c), p in _PLANS.items()]
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
                                    initargs=(plans, os.getpid()))
