@@ -62,6 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .network import Weights
+from .processes import main_module_hidden
 
 
 _TORCH_ACTIVATIONS = {
@@ -748,7 +749,8 @@ class BackgroundTrainer:
         self._results = ctx.Queue()
         self.process = ctx.Process(target=_background_worker, args=(self._requests, self._results, os.getpid()),
                                    daemon=True)
-        self.process.start()
+        with main_module_hidden():  # the child must not run the caller's __main__ again (controller.processes)
+            self.process.start()
         self._job_id = 0
         self._inflight: tuple[int, TrainingEvent] | None = None
         self.died = False

@@ -42,7 +42,7 @@ from .build import DesignFailure
 from .config import MAX_RUNS as MAX_CONFIG_RUNS
 from .config import MAX_WORKERS
 from .config import CONTROLLERS, ConfigError
-from .output import RESULT_FILES, WRITES, check_out_folder, check_writable, os_reason
+from .pipeline import RESULT_FILES, WRITES, check_out_folder, check_writable, os_reason
 
 EXAMPLES = ("wing-rock", "wing-rock-small", "wing-rock-direct", "wing-rock-episodes", "pendulum", "wing-rock-nonlinear-g")
 
@@ -169,10 +169,9 @@ def _positive(name: str, value: int | None, limit: int | None = None) -> None:
 
 
 def _reporter(quiet: bool):
-    from .pipeline import Reporter
-    from .progress import ProgressBars
+    from .progress import Notes, ProgressBars
 
-    return Reporter() if quiet else ProgressBars()
+    return Notes() if quiet else ProgressBars()
 
 
 def cmd_simulate(args) -> int:
@@ -186,6 +185,7 @@ def cmd_simulate(args) -> int:
     check_runs(cfg, args.runs)
     names = _parse_controllers(args.controllers, cfg.simulation.controllers)
     out = _out_folder(args.out, args.config, "simulate")
+    pipeline.run_cache(out, cfg, names)  # .runs readable and writable, before the design (exit 2)
     plan = pipeline.design(cfg, names, text=text)
     result = pipeline.simulate(plan, args.runs, controllers=names, workers=args.workers,
                                reporter=_reporter(args.quiet), resume=out, label="simulating")
@@ -515,7 +515,7 @@ def main(argv: list[str] | None = None) -> int:
     debug = "--debug" in args_list
     _CREATED.clear()
     _ascii_fallback()
-    from .montecarlo import sigterm_as_interrupt
+    from .pipeline import sigterm_as_interrupt
 
     # SIGTERM is handled like Ctrl-C in every stage: one line, exit 130, nothing half-written, a rerun resumes.
     with _warnings_hidden(not debug), sigterm_as_interrupt():

@@ -58,7 +58,9 @@ import difflib
 import hashlib
 import json
 import math
+import os
 import re
+import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args
 
@@ -1396,6 +1398,46 @@ def load_config_source(source: str | Path | dict | Config) -> tuple[Config, str]
     return load_config_text(text, source=str(source)), text
 
 
+def read_guarded(path: Path | str, max_bytes: int) -> bytes:
+    """The bytes of a regular file, read once and never past ``max_bytes`` + 1 bytes.
+
+    Nothing can make a read hang or exhaust memory: the file is opened
+    without blocking (a FIFO is refused, not waited on), anything but a
+    regular file is refused (``/dev/zero``, a directory, a socket), and so is
+    a file larger than ``max_bytes``, by its size before reading and by what
+    is read.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file: no such file, not a file, larger than the limit, or cannot read.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(os.fspath(path), flags)
+    except (FileNotFoundError, NotADirectoryError):
+        raise ConfigError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
+    except ValueError as exc:  # an embedded NUL byte
+        raise ConfigError(f"{path}: cannot read ({exc})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            os.close(fd)
+            raise ConfigError(f"{path}: not a file")
+        if info.st_size > max_bytes:
+            os.close(fd)
+            raise ConfigError(f"{path}: larger than {max_bytes} bytes")
+        with os.fdopen(fd, "rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
+    if len(data) > max_bytes:
+        raise ConfigError(f"{path}: larger than {max_bytes} bytes")
+    return data
+
+
 def read_config_file(source: str | Path) -> str:
     """The text of a config file, read once and never past :data:`MAX_CONFIG_BYTES` + 1 bytes.
 
@@ -1406,8 +1448,6 @@ def read_config_file(source: str | Path) -> str:
     for files whose size is not known in advance), text that is not UTF-8.
     Newlines are read as by :meth:`pathlib.Path.read_text`.
     """
-    from .output import read_guarded
-
     data = read_guarded(source, MAX_CONFIG_BYTES)
     try:
         text = data.decode("utf-8")

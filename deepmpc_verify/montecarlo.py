@@ -36,6 +36,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from controller.closed_loop import Trajectory, simulate
+from controller.processes import main_module_hidden
 
 from .build import DesignFailure, Plan, make_controller, make_plan, make_uncertainty, network_spec, run_seeds
 from .config import ConfigError, load_config_text
@@ -84,8 +85,7 @@ def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: 
     start = time.perf_counter()
     plan = _plan_from_text(text, controllers)
     seeds = run_seeds(plan.cfg.seed, task.run)
-    with _main_hidden():  # a background trainer is a spawned process: it must not run the caller's __main__ either
-        ctrl = make_controller(plan, task.controller, task.run, trainer_mode=trainer_mode)
+    ctrl = make_controller(plan, task.controller, task.run, trainer_mode=trainer_mode)
     unc = make_uncertainty(plan.cfg, plan.dz)
     sim = plan.cfg.simulation
     mode = trainer_mode or plan.cfg.network.trainer
@@ -236,43 +236,8 @@ def start_forkserver() -> bool:
     return True
 
 
-_MAIN_LOCK = threading.Lock()
-
-
-@contextmanager
-def _main_hidden():
-    """While a worker process is launched: the caller's ``__main__`` without ``__file__`` and ``__spec__``.
-
-    CPython's ``spawn`` and ``forkserver`` start a child by sending it
-    ``multiprocessing.spawn.get_preparation_data()``, which names the
-    parent's main module (``init_main_from_name`` from
-    ``__main__.__spec__``, else ``init_main_from_path`` from
-    ``__main__.__file__``); the child's ``spawn.prepare`` then runs that
-    module again as ``__mp_main__`` before it unpickles its work. A script
-    without an ``if __name__ == "__main__"`` guard starts the Monte Carlo
-    again in every worker (which multiprocessing refuses: the worker dies),
-    and stdin (``__file__ == "<stdin>"``) cannot be run again at all. The
-    workers need nothing from ``__main__`` (the task, the initializer and the
-    plans are all importable from this package), so the two attributes are
-    absent while the preparation data is taken and the process object
-    pickled, and restored right after: the child is told of no main module
-    and imports only what it unpickles. A module without either attribute
-    (``python -c``, a notebook's ``__main__``) is left as it is.
-    """
-    main = sys.modules.get("__main__")
-    names = ("__file__", "__spec__")
-    with _MAIN_LOCK:
-        if main is None or not any(getattr(main, n, None) is not None for n in names):
-            yield
-            return
-        saved = {n: main.__dict__[n] for n in names if n in main.__dict__}
-        try:
-            main.__dict__.pop("__file__", None)
-            main.__dict__["__spec__"] = None
-            yield
-        finally:
-            main.__dict__.pop("__spec__", None)
-            main.__dict__.update(saved)
+#: The caller's ``__main__`` hidden while a worker is launched (:mod:`controller.processes`).
+_main_hidden = main_module_hidden
 
 
 if hasattr(_mp_context, "ForkServerProcess"):  # POSIX

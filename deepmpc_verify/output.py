@@ -20,6 +20,8 @@ import numpy as np
 
 from certificates.jsonable import jsonable as _jsonable
 
+from .config import read_guarded  # noqa: F401 - every saved file of the tool is read through it
+
 
 def dumps(obj) -> str:
     """Deterministic JSON (sorted keys, non-finite floats as null)."""
@@ -87,50 +89,6 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
 MAX_JSON_BYTES = 256 * 2**20
 #: The most a saved array file (``trajectories.npz``, a saved run) may hold.
 MAX_NPZ_BYTES = 4 * 2**30
-
-
-def read_guarded(path: Path | str, max_bytes: int) -> bytes:
-    """The bytes of a regular file, read once and never past ``max_bytes`` + 1 bytes.
-
-    Nothing can make a read hang or exhaust memory: the file is opened
-    without blocking (a FIFO is refused, not waited on), anything but a
-    regular file is refused (``/dev/zero``, a directory, a socket), and so is
-    a file larger than ``max_bytes``, by its size before reading and by what
-    is read.
-
-    Raises
-    ------
-    ConfigError
-        One line naming the file: no such file, not a file, larger than the limit, or cannot read.
-    """
-    import stat
-
-    from .config import ConfigError
-
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
-    try:
-        fd = os.open(os.fspath(path), flags)
-    except (FileNotFoundError, NotADirectoryError):
-        raise ConfigError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
-    except ValueError as exc:  # an embedded NUL byte
-        raise ConfigError(f"{path}: cannot read ({exc})") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            os.close(fd)
-            raise ConfigError(f"{path}: not a file")
-        if info.st_size > max_bytes:
-            os.close(fd)
-            raise ConfigError(f"{path}: larger than {max_bytes} bytes")
-        with os.fdopen(fd, "rb") as fh:
-            data = fh.read(max_bytes + 1)
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or type(exc).__name__})") from None
-    if len(data) > max_bytes:
-        raise ConfigError(f"{path}: larger than {max_bytes} bytes")
-    return data
 
 
 def read_json(path: Path) -> dict:

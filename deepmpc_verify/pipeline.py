@@ -50,7 +50,20 @@ from .config import (
     config_text,
     load_config_source,
 )
-from .output import RESULT_FILES, begin_generation, check_out_folder, dumps, write_json, write_manifest, write_npz, write_text
+from .output import (
+    RESULT_FILES,
+    begin_generation,
+    check_out_folder,
+    dumps,
+    write_json,
+    write_manifest,
+    write_npz,
+    write_text,
+)
+
+# For the CLI, which talks to the stages only (tests/test_architecture.py): the output folder's checks and SIGTERM.
+from .montecarlo import sigterm_as_interrupt  # noqa: E402,F401
+from .output import WRITES, check_writable, os_reason  # noqa: E402,F401
 
 __all__ = [
     "Certificate",
@@ -291,7 +304,7 @@ def simulate(plan: Plan, runs: int | None = None, *, controllers: list[str] | No
     Interrupted
         Ctrl-C; the message says how many runs are saved.
     """
-    from .montecarlo import ClusterLost, WorkerDied, dask_stall_limit, make_executor, sigterm_as_interrupt
+    from .montecarlo import ClusterLost, WorkerDied, dask_stall_limit, make_executor
     from .simulation import run_simulation
 
     names = check_controllers(controllers) or list(plan.ingredients)

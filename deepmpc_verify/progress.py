@@ -7,6 +7,17 @@ from contextlib import contextmanager
 from .pipeline import Reporter
 
 
+class Notes(Reporter):
+    """``--quiet``: no bars, but every note (a resumed job, a saved entry that is recomputed, a wait) on stderr."""
+
+    def note(self, text: str) -> None:
+        """One line on stderr, as written."""
+        import sys
+
+        sys.stderr.write(text.rstrip("\n") + "\n")
+        sys.stderr.flush()
+
+
 class ProgressBars(Reporter):
     """Bars for the runs and for the trainings of the hidden layers they contain."""
 
