@@ -8,6 +8,11 @@ route's ``S`` and ``Z``, ``X_f``, ``X_c(0)``, ``X_c_bar(0)``) with exact 2-D pro
 (:func:`project_box`, :func:`project_ellipsoid`, :func:`project_polytope`) when the plant has
 more than two states, one row of panels per pair of states, a zoomed panel when a set is
 far smaller than ``X`` and an overview panel when one is far larger.
+
+Every set and number is taken as the certificate may hold it: null, empty, not finite,
+degenerate. A set that cannot be drawn (null, empty, unbounded, a singular or indefinite
+ellipsoid matrix, numbers that are not finite) is named in the legend with the reason; a flat
+set (a segment or a point) is drawn as such; a one-state design gets intervals over time.
 """
 
 from __future__ import annotations
@@ -51,7 +56,34 @@ def _save(fig, path: Path) -> None:
 
 def _time(steps: int, dt: float | None) -> tuple[np.ndarray, str]:
     t = np.arange(steps)
-    return (t * dt, "time (s)") if dt else (t, "step t")
+    dt = _scalar(dt)
+    if dt is None or not dt > 0 or not math.isfinite(dt * max(steps - 1, 1)):  # no usable step: the step index
+        return t, "step t"
+    return t * dt, "time (s)"
+
+
+def _scalar(v) -> float | None:
+    """``v`` as a finite float, else None (null, a boolean, not a number, not finite)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _array(v, ndim: int | None = None) -> np.ndarray | None:
+    """``v`` as a non-empty float array of finite numbers with ``ndim`` dimensions, else None."""
+    if v is None or isinstance(v, (bool, str, dict)):
+        return None
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    if (ndim is not None and a.ndim != ndim) or a.size == 0 or not np.all(np.isfinite(a)):
+        return None
+    return a
 
 
 def _nanstats(data: np.ndarray):
@@ -341,10 +373,14 @@ def inputs_figure(arrays: dict, names: list[str], dt: float | None, u_max: np.nd
             _band(ax, t, u, "0.2", "u")
             if np.any(ua != 0):
                 _band(ax, t, ua, COLORS.get(n, "C3"), "u^a")
-                ax.axhline(ua_max[n][i], color=COLORS.get(n, "C3"), lw=0.8, ls="--")
-                ax.axhline(-ua_max[n][i], color=COLORS.get(n, "C3"), lw=0.8, ls="--")
-            ax.axhline(u_max[i], color="r", lw=0.8)
-            ax.axhline(-u_max[i], color="r", lw=0.8)
+                bound = _scalar(_item(ua_max.get(n), i))
+                if bound is not None:
+                    ax.axhline(bound, color=COLORS.get(n, "C3"), lw=0.8, ls="--")
+                    ax.axhline(-bound, color=COLORS.get(n, "C3"), lw=0.8, ls="--")
+            bound = _scalar(_item(u_max, i))
+            if bound is not None:
+                ax.axhline(bound, color="r", lw=0.8)
+                ax.axhline(-bound, color="r", lw=0.8)
             ax.set_ylabel(f"{LABELS.get(n, n)}\n{input_names[i]}", fontsize=8)
             if r == 0:
                 ax.legend(loc="upper right", fontsize=7)
@@ -355,6 +391,14 @@ def inputs_figure(arrays: dict, names: list[str], dt: float | None, u_max: np.nd
     _save(fig, path)
     plt.close(fig)
     return path
+
+
+def _item(v, i: int):
+    """``v[i]`` of a recorded vector, or None (no vector, too short)."""
+    try:
+        return v[i]
+    except (TypeError, IndexError, KeyError):
+        return None
 
 
 def learned_figure(arrays: dict, names: list[str], dt: float | None, input_names: list[str], path: Path) -> Path | None:
@@ -717,29 +761,6 @@ def project_polytope(A, b, i: int, j: int, tol: float = 1e-9, max_lps: int = 200
         pts = np.vstack([verts] + new)
 
 
-def _interval(kind: str, entry, k: int) -> tuple[float, float] | None:
-    """1-D projection on coordinate ``k``: ``kind`` is box ``(lo, hi)``, ellipsoid ``(P, level)`` or polytope ``(A, b)``."""
-    if kind == "box":
-        lo, hi = entry
-        return float(lo[k]), float(hi[k])
-    if kind == "ellipsoid":
-        P, level = entry
-        h = math.sqrt(level * float(np.linalg.inv(np.asarray(P, dtype=float))[k, k]))
-        return -h, h
-    from scipy.optimize import linprog
-
-    A, b = (np.asarray(v, dtype=float) for v in entry)
-    out = []
-    for s in (1.0, -1.0):
-        obj = np.zeros(A.shape[1])
-        obj[k] = -s
-        res = linprog(obj, A_ub=A, b_ub=b, bounds=[(None, None)] * A.shape[1], method="highs")
-        if res.status != 0:
-            return None
-        out.append(float(res.x[k]))
-    return out[1], out[0]
-
-
 # --------------------------------------------------------------------------- phase plane
 
 #: Styles chosen so that two sets that coincide both stay visible: wide light lines under narrow dashed ones.
@@ -804,17 +825,81 @@ def boundary_distance(p: np.ndarray, q: np.ndarray) -> float:
     return float(max(cKDTree(b).query(a)[0].max(), cKDTree(a).query(b)[0].max()))
 
 
-def _poly_2d(entry: dict, d: int, i: int, j: int) -> np.ndarray | None:
-    if d == 2 and entry.get("vertices"):
-        return np.asarray(entry["vertices"], dtype=float)
-    if entry.get("A") is not None and entry.get("b") is not None:
-        return project_polytope(entry["A"], entry["b"], i, j)
-    return None
+def _poly_2d(entry, d: int, i: int, j: int) -> tuple[np.ndarray | None, str | None]:
+    """The 2-D boundary of a polytope entry on states ``(i, j)`` (its vertices for ``d = 2``, else ``A x <= b``
+    projected), or None and why it cannot be drawn (no finite data, empty, unbounded)."""
+    if not isinstance(entry, dict) or not entry:
+        return None, "not recorded"
+    if d == 2:
+        v = _array(entry.get("vertices"), 2)
+        if v is not None and v.shape[1] == 2:
+            return v, None
+    A, b = _array(entry.get("A"), 2), _array(entry.get("b"), 1)
+    if A is None or b is None:
+        return None, "no finite vertices or inequalities (its support is not finite)"
+    if A.shape != (len(b), d):
+        return None, f"its inequalities are not of {d} states"
+    try:
+        v = project_polytope(A, b, i, j)
+    except ValueError as exc:
+        return None, str(exc)
+    if v is None or len(v) == 0:
+        return None, "empty"
+    return np.asarray(v, dtype=float), None
+
+
+def _ellipse_2d(P, level, d: int, i: int, j: int) -> tuple[np.ndarray | None, str | None]:
+    """The boundary of the projection of ``{x : x^T P x <= level}`` on states ``(i, j)``, or None and why not
+    (no finite level or matrix, a negative level: empty, a matrix that is not positive definite: unbounded).
+    Level 0 is the point 0."""
+    lv = _scalar(level)
+    if lv is None:
+        return None, "no finite level"
+    if lv < 0:
+        return None, f"empty (level {lv:.3g} < 0)"
+    M = _array(P, 2)
+    if M is None or M.shape != (d, d):
+        return None, f"no finite {d} x {d} matrix"
+    S = 0.5 * (M + M.T)
+    w = np.linalg.eigvalsh(S)
+    if not w[0] > 1e-12 * max(abs(w[-1]), 1e-300):
+        return None, "its matrix is not positive definite (the set is unbounded or flat, not an ellipsoid)"
+    if lv == 0:
+        return np.zeros((1, 2)), None
+    try:
+        pts = ellipse_points(project_ellipsoid(S, i, j), lv)
+    except np.linalg.LinAlgError:
+        return None, "its projection is not computable (an ill-conditioned matrix)"
+    return (pts, None) if np.all(np.isfinite(pts)) else (None, "its projection is not finite")
+
+
+def _flat_tag(v: np.ndarray) -> str:
+    """" (a point)" or " (flat: a segment)" for a degenerate 2-D boundary, else ""."""
+    scale = max(float(np.max(np.abs(v))), 1e-300)
+    if np.all(np.ptp(v, axis=0) <= 1e-12 * scale):
+        return " (a point)"
+    if len(v) < 3:
+        return " (flat: a segment)"
+    sv = np.linalg.svd(v - v.mean(axis=0), compute_uv=False)
+    return " (flat: a segment)" if sv[-1] <= 1e-9 * sv[0] else ""
+
+
+def _widths(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The widths of a box, a zero width (a flat X) replaced by the largest one (or 1): a scale to divide by."""
+    w = np.asarray(hi, float) - np.asarray(lo, float)
+    fallback = float(np.max(w)) if np.max(w) > 0 else max(float(np.max(np.abs(np.r_[lo, hi]))), 1.0)
+    return np.where(w > 0, w, fallback)
 
 
 def _verdict_tag(cert: dict, cond: str) -> str:
-    v = cert.get("conditions", {}).get(cond, {}).get("verdict")
+    c = cert.get("conditions", {}).get(cond)
+    v = c.get("verdict") if isinstance(c, dict) else None
     return "" if v == "certified" else ", not proven"
+
+
+def _entry(sets: dict, key: str) -> dict | None:
+    e = sets.get(key)
+    return e if isinstance(e, dict) and e else None
 
 
 def _phase_sets(cert: dict, meta: dict, i: int, j: int) -> tuple[list[_Set], list[str]]:
@@ -824,55 +909,65 @@ def _phase_sets(cert: dict, meta: dict, i: int, j: int) -> tuple[list[_Set], lis
     proj = "" if d == 2 else ", projected"
     lo, hi = np.asarray(meta["x_min"], dtype=float), np.asarray(meta["x_max"], dtype=float)
     xbox = box_vertices(*project_box(lo, hi, i, j))
-    out = [_Set("X", "X", "X (state constraints)", xbox)]
+    out = [_Set("X", "X", "X (state constraints)" + _flat_tag(xbox), xbox)]
     notes: list[str] = []
-    feasible = bool(sets.get("tightening", {}).get("feasible"))
+
+    def add(key: str, name: str, label: str, v, why, fill: bool = False) -> None:
+        if v is None:
+            notes.append(f"{name}: not drawn ({why})")
+        else:
+            out.append(_Set(key, name, label + _flat_tag(v), v, fill=fill))
+
+    feasible = (sets.get("tightening") or {}).get("feasible") is True
     if "X_r" in sets:
         if not feasible:
             out.append(_Set("X_r", "X_r", "X_r = X (no tube: the tube Z does not fit in X, so the governor uses X and U')",
                             xbox, same_as="X"))
         else:
-            v = _poly_2d(sets["X_r"], d, i, j)
-            if v is not None and len(v) >= 3:
-                out.append(_Set("X_r", "X_r", f"X_r (the governor's reference set: X shrunk by Z{proj})", v))
-    if sets.get("Z"):
-        v = _poly_2d(sets["Z"], d, i, j)
-        if v is not None and len(v) >= 3:
-            what = "" if d == 2 and sets["Z"].get("vertices") else ", outer polytope" + proj
-            out.append(_Set("Z", "Z", f"Z (tube cross-section around the nominal state, drawn at 0{what})", v, fill=True))
-    direct = sets.get("direct") or {}
+            v, why = _poly_2d(sets["X_r"], d, i, j)
+            add("X_r", "X_r", f"X_r (the governor's reference set: X shrunk by Z{proj})", v, why)
+    if "Z" in sets:
+        z = _entry(sets, "Z")
+        v, why = _poly_2d(z, d, i, j)
+        why = why if feasible or v is not None else f"no tube: {why}"
+        what = "" if d == 2 and z and _array(z.get("vertices"), 2) is not None else ", outer polytope" + proj
+        add("Z", "Z", f"Z (tube cross-section around the nominal state, drawn at 0{what})", v, why, fill=True)
+    direct = sets.get("direct") if isinstance(sets.get("direct"), dict) else {}
     tag = _verdict_tag(cert, "direct_invariance")
     for key, sub, text in (("S_direct", "S", f"S (direct route: invariant set{tag}{proj})"),
                            ("Z_direct", "Z", f"Z of A_0 (direct route: ultimate bound{tag}{proj})")):
-        if direct.get(sub):
-            v = _poly_2d(direct[sub], d, i, j)
-            if v is not None and len(v) >= 3:
-                out.append(_Set(key, "S" if sub == "S" else "Z of A_0", text, v, fill=sub == "Z"))
-    xf = sets.get("X_f") or {}
-    alpha = xf.get("alpha")
-    if xf.get("Q_f") is not None and alpha is not None and np.isfinite(alpha) and alpha > 0:
-        M = project_ellipsoid(xf["Q_f"], i, j)
-        out.append(_Set("X_f", "X_f", f"X_f (terminal set{proj}), level {alpha:.3g}", ellipse_points(M, alpha)))
-    elif "X_f" in sets:
-        notes.append("X_f: no positive level alpha, not drawn")
+        if sub in direct:
+            v, why = _poly_2d(direct[sub], d, i, j)
+            add(key, "S" if sub == "S" else "Z of A_0", text, v, why, fill=sub == "Z")
+    if "X_f" in sets:
+        xf = _entry(sets, "X_f") or {}
+        alpha = _scalar(xf.get("alpha"))
+        if alpha is not None and alpha <= 0:
+            v, why = None, "no positive level alpha"
+        else:
+            v, why = _ellipse_2d(xf.get("Q_f"), alpha, d, i, j)
+        add("X_f", "X_f", f"X_f (terminal set{proj}), level {_g(alpha)}", v, why)
     tag = _verdict_tag(cert, "proposition1")
     for key, name, what in (("X_c", "X_c(0)", "invariant tube"), ("X_c_bar", "X_c_bar(0)", "attractive tube")):
-        e = sets.get(key)
-        if not e:
+        if key not in sets:
             continue
-        level = e.get("level")
-        if level is None or not np.isfinite(level) or level <= 0:
+        e = _entry(sets, key) or {}
+        level = _scalar(e.get("level"))
+        if level is None or level <= 0:
             notes.append(f"{name}: no sound level, not drawn")
             continue
-        if d == 2 and e.get("boundary"):
-            v = np.asarray(e["boundary"], dtype=float)
+        v = _array(e.get("boundary"), 2) if d == 2 else None
+        if v is not None and v.shape[1] == 2:
             few = f"; boundary through {len(v)} points found on rays" if len(v) < 100 else ""
-            out.append(_Set(key, name, f"{name} = {{V_m <= {level:.3g}}} ({what}{tag}{few})", v))
-        elif e.get("outer_ellipsoid") is not None:
-            M = project_ellipsoid(e["outer_ellipsoid"], i, j)
-            out.append(_Set(key, name, f"{name} inside {{x'Px <= {level:.3g}}} (outer ellipsoid{proj}; {what}{tag})",
-                            ellipse_points(M, level)))
+            out.append(_Set(key, name, f"{name} = {{V_m <= {level:.3g}}} ({what}{tag}{few})" + _flat_tag(v), v))
+            continue
+        v, why = _ellipse_2d(e.get("outer_ellipsoid"), level, d, i, j)
+        add(key, name, f"{name} inside {{x'Px <= {level:.3g}}} (outer ellipsoid{proj}; {what}{tag})", v, why)
     return out, notes
+
+
+def _g(v) -> str:
+    return "—" if v is None else f"{v:.3g}"
 
 
 def _draw_set(ax, s: _Set):
@@ -896,7 +991,10 @@ def _draw_set(ax, s: _Set):
 def _limits(boxes: list[tuple[np.ndarray, np.ndarray]], pad: float) -> tuple[np.ndarray, np.ndarray]:
     mn = np.min([b[0] for b in boxes], axis=0)
     mx = np.max([b[1] for b in boxes], axis=0)
-    w = np.where(mx > mn, mx - mn, np.maximum(np.abs(mx), 1e-9))
+    span = mx - mn
+    # A flat extent (a segment, a point) is padded by the other axis's width, else by its distance from 0.
+    flat = float(np.max(span)) if np.max(span) > 0 else max(float(np.max(np.abs(np.r_[mn, mx]))), 1e-9)
+    w = np.where(span > 0, span, flat)
     return mn - pad * w, mx + pad * w
 
 
@@ -936,7 +1034,7 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
         sets, notes = _phase_sets(cert, meta, i, j)
         X = sets[0]
         xlo, xhi = X.bbox
-        xw = xhi - xlo
+        xw = _widths(xlo, xhi)
         large, small = [], []
         for s in sets[1:]:
             mn, mx = s.bbox
@@ -962,7 +1060,7 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
         sets = row["sets"]
         X = sets[0]
         xlo, xhi = X.bbox
-        xw = xhi - xlo
+        xw = _widths(xlo, xhi)
         large_keys = {s.key for s in row["large"]}
         main_boxes = [s.bbox for s in sets if s.key not in large_keys]
         traj = []
@@ -998,7 +1096,7 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
                 art = _draw_set(ax, s)
                 handles.setdefault(s.key, art)
             if kind == "main":
-                art = _draw_transient(ax, cert, i, j)
+                art = _draw_transient(ax, cert, i, j, d)
                 if art is not None:
                     handles.setdefault("transient", art)
             for n in names:
@@ -1052,11 +1150,11 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
     order = [k for k in SET_STYLES if k in handles]
     hs = [handles[k] for k in order]
     ls = [labels[k] for k in order]
-    tube = (cert.get("transient") or {}).get("tube")
-    if "transient" in handles and tube:
+    if "transient" in handles:
+        tube = cert["transient"]["tube"]
         hs.append(handles["transient"])
-        ls.append(f"transient of run {tube['run']}: the proven reachable boxes xbar_t (+) F_t, t = 0 .. {tube['steps']}"
-                  + ("" if tube["proven"] else " (its proof fails at the last one)"))
+        ls.append(f"transient of run {_text(tube.get('run'))}: the proven reachable boxes xbar_t (+) F_t, t = 0 .. "
+                  f"{_text(tube.get('steps'))}" + ("" if tube.get("proven") is True else " (its proof fails at the last one)"))
     for n in names:
         if f"traj:{n}" in handles:
             runs = np.asarray(arrays[n]["x"]).shape[0]
@@ -1076,15 +1174,31 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
     return fig
 
 
-def _draw_transient(ax, cert: dict, i: int, j: int):
+def _transient_tube(cert: dict, d: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The transient's reachable boxes of ``certificate.json`` (``transient.tube``): nominal states and half widths,
+    ``(T, d)`` each, the steps whose numbers are finite; None when there is none to draw."""
+    tube = (cert.get("transient") or {}).get("tube") if isinstance(cert.get("transient"), dict) else None
+    if not isinstance(tube, dict):
+        return None
+    try:
+        c, h = np.asarray(tube.get("nominal"), dtype=float), np.asarray(tube.get("half_widths"), dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    if c.ndim != 2 or c.shape != h.shape or c.shape[1] != d:
+        return None
+    ok = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(h), axis=1) & np.all(h >= 0, axis=1)
+    return (c[ok], h[ok]) if ok.any() else None
+
+
+def _draw_transient(ax, cert: dict, i: int, j: int, d: int):
     """The transient's reachable boxes of one run on the states ``(i, j)`` (one rectangle per step), or None."""
-    tube = (cert.get("transient") or {}).get("tube")
-    if not tube:
+    tube = _transient_tube(cert, d)
+    if tube is None:
         return None
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Rectangle
 
-    c, h = np.asarray(tube["nominal"], float), np.asarray(tube["half_widths"], float)
+    c, h = tube
     boxes = [Rectangle((c[t, i] - h[t, i], c[t, j] - h[t, j]), 2 * h[t, i], 2 * h[t, j]) for t in range(len(h))]
     art = PatchCollection(boxes, facecolor="#ff7f0e", edgecolor="#ff7f0e", alpha=0.10, lw=0.4, zorder=3)
     ax.add_collection(art)
@@ -1092,45 +1206,90 @@ def _draw_transient(ax, cert: dict, i: int, j: int):
     return line
 
 
+def _text(v) -> str:
+    return "?" if v is None else str(v)
+
+
+def _interval_1d(kind: str, entry: dict) -> tuple[tuple[float, float] | None, str | None]:
+    """A one-state set as an interval of x_1: a polytope ``{x : A x <= b}`` (``kind`` ``"polytope"``) or an
+    ellipsoid ``{x : Q x^2 <= level}`` (``("ellipsoid", matrix key, level key)``), or None and why not."""
+    if kind == "polytope":
+        A, b = _array(entry.get("A"), 2), _array(entry.get("b"), 1)
+        if A is None or b is None:
+            return None, "no finite inequalities (its support is not finite)"
+        if A.shape != (len(b), 1):
+            return None, "its inequalities are not of 1 state"
+        a = A[:, 0]
+        if np.any((a == 0) & (b < 0)):
+            return None, "empty"
+        up, down = b[a > 0] / a[a > 0], b[a < 0] / a[a < 0]
+        if not up.size or not down.size:
+            return None, "unbounded"
+        lo, hi = float(down.max()), float(up.min())
+        return ((lo, hi), None) if lo <= hi else (None, "empty")
+    _, mkey, lkey = kind
+    level, Q = _scalar(entry.get(lkey)), _array(entry.get(mkey), 2)
+    if level is None or level < 0:
+        return None, "no finite level" if level is None else "empty (negative level)"
+    if Q is None or Q.shape != (1, 1) or not Q[0, 0] > 0:
+        return None, "no positive 1 x 1 matrix (unbounded, not an interval)"
+    h = math.sqrt(level / Q[0, 0])
+    return ((-h, h), None) if math.isfinite(h) else (None, "not finite")
+
+
 def _phase_1d(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
     """One state: the sets as intervals of x_1 (horizontal bands) over time, with the trajectories."""
     sets = cert["sets"]
     lo, hi = float(meta["x_min"][0]), float(meta["x_max"][0])
     iv = [("X", "X", (lo, hi))]
+    notes = []
+
+    def add(key, name, entry, kind):
+        r, why = _interval_1d(kind, entry) if isinstance(entry, dict) and entry else (None, "not recorded")
+        if r is None:
+            notes.append(f"{name}: not drawn ({why})")
+        else:
+            iv.append((key, name, r))
+
     if "X_r" in sets:
-        if sets.get("tightening", {}).get("feasible"):
-            r = _interval("polytope", (sets["X_r"]["A"], sets["X_r"]["b"]), 0)
-            if r:
-                iv.append(("X_r", "X_r", r))
+        if (sets.get("tightening") or {}).get("feasible") is True:
+            add("X_r", "X_r", sets["X_r"], "polytope")
         else:
             iv.append(("X_r", "X_r = X (no tube)", (lo, hi)))
-    for key, name, entry in (("Z", "Z (drawn at 0)", sets.get("Z")),
-                             ("S_direct", "S (direct)", (sets.get("direct") or {}).get("S")),
-                             ("Z_direct", "Z of A_0 (direct)", (sets.get("direct") or {}).get("Z"))):
-        if entry and entry.get("A") is not None:
-            r = _interval("polytope", (entry["A"], entry["b"]), 0)
-            if r:
-                iv.append((key, name, r))
-    xf = sets.get("X_f") or {}
-    if xf.get("alpha"):
-        iv.append(("X_f", f"X_f, level {xf['alpha']:.3g}", _interval("ellipsoid", (xf["Q_f"], xf["alpha"]), 0)))
+    direct = sets.get("direct") if isinstance(sets.get("direct"), dict) else {}
+    for key, name, where, sub in (("Z", "Z (drawn at 0)", sets, "Z"), ("S_direct", "S (direct)", direct, "S"),
+                                  ("Z_direct", "Z of A_0 (direct)", direct, "Z")):
+        if sub in where:
+            add(key, name, where[sub], "polytope")
+    if "X_f" in sets:
+        alpha = _scalar((sets["X_f"] or {}).get("alpha")) if isinstance(sets["X_f"], dict) else None
+        if alpha is None or alpha <= 0:
+            notes.append("X_f: no positive level alpha, not drawn")
+        else:
+            add("X_f", f"X_f, level {alpha:.3g}", sets["X_f"], ("ellipsoid", "Q_f", "alpha"))
     for key in ("X_c", "X_c_bar"):
-        e = sets.get(key) or {}
-        if e.get("level") and e.get("outer_ellipsoid") is not None:
-            iv.append((key, f"{key}(0), level {e['level']:.3g}", _interval("ellipsoid", (e["outer_ellipsoid"], e["level"]), 0)))
+        if key in sets:
+            e = sets[key] if isinstance(sets[key], dict) else {}
+            level = _scalar(e.get("level"))
+            if level is None or level <= 0:
+                notes.append(f"{key}(0): no sound level, not drawn")
+            else:
+                add(key, f"{key}(0), level {level:.3g}", e, ("ellipsoid", "outer_ellipsoid", "level"))
     fig, ax = plt.subplots(figsize=(9.5, 4.0), layout="constrained")
     for n in names:
         x = np.asarray(arrays[n]["x"], dtype=float)[:, :, 0]
-        t, tlabel = _time(x.shape[1], meta["dt"])
+        t, tlabel = _time(x.shape[1], meta.get("dt"))
         for r in range(min(x.shape[0], 12)):
             ax.plot(t, x[r], color=COLORS.get(n, "0.5"), lw=0.6, alpha=0.55, label=LABELS.get(n, n) if r == 0 else None)
     for key, name, (a, b) in iv:
         st = SET_STYLES[key]
-        for v in (a, b):
+        for k, v in enumerate((a, b) if b != a else (a,)):
             ax.axhline(v, color=st["ec"], lw=min(st["lw"], 2.0), ls=st["ls"], gid=f"set:{key}",
-                       label=f"{name}: [{a:.3g}, {b:.3g}]" if v == a else None)
+                       label=f"{name}: [{a:.3g}, {b:.3g}]" + (" (a point)" if a == b else "") if k == 0 else None)
+    for note in notes:
+        ax.plot([], [], " ", label=note)
     vals = [v for _, _, ab in iv for v in ab]
-    span = max(vals) - min(vals)
+    span = (max(vals) - min(vals)) or max(abs(max(vals)), abs(min(vals)), 1.0)
     ax.set_ylim(min(vals) - 0.05 * span, max(vals) + 0.05 * span)
     ax.set_xlabel(tlabel)
     ax.set_ylabel(meta["states"][0])
@@ -1158,7 +1317,8 @@ def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Pa
 def _value(plt, arr: dict, name: str, cert: dict, meta: dict):
     fig, ax = plt.subplots(figsize=(9.6, 3.9), layout="constrained")
     V = np.asarray(arr["V"], dtype=float)
-    t, tlabel = _time(V.shape[1], meta["dt"])
+    t, tlabel = _time(V.shape[1], meta.get("dt"))
+    dt = _scalar(meta.get("dt")) if tlabel == "time (s)" else None
     Vs, ts = V[:, 1:], t[1:]
     ok = np.isfinite(Vs) & (Vs > 0)
     vmax = float(Vs[ok].max()) if ok.any() else 1.0
@@ -1168,28 +1328,32 @@ def _value(plt, arr: dict, name: str, cert: dict, meta: dict):
     for r in range(V.shape[0]):
         ax.semilogy(ts, np.where(ok[r], Vs[r], np.nan), color=COLORS.get(name, "C0"), lw=0.7, alpha=0.45,
                     label=f"V_m(x_t), {V.shape[0]} run(s)" if r == 0 else None)
-    c = cert["constants"]["c"]["sound"]
-    cbar = cert["constants"]["c_bar"]["sound"]
-    p1 = cert["conditions"]["proposition1"]["verdict"]
+    consts = cert.get("constants") or {}
+    c, cbar = ((_scalar((consts.get(k) or {}).get("sound")) if isinstance(consts.get(k), dict) else None)
+               for k in ("c", "c_bar"))
+    p1 = (cert.get("conditions", {}).get("proposition1") or {}).get("verdict", "not in the certificate")
     status = "proven" if p1 == "certified" else f"not proven: Proposition 1 {p1}"
     top = vmax
-    far = 1e4 * max(vmax, c if c is not None and np.isfinite(c) else 0.0)
+    far = min(1e4 * max(vmax, c if c is not None and c > 0 else 0.0), 1e300)  # a level above is named, not drawn
     for level, color, ls, what, sym in ((c, "C2", "-", "invariant tube", "c"), (cbar, "C3", "-.", "attractive tube", "c_bar")):
-        if level is None or not np.isfinite(level):
+        if level is None:
             ax.plot([], [], " ", label=f"{sym}: no sound value ({what})")
+        elif level <= 0:
+            ax.plot([], [], " ", label=f"{sym} = {level:.3g} ({what}, {status}): not positive, not drawn on the log axis")
         elif level <= far:
             ax.axhline(level, color=color, lw=1.2, ls=ls, label=f"{sym} = {level:.3g} ({what}, {status})", gid=f"level:{sym}")
             top = max(top, level)
         else:
             ax.plot([], [], " ", label=f"{sym} = {level:.3g} ({what}, {status}): "
                                        f"{math.log10(level / vmax):.0f} decades above the largest value, not drawn")
-    ng = meta["governor_horizon"]
-    ax.axvline(ng * meta["dt"] if meta["dt"] else ng, color="0.4", ls=":", lw=0.9, label="reference reaches 0")
+    ng = meta.get("governor_horizon")
+    if isinstance(ng, int) and not isinstance(ng, bool) and 0 <= ng < V.shape[1]:
+        ax.axvline(ng * dt if dt else ng, color="0.4", ls=":", lw=0.9, label="reference reaches 0")
     ax.set_ylim(vmin / 2, top * 3)
     ax.set_xlim(t[0], t[-1])
     ax.set_xlabel(tlabel)
     ax.set_ylabel("V_m(x_t)")
-    first = f"t = {ts[0]:.3g} s" if meta["dt"] else "step 1"
+    first = ("no step after t = 0" if not len(ts) else f"t = {ts[0]:.3g} s" if dt else "step 1")
     sub = (f"from {first} on: V_m(x_0) ~ 0 since the governor's reference starts at x_0"
            + (f"; {below} value(s) below {vmin:.2g} (1e-6 of the largest) are off the axis" if below else ""))
     _title(ax, f"Value function along the runs ({LABELS.get(name, name)})", sub, width=80)

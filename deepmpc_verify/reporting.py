@@ -81,21 +81,24 @@ def _fmt(v, digits: int = 4) -> str:
 
 _NUM = (int, float, type(None))
 _ANY = object
+_DICT_OR_NULL = (dict, type(None))
 
 #: A statistical bound (``simulation.claims.<name>.statistical``, ``simulation.verdict_statistics.<name>``).
 STAT_SPEC = {"runs": int, "violating_runs": (int, type(None)), "confidence": _NUM,
              "violation_probability_upper": _NUM, "statement": str}
 
 #: What the report reads of each file. A key ending in ``?`` is optional, ``"*"`` stands for every key of a
-#: mapping, ``[spec]`` for a list of ``spec``; a leaf is a type or a tuple of types.
+#: mapping, ``[spec]`` for a list of ``spec``, ``(None, spec)`` for null or ``spec``; a leaf is a type or a tuple
+#: of types.
 CERT_SPEC = {
     "name": str, "controller": str, "config_sha256": str,
     "verdicts": {"*": _ANY},
     "conditions": {"*": {"verdict": str, "condition?": str, "sound?": dict, "empirical?": dict,
                          "decided_by?": [str], "sub_conditions?": {"*": {"verdict": str}}}},
     "constants": {"*": {"sound": _ANY, "empirical": _ANY, "paper": _ANY, "role": str, "method": str}},
-    "sets": {"tightening": {"method": str, "feasible": bool}, "governor_uses": str, "X_r?": dict, "Z?": dict,
-             "X_f?": {"Q_f": [[_NUM]], "alpha": _NUM}, "X_c?": dict, "X_c_bar?": dict},
+    "sets": {"tightening": {"method": str, "feasible": bool}, "governor_uses": str, "X_r?": _DICT_OR_NULL,
+             "Z?": _DICT_OR_NULL, "X_f?": (None, {"Q_f": ([[_NUM]], None), "alpha": _NUM}), "X_c?": _DICT_OR_NULL,
+             "X_c_bar?": _DICT_OR_NULL, "direct?": _DICT_OR_NULL},
     "simulation?": {"claims?": {"*": {"certified": bool, "checked": int, "violated": int, "min_slack": _ANY,
                                       "statement": str, "premises?": [{"premise": str, "holds": bool}],
                                       "step_premises?": list, "statistical?": STAT_SPEC}},
@@ -141,6 +144,8 @@ def _kind(value) -> str:
 def structure_problem(value, spec, where: str = "") -> str | None:
     """What in ``value`` does not fit ``spec`` (see :data:`CERT_SPEC`), or None."""
     at = where or "the top level"
+    if isinstance(spec, tuple) and None in spec:  # (None, spec): null, or what spec says
+        return None if value is None else structure_problem(value, next(t for t in spec if t is not None), where)
     if isinstance(spec, dict):
         if not isinstance(value, dict):
             return f"{at}: expected an object, got {_kind(value)}"
@@ -271,6 +276,11 @@ def _check_meta(path: Path, sim: dict) -> None:
     for key, n, of in (("x_min", d, "states"), ("x_max", d, "states"), ("u_max", m, "inputs")):
         if len(meta[key]) != n:
             raise ConfigError(f"{path}: wrong structure: meta.{key}: {len(meta[key])} values for {n} {of}")
+        if not all(_finite(v) for v in meta[key]):
+            raise ConfigError(f"{path}: wrong structure: meta.{key}: not every value is a finite number (the "
+                              "constraints are)")
+    if any(a > b for a, b in zip(meta["x_min"], meta["x_max"])) or any(u < 0 for u in meta["u_max"]):
+        raise ConfigError(f"{path}: wrong structure: meta: x_min above x_max, or u_max negative (X and U are empty)")
 
 
 def _check_arrays(path: Path, arrays: dict, sim: dict, cert: dict | None) -> None:
@@ -671,7 +681,7 @@ def _head(c: dict) -> dict:
 def _evaluated_with(c: dict) -> str | None:
     """``"sound"`` or ``"empirical"``: the side whose numbers decided the verdict (None without both sides)."""
     how = _head(c).get("evaluated_with")
-    return how.split()[0] if isinstance(how, str) else None
+    return how.split()[0] if isinstance(how, str) and how.split() else None
 
 
 def _ratio_phrase(lhs: float, rhs: float) -> str:
@@ -728,7 +738,8 @@ def _side_cell(c: dict, side: str, cert: dict, parent: dict | None = None, name:
             return f"smallest beta consistent with the simulated data: {_fmt(c['lhs'])}"
         return "— (proof only)"
     lhs, rhs = ev.get("lhs"), ev.get("rhs")
-    holds = {True: "holds", False: "fails", None: "undecided"}[ev.get("holds")]
+    holds = {True: "holds", False: "fails"}.get(ev.get("holds"), "undecided") if isinstance(ev.get("holds"), (bool, type(None))) \
+        else "undecided"
     if _finite(lhs) and _finite(rhs):
         return f"{_fmt(lhs)} < {_fmt(rhs)}: {holds}"
     uses = head.get("uses") or []
@@ -803,7 +814,7 @@ def _reason_cell(name: str, c: dict, direct_section: bool) -> str:
         out.append("decided by the sound/empirical gap of " + ", ".join(c["decided_by"]))
     if c.get("reason"):
         direct = name == "direct_invariance" and direct_section
-        out.append(f"why: the section {DIRECT_TITLE} below" if direct else c["reason"])
+        out.append(f"why: the section {DIRECT_TITLE} below" if direct else str(c["reason"]))
     return "; ".join(out)
 
 
@@ -1433,7 +1444,7 @@ def _transient_blocks(cert: dict) -> list[tuple]:
     for r in runs[:TRANSIENT_ROWS]:
         sl = r.get("min_slack") or {}
         slack = ", ".join("—" if sl.get(k) is None else _fmt(sl[k]) for k in ("state", "input", "entry"))
-        rows.append([str(r["run"]), "[" + ", ".join(_fmt(v) for v in r["x0"]) + "]", r["governor_uses"],
+        rows.append([str(r["run"]), _fmt(r.get("x0")), str(r.get("governor_uses", "—")),
                      "yes" if r["proven"] else "**no**", "—" if r.get("entry_step") is None else str(r["entry_step"]),
                      slack, "" if r["proven"] else r.get("failure_text", "")])
     blocks: list[tuple] = [("ul", lines), ("table", TRANSIENT_HEADER, rows, {})]
@@ -1615,18 +1626,28 @@ def _direct_lines(cert: dict, sim: dict | None) -> list[str]:
                                              "the MPC law is linear)" if d.get("margin") is not None else "")
            + (f": {d['reason']}" if d.get("reason") else ""), "argument and premises: docs/DIRECT_ROUTE.md"]
     sets = cert["sets"].get("direct")
-    if sets and sets.get("S") and sets.get("Z"):
+    if isinstance(sets, dict) and isinstance(sets.get("S"), dict) and isinstance(sets.get("Z"), dict):
         S, Z = sets["S"], sets["Z"]
-        names = (sim or {}).get("meta", {}).get("states") or [f"x{i + 1}" for i in range(len(S["support_plus_e_upper"]))]
+        width = max((len(v) for v in (S.get("support_plus_e_upper"), S.get("support_minus_e_upper"),
+                                      Z.get("h_Z_plus_e_upper"), Z.get("h_Z_minus_e_upper")) if isinstance(v, list)),
+                    default=0)
+        names = (sim or {}).get("meta", {}).get("states") or [f"x{i + 1}" for i in range(width)]
         for i, n in enumerate(names):
-            out.append(f"{n}: S within [-{_fmt(S['support_minus_e_upper'][i])}, {_fmt(S['support_plus_e_upper'][i])}], "
-                       f"ultimate bound Z within [-{_fmt(Z['h_Z_minus_e_upper'][i])}, {_fmt(Z['h_Z_plus_e_upper'][i])}]")
+            out.append(f"{n}: S within [-{_fmt(_at(S, 'support_minus_e_upper', i))}, "
+                       f"{_fmt(_at(S, 'support_plus_e_upper', i))}], ultimate bound Z within "
+                       f"[-{_fmt(_at(Z, 'h_Z_minus_e_upper', i))}, {_fmt(_at(Z, 'h_Z_plus_e_upper', i))}]")
     entry = cert.get("simulation", {}).get("direct_invariance")
     if entry:
-        times = [t for t in entry["first_entry"] if t is not None]
+        times = [t for t in entry.get("first_entry") or [] if _finite(t)]
         out.append(f"{entry['entered_runs']} of {entry['runs']} runs of {entry['controller']} entered S"
                    + (f" (first at t = {min(times)}, last at t = {max(times)})" if times else ""))
     return out
+
+
+def _at(entry: dict, key: str, i: int):
+    """``entry[key][i]``, or None when the certificate does not hold it (null, empty, too short)."""
+    v = entry.get(key)
+    return v[i] if isinstance(v, list) and i < len(v) else None
 
 
 # --------------------------------------------------------------------------- the document

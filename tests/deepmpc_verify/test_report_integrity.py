@@ -266,8 +266,9 @@ def test_a_conjunction_certified_against_its_parts_and_a_transient_with_unproven
         cert["guarantee"]["holds"] = True
 
     _forge(d, lie)
-    reporting.rerender(d)
-    md = (d / "report.md").read_text()
+    res = reporting.load_results(d)
+    assert reporting.check_generation(d, res) is None  # the forger's manifest holds: only the verdicts can tell
+    md = reporting.markdown(res, {})
     assert _headline(md).startswith("**NOT CERTIFIED (safety)**")
     defects = md.split("## DEFECTS", 1)[1].split("\n## ", 1)[0]
     assert "conditions.theorem1 says certified, but its parts give refuted" in defects
@@ -278,10 +279,8 @@ def test_a_consistent_certificate_whose_verdicts_meet_the_requirement_is_certifi
     """The other side: verdicts that meet it, with every summary recomputed as the tool would, give CERTIFIED
     and the certificate's own sentence of guarantee."""
     a, _, tmp = jobs
-    d = _copy(a, tmp, "consistent")
-    reporting.rerender(d)
-    md = (d / "report.md").read_text()
-    cert = json.loads((d / "certificate.json").read_text())
+    md = (a / "report.md").read_text()  # certify's own report
+    cert = json.loads((a / "certificate.json").read_text())
     assert _headline(md).startswith("**CERTIFIED (safety)**") and "(exit 0)" in _headline(md)
     assert f"**Guarantee**: {cert['guarantee']['text']}" in md and "## DEFECTS" not in md
     assert reporting.assess(cert)["exit_code"] == 0 and reporting.assess(cert)["inconsistent"] == []
