@@ -659,8 +659,8 @@ def _sets(inp: CertificateInputs, ing: Ingredients) -> dict:
         ver = _Verified(Z.verification()) if hasattr(Z, "verification") else verify_rpi(Z, Z.A_K_exact, ing.W)
         poly = Z.outer_polytope()
         out["Z"] = {**_polytope_dict(poly), **Z.to_dict(), "rpi_verification": ver.to_dict()}
-        if Z.dim == 2:
-            out["Z"]["vertices"] = _lst(Z.vertices_2d())
+        if Z.dim == 2 and all(np.isfinite(v) for v in out["Z"].get("half_widths", [0.0])):
+            out["Z"]["vertices"] = _lst(Z.vertices_2d())  # (a tube of infinite size has none: nothing to draw)
     if inp.prior.d == 2:
         lo, hi = ing.X_r_lo, ing.X_r_hi
         out["X_r"]["vertices"] = [[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]

@@ -142,14 +142,17 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(read_guarded(path, limit)).hexdigest()
 
 
-def begin_generation(out: Path) -> None:
-    """Before a job writes its files into ``out``: the manifest and the report of the previous job are removed,
-    so that a job killed while writing leaves a folder without a manifest (which ``report DIR`` refuses),
-    never one whose report or manifest speaks for other files."""
-    for name in (MANIFEST, *REPORT_FILES):
+def begin_generation(out: Path, figures: tuple[str, ...] | None = None) -> None:
+    """Before a job writes its files into ``out``: the manifest, the report and the figures of the previous job
+    are removed, so that a job killed while writing leaves a folder without a manifest (which ``report DIR``
+    refuses), never one whose report, figures or manifest speak for other files. ``figures``: the figures the job
+    draws (None: every ``fig_*.png``, as ``certify`` redraws them all)."""
+    out = Path(out)
+    figs = list(out.glob("fig_*.png")) if figures is None else [out / n for n in figures]
+    for p in [out / MANIFEST, *(out / n for n in REPORT_FILES), *figs]:
         try:
-            (Path(out) / name).unlink()
-        except FileNotFoundError:
+            p.unlink()
+        except (FileNotFoundError, IsADirectoryError):
             pass
 
 

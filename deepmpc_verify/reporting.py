@@ -44,7 +44,6 @@ from __future__ import annotations
 import base64
 import hashlib
 import html
-import io
 import json
 import math
 import os
@@ -55,8 +54,8 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError
-from .output import DATA_FILES, MANIFEST, MAX_JSON_BYTES, MAX_NPZ_BYTES, manifest_problems, read_guarded, read_json, write_text
-from .simulation import figures_from_saved
+from .output import DATA_FILES, MANIFEST, MAX_JSON_BYTES, manifest_problems, read_guarded, read_json, write_text
+from .simulation import figures_from_saved, load_arrays
 
 VERDICT_COLORS = {"certified": "#1a7f37", "inconclusive": "#9a6700", "refuted": "#cf222e"}
 
@@ -220,52 +219,9 @@ def _read(path: Path, spec, digests: dict | None = None) -> dict:
 
 
 def read_arrays(path: Path, digests: dict | None = None) -> dict[str, dict[str, np.ndarray]]:
-    """``trajectories.npz`` as ``{controller: {field: array}}``, read once through :func:`read_guarded`.
-
-    The checks of :func:`deepmpc_verify.simulation.load_arrays` (no pickle, numeric ``controller/field``
-    arrays, every array loaded now), on the bytes read: a FIFO or a file above :data:`MAX_NPZ_BYTES` is
-    refused, never waited on. Its SHA-256 goes to ``digests``.
-
-    Raises
-    ------
-    ConfigError
-        Not a readable npz of numeric ``controller/field`` arrays; the message names the file.
-    """
-    import zipfile
-    import zlib
-
-    path = Path(path)
-    data = read_guarded(path, MAX_NPZ_BYTES)
-    if digests is not None:
-        digests[path.name] = hashlib.sha256(data).hexdigest()
-    magic = data[:6]
-    if magic.startswith(b"\x93NUMPY"):
-        raise ConfigError(f"{path}: not an npz archive (a single array)")
-    if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06")):
-        raise ConfigError(f"{path}: not an npz archive" + ("" if magic else " (empty)"))
-    out: dict[str, dict[str, np.ndarray]] = {}
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            for key in npz.files:
-                name, sep, field = key.partition("/")
-                if not (sep and name and field):
-                    raise ConfigError(f"{path}: array {key!r} is not named controller/field")
-                try:
-                    arr = npz[key]
-                except ValueError as exc:
-                    if "pickle" in str(exc).lower():
-                        raise ConfigError(f"{path}: array {key!r} holds objects (pickled data, which is not loaded)") from None
-                    raise
-                if arr.dtype.kind not in "biuf":
-                    raise ConfigError(f"{path}: array {key!r} holds {arr.dtype} values, not numbers")
-                out.setdefault(name, {})[field] = arr
-    except ConfigError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, NotImplementedError) as exc:
-        raise ConfigError(f"{path}: damaged or not an npz archive ({type(exc).__name__}: {exc})") from None
-    if not out:
-        raise ConfigError(f"{path}: holds no arrays")
-    return out
+    """``trajectories.npz`` as ``{controller: {field: array}}``, read once through :func:`read_guarded`
+    (:func:`deepmpc_verify.simulation.load_arrays`); its SHA-256 goes to ``digests``."""
+    return load_arrays(path, digests)
 
 
 def _check_meta(path: Path, sim: dict) -> None:

@@ -226,7 +226,7 @@ def _versions() -> dict:
 def write_simulation(result: SimulationResult, out: Path, figures: bool = True) -> list[Path]:
     """``simulation.json``, ``trajectories.npz``, ``run.json`` and the figures in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    begin_generation(out)
+    begin_generation(out, ("fig_states.png", "fig_inputs.png", "fig_learned.png"))
     written = [write_json(out / "simulation.json", result.summary)]
     flat = {f"{name}/{k}": v for name, arrs in result.arrays.items() for k, v in arrs.items()}
     written.append(write_npz(out / "trajectories.npz", flat))
@@ -262,8 +262,10 @@ def figures_from_saved(arrays: dict, summary: dict, out: Path) -> list[Path]:
     return paths
 
 
-def load_arrays(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """``trajectories.npz`` back into ``{controller: {field: array}}``.
+def load_arrays(path: Path, digests: dict | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """``trajectories.npz`` back into ``{controller: {field: array}}``, read once through
+    :func:`~deepmpc_verify.config.read_guarded` (a FIFO, a device or a file above ``MAX_NPZ_BYTES`` is refused,
+    never waited on); its SHA-256 goes to ``digests`` (keyed by the file name) when given.
 
     Read without pickle (an object array is refused) and every array
     loaded now, so a damaged file fails here.
@@ -274,21 +276,26 @@ def load_arrays(path: Path) -> dict[str, dict[str, np.ndarray]]:
         The file is not a readable npz of numeric ``controller/field``
         arrays (truncated, pickled objects, other names or dtypes); the message names the file.
     """
+    import hashlib
+    import io
     import zipfile
     import zlib
 
-    from .config import ConfigError
+    from .config import ConfigError, read_guarded
+    from .output import MAX_NPZ_BYTES
 
     path = Path(path)
+    data = read_guarded(path, MAX_NPZ_BYTES)
+    if digests is not None:
+        digests[path.name] = hashlib.sha256(data).hexdigest()
+    magic = data[:6]
+    if magic.startswith(b"\x93NUMPY"):
+        raise ConfigError(f"{path}: not an npz archive (a single array)")
+    if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+        raise ConfigError(f"{path}: not an npz archive" + ("" if magic else " (empty)"))
     out: dict[str, dict[str, np.ndarray]] = {}
     try:
-        with open(path, "rb") as fh:
-            magic = fh.read(6)
-        if magic.startswith(b"\x93NUMPY"):
-            raise ConfigError(f"{path}: not an npz archive (a single array)")
-        if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06")):
-            raise ConfigError(f"{path}: not an npz archive" + ("" if magic else " (empty)"))
-        with np.load(path, allow_pickle=False) as npz:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             for key in npz.files:
                 name, sep, field = key.partition("/")
                 if not (sep and name and field):
@@ -304,7 +311,7 @@ def load_arrays(path: Path) -> dict[str, dict[str, np.ndarray]]:
                 out.setdefault(name, {})[field] = arr
     except ConfigError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, NotImplementedError) as exc:
         raise ConfigError(f"{path}: damaged or not an npz archive ({type(exc).__name__}: {exc})") from None
     if not out:
         raise ConfigError(f"{path}: holds no arrays")

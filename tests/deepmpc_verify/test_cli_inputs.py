@@ -457,6 +457,13 @@ def test_what_the_tool_itself_writes_for_diverged_runs_is_reported(results, tmp_
     sim = json.loads((d / "simulation.json").read_text())
     sim["comparison"] = {k: None for k in sim["comparison"]} or {"deep_vs_tube_rms_reduction": None}
     (d / "simulation.json").write_text(json.dumps(sim))
+    # The edit makes the folder another job's (report DIR refuses a folder its manifest does not vouch for): the
+    # tool's own output for a diverged run is what a job that wrote it would have recorded.
+    from deepmpc_verify.output import write_manifest
+
+    assert main(["report", str(d)]) == 2
+    assert "simulation.json differs" in capsys.readouterr().err
+    write_manifest(d, command="certify")
     assert main(["report", str(d)]) == 0, capsys.readouterr().err
     assert "not finite" in (d / "report.md").read_text()
 

@@ -93,8 +93,20 @@ def test_the_headline_comes_first_with_the_reason_from_the_numbers_and_the_knobs
 
 def test_a_met_requirement_says_certified_by_what_and_exit_0(res):
     def met(cert):
-        cert["require"].update(satisfied=True, unmet=[])
-        cert["conditions"]["direct_invariance"]["verdict"] = "certified"
+        """A design that meets safety: the verdicts themselves (the report recomputes the rest from them)."""
+        from deepmpc_verify.requirements import evaluate
+
+        for name in ("assumption1", "assumption2", "tightening", "direct_invariance", "transient"):
+            c = cert["conditions"][name]
+            c.update(verdict="certified", reason=None)
+            for key in ("sound", "sub_conditions", "defect", "observed_outside_X"):
+                c.pop(key, None)
+        for run in cert["transient"]["runs"]:
+            run["proven"] = True
+        cert["transient"]["unproven_runs"] = []
+        cert["verdicts"] = {n: c["verdict"] for n, c in cert["conditions"].items() if n in cert["verdicts"]}
+        cert["require"] = evaluate(cert, "safety")
+        cert["guarantee"]["holds"] = True
 
     md, html = _text(_with_cert(res, met))
     head = md.splitlines()[2]
