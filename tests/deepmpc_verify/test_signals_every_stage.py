@@ -61,8 +61,13 @@ STAGES = {
 }
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-@pytest.mark.parametrize("stage", list(STAGES))
+#: Each stage with each signal; the default selection takes each stage once and each signal twice.
+CASES = [pytest.param(stage, sig, id=f"{stage}-{sig}",
+                      marks=() if (k + j) % 2 == 0 else pytest.mark.slow)
+         for k, stage in enumerate(STAGES) for j, sig in enumerate(("SIGTERM", "SIGINT"))]
+
+
+@pytest.mark.parametrize("stage, sig", CASES)
 def test_a_signal_in_any_stage_exits_130_with_one_line_and_a_rerun_finishes(tmp_path, stage, sig):
     target, said = STAGES[stage]
     cfg, out = _config(tmp_path), tmp_path / "out"
