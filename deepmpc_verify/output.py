@@ -99,22 +99,33 @@ def read_json(path: Path) -> dict:
     ConfigError
         The file cannot be read, is not UTF-8 JSON, or is not a JSON object; the message names the file.
     """
+    path = Path(path)
+    return json_object(path, read_guarded(path, MAX_JSON_BYTES))
+
+
+def json_object(path: Path, data: bytes) -> dict:
+    """The JSON object in the bytes ``data`` read from ``path``.
+
+    Raises
+    ------
+    ConfigError
+        Not UTF-8 JSON, or not a JSON object; the message names the file.
+    """
     from .config import ConfigError
 
-    path = Path(path)
     try:
-        text = read_guarded(path, MAX_JSON_BYTES).decode("utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not UTF-8 text") from None
     try:
-        data = json.loads(text)
+        obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
     except RecursionError:
         raise ConfigError(f"{path}: not valid JSON (nested too deeply)") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: wrong structure: expected an object, got a JSON {_json_kind(data)}")
-    return data
+    if not isinstance(obj, dict):
+        raise ConfigError(f"{path}: wrong structure: expected an object, got a JSON {_json_kind(obj)}")
+    return obj
 
 
 def _json_kind(value) -> str:

@@ -187,22 +187,10 @@ def structure_problem(value, spec, where: str = "") -> str | None:
 
 
 def _json_object(path: Path, data: bytes) -> dict:
-    """The JSON object ``data`` read from ``path`` (the messages of :func:`~deepmpc_verify.output.read_json`)."""
-    from .output import _json_kind
+    """The JSON object ``data`` read from ``path`` (:func:`~deepmpc_verify.output.json_object`)."""
+    from .output import json_object
 
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not UTF-8 text") from None
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: not valid JSON (nested too deeply)") from None
-    if not isinstance(obj, dict):
-        raise ConfigError(f"{path}: wrong structure: expected an object, got a JSON {_json_kind(obj)}")
-    return obj
+    return json_object(path, data)
 
 
 def _read(path: Path, spec, digests: dict | None = None) -> dict:
