@@ -64,6 +64,18 @@ def _ignored_signals() -> set:
     return {k + 1 for k in range(64) if mask >> k & 1}
 
 
+def small_config(folder: Path, steps: int = 40, runs: int = 2, controllers=("deep",), name: str = "cfg.yaml") -> Path:
+    """The shipped ``wing-rock-small`` shortened (``steps``, ``runs``, ``controllers``), written into ``folder``."""
+    import yaml
+
+    data = yaml.safe_load((EXAMPLES / "wing-rock-small.yaml").read_text())
+    data["simulation"].update(steps=steps, controllers=list(controllers))
+    data["monte_carlo"]["runs"] = runs
+    path = Path(folder) / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def exact_solve(M, rhs) -> list[list[Fraction]]:
     """``M^{-1} rhs`` in exact rationals by Gauss-Jordan elimination (``M`` square, ``rhs`` rows; entries anything
     ``Fraction`` takes exactly: ints, floats, Fractions)."""

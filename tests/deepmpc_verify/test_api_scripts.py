@@ -29,7 +29,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.conftest import EXAMPLES
+from tests.conftest import small_config
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -107,12 +107,7 @@ def _start(way: str, tmp: Path, cfg: Path) -> tuple[subprocess.Popen, Path, str 
 
 
 def _tiny(tmp: Path) -> Path:
-    data = yaml.safe_load((EXAMPLES / "wing-rock-small.yaml").read_text())
-    data["simulation"].update(steps=30, controllers=["deep"])
-    data["monte_carlo"]["runs"] = 2
-    cfg = tmp / "tiny.yaml"
-    cfg.write_text(yaml.safe_dump(data))
-    return cfg
+    return small_config(tmp, steps=30, runs=2, name="tiny.yaml")
 
 
 def _background(cfg: Path) -> Path:

@@ -7,10 +7,8 @@ import os
 import subprocess
 import sys
 
-import yaml
-
 from deepmpc_verify.cli import ASCII, _ascii_replace
-from tests.conftest import EXAMPLES
+from tests.conftest import small_config
 
 
 def test_the_stand_ins_are_ascii_and_unknown_characters_become_a_question_mark():
@@ -22,10 +20,7 @@ def test_the_stand_ins_are_ascii_and_unknown_characters_become_a_question_mark()
 
 
 def test_certify_under_an_ascii_locale_prints_everything_and_exits_as_the_result_says(tmp_path):
-    cfg = yaml.safe_load((EXAMPLES / "wing-rock-small.yaml").read_text())
-    cfg["simulation"].update(steps=90, controllers=["deep"])
-    path = tmp_path / "small.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path = small_config(tmp_path, steps=90, runs=1)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("LC_", "LANG", "PYTHONIOENCODING", "PYTHONUTF8"))}
     env.update(LC_ALL="C", PYTHONUTF8="0")
     proc = subprocess.run([sys.executable, "-c", "import sys; from deepmpc_verify.cli import main; sys.exit(main())", "certify", str(path), "--out", str(tmp_path / "out"),

@@ -7,16 +7,14 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
 import time
 
 import pytest
-import yaml
 
-from tests.conftest import EXAMPLES
+from tests.conftest import EXAMPLES, small_config
 
 ROOT = str(EXAMPLES.parents[1])
 
@@ -37,12 +35,7 @@ DRIVER = textwrap.dedent("""
 
 
 def _config(tmp_path):
-    cfg = yaml.safe_load((EXAMPLES / "wing-rock-small.yaml").read_text())
-    cfg["simulation"].update(steps=40, controllers=["deep"])
-    cfg["monte_carlo"]["runs"] = 2
-    path = tmp_path / "cfg.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
+    return small_config(tmp_path, steps=40, runs=2)
 
 
 def _run(tmp_path, target: str, sig: str, *args: str):
