@@ -167,16 +167,19 @@ def _law(plan: Plan, data: dict) -> TransientLaw | str:
     name = data["controller"]
     S = (data["sets"].get("direct") or {}).get("S")
     route = data["conditions"].get("direct_invariance", {})
-    if route.get("verdict") != CERTIFIED or not S or not S.get("proven"):
-        return ("the transient is proven into the direct route's set S, and the direct route is not certified "
-                f"({route.get('reason') or 'no proven S'})")
-    key = (name, np.asarray(S["A"], float).tobytes(), np.asarray(S["b"], float).tobytes())
+    proven_S = route.get("verdict") == CERTIFIED and bool(S) and bool(S.get("proven"))
+    F, g = (np.asarray(S["A"], float), np.asarray(S["b"], float)) if proven_S else (np.zeros((0, plan.dz.d)), np.zeros(0))
+    key = (name, F.tobytes(), g.tobytes())
     cache = plan.__dict__.setdefault("_transient_laws", {})
-    if key not in cache:
+    if key not in cache:  # the prior says first whether it can prove a transient at all (a nonlinear one cannot)
         dz, ing = plan.dz, plan.ingredients[name]
         cache[key] = dz.prior.transient_law(dz.Q, dz.R, dz.N, dz.u_max, ing, plan.h_bound.sound, dz.x_min, dz.x_max,
-                                            S["A"], S["b"], dz.states, dz.inputs)
-    return cache[key]
+                                            F, g, dz.states, dz.inputs)
+    if isinstance(cache[key], str) or proven_S:
+        return cache[key]
+    verdict = route.get("verdict") or "not in the certificate"
+    return (f"it hands over to the direct invariance route's set S, and that route is {verdict}"
+            + ("" if verdict in ("refuted", "inconclusive") else " (no proven S)"))
 
 
 def _uses(sets) -> str:
