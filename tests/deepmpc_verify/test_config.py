@@ -722,13 +722,15 @@ def test_the_schema_points_only_to_what_is_shipped():
         assert sub.get("description"), name
 
 
-def test_the_readme_describes_every_key_of_the_schema():
-    """The README's table is the schema's: regenerate it with deepmpc_verify.config.schema_table() when this fails."""
+def test_the_config_reference_describes_every_key_of_the_schema():
+    """docs/CONFIG.md's table is the schema's: regenerate it with deepmpc_verify.config.schema_table() when this fails."""
     from deepmpc_verify.config import schema_keys, schema_table
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    section = readme[readme.index("## The config"):readme.index("\n## ", readme.index("## The config") + 1)]
-    assert schema_table() in section, "README 'The config' table differs from schema_table()"
+    root = Path(__file__).resolve().parents[2]
+    reference = (root / "docs" / "CONFIG.md").read_text()
+    section = reference[reference.index("## The config"):reference.index("\n## ", reference.index("## The config") + 1)]
+    assert schema_table() in section, "docs/CONFIG.md 'The config' table differs from schema_table()"
+    assert "docs/CONFIG.md" in (root / "README.md").read_text(), "the README points to the config reference"
     for path, _, _ in schema_keys():
         assert f"| `{path}` |" in section, path
 
