@@ -68,6 +68,7 @@ import numpy as np
 import yaml
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, WithJsonSchema, field_validator,
                       model_serializer, model_validator)
+from pydantic_core import PydanticKnownError
 
 from .expressions import CONSTANTS, FUNCTIONS, IDENTIFIER, ExpressionError, evaluate_number, is_identifier, parse
 
@@ -125,6 +126,11 @@ def one_line(text: str) -> str:
     return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
 
 
+def _count(n: int, one: str, many: str | None = None) -> str:
+    """``1 entry``, ``2 entries``: a count with its noun in the right number."""
+    return f"{n} {one if n == 1 else (many or one + 's')}"
+
+
 class ConfigError(ValueError):
     """A bad config or argument: one line naming the field and what is wrong.
 
@@ -145,8 +151,9 @@ def _out_of_range(v: float | int) -> str:
 
 
 def _number(v: Any) -> float:
-    if isinstance(v, bool):
-        raise ValueError(f"expected a number, got {v!r}")
+    if isinstance(v, bool) or v is None or isinstance(v, (list, tuple, dict)):
+        # A value of the wrong type: pydantic's float_type, which the error translator words (expected a number, ...).
+        raise PydanticKnownError("float_type")
     if isinstance(v, int):
         if abs(v) > MAX_MAGNITUDE:  # compared as ints: no float() of a huge int
             raise ValueError(_out_of_range(v))
@@ -160,18 +167,16 @@ def _number(v: Any) -> float:
         except ExpressionError as exc:
             raise ValueError(str(exc)) from None
     else:
-        raise ValueError(f"expected a number or an expression, got {type(v).__name__}")
+        raise PydanticKnownError("float_type")
     if abs(v) > MAX_MAGNITUDE:
         raise ValueError(_out_of_range(v))
     return v
 
 
 def _integer(v: Any) -> int:
-    """Integers only: not booleans (``steps: true`` is not 1), strings or floats."""
-    if isinstance(v, bool):
-        raise ValueError(f"Input should be a valid integer, not a boolean ({str(v).lower()})")
-    if not isinstance(v, int):
-        raise ValueError(f"Input should be a valid integer, got {type(v).__name__}")
+    """Integers only: not booleans (``steps: true`` is not 1), strings or floats (pydantic's int_type otherwise)."""
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise PydanticKnownError("int_type")
     return v
 
 
@@ -208,14 +213,14 @@ def _matrix(v: Any, rows: int, cols: int, what: str) -> np.ndarray:
     return M
 
 
-def _weight(v: Any, n: int, what: str) -> np.ndarray:
-    """``Q``/``R`` as a matrix, or a list (its diagonal), or a scalar (times I)."""
+def _weight(v: Any, n: int, what: str, per: str = "state") -> np.ndarray:
+    """``Q``/``R`` as a matrix, or a list (its diagonal, one entry ``per`` state or input), or a scalar (times I)."""
     M = _as_array(v, what)
     if M.ndim == 0:
         M = float(M) * np.eye(n)
     elif M.ndim == 1:
         if M.size != n:
-            raise ValueError(f"{what}: as a diagonal needs {n} entries, got {M.size}")
+            raise ValueError(f"{what}: as a diagonal needs {_count(n, 'entry', 'entries')} (one per {per}), got {M.size}")
         M = np.diag(M)
     elif M.shape != (n, n):
         raise ValueError(f"{what}: must be {n} x {n}, got shape {'x'.join(map(str, M.shape))}")
@@ -506,6 +511,8 @@ LayerSize = Annotated[Int, Field(ge=1, le=MAX_LAYER_WIDTH),
 #: The input size, then at most MAX_HIDDEN_LAYERS hidden layers (checked by Network).
 Layers = list[LayerSize]
 Activations = Annotated[list[str], Field(max_length=MAX_HIDDEN_LAYERS)]
+#: ``network.batch_size`` (or null); its range in the JSON Schema as ``minimum``/``maximum``, not pydantic's ``ge``/``le``.
+BatchSize = Annotated[Int, Field(ge=1, le=MAX_BUFFER), WithJsonSchema({"type": "integer", "minimum": 1, "maximum": MAX_BUFFER})]
 
 
 #: ``network.shallow_layers`` left out: the number of states, then one hidden layer of this many neurons.
@@ -532,7 +539,7 @@ class Network(Strict):
     epochs: Int = Field(200, ge=1, le=MAX_EPOCHS, description=_doc(
         "Passes over the p0 samples of one training, at most (it stops early when the held-out loss has not "
         "improved for 50 passes)", "200", "passes"))
-    batch_size: Int | None = Field(10, ge=1, le=MAX_BUFFER, description=_doc(
+    batch_size: BatchSize | None = Field(10, description=_doc(
         "Mini-batch size of the stochastic gradient descent (null: the full batch of p0 samples, one step a pass)",
         "10", "samples"))
     buffer: Buffer = Field(Buffer(), description=_doc("The experience buffer", "every key at its default"))
@@ -654,19 +661,20 @@ class Config(Strict):
             # The default follows the plant: the input size is the number of states (written out in config_text).
             net = self.network.model_copy(update={"shallow_layers": [d, SHALLOW_WIDTH]})
             object.__setattr__(self, "network", net)
-        _check_len(self.constraints.x_min, d, "constraints.x_min")
-        _check_len(self.constraints.x_max, d, "constraints.x_max")
-        _check_len(self.simulation.x0, d, "simulation.x0")
+        _check_len(self.constraints.x_min, d, "constraints.x_min", "state")
+        _check_len(self.constraints.x_max, d, "constraints.x_max", "state")
+        _check_len(self.simulation.x0, d, "simulation.x0", "state")
         if isinstance(self.constraints.u_max, list):
-            _check_len(self.constraints.u_max, m, "constraints.u_max")
+            _check_len(self.constraints.u_max, m, "constraints.u_max", "input")
         if isinstance(self.adaptive.W_bar, list):
-            _check_len(self.adaptive.W_bar, m, "adaptive.W_bar")
+            _check_len(self.adaptive.W_bar, m, "adaptive.W_bar", "input")
         return self
 
 
-def _check_len(v: list, n: int, path: str) -> None:
+def _check_len(v: list, n: int, path: str, per: str) -> None:
+    """``path: needs 2 entries (one per state), got 3``."""
     if len(v) != n:
-        raise ValueError(f"{path}: needs {n} entries, got {len(v)}")
+        raise ValueError(f"{path}: needs {_count(n, 'entry', 'entries')} (one per {per}), got {len(v)}")
 
 
 # --------------------------------------------------------------------------- numeric view
@@ -706,10 +714,10 @@ class Design:
         self.x_max = np.asarray(c.x_max, float)
         self.u_max = np.broadcast_to(np.asarray(c.u_max, float), (self.m,)).copy()
         self.Q = _weight(cfg.mpc.Q, self.d, "mpc.Q")
-        self.R = _weight(cfg.mpc.R, self.m, "mpc.R")
+        self.R = _weight(cfg.mpc.R, self.m, "mpc.R", "input")
         gov = cfg.mpc.governor
         self.Q_gov = self.Q if gov.Q is None else _weight(gov.Q, self.d, "mpc.governor.Q")
-        self.R_gov = self.R if gov.R is None else _weight(gov.R, self.m, "mpc.governor.R")
+        self.R_gov = self.R if gov.R is None else _weight(gov.R, self.m, "mpc.governor.R", "input")
         self.N = cfg.mpc.horizon
         self.N_gov = gov.horizon or cfg.mpc.horizon
         #: ``uncertainty.scale``: it multiplies ``h`` (:func:`deepmpc_verify.build.make_uncertainty`), its bound and W_bar.
@@ -733,10 +741,11 @@ def nonlinear_model(cfg: Config):
     s = cfg.system
     d, m = len(s.states), len(s.inputs)
     if len(s.f) != d:
-        raise ConfigError(f"system.f: needs {d} expressions (one per state), got {len(s.f)}")
+        raise ConfigError(f"system.f: needs {_count(d, 'expression')} (one per state), got {len(s.f)}")
     if len(s.g) != d or any(len(row) != m for row in s.g):
         bad = next((i for i, row in enumerate(s.g) if len(row) != m), None)
-        where = f"system.g[{bad}]: needs {m} expressions" if bad is not None else f"system.g: needs {d} rows"
+        where = (f"system.g[{bad}]: needs {_count(m, 'expression')} (one per input)" if bad is not None
+                 else f"system.g: needs {_count(d, 'row')} (one per state)")
         raise ConfigError(f"{where} (g is d x m = {d} x {m})")
     f_nodes, g_nodes = [], []
     for i, text in enumerate(s.f):
@@ -1064,7 +1073,7 @@ def _check_numbers(cfg: Config) -> None:
         raise ConfigError("uncertainty.model.kind: wing_rock_paper needs 2 states and 1 input")
     if model.kind == "expression":
         if len(model.h) != dz.m:
-            raise ConfigError(f"uncertainty.model.h: needs {dz.m} expressions (one per input), got {len(model.h)}")
+            raise ConfigError(f"uncertainty.model.h: needs {_count(dz.m, 'expression')} (one per input), got {len(model.h)}")
         for i, text in enumerate(model.h):
             try:
                 parse(text, dz.states)
@@ -1072,15 +1081,17 @@ def _check_numbers(cfg: Config) -> None:
                 raise ConfigError(f"uncertainty.model.h[{i}]: {exc}") from None
     bound = cfg.uncertainty.bound
     if isinstance(bound, list) and len(bound) != dz.m:
-        raise ConfigError(f"uncertainty.bound: needs {dz.m} entries, got {len(bound)}")
+        raise ConfigError(f"uncertainty.bound: needs {_count(dz.m, 'entry', 'entries')} (one per input), got {len(bound)}")
     if not isinstance(bound, str) and np.any(np.asarray(bound) < 0):
         raise ConfigError("uncertainty.bound: must be non-negative")
     tight = cfg.mpc.tightening
     if isinstance(tight, Margins):
         if len(tight.x_margin) != dz.d:
-            raise ConfigError(f"mpc.tightening.x_margin: needs {dz.d} entries, got {len(tight.x_margin)}")
+            raise ConfigError(f"mpc.tightening.x_margin: needs {_count(dz.d, 'entry', 'entries')} (one per state), "
+                              f"got {len(tight.x_margin)}")
         if len(tight.u_margin) != dz.m:
-            raise ConfigError(f"mpc.tightening.u_margin: needs {dz.m} entries, got {len(tight.u_margin)}")
+            raise ConfigError(f"mpc.tightening.u_margin: needs {_count(dz.m, 'entry', 'entries')} (one per input), "
+                              f"got {len(tight.u_margin)}")
         if any(v < 0 for v in tight.x_margin + tight.u_margin):
             raise ConfigError("mpc.tightening: margins must be non-negative")
     # Last: every expression is parsed (above) before its values on X are proven.
@@ -1282,65 +1293,465 @@ def _format_loc(loc: tuple, user_key_last: bool = False) -> str:
     return path or "config"
 
 
-def _model_for(loc: tuple):
-    """The pydantic model that owns the field at ``loc`` (for key suggestions)."""
-    model: Any = Config
-    for p in loc[:-1]:
-        if isinstance(p, int) or model is None:
-            continue
-        field = getattr(model, "model_fields", {}).get(p)
-        if field is None:
-            continue
-        ann = field.annotation
-        nxt = None
-        for cand in _candidates(ann):
-            if isinstance(cand, type) and issubclass(cand, BaseModel):
-                nxt = cand
-                break
-        model = nxt
-    return model
+# --------------------------------------------------------------------------- pydantic's errors in the tool's words
+#
+# Pydantic reports every failed check of a config as an error with a ``type``; each type is translated here into one
+# line that names the field path and what the field expects (read from the schema itself: its types, words, ranges
+# and keys), e.g. ``mpc.terminal: expected 'dare' or 'lmi', got the string 'dar' (did you mean 'dare'?)``.
+
+#: Error types that say the value has the wrong type or is not one of the allowed words ("a mismatch"). In a union
+#: each branch gives one; together they say what the field accepts, so a mismatch inside a union is reported at the
+#: union (``mpc.Q: expected a number, a list of numbers or a list of lists of numbers, got ...``).
+_MISMATCH_TYPES = frozenset(("literal_error", "union_tag_invalid", "union_tag_not_found", "model_attributes_type",
+                             "is_instance_of", "is_subclass_of", "none_required", "enum"))
 
 
-def _candidates(ann):
+def _is_mismatch(error_type: str) -> bool:
+    return error_type in _MISMATCH_TYPES or error_type.endswith(("_type", "_parsing"))
+
+
+_SCHEMA_CACHE: list[dict] = []
+
+
+def _schema() -> dict:
+    if not _SCHEMA_CACHE:
+        _SCHEMA_CACHE.append(json_schema())
+    return _SCHEMA_CACHE[0]
+
+
+def _resolve(node: dict) -> dict:
+    if "$ref" in node:
+        return _schema()["$defs"][node["$ref"].rsplit("/", 1)[-1]]
+    return node
+
+
+def _members(node: dict) -> list[dict]:
+    """The schemas a node's value may take (a union's members, resolved and flattened)."""
+    node = _resolve(node)
+    inner = node.get("anyOf") or node.get("oneOf")
+    if not inner or _is_num(node):
+        return [node]
+    return [m for sub in inner for m in _members(sub)]
+
+
+def _is_num(node: dict) -> bool:
+    """The schema of ``Num``: a number or a string (an expression of one)."""
+    inner = node.get("anyOf")
+    return bool(inner) and sorted(_resolve(m).get("type", "") for m in inner) == ["number", "string"] and not any(
+        "enum" in _resolve(m) or "const" in _resolve(m) for m in inner)
+
+
+def _kind_of(node: dict) -> Any:
+    """The ``kind`` a section schema fixes (a member of a discriminated union), else None."""
+    return _resolve(node).get("properties", {}).get("kind", {}).get("const")
+
+
+def _schema_at(loc: tuple) -> dict | None:
+    """The JSON-Schema node of the field at a pydantic error location (branch tags in ``loc`` pick a union member)."""
+    node: dict = _schema()
+    for p in loc:
+        members = _members(node)
+        if isinstance(p, int):
+            items = [m["items"] for m in members if m.get("type") == "array" and "items" in m]
+            if not items:
+                return None
+            node = items[0] if len(items) == 1 else {"anyOf": items}
+            continue
+        props = [m["properties"][p] for m in members if p in m.get("properties", {})]
+        if props:
+            node = props[0] if len(props) == 1 else {"anyOf": props}
+            continue
+        tagged = [m for m in members if _kind_of(m) == p]
+        if tagged:  # a discriminated union's tag: that member
+            node = tagged[0]
+        # else a branch tag of pydantic's ('function-before[...]', "literal['rpi','none']", 'Margins'): keep the union
+    return node
+
+
+def _or(words: list[str]) -> str:
+    words = list(dict.fromkeys(words))
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " or " + words[-1]
+
+
+def _bound_text(v: Any) -> str:
+    if isinstance(v, int) and v >= 2**32 and (v + 1) & v == 0:
+        return f"2**{(v + 1).bit_length() - 1} - 1"
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
+def _expected(node: dict | None, plural: bool = False) -> str:
+    """What a schema node accepts, in words: ``an integer from 1 to 250``, ``'dare' or 'lmi'``, ``a list of numbers``."""
+    if node is None:
+        return "a valid value"
+    words = _alternatives(node, plural)
+    if node.get("default", None) is not None and any(_resolve(m).get("type") == "null" for m in node.get("anyOf", [])):
+        words.append("null")  # null means something here (network.batch_size: the full batch), not "left out"
+    return _or(words)
+
+
+def _alternatives(node: dict, plural: bool) -> list[str]:
+    node = _resolve(node)
+    if _is_num(node):
+        return ["numbers" if plural else "a number"]
+    if "discriminator" in node:
+        kinds = [_kind_of(m) for m in _members(node)]
+        return [f"{'sections' if plural else 'a section'} with kind {_or([repr(k) for k in kinds])}"]
+    inner = node.get("anyOf") or node.get("oneOf")
+    if inner:
+        out = [a for m in inner if _resolve(m).get("type") != "null" for a in _alternatives(m, plural)]
+        return out or ["null"]
+    if "const" in node:
+        return [repr(node["const"])]
+    if "enum" in node:
+        return [repr(v) for v in node["enum"]]
+    kind = node.get("type")
+    if kind == "integer":
+        lo = node.get("minimum", node.get("exclusiveMinimum", None))
+        if lo is not None and "minimum" not in node:
+            lo += 1
+        hi = node.get("maximum", node.get("exclusiveMaximum", None))
+        if hi is not None and "maximum" not in node:
+            hi -= 1
+        noun = "integers" if plural else "an integer"
+        if lo is not None and hi is not None:
+            return [f"{noun} from {_bound_text(lo)} to {_bound_text(hi)}"]
+        if lo is not None:
+            return [f"{noun} of at least {_bound_text(lo)}"]
+        return [noun]
+    if kind == "number":
+        return ["numbers" if plural else "a number"]
+    if kind == "string":
+        return ["strings" if plural else "a string"]
+    if kind == "boolean":
+        return ["true or false"]
+    if kind == "null":
+        return ["null"]
+    if kind == "array":
+        items = _expected(node["items"], plural=True) if "items" in node else "values"
+        return [f"{'lists' if plural else 'a list'} of {items}"]
+    if kind == "object" or "properties" in node:
+        keys = list(node.get("properties", {}))
+        shown = ", ".join(keys[:3]) + (", ..." if len(keys) > 3 else "")
+        return [f"{'sections' if plural else 'a section'} (a mapping with keys {shown})"]
+    return ["a valid value"]
+
+
+def _literals(node: dict | None) -> list[str]:
+    """The words a field accepts (its ``Literal`` values, and the kinds of a discriminated union)."""
+    if node is None:
+        return []
+    out = []
+    for m in _members(node):
+        if "const" in m:
+            out.append(m["const"])
+        out.extend(m.get("enum", []))
+    return [w for w in out if isinstance(w, str)]
+
+
+def _nearest(word: Any, choices: list[str]) -> str:
+    """`` (did you mean 'x'?)`` for a string close to one of ``choices``, else ``''``."""
+    if not isinstance(word, str) or not choices:
+        return ""
+    near = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
+    return f" (did you mean {near[0]!r}?)" if near else ""
+
+
+def _shown(text: str, limit: int = 40) -> str:
+    text = one_line(text)
+    return repr(text if len(text) <= limit else text[:limit] + "...")
+
+
+def _kind_word(v: Any, plural: bool = False) -> str:
+    if v is None:
+        return "nulls" if plural else "null"
+    if isinstance(v, bool):
+        return "booleans" if plural else "a boolean"
+    if isinstance(v, (int, float)):
+        return "numbers" if plural else "a number"
+    if isinstance(v, str):
+        return "strings" if plural else "a string"
+    if isinstance(v, (list, tuple)):
+        return "lists" if plural else "a list"
+    if isinstance(v, dict):
+        return "mappings" if plural else "a mapping"
+    return type(v).__name__
+
+
+def _got(v: Any) -> str:
+    """What a value is, in the words of YAML: ``true (a boolean)``, ``the string '3'``, ``a list of numbers``."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return f"{str(v).lower()} (a boolean)"
+    if isinstance(v, int):
+        return f"the integer {v}" if len(str(v)) <= 24 else f"an integer of {len(str(abs(v)))} digits"
+    if isinstance(v, float):
+        return f"the number {v!r}"
+    if isinstance(v, str):
+        try:
+            float(v)
+            quoted = " (a quoted number is a string)"
+        except ValueError:
+            quoted = ""
+        return f"the string {_shown(v)}{quoted}"
+    if isinstance(v, (list, tuple)):
+        if not v:
+            return "an empty list"
+        kinds = list(dict.fromkeys(_kind_word(x, plural=True) for x in v))
+        return f"a list of {' and '.join(kinds)}"
+    if isinstance(v, dict):
+        keys = [one_line(str(k)) for k in v]
+        if not keys:
+            return "an empty mapping"
+        return f"a mapping with {'key' if len(keys) == 1 else 'keys'} {', '.join(keys[:3])}{', ...' if len(keys) > 3 else ''}"
+    return f"a {type(v).__name__}"
+
+
+def _flat(ann: Any) -> list[Any]:
+    """The types an annotation may be: unions and ``Annotated`` unwrapped (``list[...]`` kept whole)."""
     import typing
 
-    args = typing.get_args(ann)
-    if not args:
-        return [ann]
-    out = []
-    for a in args:
-        out.extend(_candidates(a))
+    if typing.get_origin(ann) is Annotated:
+        return _flat(ann.__origin__)
+    if typing.get_origin(ann) in (Union, getattr(__import__("types"), "UnionType", Union)):
+        return [t for a in typing.get_args(ann) for t in _flat(a)]
+    return [ann]
+
+
+def _metadata(ann: Any) -> list[Any]:
+    """The constraints (``Ge``, ``Le``, ...) an ``Annotated`` type carries, itself or in a ``Field``, also as a
+    member of a union (``BatchSize | None``)."""
+    import typing
+
+    from pydantic.fields import FieldInfo
+
+    out: list[Any] = []
+    if typing.get_origin(ann) is Annotated:
+        for m in ann.__metadata__:
+            out.extend(m.metadata if isinstance(m, FieldInfo) else [m])
+    elif typing.get_origin(ann) in (Union, getattr(__import__("types"), "UnionType", Union)):
+        out = [m for a in typing.get_args(ann) for m in _metadata(a)]
     return out
 
 
-def _first_error(exc: ValidationError) -> str:
+def _sections(ann: Any) -> list[type]:
+    return [t for t in _flat(ann) if isinstance(t, type) and issubclass(t, BaseModel)]
+
+
+def _field_at(loc: tuple) -> tuple[Any, list[Any], Any]:
+    """``(annotation, constraints, model)`` of the field at a pydantic error location.
+
+    ``model`` is the section that holds the field (for key suggestions); a
+    union tag in ``loc`` (a ``kind``, a class name) picks that member.
+    """
+    import typing
+
+    model: Any = Config
+    ann: Any = Config
+    meta: list[Any] = []
+    for p in loc:
+        if isinstance(p, int):
+            lists = [t for t in _flat(ann) if typing.get_origin(t) is list]
+            if not lists:
+                return None, [], None
+            ann = typing.get_args(lists[0])[0]
+            meta = _metadata(ann)
+            continue
+        sections = _sections(ann)
+        owner = next((s for s in sections if p in s.model_fields), None)
+        if owner is not None:
+            model = owner
+            info = owner.model_fields[p]
+            ann, meta = info.annotation, list(info.metadata) + _metadata(info.annotation)
+            continue
+        tagged = [s for s in sections if s.__name__ == p or p in get_args(
+            getattr(s.model_fields.get("kind"), "annotation", None) or ())]
+        if tagged:  # a union's branch: that section
+            ann, meta = tagged[0], []
+        # else a validator or branch tag of pydantic's: the same field
+    return ann, meta, model
+
+
+def _model_for(loc: tuple):
+    """The pydantic section that owns the field at ``loc`` (for key suggestions)."""
+    ann = _field_at(loc[:-1])[0]
+    sections = _sections(ann)
+    return sections[0] if sections else None
+
+
+def _limits(loc: tuple, ctx: dict) -> dict[str, Any]:
+    """The bounds of a field (``ge``, ``gt``, ``le``, ``lt``): its own, and the one the error reports."""
+    import annotated_types as at
+
+    out: dict[str, Any] = {}
+    for m in _field_at(loc)[1]:
+        for name, cls in (("ge", at.Ge), ("gt", at.Gt), ("le", at.Le), ("lt", at.Lt)):
+            if isinstance(m, cls):
+                out[name] = getattr(m, name)
+    out.update({k: ctx[k] for k in ("ge", "gt", "le", "lt") if k in ctx})
+    return out
+
+
+def _name_of(loc: tuple) -> str:
+    """The field's own name at a location: ``horizon``, ``layers[1]`` (for ``must satisfy 1 <= layers[1] <= 64``)."""
+    keys = [i for i, p in enumerate(loc) if isinstance(p, str) and not _BRANCH.match(p)]
+    if not keys:
+        return "value"
+    start = keys[-1]
+    return loc[start] + "".join(f"[{p}]" for p in loc[start + 1:] if isinstance(p, int))
+
+
+def _range_text(name: str, limits: dict[str, Any]) -> str:
+    """``1 <= horizon <= 250``, ``lr > 0``, ``momentum < 1``: the range of a field, as the tool's messages write it."""
+    lower = ("<=", limits["ge"]) if "ge" in limits else (("<", limits["gt"]) if "gt" in limits else None)
+    upper = ("<=", limits["le"]) if "le" in limits else (("<", limits["lt"]) if "lt" in limits else None)
+    if lower and upper:
+        return f"{_bound_text(lower[1])} {lower[0]} {name} {upper[0]} {_bound_text(upper[1])}"
+    if lower:
+        return f"{name} {lower[0].replace('<', '>')} {_bound_text(lower[1])}"
+    if upper:
+        return f"{name} {upper[0]} {_bound_text(upper[1])}"
+    return f"{name} in range"
+
+
+def _value_text(v: Any) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v) if not isinstance(v, str) else _shown(v)
+
+
+def _kind_message(e: dict, path: str, node: dict | None) -> str:
+    """A section of a discriminated union without its ``kind``, or with one that is not a kind."""
+    discriminator = str((e.get("ctx") or {}).get("discriminator", "'kind'")).strip("'\"")
+    kinds = [_kind_of(m) for m in _members(node)] if node else []
+    expected = f"expected one of {', '.join(repr(k) for k in kinds)}" if kinds else "expected a valid kind"
+    value = e.get("input")
+    if e["type"] == "union_tag_not_found":
+        hint = ""
+        if isinstance(value, dict) and node is not None:
+            fits = [_kind_of(m) for m in _members(node) if set(value) <= set(m.get("properties", {})) | {discriminator}]
+            if len(fits) == 1:
+                hint = f" (its keys are those of {fits[0]}: add {discriminator}: {fits[0]})"
+        return f"{path}: {discriminator!r} is missing; {expected}{hint}"
+    tag = value.get(discriminator) if isinstance(value, dict) else (e.get("ctx") or {}).get("tag")
+    return f"{_join(path, discriminator)}: {_got(tag)} is not a kind; {expected}{_nearest(tag, kinds)}"
+
+
+def _error_message(e: dict, path: str, node: dict | None = None, value: Any = ...) -> str:
+    """One pydantic error as one line, by its type: ``path: what is wrong; what the field expects``."""
+    t, loc = e["type"], tuple(e["loc"])
+    ctx = e.get("ctx") or {}
+    value = e.get("input") if value is ... else value
+    node = _schema_at(loc) if node is None else node
+    if t == "missing":
+        target = _resolve(node) if node is not None else {}
+        if target.get("type") == "object" and not _literals(node):
+            needs = target.get("required", [])
+            return f"{path}: required section is missing" + (f" (it needs {', '.join(needs)})" if needs else "")
+        return f"{path}: required key is missing (expected {_expected(node)})"
+    if t in ("union_tag_not_found", "union_tag_invalid"):
+        return _kind_message(e, path, node)
+    if t in ("too_short", "too_long"):
+        noun = ("character", "characters") if str(ctx.get("field_type", "")).lower() == "string" else ("entry", "entries")
+        limit = ctx.get("min_length" if t == "too_short" else "max_length")
+        actual = ctx.get("actual_length", len(value) if hasattr(value, "__len__") else None)
+        how = "needs at least" if t == "too_short" else "takes at most"
+        got = f", got {actual}" if actual is not None else ""
+        return f"{path}: {how} {_count(limit, *noun)}{got}"
+    if t in ("string_too_short", "string_too_long"):
+        limit = ctx.get("min_length" if t == "string_too_short" else "max_length")
+        how = "needs at least" if t == "string_too_short" else "takes at most"
+        got = f", got {len(value)}" if isinstance(value, str) else ""
+        return f"{path}: {how} {_count(limit, 'character')}{got}"
+    if t in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        limits = _limits(loc, ctx)
+        return f"{path}: must satisfy {_range_text(_name_of(loc), limits)}, got {_value_text(value)}"
+    if t == "multiple_of":
+        return f"{path}: must be a multiple of {_bound_text(ctx.get('multiple_of'))}, got {_value_text(value)}"
+    if t in ("value_error", "assertion_error"):
+        return f"{path}: {re.sub(r'^(Value error|Assertion failed), ', '', e['msg'])}"
+    if _is_mismatch(t):
+        words = _literals(node)
+        return f"{path}: expected {_expected(node)}, got {_got(value)}{_nearest(value, words)}"
+    # Any other check of pydantic's (none in this schema today): its message, as a clause of ours.
+    msg = re.sub(r"^Input should be ", "must be ", e["msg"])
+    return f"{path}: {msg[:1].lower()}{msg[1:]}"
+
+
+def _union_level(e: dict, errs: list[dict]) -> int | None:
+    """The position in ``e``'s location of the innermost union whose other branches failed too, else None.
+
+    A union's branches differ at that position (``function-before[...]``, ``list[...]``, ``literal[...]``).
+    """
+    loc = tuple(e["loc"])
+    for k in range(len(loc) - 1, -1, -1):
+        p = loc[k]
+        if not (isinstance(p, str) and _BRANCH.match(p)):
+            continue
+        if any(tuple(x["loc"])[:k] == loc[:k] and len(x["loc"]) > k and x["loc"][k] != p for x in errs):
+            return k
+    return None
+
+
+def _value_at(data: Any, loc: tuple) -> Any:
+    """The user's value at a location (branch tags skipped), or ``...`` if it cannot be found."""
+    node = data
+    for p in loc:
+        if isinstance(p, int):
+            if not isinstance(node, list) or not -len(node) <= p < len(node):
+                return ...
+            node = node[p]
+        elif isinstance(node, dict) and p in node:
+            node = node[p]
+        elif isinstance(p, str) and (_BRANCH.match(p) or p in ("wing_rock_paper", "expression")):
+            continue
+        else:
+            return ...
+    return node
+
+
+def _first_error(exc: ValidationError, data: Any = None) -> str:
+    """The one line of a failed validation: its most telling error, in the tool's words (:func:`_error_message`).
+
+    Unknown keys first (they explain the others); else, of the errors of the
+    first field, the deepest (``constraints.u_max[1]``), a check of the value
+    before a type mismatch. A mismatch in one branch of a union whose other
+    branches failed too is reported at the union, naming everything it accepts;
+    so is any error of a union when the value is a string close to one of its
+    words (``bound: automatic`` -> ``did you mean 'auto'?``).
+    """
     errs = exc.errors(include_url=False)
-    # Prefer unknown-key errors: they explain the others.
     errs.sort(key=lambda e: 0 if e["type"] == "extra_forbidden" else 1)
     e = errs[0]
     if e["type"] != "extra_forbidden":
-        # Of the errors of the same field (the branches of a union: a number, a list, 'auto'), the most
-        # specific: the deepest path (constraints.u_max[1]), then a message of ours over a type mismatch.
         base = _format_loc(tuple(e["loc"]))
         same = [x for x in errs if x["type"] != "extra_forbidden" and _format_loc(tuple(x["loc"])).startswith(base)]
-        e = min(same, key=lambda x: (-len(_format_loc(tuple(x["loc"]))), x["type"] != "value_error"))
+        e = min(same, key=lambda x: (-len(_format_loc(tuple(x["loc"]))), _is_mismatch(x["type"]),
+                                     x["type"] != "value_error"))
     loc = tuple(e["loc"])
     if not loc and e["type"] not in ("extra_forbidden", "missing"):
         # A check of the whole config (Config._cross): its message starts with the field it names.
         return re.sub(r"^(Value error|Assertion failed), ", "", e["msg"])
-    path = _format_loc(loc, user_key_last=e["type"] == "extra_forbidden")
     if e["type"] == "extra_forbidden":
+        path = _format_loc(loc, user_key_last=True)
         model = _model_for(loc)
         known = list(getattr(model, "model_fields", {}).keys()) if model else []
         near = difflib.get_close_matches(str(loc[-1]), known, n=1, cutoff=0.5)
         hint = f" (did you mean {near[0]!r}?)" if near else (f" (valid keys: {', '.join(known)})" if known else "")
         return f"{path}: unknown key{hint}"
-    if e["type"] == "missing":
-        return f"{path}: required key is missing"
-    msg = e["msg"]
-    msg = re.sub(r"^Value error, ", "", msg)
-    msg = re.sub(r"^Assertion failed, ", "", msg)
-    return f"{path}: {msg}"
+    k = _union_level(e, errs)
+    if k is not None:
+        union = loc[:k]
+        node = _schema_at(union)
+        value = next((x["input"] for x in errs if tuple(x["loc"])[:k] == union and len(x["loc"]) == k + 1), ...)
+        if value is ...:
+            value = _value_at(data, union)
+        near = _nearest(value, _literals(node))
+        if value is not ... and (_is_mismatch(e["type"]) or near):
+            return f"{_format_loc(union)}: expected {_expected(node)}, got {_got(value)}{near}"
+    return _error_message(e, _format_loc(loc))
 
 
 def load_config_text(text: str, source: str = "config") -> Config:
@@ -1367,7 +1778,7 @@ def load_config_text(text: str, source: str = "config") -> Config:
     try:
         cfg = Config.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_first_error(exc)) from None
+        raise ConfigError(_first_error(exc, data)) from None
     except (ValueError, TypeError) as exc:  # pragma: no cover - defensive
         raise ConfigError(f"{source}: {str(exc).splitlines()[0]}") from None
     _check_numbers(cfg)
@@ -1543,9 +1954,27 @@ def config_sha256(cfg: Config) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+#: Pydantic writes the bounds of an optional field (``Int | None = Field(ge=1)``) under its own names: the JSON
+#: Schema keywords instead.
+_BOUND_KEYWORDS = {"ge": "minimum", "le": "maximum", "gt": "exclusiveMinimum", "lt": "exclusiveMaximum"}
+
+
+def _standard_bounds(node: Any) -> Any:
+    if isinstance(node, list):
+        return [_standard_bounds(v) for v in node]
+    if not isinstance(node, dict):
+        return node
+    out = {}
+    for k, v in node.items():
+        bound = k in _BOUND_KEYWORDS and isinstance(v, (int, float)) and not isinstance(v, bool) and (
+            "type" in node or "anyOf" in node)
+        out[_BOUND_KEYWORDS[k] if bound else k] = v if bound else _standard_bounds(v)
+    return out
+
+
 def json_schema() -> dict:
     """The JSON Schema of the config (``deepmpc-verify schema``): every key with its meaning, unit and default."""
-    return Config.model_json_schema()
+    return _standard_bounds(Config.model_json_schema())
 
 
 def schema_keys(schema: dict | None = None) -> list[tuple[str, str | None, dict]]:

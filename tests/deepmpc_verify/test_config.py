@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from deepmpc_verify import config as config_module
 from deepmpc_verify.config import (
@@ -111,20 +111,20 @@ def test_every_shipped_example_is_valid_and_within_every_budget():
 
 INT_FIELDS = {  # path -> (largest valid, what a value above it says)
     "seed": (2**64 - 1, "must satisfy 0 <= seed < 2**64"),
-    "uncertainty.model.switch_period": (100_000, "less than or equal to 100000"),
-    "mpc.horizon": (250, "less than or equal to 250"),
-    "mpc.governor.horizon": (2000, "less than or equal to 2000"),
-    "network.layers[1]": (64, "less than or equal to 64"),
-    "network.shallow_layers[1]": (64, "less than or equal to 64"),
-    "network.epochs": (200_000, "less than or equal to 200000"),
-    "network.batch_size": (10_000, "less than or equal to 10000"),
-    "network.retrain_every": (100_000, "less than or equal to 100000"),
-    "network.training_delay": (100_000, "less than or equal to 100000"),
-    "network.buffer.p_max": (10_000, "less than or equal to 10000"),
-    "network.buffer.p0": (10_000, "less than or equal to 10000"),
-    "simulation.steps": (100_000, "less than or equal to 100000"),
-    "simulation.episodes": (1000, "less than or equal to 1000"),
-    "monte_carlo.runs": (100_000, "less than or equal to 100000"),
+    "uncertainty.model.switch_period": (100_000, "must satisfy 1 <= switch_period <= 100000, got 100001"),
+    "mpc.horizon": (250, "must satisfy 1 <= horizon <= 250, got 251"),
+    "mpc.governor.horizon": (2000, "must satisfy 1 <= horizon <= 2000, got 2001"),
+    "network.layers[1]": (64, "must satisfy 1 <= layers[1] <= 64, got 65"),
+    "network.shallow_layers[1]": (64, "must satisfy 1 <= shallow_layers[1] <= 64, got 65"),
+    "network.epochs": (200_000, "must satisfy 1 <= epochs <= 200000, got 200001"),
+    "network.batch_size": (10_000, "must satisfy 1 <= batch_size <= 10000, got 10001"),
+    "network.retrain_every": (100_000, "must satisfy 1 <= retrain_every <= 100000, got 100001"),
+    "network.training_delay": (100_000, "must satisfy 0 <= training_delay <= 100000, got 100001"),
+    "network.buffer.p_max": (10_000, "must satisfy 1 <= p_max <= 10000, got 10001"),
+    "network.buffer.p0": (10_000, "must satisfy 1 <= p0 <= 10000, got 10001"),
+    "simulation.steps": (100_000, "must satisfy 1 <= steps <= 100000, got 100001"),
+    "simulation.episodes": (1000, "must satisfy 1 <= episodes <= 1000, got 1001"),
+    "monte_carlo.runs": (100_000, "must satisfy 1 <= runs <= 100000, got 100001"),
 }
 
 
@@ -151,13 +151,17 @@ def test_the_table_covers_every_integer_field():
 
 @pytest.mark.parametrize("path", sorted(INT_FIELDS))
 @pytest.mark.parametrize("value,fragment", [
-    (True, "Input should be a valid integer, not a boolean (true)"),
-    (False, "Input should be a valid integer, not a boolean (false)"),
-    (3.0, "Input should be a valid integer, got float"),
-    ("3", "Input should be a valid integer, got str"),
+    (True, "got true (a boolean)"),
+    (False, "got false (a boolean)"),
+    (3.0, "got the number 3.0"),
+    ("3", "got the string '3' (a quoted number is a string)"),
 ])
 def test_integer_fields_take_integers_only(path, value, fragment):
-    _refused(_set(_example(), path, value), f"{path}: {fragment}")
+    top = INT_FIELDS[path][0]
+    limits = f"from {'1' if path != 'network.training_delay' and path != 'seed' else '0'} to " + (
+        "2**64 - 1" if path == "seed" else str(top))
+    null = " or null" if path == "network.batch_size" else ""
+    _refused(_set(_example(), path, value), f"{path}: expected an integer {limits}{null}, {fragment}")
 
 
 @pytest.mark.parametrize("path", sorted(INT_FIELDS))
@@ -202,8 +206,8 @@ def test_seed_extremes_are_valid():
     ("simulation.realtime_factor", 5e-324, "simulation.realtime_factor: must lie in [0.001, 1e+06], got 4.94066e-324"),
     ("simulation.realtime_factor", 1e-4, "simulation.realtime_factor: must lie in [0.001, 1e+06]"),
     ("simulation.realtime_factor", 1e7, "simulation.realtime_factor: must lie in [0.001, 1e+06]"),
-    ("simulation.realtime_factor", True, "simulation.realtime_factor: expected a number, got True"),
-    ("constraints.u_max", True, "constraints.u_max: expected a number, got True"),
+    ("simulation.realtime_factor", True, "simulation.realtime_factor: expected a number, got true (a boolean)"),
+    ("constraints.u_max", True, "constraints.u_max: expected a number or a list of numbers, got true (a boolean)"),
 ])
 def test_numbers_out_of_range_are_refused_quickly(path, value, fragment):
     t0 = time.perf_counter()
@@ -285,7 +289,7 @@ def test_states_and_inputs_are_bounded(d, m, nonlinear, fragment):
     ({"network.layers": [2, 64, 37, 3]}, "network.layers: 104 hidden neurons in all exceed 100"),
     ({"network.shallow_layers": [2, 64, 64]}, "network.shallow_layers: 128 hidden neurons in all exceed 100"),
     ({"network.layers": [2] + [3] * 9}, "network.layers: at most 8 hidden layers (after the input size), got 9"),
-    ({"network.activations": ["relu"] * 9}, "network.activations: List should have at most 8 items"),
+    ({"network.activations": ["relu"] * 9}, "network.activations: takes at most 8 entries, got 9"),
     ({"network.batch_size": 1, "network.buffer": {"p_max": 5000, "p0": 5000}},
      "network.epochs: one training takes epochs x ceil(p0 / batch_size) = 1000000 SGD steps, more than 200000"),
     ({"network.epochs": 200_000, "network.batch_size": None, "network.buffer": {"p_max": 100, "p0": 100}},
@@ -440,7 +444,8 @@ def test_config_error_is_one_line_whoever_raises_it():
 @pytest.mark.parametrize("controllers,fragment", [
     ([], "simulation.controllers: must list at least one controller"),
     (["tube", "tube"], "simulation.controllers: controllers must be distinct"),
-    (["tube", "deeper"], "simulation.controllers[1]: Input should be 'tube', 'shallow', 'deep' or 'deep_frozen'"),
+    (["tube", "deeper"], "simulation.controllers[1]: expected 'tube', 'shallow', 'deep' or 'deep_frozen', got the string "
+                         "'deeper' (did you mean 'deep'?)"),
 ])
 def test_controllers(controllers, fragment):
     _refused(_set(_example(), "simulation.controllers", controllers), fragment)
@@ -613,7 +618,7 @@ def test_uncertainty_scale_defaults_to_1_and_is_not_part_of_an_unscaled_config()
     (1e6 * (1 + 1e-15), "uncertainty.scale: must satisfy 0 < scale <= 1e+06"),
     (float("inf"), "uncertainty.scale: must be a finite number"),
     (float("nan"), "uncertainty.scale: must be a finite number"),
-    (True, "uncertainty.scale: expected a number, got True"),
+    (True, "uncertainty.scale: expected a number, got true (a boolean)"),
     ("pi/0", "uncertainty.scale"),
     ([1, 2], "uncertainty.scale"),
 ])
@@ -743,10 +748,194 @@ def test_no_error_of_the_corpus_has_a_stray_config_prefix():
         with pytest.raises(ConfigError) as exc:
             load_config(path)
         assert not str(exc.value).startswith("config:"), (path.name, str(exc.value))
-    with pytest.raises(ConfigError, match=r"^simulation\.x0: needs 2 entries, got 1$"):
+    with pytest.raises(ConfigError, match=r"^simulation\.x0: needs 2 entries \(one per state\), got 1$"):
         load_config(_set(_example(), "simulation.x0", [0.1]))
     with pytest.raises(ConfigError, match=r"^f\.yaml: not valid YAML for a config \(line 1, column 1\): the tag '!!set'"):
         load_config_text("!!set {a, b}", "f.yaml")
     bomb = next(p for p in corpus if "billion" in p.name)
     with pytest.raises(ConfigError, match=rf"^{bomb}: YAML expands to more than"):
         load_config(bomb)
+
+
+# Pydantic's errors in the tool's words: each error type the schema can produce, one line naming the field and what
+# it expects; never pydantic's own phrases.
+
+#: Phrases of pydantic's messages: none may reach the user.
+PYDANTIC_PHRASES = ("Input should", "should have", "Field required", "Unable to extract", "Extra inputs",
+                    "does not match any of the expected tags", "Value error", "validation error", "after validation",
+                    "instance of", "entries, got 1 entries", "needs 1 entries", "1 expressions")
+
+
+def _drop(data: dict, path: str) -> dict:
+    data = copy.deepcopy(data)
+    *parents, last = path.split(".")
+    node = data
+    for k in parents:
+        node = node[k]
+    del node[last]
+    return data
+
+
+def _pendulum_without_kind() -> dict:
+    return _drop(_example("pendulum"), "uncertainty.model.kind")
+
+
+@pytest.mark.parametrize("error_type,data,message", [
+    ("union_tag_not_found", lambda: _drop(_example(), "uncertainty.model.kind"),
+     "uncertainty.model: 'kind' is missing; expected one of 'wing_rock_paper', 'expression' (its keys are those of "
+     "wing_rock_paper: add kind: wing_rock_paper)"),
+    ("union_tag_not_found", _pendulum_without_kind,
+     "uncertainty.model: 'kind' is missing; expected one of 'wing_rock_paper', 'expression' (its keys are those of "
+     "expression: add kind: expression)"),
+    ("union_tag_invalid", lambda: _set(_example(), "uncertainty.model.kind", "wingrock"),
+     "uncertainty.model.kind: the string 'wingrock' is not a kind; expected one of 'wing_rock_paper', 'expression' "
+     "(did you mean 'wing_rock_paper'?)"),
+    ("union_tag_invalid", lambda: _set(_example(), "uncertainty.model.kind", 3),
+     "uncertainty.model.kind: the integer 3 is not a kind; expected one of 'wing_rock_paper', 'expression'"),
+    ("missing", lambda: _drop(_example(), "simulation.steps"),
+     "simulation.steps: required key is missing (expected an integer from 1 to 100000)"),
+    ("missing", lambda: _drop(_example(), "uncertainty.model.V0"),
+     "uncertainty.model.V0: required key is missing (expected a list of numbers)"),
+    ("missing", lambda: _drop(_example(), "system"), "system: required section is missing (it needs states, inputs)"),
+    ("missing", lambda: _set(_example(), "mpc.tightening", {"x_margin": [0.1, 0.1]}),
+     "mpc.tightening.u_margin: required key is missing (expected a list of numbers)"),
+    ("extra_forbidden", lambda: _set(_example("pendulum"), "uncertainty.model.noise_bond", 0.1),
+     "uncertainty.model.noise_bond: unknown key (did you mean 'noise_bound'?)"),
+    ("string_type", lambda: _set(_example(), "name", 3), "name: expected a string, got the integer 3"),
+    ("list_type", lambda: _set(_example(), "system.states", "roll_angle"),
+     "system.states: expected a list of strings, got the string 'roll_angle'"),
+    ("list_type", lambda: _set(_example(), "system.A", [[1, 0.05], 1]),
+     "system.A[1]: expected a list of numbers, got the integer 1"),
+    ("model_type", lambda: _set(_example(), "mpc", [20]),
+     "mpc: expected a section (a mapping with keys horizon, Q, R, ...), got a list of numbers"),
+    ("model_attributes_type", lambda: _set(_example(), "uncertainty.model", "wing_rock_paper"),
+     "uncertainty.model: expected a section with kind 'wing_rock_paper' or 'expression', got the string "
+     "'wing_rock_paper'"),
+    ("int_type", lambda: _set(_example(), "mpc.governor.horizon", 80.5),
+     "mpc.governor.horizon: expected an integer from 1 to 2000, got the number 80.5"),
+    ("int_type", lambda: _set(_example(), "network.batch_size", "all"),
+     "network.batch_size: expected an integer from 1 to 10000 or null, got the string 'all'"),
+    ("float_type", lambda: _set(_example(), "system.dt", [0.05]), "system.dt: expected a number, got a list of numbers"),
+    ("float_type", lambda: _set(_example(), "mpc.Q", {"roll_angle": 1}),
+     "mpc.Q: expected a number, a list of numbers or a list of lists of numbers, got a mapping with key roll_angle"),
+    ("float_type", lambda: _set(_example(), "adaptive.W_bar", [[0.25]]),
+     "adaptive.W_bar: expected a number or a list of numbers, got a list of lists"),
+    ("too_long", lambda: _set(_example(), "network.activations", ["relu"] * 8 + ["tanh"]),
+     "network.activations: takes at most 8 entries, got 9"),
+    ("string_too_long", lambda: _set(_example(), "name", "x" * 201), "name: takes at most 200 characters, got 201"),
+    ("literal_error", lambda: _set(_example(), "mpc.terminal", "dar"),
+     "mpc.terminal: expected 'dare' or 'lmi', got the string 'dar' (did you mean 'dare'?)"),
+    ("literal_error", lambda: _set(_example(), "mpc.tightening", "rip"),
+     "mpc.tightening: expected 'rpi', 'none' or a section (a mapping with keys x_margin, u_margin), got the string "
+     "'rip' (did you mean 'rpi'?)"),
+    ("literal_error", lambda: _set(_example(), "uncertainty.bound", "automatic"),
+     "uncertainty.bound: expected 'auto', a number or a list of numbers, got the string 'automatic' "
+     "(did you mean 'auto'?)"),
+    ("literal_error", lambda: _set(_example(), "network.trainer", None),
+     "network.trainer: expected 'deterministic' or 'background', got null"),
+    ("greater_than", lambda: _set(_example(), "network.lr", 0), "network.lr: must satisfy lr > 0, got 0"),
+    ("greater_than_equal", lambda: _set(_example(), "mpc.horizon", 0), "mpc.horizon: must satisfy 1 <= horizon <= 250, got 0"),
+    ("greater_than_equal", lambda: _set(_example(), "uncertainty.model.noise_bound", -0.1),
+     "uncertainty.model.noise_bound: must satisfy noise_bound >= 0, got -0.1"),
+    ("less_than", lambda: _set(_example(), "network.momentum", 1), "network.momentum: must satisfy 0 <= momentum < 1, got 1"),
+    ("less_than_equal", lambda: _set(_example(), "network.layers", [2, 65, 3]),
+     "network.layers[1]: must satisfy 1 <= layers[1] <= 64, got 65"),
+])
+def test_each_pydantic_error_type_reads_in_the_tools_words(error_type, data, message):
+    data = data()
+    with pytest.raises(ValidationError) as raw:
+        Config.model_validate(data)
+    assert error_type in {e["type"] for e in raw.value.errors()}
+    assert _refused(data) == message
+
+
+@pytest.mark.parametrize("path,value,message", [
+    ("simulation.x0", [0.1], "simulation.x0: needs 2 entries (one per state), got 1"),
+    ("constraints.x_max", [1, 1, 1], "constraints.x_max: needs 2 entries (one per state), got 3"),
+    ("adaptive.W_bar", [0.25, 0.25], "adaptive.W_bar: needs 1 entry (one per input), got 2"),
+    ("constraints.u_max", [1, 1], "constraints.u_max: needs 1 entry (one per input), got 2"),
+    ("mpc.Q", [1, 1, 1], "mpc.Q: as a diagonal needs 2 entries (one per state), got 3"),
+    ("mpc.R", [1, 1], "mpc.R: as a diagonal needs 1 entry (one per input), got 2"),
+    ("uncertainty.bound", [0.1, 0.1], "uncertainty.bound: needs 1 entry (one per input), got 2"),
+    ("mpc.tightening", {"x_margin": [0.1], "u_margin": [0.1]},
+     "mpc.tightening.x_margin: needs 2 entries (one per state), got 1"),
+])
+def test_lengths_name_the_count_in_words(path, value, message):
+    assert _refused(_set(_example(), path, value)) == message
+
+
+def test_counts_of_expressions_are_singular_for_one():
+    assert _refused(_set(_example("pendulum"), "uncertainty.model.h", ["0", "0"])) == (
+        "uncertainty.model.h: needs 1 expression (one per input), got 2")
+    cfg = _example("pendulum")
+    cfg["system"]["f"] = cfg["system"]["f"][:1]
+    assert _refused(cfg).startswith("system.f: needs 2 expressions (one per state), got 1")
+
+
+def _leaves(data, path=""):
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield from _leaves(v, f"{path}.{k}" if path else k)
+    elif isinstance(data, list) and data and not all(isinstance(x, (int, float, str)) for x in data):
+        for i, v in enumerate(data):
+            yield from _leaves(v, f"{path}[{i}]")
+    yield path, data
+
+
+@pytest.mark.parametrize("example", ["wing-rock", "pendulum"])
+def test_no_pydantic_phrase_reaches_the_user_for_any_key_and_any_wrong_value(example):
+    """Every key of two examples (sections, lists, entries) set to values of every wrong kind: one line that names
+    the field, in the tool's words. Only the schema's checks run (model_validate), so this is quick."""
+    from deepmpc_verify.config import _first_error
+
+    base = _example(example)
+    seen = set()
+    for path, _ in _leaves(base):
+        if not path:
+            continue
+        for bad in (True, None, "not a value", "", [], [[1]], {}, {"kind": 1}, -1, 0, 10**9, 0.5, [1.5, "x"]):
+            data = _set(base, path, bad)
+            try:
+                Config.model_validate(data)
+                continue
+            except ValidationError as exc:
+                seen |= {e["type"] for e in exc.errors()}
+                msg = ConfigError(_first_error(exc, data)).args[0]
+            assert msg.isprintable(), (path, bad, msg)
+            assert not any(p in msg for p in PYDANTIC_PHRASES), (path, bad, msg)
+            head = path.split(".")[0].split("[")[0]
+            assert msg.startswith(head), (path, bad, msg)
+    # the walk reached the classes of error the schema produces
+    assert {"missing", "int_type", "float_type", "string_type", "list_type", "model_type", "literal_error",
+            "greater_than_equal", "less_than_equal", "union_tag_invalid"} <= seen, seen
+
+
+@pytest.mark.parametrize("error_type,ctx", [
+    ("missing", None), ("extra_forbidden", None), ("string_type", None), ("int_type", None), ("float_type", None),
+    ("bool_type", None), ("list_type", None), ("dict_type", None), ("model_type", {"class_name": "MPC"}),
+    ("model_attributes_type", None), ("none_required", None), ("int_parsing", None), ("float_parsing", None),
+    ("too_short", {"field_type": "List", "min_length": 1, "actual_length": 0}),
+    ("too_long", {"field_type": "List", "max_length": 1, "actual_length": 2}),
+    ("string_too_short", {"min_length": 1}), ("string_too_long", {"max_length": 1}),
+    ("literal_error", {"expected": "'dare' or 'lmi'"}), ("greater_than", {"gt": 0}), ("greater_than_equal", {"ge": 1}),
+    ("less_than", {"lt": 1}), ("less_than_equal", {"le": 250}), ("multiple_of", {"multiple_of": 2}),
+    ("union_tag_not_found", {"discriminator": "'kind'"}),
+    ("union_tag_invalid", {"discriminator": "'kind'", "tag": "x", "expected_tags": "'wing_rock_paper', 'expression'"}),
+    ("string_pattern_mismatch", {"pattern": "x"}),
+])
+def test_every_error_type_has_a_translation(error_type, ctx):
+    """Also the types this schema cannot produce today: a new field of another type still gets the tool's words."""
+    from deepmpc_verify.config import _error_message
+
+    loc = ("uncertainty", "model") if error_type.startswith("union_tag") else ("mpc", "horizon")
+    e = {"type": error_type, "loc": loc, "msg": "Input should be whatever pydantic says", "input": "x", "ctx": ctx or {}}
+    msg = _error_message(e, ".".join(loc))
+    assert msg.startswith(".".join(loc)) and ": " in msg and msg.isprintable(), msg
+    assert not any(p in msg for p in PYDANTIC_PHRASES), msg
+
+
+def test_the_count_words():
+    from deepmpc_verify.config import _count
+
+    assert _count(1, "entry", "entries") == "1 entry" and _count(2, "entry", "entries") == "2 entries"
+    assert _count(0, "expression") == "0 expressions" and _count(1, "row") == "1 row"

@@ -1,4 +1,4 @@
-# expect: network.epochs: Input should be less than or equal to 200000
+# expect: network.epochs: must satisfy 1 <= epochs <= 200000, got 1000000
 # at most 200000 (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

@@ -1,4 +1,4 @@
-# expect: network.layers[1]: Input should be less than or equal to 64
+# expect: network.layers[1]: must satisfy 1 <= layers[1] <= 64, got 4096
 # LipSDP of a 4096-wide layer needs far more than the memory (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

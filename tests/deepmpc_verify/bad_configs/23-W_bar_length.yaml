@@ -1,4 +1,4 @@
-# expect: adaptive.W_bar: needs 1 entries
+# expect: adaptive.W_bar: needs 1 entry (one per input), got 2
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
 # W_bar, buffer, retraining period, noise deviation, run length) are ours:

@@ -1,4 +1,4 @@
-# expect: mpc.horizon: Input should be greater than or equal to 1
+# expect: mpc.horizon: must satisfy 1 <= horizon <= 250, got 0
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
 # W_bar, buffer, retraining period, noise deviation, run length) are ours:

@@ -1,4 +1,4 @@
-# expect: seed: Input should be a valid integer
+# expect: seed: expected an integer from 0 to 2**64 - 1, got a list of numbers
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
 # W_bar, buffer, retraining period, noise deviation, run length) are ours:

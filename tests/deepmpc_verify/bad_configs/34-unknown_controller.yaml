@@ -1,4 +1,4 @@
-# expect: simulation.controllers[1]: Input should be 'tube', 'shallow', 'deep' or 'deep_frozen'
+# expect: simulation.controllers[1]: expected 'tube', 'shallow', 'deep' or 'deep_frozen', got the string 'mpc'
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
 # W_bar, buffer, retraining period, noise deviation, run length) are ours:

@@ -1,4 +1,4 @@
-# expect: uncertainty.model.h: needs 1 expressions (one per input), got 2
+# expect: uncertainty.model.h: needs 1 expression (one per input), got 2
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
 # W_bar, buffer, retraining period, noise deviation, run length) are ours:

@@ -1,4 +1,4 @@
-# expect: simulation.steps: Input should be less than or equal to 100000
+# expect: simulation.steps: must satisfy 1 <= steps <= 100000, got 1000000
 # at most 100000 steps (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

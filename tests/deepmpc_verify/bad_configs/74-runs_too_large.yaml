@@ -1,4 +1,4 @@
-# expect: monte_carlo.runs: Input should be less than or equal to 100000
+# expect: monte_carlo.runs: must satisfy 1 <= runs <= 100000, got 100000000000
 # 10**11 runs (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

@@ -1,4 +1,4 @@
-# expect: mpc.horizon: Input should be less than or equal to 250
+# expect: mpc.horizon: must satisfy 1 <= horizon <= 250, got 1000
 # at most 250 (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

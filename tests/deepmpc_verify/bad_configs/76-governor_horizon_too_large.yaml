@@ -1,4 +1,4 @@
-# expect: mpc.governor.horizon: Input should be less than or equal to 2000
+# expect: mpc.governor.horizon: must satisfy 1 <= horizon <= 2000, got 5000
 # at most 2000 (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

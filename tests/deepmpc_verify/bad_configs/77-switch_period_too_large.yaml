@@ -1,4 +1,4 @@
-# expect: uncertainty.model.switch_period: Input should be less than or equal to 100000
+# expect: uncertainty.model.switch_period: must satisfy 1 <= switch_period <= 100000, got 10000000
 # every integer has an upper bound (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

@@ -1,4 +1,4 @@
-# expect: network.training_delay: Input should be less than or equal to 100000
+# expect: network.training_delay: must satisfy 0 <= training_delay <= 100000, got 10000000
 # every integer has an upper bound (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

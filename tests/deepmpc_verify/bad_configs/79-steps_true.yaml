@@ -1,4 +1,4 @@
-# expect: simulation.steps: Input should be a valid integer, not a boolean (true)
+# expect: simulation.steps: expected an integer from 1 to 100000, got true (a boolean)
 # true ran one step (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

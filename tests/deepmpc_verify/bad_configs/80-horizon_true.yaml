@@ -1,4 +1,4 @@
-# expect: mpc.horizon: Input should be a valid integer, not a boolean (true)
+# expect: mpc.horizon: expected an integer from 1 to 250, got true (a boolean)
 # true gave N = 1 (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

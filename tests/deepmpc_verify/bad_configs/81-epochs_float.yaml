@@ -1,4 +1,4 @@
-# expect: network.epochs: Input should be a valid integer, got float
+# expect: network.epochs: expected an integer from 1 to 200000, got the number 100.5
 # integers only (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

@@ -1,4 +1,4 @@
-# expect: network.layers[1]: Input should be a valid integer, not a boolean (true)
+# expect: network.layers[1]: expected an integer from 1 to 64, got true (a boolean)
 # true is not a layer of 1 (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

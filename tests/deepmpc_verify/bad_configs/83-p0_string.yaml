@@ -1,4 +1,4 @@
-# expect: network.buffer.p0: Input should be a valid integer, got str
+# expect: network.buffer.p0: expected an integer from 1 to 10000, got the string '50' (a quoted number is a string)
 # a quoted number is a string (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,

@@ -1,4 +1,4 @@
-# expect: name: String should have at most 200 characters
+# expect: name: takes at most 200 characters, got 300
 # at most 200 characters (issue 12).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
