@@ -420,7 +420,11 @@ def cmd_example(args) -> int:
         sys.stdout.write(example_list())
         return 0
     if args.name not in EXAMPLES:
-        raise ConfigError(f"example: unknown example {args.name!r}; shipped: {', '.join(EXAMPLES)}")
+        import difflib
+
+        near = difflib.get_close_matches(args.name, EXAMPLES, n=1, cutoff=0.6)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise ConfigError(f"example: unknown example {args.name!r}{hint}; shipped: {', '.join(EXAMPLES)}")
     sys.stdout.write(_example_text(args.name))
     return 0
 

@@ -60,6 +60,7 @@ import json
 import math
 import os
 import re
+import shlex
 import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args
@@ -1849,6 +1850,60 @@ def read_guarded(path: Path | str, max_bytes: int) -> bytes:
     return data
 
 
+def example_names() -> list[str]:
+    """The shipped example configs (``deepmpc_verify/examples/*.yaml``; ``deepmpc-verify example NAME``), by name."""
+    from importlib import resources
+
+    folder = resources.files("deepmpc_verify").joinpath("examples")
+    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def example_path(name: str) -> str:
+    """Where the shipped example ``name`` is installed."""
+    from importlib import resources
+
+    return str(resources.files("deepmpc_verify").joinpath("examples", f"{name}.yaml"))
+
+
+#: A folder holding more entries than this is not searched for a close file name (the hint stays cheap).
+_MAX_SIBLINGS = 2000
+
+
+def missing_config_hint(path: str | Path) -> str:
+    """What to say after ``PATH: no such file``: the command that writes a shipped example of that name (with or
+    without ``.yaml``) and where it is installed; else the shipped example or the file beside it with the closest
+    name; else nothing. Starts with ``"; "`` when not empty."""
+    path = Path(path)
+    name = path.name
+    stem = next((name[: -len(ext)] for ext in (".yaml", ".yml") if name.endswith(ext)), name)
+    names = example_names()
+
+    def command(example: str) -> str:
+        # The file the user named (with .yaml), or the example's name beside it.
+        target = path if example == stem and path.suffix in (".yaml", ".yml") else path.parent / f"{example}.yaml"
+        return f"write it with deepmpc-verify example {example} > {shlex.quote(str(target))} (installed at " \
+               f"{example_path(example)})"
+
+    if stem in names:
+        return f"; {stem!r} is a shipped example: {command(stem)}"
+    near = difflib.get_close_matches(stem, names, n=1, cutoff=0.8)
+    if near:
+        return f"; did you mean the shipped example {near[0]!r}? {command(near[0])}"
+    folder = path.parent
+    try:
+        siblings = []
+        with os.scandir(folder) as entries:
+            for i, entry in enumerate(entries):
+                if i >= _MAX_SIBLINGS:
+                    return ""
+                if entry.name.endswith((".yaml", ".yml")):
+                    siblings.append(entry.name)
+    except (OSError, ValueError):
+        return ""
+    near = difflib.get_close_matches(name, siblings, n=1, cutoff=0.8)
+    return f"; did you mean {str(folder / near[0]) if str(folder) != '.' else near[0]!r}?" if near else ""
+
+
 def read_config_file(source: str | Path) -> str:
     """The text of a config file, read once and never past :data:`MAX_CONFIG_BYTES` + 1 bytes.
 
@@ -1859,7 +1914,12 @@ def read_config_file(source: str | Path) -> str:
     for files whose size is not known in advance), text that is not UTF-8.
     Newlines are read as by :meth:`pathlib.Path.read_text`.
     """
-    data = read_guarded(source, MAX_CONFIG_BYTES)
+    try:
+        data = read_guarded(source, MAX_CONFIG_BYTES)
+    except ConfigError as exc:
+        if str(exc).endswith(": no such file") and not os.path.lexists(os.fspath(source)):
+            raise ConfigError(f"{exc}{missing_config_hint(source)}") from None
+        raise
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:

@@ -62,3 +62,15 @@ def test_report_refuses_an_out_that_is_a_file(tmp_path):
     f.write_text("x")
     with pytest.raises(dv.ConfigError, match=r"^out: .*exists and is not a folder$"):
         dv.report(cert, f)
+
+
+def test_a_missing_config_named_like_a_shipped_example_names_the_example(no_work, tmp_path, monkeypatch):
+    """As the CLI: the API reads the config through the same loader, so its error names the example too."""
+    from deepmpc_verify.config import example_path
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(dv.ConfigError) as exc:
+        dv.certify("wing-rock-small", runs=1)
+    assert str(exc.value) == (f"wing-rock-small: no such file; 'wing-rock-small' is a shipped example: write it with "
+                              f"deepmpc-verify example wing-rock-small > wing-rock-small.yaml (installed at "
+                              f"{example_path('wing-rock-small')})")

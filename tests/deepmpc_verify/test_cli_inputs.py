@@ -518,3 +518,92 @@ def test_a_design_whose_numbers_overflow_prints_no_warning(tmp_path):
                           cwd=ROOT, env={**os.environ, "PYTHONWARNINGS": "default"})
     assert proc.returncode in (1, 2), proc.stderr
     assert "Warning" not in proc.stderr and len(proc.stderr.strip().splitlines()) <= 1, proc.stderr
+
+
+# --------------------------------------------------------------------------- a config path named like a shipped example
+
+CONFIG_COMMANDS = ["certify", "simulate", "frontier"]
+
+
+def test_the_examples_the_cli_lists_are_the_shipped_files():
+    from deepmpc_verify.config import example_names
+
+    assert sorted(cli.EXAMPLES) == example_names() == sorted(
+        p.stem for p in (ROOT / "deepmpc_verify" / "examples").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("command", CONFIG_COMMANDS)
+@pytest.mark.parametrize("given,written", [
+    ("wing-rock-direct", "wing-rock-direct.yaml"),
+    ("wing-rock-direct.yaml", "wing-rock-direct.yaml"),
+    ("pendulum.yml", "pendulum.yml"),
+    ("configs/wing-rock-small.yaml", "configs/wing-rock-small.yaml"),
+])
+def test_a_missing_config_named_like_a_shipped_example_gets_the_command_that_writes_it(
+        tmp_path, monkeypatch, capsys, no_work, command, given, written):
+    from deepmpc_verify.config import example_path
+
+    monkeypatch.chdir(tmp_path)
+    name = Path(given).name.rsplit(".", 1)[0] if given.endswith((".yaml", ".yml")) else Path(given).name
+    assert main([command, given]) == 2
+    line = _one_error_line(capsys)
+    assert line == (f"error: {given}: no such file; {name!r} is a shipped example: write it with deepmpc-verify "
+                    f"example {name} > {written} (installed at {example_path(name)})")
+    assert Path(example_path(name)).is_file()
+    assert not (tmp_path / "results").exists()
+    # the command it names writes the installed example to the path the command was given
+    (tmp_path / written).parent.mkdir(parents=True, exist_ok=True)
+    assert main(["example", name]) == 0
+    (tmp_path / written).write_text(capsys.readouterr().out)
+    assert (tmp_path / written).read_text() == Path(example_path(name)).read_text()
+    if written == given:
+        from deepmpc_verify.config import read_config_file
+
+        assert read_config_file(given) == Path(example_path(name)).read_text()
+
+
+@pytest.mark.parametrize("command", CONFIG_COMMANDS)
+def test_a_missing_config_close_to_an_example_or_a_file_beside_it_gets_the_nearest(
+        tmp_path, monkeypatch, capsys, no_work, command):
+    from deepmpc_verify.config import example_path
+
+    monkeypatch.chdir(tmp_path)
+    assert main([command, "wing-rock-drect.yaml"]) == 2
+    assert _one_error_line(capsys) == (
+        "error: wing-rock-drect.yaml: no such file; did you mean the shipped example 'wing-rock-direct'? write it with "
+        f"deepmpc-verify example wing-rock-direct > wing-rock-direct.yaml (installed at {example_path('wing-rock-direct')})")
+    (tmp_path / "my-design.yaml").write_text("x: 1\n")
+    assert main([command, "my-desgn.yaml"]) == 2
+    assert _one_error_line(capsys) == "error: my-desgn.yaml: no such file; did you mean 'my-design.yaml'?"
+    assert main([command, str(tmp_path / "my-desgn.yaml")]) == 2
+    assert _one_error_line(capsys) == (f"error: {tmp_path / 'my-desgn.yaml'}: no such file; "
+                                       f"did you mean {str(tmp_path / 'my-design.yaml')!r}?")
+    assert main([command, "nothing-like-any.yaml"]) == 2
+    assert _one_error_line(capsys) == "error: nothing-like-any.yaml: no such file"
+
+
+def test_the_hint_is_not_given_for_a_path_that_exists(tmp_path, monkeypatch, capsys, no_work):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "wing-rock").mkdir()
+    assert main(["certify", "wing-rock"]) == 2
+    assert _one_error_line(capsys) == "error: wing-rock: not a file"
+    (tmp_path / "pendulum.yaml").symlink_to(tmp_path / "gone.yaml")
+    assert main(["certify", "pendulum.yaml"]) == 2
+    assert _one_error_line(capsys) == "error: pendulum.yaml: no such file"  # a dangling link: the user's own file
+
+
+def test_an_unknown_example_name_gets_the_nearest(capsys):
+    assert main(["example", "wing-rok"]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith("error: example: unknown example 'wing-rok' (did you mean 'wing-rock'?); shipped: ")
+
+
+def test_a_folder_of_many_files_is_not_searched(tmp_path, monkeypatch):
+    from deepmpc_verify import config
+
+    monkeypatch.setattr(config, "_MAX_SIBLINGS", 5)
+    for i in range(6):
+        (tmp_path / f"design{i}.yaml").write_text("x: 1\n")
+    assert config.missing_config_hint(tmp_path / "design.yaml") == ""
+    monkeypatch.setattr(config, "_MAX_SIBLINGS", 50)
+    assert config.missing_config_hint(tmp_path / "design.yaml").startswith("; did you mean")
