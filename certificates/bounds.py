@@ -2,7 +2,7 @@
 
 Paper definitions, for ``m`` inputs::
 
-    W_bar   = sum_i W_bar_i^2
+    W_bar   = sum_i W_bar_i^2      (the paper's W_bar; bounds.W_bar_sq_sum in the certificate)
     sigma   >= |phi_j(x)|        (sqrt(1 + n_L) for a bounded last activation)
     u^a_max = sqrt(W_bar) sigma   (|u^a|_2 <= |K|_F |phi|)
     w_max   >= |g(x) h(x)|        (delta_g |bound(h)|_2)
@@ -12,6 +12,17 @@ Paper definitions, for ``m`` inputs::
 Refined, also sound: ``|u^a_i| = |K^(i)T phi| <= W_bar_i sigma`` per input,
 so ``U'_i = u_max_i - W_bar_i sigma``; and ``|g v|_2`` over the box of
 ``v = u^a + h`` by its corners instead of ``delta_g |v|_2``.
+
+Names in the certificate
+------------------------
+The config's ``adaptive.W_bar`` is the list of projection radii ``W_bar_i``;
+the paper's scalar ``W_bar`` is the sum of their squares. The certificate's
+``bounds`` section holds the latter as ``W_bar_sq_sum`` (``0.0625`` for
+``W_bar: [0.25]``). ``bounds.W_bar`` is a deprecated alias of the same
+value, kept for one release so that readers of earlier certificates keep
+working; it is not the config's ``W_bar``, and it will be removed (the
+section's ``deprecated`` entry says so in the file itself). Read
+``bounds.W_bar_sq_sum``.
 
 Every sound number here is computed in exact rational arithmetic from the
 floats it depends on and rounded to the safe side last
@@ -213,17 +224,24 @@ def _max_norm_box(B: np.ndarray, radius: np.ndarray) -> float:
     return sqrt_up(best)
 
 
+#: What the certificate says of its deprecated key ``bounds.W_bar``.
+DEPRECATED_W_BAR = ("deprecated alias of W_bar_sq_sum (the same value: sum_i W_bar_i^2 of adaptive.W_bar, not the "
+                    "config's W_bar itself); kept for one release, then removed: read W_bar_sq_sum")
+
+
 @dataclass(frozen=True)
 class DisturbanceBounds:
     """The constants of ``e:overall_disturbance_bound`` for one controller.
 
     ``ua_max_i`` (per input, refined) and ``u_prime`` (per input, refined)
     are what the design uses; the paper's scalar definitions are kept for
-    the certificate's ``bounds`` section.
+    the certificate's ``bounds`` section. ``W_bar_sq_sum`` is the paper's
+    ``W_bar = sum_i W_bar_i^2`` (rounded up; 0 for tube MPC), not the
+    config's per-input ``W_bar_i``.
     """
 
     sigma: float
-    W_bar: float
+    W_bar_sq_sum: float
     ua_max: float
     delta_g: float
     w_max: float
@@ -236,11 +254,23 @@ class DisturbanceBounds:
     w_prime_max_refined: float
     notes: list[str] = field(default_factory=list)
 
+    @property
+    def W_bar(self) -> float:
+        """Deprecated alias of :attr:`W_bar_sq_sum` (the sum of squares, not the config's ``W_bar_i``)."""
+        return self.W_bar_sq_sum
+
     def to_dict(self) -> dict:
+        """The certificate's ``bounds`` section.
+
+        ``W_bar_sq_sum`` is ``sum_i W_bar_i^2``; ``W_bar`` is a deprecated alias of
+        it (the same number), listed under ``deprecated`` with what to read instead.
+        """
         lst = lambda a: [float(v) for v in np.atleast_1d(a)]  # noqa: E731
         return {
             "sigma": self.sigma,
-            "W_bar": self.W_bar,
+            "W_bar_sq_sum": self.W_bar_sq_sum,
+            "W_bar": self.W_bar_sq_sum,
+            "deprecated": {"W_bar": DEPRECATED_W_BAR},
             "ua_max": self.ua_max,
             "delta_g": self.delta_g,
             "w_max": self.w_max,
@@ -299,7 +329,7 @@ def disturbance_bounds(
         w_prime_ref = mul_up(delta_g, vector_norm_up([add_up(a, h) for a, h in zip(ua_i, h_bound)]))
     return DisturbanceBounds(
         sigma=sig,
-        W_bar=W_bar,
+        W_bar_sq_sum=W_bar,
         ua_max=ua,
         delta_g=delta_g,
         w_max=w_max,
