@@ -29,6 +29,7 @@ from .constants import Constant
 from .design import Ingredients
 from .exact import exact_schur_stable, minimal_rpi_support_exceeds
 from .jsonable import jsonable
+from .memo import cached
 from .priors import Prior
 from .rounding import Bracket, float_down
 from .terminal import assumption1_verdict
@@ -175,6 +176,14 @@ def _network_constants(network, x_min, x_max) -> tuple[dict[str, Constant], dict
     return out, info
 
 
+def _network_key(network) -> tuple | None:
+    """The exact inputs of :func:`_network_constants` besides X: the weights (arrays), activations and label."""
+    if network is None:
+        return None
+    weights, acts, label = network
+    return ([tuple(np.asarray(a) for a in layer) for layer in weights], tuple(acts), label)
+
+
 def prove(inp: CertificateInputs) -> Proof:
     """Every sound side of the certificate of ``inp.controller`` (the expensive part, run once).
 
@@ -214,7 +223,10 @@ def prove(inp: CertificateInputs) -> Proof:
     timings.update({f"value_{k}": v for k, v in vc.timings.items()})
     consts.update(vc.constants)
     t1 = time.perf_counter()
-    net_consts, net_info = _network_constants(inp.network, inp.x_min, inp.x_max)
+    # The network's bounds depend on its weights and X only (not on the scale of the uncertainty, W_bar, R, N):
+    # memoized by the frontier (certificates.memo: keyed by the exact inputs, the same numbers as recomputed).
+    net_consts, net_info = cached("network_constants", (_network_key(inp.network), inp.x_min, inp.x_max),
+                                  lambda: _network_constants(inp.network, inp.x_min, inp.x_max))
     timings["network_s"] = time.perf_counter() - t1
     consts.update(net_consts)
     if "m" not in consts:

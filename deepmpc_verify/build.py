@@ -13,6 +13,7 @@ import numpy as np
 
 from certificates.bounds import UncertaintyBound, sigma_bound, uncertainty_bound
 from certificates.design import DesignError, Ingredients
+from certificates.memo import cached
 from certificates.priors import Prior
 from certificates.terminal import TerminalDesignError
 from controller.adaptive import AdaptiveLaw
@@ -138,8 +139,19 @@ class Plan:
 
 
 def _h_bound(cfg: Config, dz: Design) -> UncertaintyBound:
+    """The bound of ``sup |h|`` on X: of the unscaled model, then times ``uncertainty.scale`` (rounded up).
+
+    That is what :func:`~certificates.bounds.uncertainty_bound` does with the
+    scaled model of :func:`make_uncertainty`; the unscaled bound does not
+    depend on the scale, so the frontier computes it once
+    (:func:`certificates.memo.cached`, keyed by the model's settings, the
+    state names and X).
+    """
     given = None if cfg.uncertainty.bound == "auto" else cfg.uncertainty.bound
-    return uncertainty_bound(make_uncertainty(cfg, dz), dz.x_min, dz.x_max, given=given)
+    key = (cfg.uncertainty.model.model_dump(mode="json"), list(dz.states), dz.x_min, dz.x_max, given)
+    inner = cached("unscaled_h_bound", key,
+                   lambda: uncertainty_bound(_unscaled_uncertainty(cfg, dz), dz.x_min, dz.x_max, given=given))
+    return inner if dz.scale == 1.0 else inner.scaled(dz.scale)
 
 
 def make_ingredients(cfg: Config, dz: Design, name: str, h_bound: np.ndarray) -> Ingredients:
