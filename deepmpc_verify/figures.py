@@ -43,15 +43,81 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> None:
-    """Render to memory, then write atomically (no half-written image on a crash)."""
+#: How far (pixels) a drawn text may reach past the canvas before :func:`render_png` enlarges the figure.
+FIT_SLACK_PX = 0.5
+
+
+def _fit_canvas(fig) -> bool:
+    """Enlarge ``fig`` by what its drawn artists reach past the canvas (``Figure.get_tightbbox``: tick labels, axis
+    labels, titles, legends, the suptitle, annotations); True when it grew. Constrained layout keeps every label
+    inside when there is room; this is for the rest (a legend taller than the figure, a title wider than it)."""
+    renderer = fig.canvas.get_renderer()
+    tight = fig.get_tightbbox(renderer)
+    w, h = fig.get_size_inches()
+    tol, pad = FIT_SLACK_PX / fig.dpi, 4.0 / fig.dpi
+    left, right = max(0.0, -tight.x0), max(0.0, tight.x1 - w)
+    bottom, top = max(0.0, -tight.y0), max(0.0, tight.y1 - h)
+    if max(left, right, bottom, top) <= tol:
+        return False
+    fig.set_size_inches(w + (left + right + 2 * pad if max(left, right) > tol else 0.0),
+                        h + (bottom + top + 2 * pad if max(bottom, top) > tol else 0.0))
+    return True
+
+
+def render_png(fig) -> bytes:
+    """The PNG of ``fig``: laid out (constrained layout), grown until every drawn text lies inside the canvas
+    (:func:`_fit_canvas`), drawn once more only when it grew, and encoded from the canvas (no second draw
+    by ``savefig``). The one place every figure of this module is drawn."""
     import io
 
+    from matplotlib.image import imsave
+
+    fig.canvas.draw()
+    for _ in range(3):
+        if not _fit_canvas(fig):
+            break
+        fig.canvas.draw()
+    buf = io.BytesIO()
+    imsave(buf, np.asarray(fig.canvas.buffer_rgba()), format="png", dpi=fig.dpi)
+    return buf.getvalue()
+
+
+def _save(fig, path: Path) -> Path:
+    """Draw ``fig`` (:func:`render_png`), write it atomically (no half-written image on a crash) and close it."""
     from .output import write_bytes
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    write_bytes(Path(path), buf.getvalue())
+    try:
+        write_bytes(Path(path), render_png(fig))
+    finally:
+        _plt().close(fig)
+    return Path(path)
+
+
+def _wrap(ax, text: str, fontsize: float, share: float = 1.0) -> str:
+    """``text`` wrapped at spaces to the width of ``ax`` (times ``share``) as drawn at ``fontsize`` points, each line of
+    ``text`` wrapped alone; a number is never split from its unit (`` %``)."""
+    from matplotlib.font_manager import FontProperties
+
+    fig = ax.get_figure()
+    renderer = fig.canvas.get_renderer()
+    limit = ax.get_position().width * fig.bbox.width * share
+    prop = FontProperties(size=fontsize)
+
+    def width(line: str) -> float:
+        return renderer.get_text_width_height_descent(line, prop, ismath=False)[0]
+
+    out = []
+    for para in text.split("\n"):
+        words = para.replace(" %", "\u00a0%").split(" ")
+        line = words[0]
+        for word in words[1:]:
+            if width(line + " " + word) <= limit:
+                line += " " + word
+            else:
+                out.append(line)
+                line = word
+        out.append(line)
+    return "\n".join(out)
 
 
 def _time(steps: int, dt: float | None) -> tuple[np.ndarray, str]:
@@ -119,12 +185,9 @@ def _switch_lines(ax, switches, dt, t_end) -> int:
     return n
 
 
-def _title(ax, head: str, sub: str = "", width: int = 100) -> None:
-    """A panel title, the second part wrapped below the first (no number split from its unit)."""
-    text = textwrap.fill(head, width)
-    if sub:
-        text += "\n" + textwrap.fill(sub.replace(" %", "\u00a0%"), width + 5)
-    ax.set_title(text, fontsize=9)
+def _title(ax, head: str, sub: str = "", fontsize: float = 9) -> None:
+    """A panel title, the second part below the first, both wrapped to the panel's width."""
+    ax.set_title(_wrap(ax, head + ("\n" + sub if sub else ""), fontsize), fontsize=fontsize)
 
 
 def _finite_limits(*arrays, pad: float = 0.08, include: tuple[float, ...] = ()) -> tuple[float, float] | None:
@@ -255,17 +318,13 @@ def paper_figure(arrays: dict, names: list[str], switches: list[int], dt: float 
     """The paper's Fig. 1 (first state over time per controller), the tracking error, and deep - shallow.
 
     Panels: (1) the first state, mean and 10-90 % band over runs; (2) the tracking error
-    ``|x_t - x^r_t|`` (the reference is the governor's, the same target for every controller,
+    ``|x_t - x^r_t|`` (the reference is the governor's, the same for every controller,
     so this is what the controllers differ in); (3), with both deep and shallow MPC, the paired
     per-run difference deep - shallow of ``|x_t|`` with its band, and the RMS tracking-error
     difference with a 95 % confidence interval (:func:`deep_vs_shallow`) in its title.
     Limits follow the data; switch lines are drawn (and mentioned) only when there are switches.
     """
-    plt = _plt()
-    fig = _paper(plt, arrays, names, switches, dt, state_name, x_bounds, rms)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(_paper(_plt(), arrays, names, switches, dt, state_name, x_bounds, rms), path)
 
 
 def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float | None,
@@ -285,7 +344,7 @@ def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float |
         t, tlabel = _time(x.shape[1], dt)
         t_end = max(t_end, float(t[-1]))
         r = rms.get(n)
-        parts = [f"RMS |x| {r:.3g}" if (r is not None and np.isfinite(r)) else "diverged"]
+        parts = [f"observed RMS |x| {r:.3g}" if (r is not None and np.isfinite(r)) else "diverged"]
         if has_ref:
             tr = track_rms[n][np.isfinite(track_rms[n])]
             if tr.size:
@@ -304,11 +363,15 @@ def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float |
     nsw = 0
     for a in axes:
         nsw = _switch_lines(a, switches, dt, t_end)
-    note = f"X: [{lo_x:.3g}, {hi_x:.3g}] along {state_name}" + ("" if lim and lim[0] <= lo_x and hi_x <= lim[1]
-                                                                 else " (outside the axis: the runs stay well inside)")
+    note = f"X (the state constraints): [{lo_x:.3g}, {hi_x:.3g}] along {state_name}"
+    if not (lim and lim[0] <= lo_x and hi_x <= lim[1]):
+        first = np.concatenate([np.asarray(arrays[n]["x"], dtype=float)[:, :, 0].ravel() for n in names])
+        first = first[np.isfinite(first)]
+        note += (f", outside the axis (every run observed in [{first.min():.3g}, {first.max():.3g}])" if first.size
+                 else ", outside the axis")
     if nsw:
         note += f"; dotted lines: the {nsw} switches of the uncertainty"
-    _title(ax, f"{state_name} over time: mean and 10-90 % band over {x.shape[0]} run(s)", note)
+    _title(ax, f"{state_name} over time, observed: mean and 10-90 % band over {x.shape[0]} run(s)", note)
     ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
     k = 1
     if has_ref:
@@ -333,7 +396,8 @@ def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float |
                 ax.set_ylim(max(lim[0], 0.0), lim[1])
         ax.set_ylabel("|x_t - x^r_t|")
         _title(ax, "Tracking error |x_t - x^r_t| of the governor's reference x^r" + (" (log axis)" if logscale else ""),
-               "what the controllers differ in: |x_t| is dominated by the governor's transient, the same for all")
+               "observed: mean and 10-90 % band; what the controllers differ in (|x_t| is dominated by the governor's "
+               "transient, the same for all)")
         ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
     if have_pair:
         ax = axes[k]
@@ -348,8 +412,8 @@ def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float |
         if lim:
             ax.set_ylim(*lim)
         ds = deep_vs_shallow(arrays)
-        _title(ax, "Deep - shallow of |x_t|, paired by run (run r of both sees the same noise)",
-               f"RMS tracking error: {ds['verdict']}")
+        _title(ax, "Deep - shallow of |x_t|, observed, paired by run (run r of both sees the same noise)",
+               f"RMS tracking error over {runs} run(s), the interval empirical (Student-t over the runs): {ds['verdict']}")
         ax.set_ylabel("deep - shallow\n|x_t|")
         ax.legend(loc="upper right", fontsize=7.5, framealpha=0.9)
     axes[-1].set_xlabel(tlabel)
@@ -361,36 +425,54 @@ def _paper(plt, arrays: dict, names: list[str], switches: list[int], dt: float |
 def inputs_figure(arrays: dict, names: list[str], dt: float | None, u_max: np.ndarray,
                   ua_max: dict[str, np.ndarray], input_names: list[str], path: Path) -> Path:
     """Applied input ``u`` and adaptive input ``u^a`` per controller, with the bounds."""
-    plt = _plt()
+    return _save(_inputs(_plt(), arrays, names, dt, u_max, ua_max, input_names), path)
+
+
+def _inputs(plt, arrays: dict, names: list[str], dt: float | None, u_max: np.ndarray,
+            ua_max: dict[str, np.ndarray], input_names: list[str]):
+    """One row per controller, one column per input: ``u`` and ``u^a`` observed (mean and 10-90 % band over the
+    runs), ``|u_i| <= u_max_i`` (the constraint) and ``|u^a_i| <= u^a_max_i = W_bar_i sigma`` (the sound bound
+    the projection of the adaptive law keeps). The controller is each row's title, the input its y-label."""
     m = len(input_names)
-    fig, axes = plt.subplots(len(names), m, figsize=(7.5 * max(1, m) ** 0.6, 2.3 * len(names)), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(len(names), m, figsize=(7.5 * max(1, m) ** 0.6 + 2.4, 0.7 + 2.3 * len(names)),
+                             squeeze=False, sharex=True, layout="constrained")
     for r, n in enumerate(names):
         for i in range(m):
             ax = axes[r, i]
             u = arrays[n]["u"][:, :, i]
             ua = arrays[n]["u_a"][:, :, i]
             t, tlabel = _time(u.shape[1], dt)
-            _band(ax, t, u, "0.2", "u")
-            if np.any(ua != 0):
-                _band(ax, t, ua, COLORS.get(n, "C3"), "u^a")
-                bound = _scalar(_item(ua_max.get(n), i))
-                if bound is not None:
-                    ax.axhline(bound, color=COLORS.get(n, "C3"), lw=0.8, ls="--")
-                    ax.axhline(-bound, color=COLORS.get(n, "C3"), lw=0.8, ls="--")
+            which = f"{input_names[i]}: " if m > 1 else ""
+            _band(ax, t, u, "0.2", "u, observed (mean, 10-90 % band)")
             bound = _scalar(_item(u_max, i))
             if bound is not None:
-                ax.axhline(bound, color="r", lw=0.8)
+                ax.axhline(bound, color="r", lw=0.8, label=f"{which}|u| <= u_max = {bound:.3g} (constraint)")
                 ax.axhline(-bound, color="r", lw=0.8)
-            ax.set_ylabel(f"{LABELS.get(n, n)}\n{input_names[i]}", fontsize=8)
-            if r == 0:
-                ax.legend(loc="upper right", fontsize=7)
+            if np.any(ua != 0):
+                _band(ax, t, ua, COLORS.get(n, "C3"), "u^a, observed")
+                bound = _scalar(_item(ua_max.get(n), i))
+                if bound is not None:
+                    ax.axhline(bound, color=COLORS.get(n, "C3"), lw=0.8, ls="--",
+                               label=f"{which}|u^a| <= {bound:.3g} (sound bound: the projection)")
+                    ax.axhline(-bound, color=COLORS.get(n, "C3"), lw=0.8, ls="--")
+            ax.set_title(LABELS.get(n, n) + (f": {input_names[i]}" if m > 1 else ""), fontsize=9, loc="left")
+            ax.set_ylabel(input_names[i], fontsize=8)
+            if i == m - 1:  # beside the row: inside, it would hide the bounds
+                ax.legend(*_row_legend(axes[r]), loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
+                          borderaxespad=0.0)
             if r == len(names) - 1:
                 ax.set_xlabel(tlabel)
-    fig.suptitle("Inputs: u (grey), adaptive u^a (colour), |u| <= u_max (red), |u^a| <= u^a_max (dashed)", fontsize=9)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    fig.suptitle("Inputs: applied u and adaptive u^a, observed over the runs, with their bounds", fontsize=10)
+    return fig
+
+
+def _row_legend(axes) -> tuple[list, list[str]]:
+    """The handles and labels of a row of panels, each label once, wrapped (a legend beside the row)."""
+    seen: dict[str, object] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
+    return list(seen.values()), [textwrap.fill(lab, 30) for lab in seen]
 
 
 def _item(v, i: int):
@@ -403,38 +485,40 @@ def _item(v, i: int):
 
 def learned_figure(arrays: dict, names: list[str], dt: float | None, input_names: list[str], path: Path) -> Path | None:
     """The learned ``-u^a`` against the true ``h`` (without noise) for the learning controllers."""
+    fig = _learned(_plt(), arrays, names, dt, input_names)
+    return None if fig is None else _save(fig, path)
+
+
+def _learned(plt, arrays: dict, names: list[str], dt: float | None, input_names: list[str]):
+    """One row per learning controller (its name the row's title), one column per input; None without one."""
     learners = [n for n in names if n != "tube"]
     if not learners:
         return None
-    plt = _plt()
     m = len(input_names)
-    fig, axes = plt.subplots(len(learners), m, figsize=(7.5, 2.5 * len(learners)), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(len(learners), m, figsize=(7.5 * max(1, m) ** 0.6, 0.7 + 2.4 * len(learners)),
+                             squeeze=False, sharex=True, layout="constrained")
     for r, n in enumerate(learners):
         for i in range(m):
             ax = axes[r, i]
             h = arrays[n]["h_det"][:, :, i]
             ua = arrays[n]["u_a"][:, :, i]
             t, tlabel = _time(h.shape[1], dt)
-            ax.plot(t, h.mean(axis=0), color="k", lw=1.2, label="true h (no noise)")
-            _band(ax, t, -ua, COLORS.get(n, "C3"), "learned -u^a")
-            ax.set_ylabel(f"{LABELS.get(n, n)}\n{input_names[i]}", fontsize=8)
+            ax.plot(t, h.mean(axis=0), color="k", lw=1.2, label="true h without noise (the simulator's model)")
+            _band(ax, t, -ua, COLORS.get(n, "C3"), "learned -u^a, observed (mean, 10-90 % band)")
+            ax.set_title(LABELS.get(n, n) + (f": {input_names[i]}" if m > 1 else ""), fontsize=9, loc="left")
+            ax.set_ylabel(input_names[i], fontsize=8)
             if r == 0:
-                ax.legend(loc="upper right", fontsize=7)
+                ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
             if r == len(learners) - 1:
                 ax.set_xlabel(tlabel)
-    fig.suptitle("What the network learned: -u^a against the true uncertainty", fontsize=9)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    fig.suptitle("What the network learned: -u^a against the true uncertainty h", fontsize=10)
+    return fig
 
 
 # --------------------------------------------------------------------------- training of the hidden layers
 
 #: The losses of a retraining (``run.json: training_events``), drawn by :func:`training_figure`.
 TRAINING_LOSSES = ("loss_before", "loss_after", "loss_floor", "loss_floor_reachable")
-#: The issue's target: the median retraining closes at least this fraction of the gap to ``loss_floor``.
-GAP_TARGET = 0.5
 #: The fractions of :func:`training_summary`: name, then (numerator, denominator) as differences of losses.
 GAP_FRACTIONS = {
     "gap_closed": (("loss_before", "loss_after"), ("loss_before", "loss_floor")),
@@ -490,11 +574,10 @@ def _training_reading(c: dict) -> str:
     if closed is None:
         return "no retraining has its losses and the smooth fit's floor recorded: the gap closed is not known"
     out = (f"the median retraining closes {_pct(closed)} of the gap between the loss before training and what a smooth "
-           "function of x reaches")
+           "function of x reaches (the floor, an empirical estimate)")
     if share is not None:
-        out += f"; with the output layer frozen as in the paper at most {_pct(share)} can be closed"
-    met = "met" if closed >= GAP_TARGET else "not met"
-    return out + f" (the target, at least {100 * GAP_TARGET:g} % of the gap closed, is {met})"
+        out += f"; with the output layer frozen as in the paper at most {_pct(share)} can be closed (estimated the same way)"
+    return out
 
 
 def training_summary(events: dict) -> dict:
@@ -514,13 +597,13 @@ def training_summary(events: dict) -> dict:
 
     An event whose denominator is ``<= 0`` is left out of that median and counted (``left_out``).
 
-    Returns ``{"target": GAP_TARGET, "controllers": {name: {"runs", "retrainings", "status": {status: n},
+    Returns ``{"controllers": {name: {"runs", "retrainings", "status": {status: n},
     "with_losses", "training" / "held_out": {"loss_before", "loss_after", "loss_floor",
     "loss_floor_reachable", "gap_closed" / "reachable_gap_closed" / "reachable_share": {"median",
-    "events", "left_out"}}, "epochs", "seconds", "n_train", "n_held", "target_met", "reading"}}}``;
+    "events", "left_out"}}, "epochs", "seconds", "n_train", "n_held", "reading"}}}``;
     medians are None when no event has the value.
     """
-    out: dict = {"target": GAP_TARGET, "controllers": {}}
+    out: dict = {"controllers": {}}
     for name, runs in (events or {}).items():
         runs = _event_list(runs)
         flat = [e for run in runs for e in run]
@@ -538,8 +621,6 @@ def training_summary(events: dict) -> dict:
             c[key] = part
         for q in ("epochs", "seconds", "n_train", "n_held"):
             c[q] = _median(_num(e.get(q)) for e in flat)
-        closed = c["training"]["gap_closed"]["median"]
-        c["target_met"] = None if closed is None else bool(closed >= GAP_TARGET)
         c["reading"] = _training_reading(c)
         out["controllers"][name] = c
     return out
@@ -571,10 +652,10 @@ def _training_series(runs: list[list[dict]], dt: float | None) -> tuple[np.ndarr
 
 #: How each loss is drawn: colour (None: the controller's), line style, legend label.
 _LOSS_STYLES = {
-    "loss_before": ("0.45", "-", "loss before retraining"),
-    "loss_after": (None, "-", "loss after retraining (the controller's colour)"),
-    "loss_floor": ("k", "--", "floor: smooth fit of the labels in x (kernel ridge, leave-one-out)"),
-    "loss_floor_reachable": ("#d62728", ":", "reachable floor: the same, output layer frozen"),
+    "loss_before": ("0.45", "-", "loss before retraining (measured)"),
+    "loss_after": (None, "-", "loss after retraining (measured; the controller's colour)"),
+    "loss_floor": ("k", "--", "floor (empirical estimate): smooth fit of the labels in x (kernel ridge, leave-one-out)"),
+    "loss_floor_reachable": ("#d62728", ":", "reachable floor (empirical estimate): the same, output layer frozen"),
 }
 
 
@@ -586,6 +667,11 @@ def training_figure(events: dict, path: Path, dt: float | None = None) -> Path |
     ``loss_after``, ``loss_floor`` and ``loss_floor_reachable`` on a log axis; the title gives the
     median share of the gap closed (:func:`training_summary`). None when no event has a loss.
     """
+    fig = _training(_plt(), events, dt)
+    return None if fig is None else _save(fig, path)
+
+
+def _training(plt, events: dict, dt: float | None = None):
     summary = training_summary(events)["controllers"]
     panels = []
     for name, runs in (events or {}).items():
@@ -594,7 +680,6 @@ def training_figure(events: dict, path: Path, dt: float | None = None) -> Path |
             panels.append((name, tk, data))
     if not panels:
         return None
-    plt = _plt()
     fig, axes = plt.subplots(len(panels), 1, figsize=(8.4, 0.8 + 2.9 * len(panels)), squeeze=False,
                              layout="constrained")
     for ax, (name, tk, data) in zip(axes[:, 0], panels):
@@ -616,7 +701,7 @@ def training_figure(events: dict, path: Path, dt: float | None = None) -> Path |
         c = summary[name]
         tr = c["training"]
         sub = (f"median gap closed {_pct(tr['gap_closed']['median'])}; at most {_pct(tr['reachable_share']['median'])} "
-               f"reachable with the output layer frozen (target >= {100 * GAP_TARGET:g} %)")
+               "reachable with the output layer frozen (floors estimated)")
         _title(ax, f"{LABELS.get(name, name)}: {c['retrainings']} retrainings over {c['runs']} run(s), median and "
                    "quartile band over the runs", sub)
     handles: dict = {}
@@ -626,9 +711,7 @@ def training_figure(events: dict, path: Path, dt: float | None = None) -> Path |
     fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=2, fontsize=7.5)
     fig.suptitle("Training of the hidden layers: loss before and after each retraining, and what could be learned",
                  fontsize=10)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return fig
 
 
 # --------------------------------------------------------------------------- exact projections
@@ -779,6 +862,15 @@ SET_STYLES = {
 #: around X shows every set that reaches beyond X by at most ``LARGE`` times X's width on each side,
 #: and an overview panel, every set, when one reaches farther.
 SMALL, LARGE = 0.1, 1.0
+#: A set reaching farther than this many times X's width gets no overview panel (X and the sets inside it would be
+#: specks there, the panel would show that one set alone): the legend gives its width instead.
+OVERVIEW_MAX = 20.0
+#: The runs get a zoomed panel when they span less than this share of the panel around X along both states.
+RUNS_ZOOM = 0.35
+#: Every item of a zoomed panel (the runs, a small set) spans at least this share of it along one state.
+VISIBLE = 0.2
+#: Runs drawn per controller in the phase plane: every one up to this many, else the first ones (the legend says so).
+MAX_RUNS_DRAWN = 50
 #: Two boundaries closer than this (Hausdorff distance, relative to the larger set's size) "coincide".
 COINCIDE = 0.02
 
@@ -909,7 +1001,7 @@ def _phase_sets(cert: dict, meta: dict, i: int, j: int) -> tuple[list[_Set], lis
     proj = "" if d == 2 else ", projected"
     lo, hi = np.asarray(meta["x_min"], dtype=float), np.asarray(meta["x_max"], dtype=float)
     xbox = box_vertices(*project_box(lo, hi, i, j))
-    out = [_Set("X", "X", "X (state constraints)" + _flat_tag(xbox), xbox)]
+    out = [_Set("X", "X", "X (the state constraints of the config)" + _flat_tag(xbox), xbox)]
     notes: list[str] = []
 
     def add(key: str, name: str, label: str, v, why, fill: bool = False) -> None:
@@ -946,7 +1038,7 @@ def _phase_sets(cert: dict, meta: dict, i: int, j: int) -> tuple[list[_Set], lis
             v, why = None, "no positive level alpha"
         else:
             v, why = _ellipse_2d(xf.get("Q_f"), alpha, d, i, j)
-        add("X_f", "X_f", f"X_f (terminal set{proj}), level {_g(alpha)}", v, why)
+        add("X_f", "X_f", f"X_f (terminal set{proj}{_verdict_tag(cert, 'assumption1')}), level alpha = {_g(alpha)}", v, why)
     tag = _verdict_tag(cert, "proposition1")
     for key, name, what in (("X_c", "X_c(0)", "invariant tube"), ("X_c_bar", "X_c_bar(0)", "attractive tube")):
         if key not in sets:
@@ -959,10 +1051,10 @@ def _phase_sets(cert: dict, meta: dict, i: int, j: int) -> tuple[list[_Set], lis
         v = _array(e.get("boundary"), 2) if d == 2 else None
         if v is not None and v.shape[1] == 2:
             few = f"; boundary through {len(v)} points found on rays" if len(v) < 100 else ""
-            out.append(_Set(key, name, f"{name} = {{V_m <= {level:.3g}}} ({what}{tag}{few})" + _flat_tag(v), v))
+            out.append(_Set(key, name, f"{name} = {{V_m <= {level:.3g}}} (sound level; {what}{tag}{few})" + _flat_tag(v), v))
             continue
         v, why = _ellipse_2d(e.get("outer_ellipsoid"), level, d, i, j)
-        add(key, name, f"{name} inside {{x'Px <= {level:.3g}}} (outer ellipsoid{proj}; {what}{tag})", v, why)
+        add(key, name, f"{name} inside {{x'Px <= {level:.3g}}} (sound level; outer ellipsoid{proj}; {what}{tag})", v, why)
     return out, notes
 
 
@@ -1011,85 +1103,142 @@ def phase_figure(arrays: dict, names: list[str], cert: dict, meta: dict, path: P
     """Phase plane: X, X_r, Z, the direct route's S and Z, X_f, X_c(0), X_c_bar(0), and the trajectories.
 
     One row per pair of states (exact projections when ``d > 2``); in each row a panel around
-    ``X``, a zoomed panel when a set is far smaller than ``X`` and an overview when one reaches far
-    beyond it, so that every set drawn lies inside the axes of at least one panel.  Sets whose
-    boundaries coincide are said to in the legend (which is outside the axes).
+    ``X``, zoomed panels on the runs and on the sets far smaller than ``X`` (:func:`_zoom_groups`),
+    and an overview when a set reaches far beyond ``X`` (up to ``OVERVIEW_MAX`` times its width;
+    a set larger still is named in the legend with its size, not drawn), so that every set drawn
+    lies inside the axes of at least one panel and every panel shows what its title names.  Sets
+    whose boundaries coincide are said to in the legend (which is outside the axes).
     """
-    plt = _plt()
-    fig = _phase(plt, arrays, names, cert, meta)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(_phase(_plt(), arrays, names, cert, meta), path)
+
+
+def _drawn_runs(n_runs: int) -> tuple[int, str]:
+    """How many runs are drawn (every one up to ``MAX_RUNS_DRAWN``, else the first ones) and the legend's words."""
+    k = min(n_runs, MAX_RUNS_DRAWN)
+    if k == n_runs:
+        return k, "the run" if k == 1 else f"all {k} runs"
+    return k, f"runs 0 to {k - 1}, the first {k} of {n_runs} (more would hide the sets)"
+
+
+def _span(box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    return np.asarray(box[1], float) - np.asarray(box[0], float)
+
+
+def _union(boxes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+
+def _visible_in(box, frame) -> bool:
+    """Whether ``box`` spans at least ``VISIBLE`` of ``frame`` along one state (a point or a flat set that no zoom can
+    widen counts as visible: it is drawn as what it is)."""
+    w, f = _span(box), _span(frame)
+    if not np.any(w > 0):
+        return True
+    return bool(np.max(np.where(f > 0, w / np.where(f > 0, f, 1.0), 0.0)) >= VISIBLE)
+
+
+def _zoom_groups(items: list[tuple[str, tuple]], frame) -> list[list[tuple[str, tuple]]]:
+    """The zoomed panels of one row: ``items`` (name, bounding box), the runs and the sets far smaller than X,
+    grouped from the largest down so that every item of a panel spans at least ``VISIBLE`` of it along one state;
+    an item too small beside the others starts the next, closer panel."""
+    fw = _span(frame)
+    order = sorted(items, key=lambda it: -float(np.max(_span(it[1]) / np.where(fw > 0, fw, 1.0))))
+    groups: list[list] = []
+    for it in order:
+        if groups:
+            trial = groups[-1] + [it]
+            frame_g = _union([b for _, b in trial])
+            if all(_visible_in(b, frame_g) for _, b in trial):
+                groups[-1] = trial
+                continue
+        groups.append([it])
+    return groups
+
+
+def _phase_row(cert: dict, meta: dict, i: int, j: int, traj: np.ndarray) -> dict:
+    """The sets of one pair of states ``(i, j)``, sorted by scale, and the panels that show them and the runs
+    (``traj``: the drawn runs' finite states on the pair, ``(k, 2)``)."""
+    sets, notes = _phase_sets(cert, meta, i, j)
+    X = sets[0]
+    xlo, xhi = X.bbox
+    xw = _widths(xlo, xhi)
+    large, small, huge = [], [], []
+    for s in sets[1:]:
+        mn, mx = s.bbox
+        if np.any(mn < xlo - LARGE * xw) or np.any(mx > xhi + LARGE * xw):
+            (huge if np.max((mx - mn) / xw) > OVERVIEW_MAX else large).append(s)
+        elif np.all(mx - mn < SMALL * xw):
+            small.append(s)
+    coincide: dict[str, list[tuple[str, float]]] = {}
+    for k, s in enumerate(sets):
+        for r in sets[:k]:
+            if s.same_as == r.key:
+                continue
+            dist = boundary_distance(s.poly, r.poly)
+            if dist < COINCIDE:
+                coincide.setdefault(s.key, []).append((r.name, dist))
+    beyond = {s.key for s in large + huge}
+    main_boxes = [s.bbox for s in sets if s.key not in beyond]
+    if len(traj):
+        main_boxes.append((np.maximum(traj.min(axis=0), xlo - LARGE * xw), np.minimum(traj.max(axis=0), xhi + LARGE * xw)))
+    main = _limits(main_boxes, 0.05)
+    panels = [("main", main, "around X")]
+    items = [(s.name, s.bbox) for s in small]
+    if len(traj):
+        box = (traj.min(axis=0), traj.max(axis=0))
+        if np.all(_span(box) < RUNS_ZOOM * _span(main)):
+            items.append(("the runs", box))
+    for group in _zoom_groups(items, main):
+        lim = _limits([b for _, b in group], 0.12 if any(n == "the runs" for n, _ in group) else 0.2)
+        factor = float(np.min(xw / (lim[1] - lim[0])))
+        what = [n for n, _ in group if n == "the runs"] + [n for n, _ in group if n != "the runs"]
+        panels.append(("zoom", lim, f"zoom ({factor:.3g}x) on {_and(what)}"))
+    if large:
+        lim = _limits([s.bbox for s in sets if s not in huge], 0.04)
+        factor = float(np.max((lim[1] - lim[0]) / xw))
+        verb = "reaches" if len(large) == 1 else "reach"
+        panels.append(("overview", lim, f"every set drawn ({factor:.3g}x the width of X): "
+                                        f"{_and([s.name for s in large])} {verb} far beyond X"))
+    return {"pair": (i, j), "sets": [s for s in sets if s not in huge], "notes": notes, "coincide": coincide,
+            "huge": [(s, float(np.max((s.bbox[1] - s.bbox[0]) / xw))) for s in huge], "panels": panels}
+
+
+def _and(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
     from matplotlib.ticker import MaxNLocator
 
     d = len(meta["x_min"])
     states = list(meta["states"])
     if d == 1:
         return _phase_1d(plt, arrays, names, cert, meta)
+    runs = {n: np.asarray(arrays[n]["x"], dtype=float) for n in names}
+    drawn = {n: _drawn_runs(x.shape[0]) for n, x in runs.items()}
     rows = []
     for i, j in _pairs(d):
-        sets, notes = _phase_sets(cert, meta, i, j)
-        X = sets[0]
-        xlo, xhi = X.bbox
-        xw = _widths(xlo, xhi)
-        large, small = [], []
-        for s in sets[1:]:
-            mn, mx = s.bbox
-            if np.any(mn < xlo - LARGE * xw) or np.any(mx > xhi + LARGE * xw):
-                large.append(s)
-            elif np.all(mx - mn < SMALL * xw):
-                small.append(s)
-        coincide: dict[str, list[tuple[str, float]]] = {}
-        for k, s in enumerate(sets):
-            for r in sets[:k]:
-                if s.same_as == r.key:
-                    continue
-                dist = boundary_distance(s.poly, r.poly)
-                if dist < COINCIDE:
-                    coincide.setdefault(s.key, []).append((r.name, dist))
-        rows.append({"pair": (i, j), "sets": sets, "notes": notes, "large": large, "small": small, "coincide": coincide})
-    ncols = 1 + any(r["small"] for r in rows) + any(r["large"] for r in rows)
-    fig, axes = plt.subplots(len(rows), ncols, figsize=(4.4 * ncols + 3.9, 3.9 * len(rows) + 0.5), squeeze=False,
+        traj = [runs[n][:drawn[n][0], :, [i, j]].reshape(-1, 2) for n in names]
+        traj = np.vstack(traj) if traj else np.zeros((0, 2))
+        rows.append(_phase_row(cert, meta, i, j, traj[np.all(np.isfinite(traj), axis=1)]))
+    nzoom = max(sum(k == "zoom" for k, _, _ in r["panels"]) for r in rows)
+    has_overview = any(k == "overview" for r in rows for k, _, _ in r["panels"])
+    ncols = 1 + nzoom + has_overview
+    col_w = 4.4 if ncols <= 3 else 3.7
+    fig, axes = plt.subplots(len(rows), ncols, figsize=(col_w * ncols + 3.9, 3.9 * len(rows) + 0.5), squeeze=False,
                              layout="constrained")
     handles: dict[str, object] = {}
     for rk, row in enumerate(rows):
         i, j = row["pair"]
         sets = row["sets"]
-        X = sets[0]
-        xlo, xhi = X.bbox
-        xw = _widths(xlo, xhi)
-        large_keys = {s.key for s in row["large"]}
-        main_boxes = [s.bbox for s in sets if s.key not in large_keys]
-        traj = []
-        for n in names:
-            x = np.asarray(arrays[n]["x"], dtype=float)[:, :, [i, j]].reshape(-1, 2)
-            traj.append(x[np.all(np.isfinite(x), axis=1)])
-        traj = np.vstack(traj) if traj else np.zeros((0, 2))
-        if len(traj):
-            cap_lo, cap_hi = xlo - LARGE * xw, xhi + LARGE * xw
-            main_boxes.append((np.maximum(traj.min(axis=0), cap_lo), np.minimum(traj.max(axis=0), cap_hi)))
-        panels = [("main", _limits(main_boxes, 0.05), "around X")]
-        col_small = col_large = None
-        if ncols > 1 and any(r["small"] for r in rows):
-            col_small = 1
-        if any(r["large"] for r in rows):
-            col_large = ncols - 1
-        if row["small"] and col_small is not None:
-            lim = _limits([s.bbox for s in row["small"]], 0.2)
-            factor = float(np.min(xw / (lim[1] - lim[0])))
-            panels.append(("zoom", lim, f"zoom ({factor:.3g}x) on the small sets: {', '.join(s.name for s in row['small'])}"))
-        if row["large"] and col_large is not None:
-            lim = _limits([s.bbox for s in sets], 0.04)
-            factor = float(np.max((lim[1] - lim[0]) / xw))
-            beyond = ", ".join(s.name for s in row["large"])
-            verb = "reaches" if len(row["large"]) == 1 else "reach"
-            panels.append(("overview", lim, f"every set ({factor:.3g}x the width of X): {beyond} {verb} far beyond X"))
         used = set()
-        for kind, (plo, phi), title in panels:
-            c = {"main": 0, "zoom": col_small, "overview": col_large}[kind]
+        zoom = 0
+        for kind, (plo, phi), title in row["panels"]:
+            if kind == "zoom":
+                zoom += 1
+            c = {"main": 0, "zoom": zoom, "overview": ncols - 1}[kind]
             used.add(c)
             ax = axes[rk, c]
             for s in sets:
@@ -1099,13 +1248,20 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
                 art = _draw_transient(ax, cert, i, j, d)
                 if art is not None:
                     handles.setdefault("transient", art)
+            starts = []
             for n in names:
-                x = np.asarray(arrays[n]["x"], dtype=float)
-                for r in range(min(x.shape[0], 12)):
-                    line, = ax.plot(x[r, :, i], x[r, :, j], color=COLORS.get(n, "0.5"), lw=0.6, alpha=0.55, zorder=6)
-                    handles.setdefault(f"traj:{n}", line)
-                start, = ax.plot(x[0, 0, i], x[0, 0, j], "ko", ms=4, zorder=7)
+                x = runs[n][:drawn[n][0]][:, :, [i, j]]
+                color = COLORS.get(n, "0.5")
+                ax.add_collection(LineCollection(list(x), colors=color, lw=0.6 if kind != "zoom" else 0.8, alpha=0.55,
+                                                 zorder=6 + STYLES.get(n, {}).get("zorder", 3) / 10, gid=f"runs:{n}"),
+                                  autolim=False)
+                handles.setdefault(f"traj:{n}", Line2D([], [], color=color, lw=1.2))
+                starts.append(x[:, 0])
+            if starts:
+                s0 = np.unique(np.vstack(starts), axis=0)
+                start, = ax.plot(s0[:, 0], s0[:, 1], "ko", ms=4 if len(s0) < 5 else 2.5, zorder=7, ls="none")
                 handles.setdefault("x0", start)
+                handles.setdefault("x0_count", len(s0))
             ax.set_xlim(plo[0], phi[0])
             ax.set_ylim(plo[1], phi[1])
             ax.xaxis.set_major_locator(MaxNLocator(5))
@@ -1114,11 +1270,7 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
             ax.set_xlabel(states[i])
             ax.set_ylabel(states[j])
             prefix = f"({states[i]}, {states[j]}): " if d > 2 else ""
-            ax.set_title(textwrap.fill(prefix + title, 60), fontsize=9)
-            if kind == "overview" and np.max((phi - plo) / xw) > 30:
-                centre = (xlo + xhi) / 2
-                ax.annotate("X and the smaller sets\n(too small to see here)", centre, xytext=(12, 18),
-                            textcoords="offset points", fontsize=7, arrowprops={"arrowstyle": "->", "lw": 0.7})
+            ax.set_title(_wrap(ax, prefix + title, 9), fontsize=9)
         for c in range(ncols):
             if c not in used:
                 axes[rk, c].set_axis_off()
@@ -1147,25 +1299,38 @@ def _phase(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
                 if s is not None and np.any(s.poly < row["sets"][0].bbox[0]) | np.any(s.poly > row["sets"][0].bbox[1]):
                     labels[key] += " (reaches outside X)"
                     break
+    # A set too large to draw with the others: its size where it is not drawn; a note when it is drawn nowhere.
+    huge: dict[str, tuple[_Set, list[str]]] = {}
+    for row in rows:
+        for s, factor in row["huge"]:
+            where = f"{factor:.3g}x the width of X" + (f" on {pair_names[row['pair']]}" if d > 2 else "")
+            huge.setdefault(s.key, (s, []))[1].append(where)
+    notes = sorted({n for r in rows for n in r["notes"]})
+    for key, (s, where) in huge.items():
+        text = f"not drawn where it spans {', '.join(where)}" if key in labels else f"not drawn: it spans {', '.join(where)}"
+        if key in labels:
+            labels[key] += f" ({text})"
+        else:
+            notes.append(f"{s.label}: {text}")
     order = [k for k in SET_STYLES if k in handles]
     hs = [handles[k] for k in order]
     ls = [labels[k] for k in order]
     if "transient" in handles:
         tube = cert["transient"]["tube"]
         hs.append(handles["transient"])
-        ls.append(f"transient of run {_text(tube.get('run'))}: the proven reachable boxes xbar_t (+) F_t, t = 0 .. "
+        ls.append(f"transient of run {_text(tube.get('run'))}, sound: the proven reachable boxes xbar_t (+) F_t, t = 0 .. "
                   f"{_text(tube.get('steps'))}" + ("" if tube.get("proven") is True else " (its proof fails at the last one)"))
     for n in names:
         if f"traj:{n}" in handles:
-            runs = np.asarray(arrays[n]["x"]).shape[0]
             hs.append(handles[f"traj:{n}"])
-            ls.append(f"{LABELS.get(n, n)} ({min(runs, 12)} of {runs} runs)" if runs > 12 else f"{LABELS.get(n, n)} ({runs} runs)")
+            ls.append(f"{LABELS.get(n, n)}: observed, {drawn[n][1]}")
     if "x0" in handles:
         hs.append(handles["x0"])
-        ls.append("x_0")
+        k0 = handles["x0_count"]
+        ls.append("x_0" if k0 == 1 else f"x_0: the {k0} starts of the runs drawn")
     import matplotlib.patches as mpatches
 
-    for note in sorted({n for r in rows for n in r["notes"]}):
+    for note in notes:
         hs.append(mpatches.Patch(visible=False))
         ls.append(note)
     fig.legend(hs, [textwrap.fill(s, 46) for s in ls], loc="outside right upper", fontsize=7.2, framealpha=0.95)
@@ -1274,13 +1439,19 @@ def _phase_1d(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
             if level is None or level <= 0:
                 notes.append(f"{key}(0): no sound level, not drawn")
             else:
-                add(key, f"{key}(0), level {level:.3g}", e, ("ellipsoid", "outer_ellipsoid", "level"))
+                add(key, f"{key}(0), sound level {level:.3g}", e, ("ellipsoid", "outer_ellipsoid", "level"))
     fig, ax = plt.subplots(figsize=(9.5, 4.0), layout="constrained")
+    from matplotlib.collections import LineCollection
+
+    tlabel = "step t"
     for n in names:
         x = np.asarray(arrays[n]["x"], dtype=float)[:, :, 0]
         t, tlabel = _time(x.shape[1], meta.get("dt"))
-        for r in range(min(x.shape[0], 12)):
-            ax.plot(t, x[r], color=COLORS.get(n, "0.5"), lw=0.6, alpha=0.55, label=LABELS.get(n, n) if r == 0 else None)
+        k, which = _drawn_runs(x.shape[0])
+        ax.add_collection(LineCollection([np.column_stack([t, x[r]]) for r in range(k)], colors=COLORS.get(n, "0.5"),
+                                         lw=0.6, alpha=0.55, gid=f"runs:{n}"), autolim=False)
+        ax.plot([], [], color=COLORS.get(n, "0.5"), lw=1.2, label=f"{LABELS.get(n, n)}: observed, {which}")
+        ax.set_xlim(float(t[0]), float(t[-1]) if len(t) > 1 else float(t[0]) + 1.0)
     for key, name, (a, b) in iv:
         st = SET_STYLES[key]
         for k, v in enumerate((a, b) if b != a else (a,)):
@@ -1307,11 +1478,7 @@ def value_figure(arr: dict, name: str, cert: dict, meta: dict, path: Path) -> Pa
     log axis starts at the smallest later value (not below ``1e-6`` of the largest): the title says so.
     A level far above the values (more than four decades) is named in the legend, not drawn.
     """
-    plt = _plt()
-    fig = _value(plt, arr, name, cert, meta)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _save(_value(_plt(), arr, name, cert, meta), path)
 
 
 def _value(plt, arr: dict, name: str, cert: dict, meta: dict):
@@ -1325,9 +1492,13 @@ def _value(plt, arr: dict, name: str, cert: dict, meta: dict):
     floor = 1e-6 * vmax
     vmin = max(float(Vs[ok].min()), floor) if ok.any() else floor
     below = int(np.sum(np.isfinite(Vs) & (Vs < vmin)))
-    for r in range(V.shape[0]):
-        ax.semilogy(ts, np.where(ok[r], Vs[r], np.nan), color=COLORS.get(name, "C0"), lw=0.7, alpha=0.45,
-                    label=f"V_m(x_t), {V.shape[0]} run(s)" if r == 0 else None)
+    from matplotlib.collections import LineCollection
+
+    ax.set_yscale("log")
+    ax.add_collection(LineCollection([np.column_stack([ts, np.where(ok[r], Vs[r], np.nan)]) for r in range(V.shape[0])],
+                                     colors=COLORS.get(name, "C0"), lw=0.7, alpha=0.45, gid="V"), autolim=False)
+    ax.plot([], [], color=COLORS.get(name, "C0"), lw=0.7,
+            label=f"V_m(x_t), observed: {'the run' if V.shape[0] == 1 else f'all {V.shape[0]} runs'}")
     consts = cert.get("constants") or {}
     c, cbar = ((_scalar((consts.get(k) or {}).get("sound")) if isinstance(consts.get(k), dict) else None)
                for k in ("c", "c_bar"))
@@ -1339,12 +1510,14 @@ def _value(plt, arr: dict, name: str, cert: dict, meta: dict):
         if level is None:
             ax.plot([], [], " ", label=f"{sym}: no sound value ({what})")
         elif level <= 0:
-            ax.plot([], [], " ", label=f"{sym} = {level:.3g} ({what}, {status}): not positive, not drawn on the log axis")
+            ax.plot([], [], " ", label=f"{sym} = {level:.3g} (sound value; {what}, {status}): not positive, not drawn "
+                                       "on the log axis")
         elif level <= far:
-            ax.axhline(level, color=color, lw=1.2, ls=ls, label=f"{sym} = {level:.3g} ({what}, {status})", gid=f"level:{sym}")
+            ax.axhline(level, color=color, lw=1.2, ls=ls, label=f"{sym} = {level:.3g} (sound value; {what}, {status})",
+                       gid=f"level:{sym}")
             top = max(top, level)
         else:
-            ax.plot([], [], " ", label=f"{sym} = {level:.3g} ({what}, {status}): "
+            ax.plot([], [], " ", label=f"{sym} = {level:.3g} (sound value; {what}, {status}): "
                                        f"{math.log10(level / vmax):.0f} decades above the largest value, not drawn")
     ng = meta.get("governor_horizon")
     if isinstance(ng, int) and not isinstance(ng, bool) and 0 <= ng < V.shape[1]:
@@ -1356,7 +1529,7 @@ def _value(plt, arr: dict, name: str, cert: dict, meta: dict):
     first = ("no step after t = 0" if not len(ts) else f"t = {ts[0]:.3g} s" if dt else "step 1")
     sub = (f"from {first} on: V_m(x_0) ~ 0 since the governor's reference starts at x_0"
            + (f"; {below} value(s) below {vmin:.2g} (1e-6 of the largest) are off the axis" if below else ""))
-    _title(ax, f"Value function along the runs ({LABELS.get(name, name)})", sub, width=80)
+    _title(ax, f"Value function along the runs ({LABELS.get(name, name)})", sub)
     h, lab = ax.get_legend_handles_labels()
     fig.legend(h, [textwrap.fill(v, 40) for v in lab], fontsize=7, loc="outside right upper", framealpha=0.9)
     return fig

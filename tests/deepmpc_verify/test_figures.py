@@ -353,7 +353,7 @@ def test_deep_mpc_with_frozen_features_has_its_colour_label_and_style_in_every_f
     fig = F._paper(F._plt(), arrays, names, [], meta["dt"], "x1", (-1.0, 1.0), {n: 0.1 for n in names})
     try:
         texts = _texts(fig)
-        assert "deep MPC, frozen features (RMS |x| 0.1" in texts
+        assert "deep MPC, frozen features (observed RMS |x| 0.1" in texts
         assert "deep MPC, frozen features" in fig._suptitle.get_text()
         styles = {ln.get_label().split(" (")[0]: ln.get_linestyle() for ln in fig.axes[0].get_lines()}
         assert styles["deep MPC, frozen features"] == "-." and styles["deep MPC"] == "-"

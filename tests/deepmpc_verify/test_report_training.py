@@ -45,7 +45,7 @@ EVENTS = {"deep": [[E1, E2, E5], [E3, E4]], "deep_frozen": [[], []]}
 
 def test_the_summary_gives_the_medians_of_the_losses_and_of_the_gap_closed():
     s = F.training_summary(EVENTS)
-    assert s["target"] == 0.5
+    assert set(s) == {"controllers"}
     c = s["controllers"]["deep"]
     assert (c["runs"], c["retrainings"], c["with_losses"]) == (2, 5, 4)
     assert c["status"] == {"applied": 3, "skipped_busy": 1, "discarded": 1}
@@ -63,22 +63,39 @@ def test_the_summary_gives_the_medians_of_the_losses_and_of_the_gap_closed():
     assert ho["reachable_gap_closed"]["median"] == pytest.approx(0.5)
     assert ho["reachable_share"]["median"] == pytest.approx(0.5)
     assert (c["epochs"], c["seconds"], c["n_train"], c["n_held"]) == (200.0, 2.5, 40.0, 10.0)
-    assert c["target_met"] is True  # 0.5 >= 0.5
-    assert c["reading"] == ("the median retraining closes 50.0 % of the gap between the loss before training and "
-                            "what a smooth function of x reaches; with the output layer frozen as in the paper at "
-                            "most 62.5 % can be closed (the target, at least 50 % of the gap closed, is met)")
+    assert "target_met" not in c
+
+
+def test_the_reading_states_the_measured_fractions_from_the_events_and_no_target():
+    """The reading gives the medians of the recorded losses, computed here from the events alone, and nothing to
+    compare them with: no target, no 'met'."""
+    with_gap = [e for run in EVENTS["deep"] for e in run
+                if e["loss_before"] is not None and e["loss_before"] - e["loss_floor"] > 0]
+    closed = np.median([(e["loss_before"] - e["loss_after"]) / (e["loss_before"] - e["loss_floor"]) for e in with_gap])
+    share = np.median([(e["loss_before"] - e["loss_floor_reachable"]) / (e["loss_before"] - e["loss_floor"])
+                       for e in with_gap])
+    assert (closed, share) == (pytest.approx(0.5), pytest.approx(0.625))
+    reading = F.training_summary(EVENTS)["controllers"]["deep"]["reading"]
+    assert reading == (f"the median retraining closes {100 * closed:.1f} % of the gap between the loss before training "
+                       "and what a smooth function of x reaches (the floor, an empirical estimate); with the output "
+                       f"layer frozen as in the paper at most {100 * share:.1f} % can be closed (estimated the same way)")
+    other = {"deep": [[_event(50, **_loss(1.0, 0.8, 0.0, 0.5))]]}  # 20 % closed, 50 % closable: said as measured
+    reading = F.training_summary(other)["controllers"]["deep"]["reading"]
+    assert "closes 20.0 % of the gap" in reading and "at most 50.0 % can be closed" in reading
+    for word in ("target", "met", "issue"):
+        assert word not in reading.split()
 
 
 def test_a_controller_that_never_retrains_and_events_without_numbers():
     s = F.training_summary(EVENTS)["controllers"]["deep_frozen"]
-    assert (s["runs"], s["retrainings"], s["target_met"]) == (2, 0, None)
+    assert (s["runs"], s["retrainings"]) == (2, 0)
     assert s["training"]["gap_closed"] == {"median": None, "events": 0, "left_out": 0}
     assert "not known" in s["reading"]
     weird = {"deep": [None, [E5, "not an event", {**E1, "loss_before": float("nan"), "loss_after": True}]]}
     c = F.training_summary(weird)["controllers"]["deep"]
     assert (c["runs"], c["retrainings"], c["with_losses"]) == (2, 2, 0)
     assert c["training"]["loss_before"] is None and c["training"]["gap_closed"]["median"] is None
-    assert F.training_summary({}) == {"target": 0.5, "controllers": {}}
+    assert F.training_summary({}) == {"controllers": {}}
     assert F.training_summary(None)["controllers"] == {}
 
 
