@@ -309,20 +309,119 @@ def requirement_line(req: dict) -> str:
     return f"required for exit 0 ({req['spec']}): NOT met: " + "; ".join(req["unmet"])
 
 
-def verdict_table(cert: dict) -> str:
-    """A plain-text table of the verdicts (for the terminal)."""
-    rows = [("condition", "verdict", "lhs", "rhs", "margin")]
+#: What the terminal's verdict table says each condition checks (the certificate's ``condition`` text is the full
+#: statement, too long for a column); conditions not listed show the start of their own text.
+CHECKS = {
+    "assumption1": "lambda_max(D) <= 0 (c_f decreases on X_f), K x in U'",
+    "assumption2": "|W*^(i)| <= W_bar_i (witness W* = 0), |phi| <= sigma",
+    "assumption3": "|eps_j(x)| <= beta |x|^2 for some beta > 0",
+    "direct_invariance": "Z \u2282 S \u2282 O' \u2229 X, S invariant (MPC law linear)",
+    "tightening": "X \u2296 Z and U' \u2296 K Z nonempty",
+    "transient": "each run: x_t in X, QP inactive, enters S",
+}
+#: Conditions whose single number is a slack (``lhs`` 0, ``rhs`` = ``margin``), and what kind of slack it is.
+SLACKS = {"direct_invariance": "relative slack", "tightening": "relative slack", "transient": "smallest slack"}
+#: The widest "checks" cell (longer statements are cut, with "...").
+CHECKS_WIDTH = 60
+#: The legend printed under the verdict table (one line).
+VERDICT_LEGEND = (
+    "lhs < rhs: the two sides of 'checks' on the side named (sound: proven bounds, certified when it holds there; "
+    "empirical: the witnesses' values, where a sound number is missing; refuted: it fails even on the empirical "
+    "side; certificate.json has both); margin = rhs - lhs; relative slack: the smallest room left as a fraction of "
+    "its constraint, smallest slack: the smallest room of the proof's checks (certified when > 0)")
 
+
+def _finite(v) -> bool:
+    import math
+
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _decisive_side(c: dict) -> str | None:
+    """The side whose numbers the table shows: ``sound`` when it has both, else ``empirical`` when that has both,
+    else the sound side (a bound may be missing there: ``beta``), None for a condition without sides."""
+    sides = [side for side in ("sound", "empirical") if isinstance(c.get(side), dict)]
+    if not sides:
+        return None
+    both = [side for side in sides if _finite(c[side].get("lhs")) and _finite(c[side].get("rhs"))]
+    return both[0] if both else sides[0]
+
+
+def _shared_row(sub: str, part: dict, conds: dict, parent: str) -> str | None:
+    """The condition of the table a part of a conjunction repeats (same statement and verdict), or None."""
+    top = sub.removesuffix("_condition")
+    c = conds.get(top)
+    if top == parent or c is None:
+        return None
+    return top if (c.get("verdict"), c.get("condition")) == (part.get("verdict"), part.get("condition")) else None
+
+
+def _checks(name: str, c: dict) -> str:
+    text = CHECKS.get(name) or str(c.get("condition") or "")
+    return text if len(text) <= CHECKS_WIDTH else text[: CHECKS_WIDTH - 3].rstrip() + "..."
+
+
+def verdict_row(name: str, c: dict, conds: dict | None = None, parent: str | None = None) -> dict:
+    """What the verdict table shows of one condition: ``{condition, verdict, checks, lhs, rhs, margin, side}``.
+
+    ``side`` names where the numbers come from: ``sound`` or ``empirical`` (the judged conditions:
+    :func:`_decisive_side`), ``exact check`` / ``float`` (Assumption 1, by whether the decrease is proven in
+    rational arithmetic), ``witness`` (Assumption 2), ``relative slack`` / ``smallest slack`` (the routes, the tube
+    and the transient: their one number, in ``margin``), ``parts`` (a conjunction), ``same row`` (a part that
+    repeats a condition of the table), or ``as stored``.
+    """
+    row = {"condition": name, "verdict": c.get("verdict"), "checks": _checks(name, c), "lhs": None, "rhs": None,
+           "margin": None, "side": "as stored"}
+    top = _shared_row(name, c, conds or {}, parent) if parent is not None else None
+    if top is not None:
+        return {**row, "checks": f"as the row {top}", "side": "same row"}
+    if c.get("sub_conditions"):
+        return {**row, "checks": "all its parts (below)", "side": "parts"}
+    side = _decisive_side(c)
+    if side is not None:
+        ev = c[side]
+        return {**row, "lhs": ev.get("lhs"), "rhs": ev.get("rhs"), "margin": ev.get("margin"), "side": side}
+    base = name
+    if base in SLACKS:
+        return {**row, "margin": c.get("margin"), "side": SLACKS[base]}
+    if base == "assumption1":
+        return {**row, "lhs": c.get("lhs"), "rhs": c.get("rhs"), "margin": c.get("margin"),
+                "side": "exact check" if c.get("exact") else "float"}
+    if base == "assumption2":
+        return {**row, "lhs": c.get("lhs"), "rhs": c.get("rhs"), "margin": c.get("margin"), "side": "witness"}
+    if base == "assumption3":
+        return {**row, "lhs": c.get("lhs"), "side": "empirical" if _finite(c.get("lhs")) else "—"}
+    return {**row, "lhs": c.get("lhs"), "rhs": c.get("rhs"), "margin": c.get("margin")}
+
+
+def verdict_rows(cert: dict) -> list[dict]:
+    """The rows of :func:`verdict_table`: each condition, then the parts of a conjunction (indented names)."""
+    conds = cert["conditions"]
+    rows = []
+    for name, c in conds.items():
+        rows.append(verdict_row(name, c, conds))
+        for sub, part in c.get("sub_conditions", {}).items():
+            rows.append({**verdict_row(sub, part, conds, parent=name), "condition": f"  {sub}"})
+    return rows
+
+
+def verdict_table(cert: dict) -> str:
+    """A plain-text table of the verdicts (for the terminal), with its legend on the last line.
+
+    Per condition: its verdict, what it checks, and the two sides of that inequality on the side named in the
+    last column (:func:`verdict_row`); a number that does not exist is ``—``.
+    """
     def fmt(v):
         return "—" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
 
-    for name, c in cert["conditions"].items():
-        rows.append((name, c["verdict"], fmt(c.get("lhs")), fmt(c.get("rhs")), fmt(c.get("margin"))))
-        for sub, s in c.get("sub_conditions", {}).items():
-            rows.append((f"  {sub}", s["verdict"], fmt(s.get("lhs")), fmt(s.get("rhs")), fmt(s.get("margin"))))
-    widths = [max(len(r[i]) for r in rows) for i in range(5)]
-    lines = ["  ".join(r[i].ljust(widths[i]) for i in range(5)) for r in rows]
+    rows = [("condition", "verdict", "checks", "lhs", "rhs", "margin", "side")]
+    for r in verdict_rows(cert):
+        rows.append((r["condition"], str(r["verdict"]), r["checks"], fmt(r["lhs"]), fmt(r["rhs"]), fmt(r["margin"]),
+                     r["side"]))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(r[i].ljust(widths[i]) for i in range(len(r))).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    lines.append(VERDICT_LEGEND)
     return "\n".join(lines)
 
 

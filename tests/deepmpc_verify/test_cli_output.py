@@ -72,7 +72,8 @@ def test_certify_redirected_to_a_file_captures_the_results(run, tmp_path):
                           check=False)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert lines[0].split() == ["condition", "verdict", "lhs", "rhs", "margin"]
+    assert lines[0].split() == ["condition", "verdict", "checks", "lhs", "rhs", "margin", "side"]
+    assert cli.VERDICT_LEGEND in lines
     assert any(line.startswith("claims: ") for line in lines)
     assert any(line.startswith("required for exit 0 (safety): met") for line in lines)
     assert lines[-1] == f"results and report in {out}/ (report.html)"
@@ -148,6 +149,126 @@ def test_the_results_path_is_one_line_on_a_narrow_terminal(capsys, monkeypatch):
     out = Path("a") / ("long-folder-name-" * 4) / "out"
     cli._print_simulation(summary, out)
     assert capsys.readouterr().out.splitlines()[-1] == f"results in {out}/"
+
+
+# --------------------------------------------------------------------------- 1b. the verdict table says what it shows
+
+
+def _fmt(v) -> str:
+    return "—" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
+
+
+def _table_cells(table: str) -> tuple[list[str], dict[str, list[list[str]]], str]:
+    """The header, the rows by condition name (a part of a conjunction as ``"  name"``; a part's name may repeat:
+    the parts of two conjunctions), the legend."""
+    import re
+
+    lines = table.splitlines()
+    header = re.split(r"\s{2,}", lines[0].strip())
+    assert set(lines[1].replace(" ", "")) == {"-"}
+    rows: dict[str, list[list[str]]] = {}
+    for line in lines[2:-1]:
+        cells = re.split(r"\s{2,}", line.strip())
+        assert len(cells) == len(header), line
+        rows.setdefault(("  " if line.startswith("  ") else "") + cells[0], []).append(cells)
+    return header, rows, lines[-1]
+
+
+def test_the_verdict_table_shows_each_conditions_decisive_side_with_the_certificates_numbers(run):
+    """Every number of the table is the certificate's, of the side the row names: the sound side when it has both
+    numbers (as the report quotes it), else the empirical side; the routes, the tube and the transient show only
+    their slack, and say which kind."""
+    _, cert, _ = run
+    data = cert.data
+    header, rows, legend = _table_cells(cli.verdict_table(data))
+    assert header == ["condition", "verdict", "checks", "lhs", "rhs", "margin", "side"]
+    assert legend == cli.VERDICT_LEGEND
+    col = {name: i for i, name in enumerate(header)}
+    for name, c in data["conditions"].items():
+        (cells,) = rows[name]
+        assert cells[col["verdict"]] == c["verdict"]
+        shown = [cells[col[k]] for k in ("lhs", "rhs", "margin")]
+        if isinstance(c.get("sound"), dict):
+            sound, emp = c["sound"], c["empirical"]
+            side = "sound" if all(isinstance(sound[k], float) and np.isfinite(sound[k]) for k in ("lhs", "rhs")) else (
+                "empirical" if all(isinstance(emp[k], float) and np.isfinite(emp[k]) for k in ("lhs", "rhs")) else "sound")
+            assert cells[col["side"]] == side, name
+            assert shown == [_fmt(c[side][k]) for k in ("lhs", "rhs", "margin")], name
+        elif name in ("direct_invariance", "tightening", "transient"):
+            assert shown == ["—", "—", _fmt(c.get("margin"))], name  # no constant lhs of 0: only the slack
+            assert cells[col["side"]] == ("smallest slack" if name == "transient" else "relative slack")
+        elif c.get("sub_conditions"):
+            assert shown == ["—"] * 3 and cells[col["side"]] == "parts"
+    # Proposition 1 on its sound side: the numbers the report quotes, not the empirical ones.
+    p1 = data["conditions"]["proposition1"]
+    (cells,) = rows["proposition1"]
+    assert cells[col["lhs"]] == _fmt(p1["sound"]["lhs"]) and cells[col["checks"]] == p1["condition"]
+    # The parts of a conjunction that repeat a row of the table point to it; the others show their own sides.
+    for name, c in data["conditions"].items():
+        for sub, part in c.get("sub_conditions", {}).items():
+            top = sub.removesuffix("_condition")
+            if top != name and top in data["conditions"] and data["conditions"][top]["condition"] == part.get("condition"):
+                assert any(r[col["checks"]] == f"as the row {top}" for r in rows["  " + sub]), sub
+            elif isinstance(part.get("sound"), dict):
+                side = cli.verdict_row(sub, part)["side"]
+                assert side in ("sound", "empirical")
+                assert any([r[col[k]] for k in ("lhs", "rhs", "margin", "side")] ==
+                           [_fmt(part[side][k]) for k in ("lhs", "rhs", "margin")] + [side] for r in rows["  " + sub]), sub
+
+
+def _judged(verdict, sound, empirical, text="w'_max < c1 c / (c2 c3)"):
+    def side(lhs, rhs):
+        return {"lhs": lhs, "rhs": rhs, "margin": None if lhs is None or rhs is None else rhs - lhs,
+                "holds": None if lhs is None or rhs is None else lhs < rhs}
+
+    chosen = side(*empirical) if verdict == "refuted" else side(*sound)
+    return {"verdict": verdict, "condition": text, "lhs": chosen["lhs"], "rhs": chosen["rhs"],
+            "margin": chosen["margin"], "sound": side(*sound), "empirical": side(*empirical)}
+
+
+def test_the_verdict_table_takes_the_sound_side_even_where_the_certificate_headline_is_empirical():
+    """A refuted condition stores its empirical numbers as lhs/rhs: the table shows the sound side (0.04306, the
+    report's), and names it; without a sound number, the empirical side, named."""
+    cert = {"conditions": {
+        "proposition1": _judged("refuted", (0.0430647599008024, 0.000127812630179795),
+                                (0.04266633754489243, 0.00012782696053793477)),
+        "other": _judged("inconclusive", (None, 0.5), (0.25, 0.5), text="x < y"),
+        "tightening": {"verdict": "certified", "condition": "X (-) Z ...", "lhs": 0.0, "rhs": 0.209, "margin": 0.209},
+    }}
+    _, rows, _ = _table_cells(cli.verdict_table(cert))
+    assert rows["proposition1"][0][3:] == ["0.04306", "0.0001278", "-0.04294", "sound"]
+    assert rows["other"][0][2:] == ["x < y", "0.25", "0.5", "0.25", "empirical"]
+    assert rows["tightening"][0][3:] == ["—", "—", "0.209", "relative slack"]
+
+
+def _printed_strings_of_cli() -> list[str]:
+    """Every string literal of cli.py but its docstrings: what the command line can print."""
+    import ast
+
+    tree = ast.parse((ROOT / "deepmpc_verify" / "cli.py").read_text())
+    docs = {id(node.body[0].value) for node in ast.walk(tree)
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body
+            and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
+    return [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+            and id(n) not in docs]
+
+
+def test_nothing_the_cli_prints_speaks_of_a_target_or_of_issues(run, capsys):
+    """The output speaks of the design, its conditions and files: never of "the target" or of issues (of a
+    tracker)."""
+    import re
+
+    words = re.compile(r"\btargets?\b|\bissues?\b", re.IGNORECASE)
+    assert not [t for t in _printed_strings_of_cli() if words.search(t)]
+    _, cert, out = run
+    printed = ["\n".join(cli.certificate_lines(cert, out)), str(cli.defect_summary(cert, out))]
+    for command in ([], ["certify"], ["simulate"], ["frontier"], ["report"], ["example"], ["schema"]):
+        assert main([*command, "--help"]) == 0
+        printed.append(capsys.readouterr().out)
+    assert main(["example"]) == 0
+    printed.append(capsys.readouterr().out)
+    for text in printed:
+        assert not words.search(text), words.search(text)
 
 
 # --------------------------------------------------------------------------- 2. an existing --out
