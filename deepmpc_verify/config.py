@@ -3,7 +3,11 @@
 Numbers may be written as safe expressions (``pi/6``); they are evaluated by
 :mod:`deepmpc_verify.expressions`, never by ``eval``. Unknown keys are
 errors, with the nearest valid key suggested. Every error is a single
-:class:`ConfigError` line that names the field path.
+:class:`ConfigError` line that names the field path; pydantic's errors are
+translated by their type into that line, with what the field expects read
+from the schema (:func:`_first_error`). A config path that does not exist
+and is named like a shipped example gets the command that writes it
+(:func:`missing_config_hint`).
 
 Limits
 ------
@@ -63,6 +67,7 @@ import re
 import shlex
 import stat
 from pathlib import Path
+from types import UnionType
 from typing import Annotated, Any, Literal, Union, get_args
 
 import numpy as np
@@ -1514,7 +1519,7 @@ def _flat(ann: Any) -> list[Any]:
 
     if typing.get_origin(ann) is Annotated:
         return _flat(ann.__origin__)
-    if typing.get_origin(ann) in (Union, getattr(__import__("types"), "UnionType", Union)):
+    if typing.get_origin(ann) in (Union, UnionType):
         return [t for a in typing.get_args(ann) for t in _flat(a)]
     return [ann]
 
@@ -1530,7 +1535,7 @@ def _metadata(ann: Any) -> list[Any]:
     if typing.get_origin(ann) is Annotated:
         for m in ann.__metadata__:
             out.extend(m.metadata if isinstance(m, FieldInfo) else [m])
-    elif typing.get_origin(ann) in (Union, getattr(__import__("types"), "UnionType", Union)):
+    elif typing.get_origin(ann) in (Union, UnionType):
         out = [m for a in typing.get_args(ann) for m in _metadata(a)]
     return out
 
