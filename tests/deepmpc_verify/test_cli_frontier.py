@@ -46,7 +46,7 @@ def test_a_study_prints_the_headline_and_writes_its_files(tmp_path, monkeypatch,
     assert stdout.splitlines()[0] == data["headline"] and data["headline"].startswith("this design is certified")
     for name in ("proposition1", "direct_invariance"):
         lo, hi = data["scale"]["conditions"][name]["bracket"]
-        assert name in stdout and lo < hi <= lo * 1.0101  # the default relative tolerance 1e-2
+        assert name in stdout and lo < hi <= lo * 1.001  # the default relative tolerance 1e-3
     assert "constraints.u_max" in stdout and data["sensitivity"]["knobs"] and "timings" not in data
     assert main(["frontier", str(cfg), "--out", str(out), "--quiet", "--no-sensitivity", "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)

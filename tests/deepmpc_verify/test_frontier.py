@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -150,16 +151,16 @@ def test_scale_1_leaves_the_model_unwrapped_and_the_bounds_unchanged():
 
 
 def _fake(threshold: float, margins: bool = True, hole: tuple[float, float] | None = None,
-          fail_above: float | None = None, name: str = "a", others: dict | None = None):
-    """Certified iff ``s <= threshold`` (and not inside ``hole``); margin ``threshold - s`` or None."""
-    def verdict(t, s, h):
+          fail_above: float | None = None, name: str = "a", others: dict | None = None, shape=None):
+    """Certified iff ``s <= threshold`` (and not inside ``hole``); margin ``threshold - s`` (or ``shape(s)``) or None."""
+    def verdict(t, s, h, f=None):
         ok = s <= t and not (h is not None and h[0] < s < h[1])
-        return {"verdict": "certified" if ok else "refuted", "margin": (t - s) if margins else None}
+        return {"verdict": "certified" if ok else "refuted", "margin": (f or (lambda x: t - x))(s) if margins else None}
 
     def evaluate(s: float) -> fr.Evaluation:
         if fail_above is not None and s > fail_above:
             return fr.Evaluation(s, {}, failure="U' is empty")
-        conds = {name: verdict(threshold, s, hole)}
+        conds = {name: verdict(threshold, s, hole, shape)}
         for n, t in (others or {}).items():
             conds[n] = verdict(t, s, None)
         return fr.Evaluation(s, conds)
@@ -169,54 +170,91 @@ def _fake(threshold: float, margins: bool = True, hole: tuple[float, float] | No
 LOW, HIGH = 2.0 ** -14, 2.0 ** 4
 
 
+def _ends_are_evaluated(f: fr.Frontier, evs: list[fr.Evaluation]) -> None:
+    """The bracket's ends are evaluations: certified at ``lo``, not certified at ``hi`` (never an extrapolation)."""
+    at = {e.scale: e for e in evs}
+    if f.lo is not None:
+        assert at[f.lo].certified(f.name) is True
+    if f.hi is not None:
+        assert at[f.hi].certified(f.name) is False
+
+
+@pytest.mark.parametrize("rel_tol", [1e-2, 1e-3])
 @pytest.mark.parametrize("margins", [True, False], ids=["margins", "verdicts-only"])
 @pytest.mark.parametrize("threshold", [1.0, 0.3, 0.0123, 3.7, 2.0 ** -10 * 1.5, 15.9])
-def test_the_bracket_contains_the_threshold(threshold, margins):
-    fronts, evs = fr.find_frontiers(_fake(threshold, margins), ["a"], rel_tol=1e-2)
+def test_the_bracket_contains_the_threshold(threshold, margins, rel_tol):
+    fronts, evs = fr.find_frontiers(_fake(threshold, margins), ["a"], rel_tol=rel_tol)
     f = fronts["a"]
     assert f.present and f.non_monotone == []
     assert f.lo <= threshold < f.hi
-    assert f.hi / f.lo <= 1.01
-    assert [e.scale for e in evs] == sorted(e.scale for e in evs)
-    assert 1.0 in {e.scale for e in evs}
-    # The grid: the powers of two evaluated are contiguous around 1, and nothing is evaluated outside them.
-    ks = sorted(round(math.log2(e.scale)) for e in evs if math.log2(e.scale) == round(math.log2(e.scale)))
-    assert ks == list(range(ks[0], ks[-1] + 1)) and ks[0] <= 0 <= ks[-1]
-    assert 2.0 ** ks[0] <= threshold <= 2.0 ** ks[-1] or threshold == 1.0
-    # Bisection on log s: at most ceil(log2(log 2 / log 1.01)) = 7 points inside the grid's bracket.
-    assert len(evs) - len(ks) <= (4 if margins else 7)
+    assert f.hi / f.lo <= 1 + rel_tol
+    _ends_are_evaluated(f, evs)
+    scales = [e.scale for e in evs]
+    assert scales == sorted(scales) and {1.0, 0.5} <= set(scales)
+    assert all(LOW <= s <= HIGH for s in scales)
+    if margins:
+        # A linear margin: the seeds give its root, a pair either side of it (or one point) closes the bracket.
+        assert len(evs) <= 5
+        return
+    # Verdicts only: steps by 2 from the seeds (the powers of two evaluated are contiguous), then bisection on
+    # log s: at most ceil(log2(log 2 / log(1 + rel_tol))) points inside the first bracket.
+    ks = sorted(round(math.log2(s)) for s in scales if math.log2(s) == round(math.log2(s)))
+    assert ks == list(range(ks[0], ks[-1] + 1)) and ks[0] <= -1 <= 0 <= ks[-1]
+    assert 2.0 ** ks[0] <= threshold <= 2.0 ** ks[-1]
+    assert len(evs) - len(ks) <= math.ceil(math.log2(math.log(2) / math.log(1 + rel_tol)))
 
 
-def test_the_grid_stops_early_when_every_status_is_known():
-    _, evs = fr.find_frontiers(_fake(0.3), ["a"])
+def test_a_linear_margin_is_closed_to_0_1_percent_in_one_root_step():
+    rounds = []
+
+    def evaluate(s):
+        rounds.append(s)
+        return _fake(0.0123)(s)
+    fronts, evs = fr.find_frontiers(evaluate, ["a"], rel_tol=1e-3)
+    f = fronts["a"]
+    assert f.lo <= 0.0123 < f.hi <= f.lo * 1.001
+    # s = 1 and 1/2, then the root of their secant (exact for a linear margin) closed by one point above it.
+    assert len(evs) == 4 and evs[0].scale == pytest.approx(0.0123)
+
+
+def test_a_search_stops_as_soon_as_every_status_is_known():
+    _, evs = fr.find_frontiers(_fake(0.3, margins=False), ["a"])
     assert min(e.scale for e in evs) == 0.25 and max(e.scale for e in evs) == 1.0
+    _, evs = fr.find_frontiers(_fake(0.3), ["a"])
+    assert len(evs) <= 4 and max(e.scale for e in evs) == 1.0
 
 
-def test_a_threshold_beyond_the_grid_is_an_open_bracket():
-    low = fr.find_frontiers(_fake(1e-6), ["a"])[0]["a"]
+@pytest.mark.parametrize("margins", [True, False], ids=["margins", "verdicts-only"])
+def test_a_threshold_beyond_the_range_is_an_open_bracket(margins):
+    low = fr.find_frontiers(_fake(1e-6, margins), ["a"])[0]["a"]
     assert (low.lo, low.hi) == (None, LOW)
-    high = fr.find_frontiers(_fake(100.0), ["a"])[0]["a"]
+    high = fr.find_frontiers(_fake(100.0, margins), ["a"])[0]["a"]
     assert (high.lo, high.hi) == (HIGH, None)
 
 
 def test_several_conditions_share_the_evaluations():
     fronts, evs = fr.find_frontiers(_fake(0.3, others={"b": 0.05, "c": 2.5}), ["a", "b", "c"])
     for n, t in (("a", 0.3), ("b", 0.05), ("c", 2.5)):
-        assert fronts[n].lo <= t < fronts[n].hi and fronts[n].hi / fronts[n].lo <= 1.01
-    assert len(evs) <= 6 + 3 * 4
+        assert fronts[n].lo <= t < fronts[n].hi and fronts[n].hi / fronts[n].lo <= 1.001
+        _ends_are_evaluated(fronts[n], evs)
+    assert len(evs) <= 2 + 3 * 3
 
 
-@pytest.mark.parametrize("shape", ["cubic", "tanh", "step"])
-def test_interpolation_is_safeguarded_for_nonlinear_margins(shape):
+@pytest.mark.parametrize("shape", ["cubic", "tanh", "step", "jump", "flat"])
+def test_root_steps_are_safeguarded_for_nonlinear_margins(shape):
+    """Margins far from linear, or jumping (the paper's Proposition 1 margin jumps by 3e-6 near s = 0.0091):
+    the bracket still closes on a change of verdict, never taking more than about three times plain bisection."""
     t = 0.4137
     f = {"cubic": lambda s: (t - s) ** 3, "tanh": lambda s: math.tanh(80 * (t - s)),
-         "step": lambda s: 1.0 if s <= t else -1e-9}[shape]
-
-    def evaluate(s):
-        return fr.Evaluation(s, {"a": {"verdict": "certified" if s <= t else "refuted", "margin": f(s)}})
-    fronts, evs = fr.find_frontiers(evaluate, ["a"], rel_tol=1e-2)
-    assert fronts["a"].lo <= t < fronts["a"].hi <= fronts["a"].lo * 1.01
-    assert len(evs) <= 3 + 2 * 7  # never worse than one bisection every other round
+         "step": lambda s: 1.0 if s <= t else -1e-9,
+         "jump": lambda s: 0.043 * (t - s) + (3e-3 if s > 1.004 * t else 0.0) - (0.0 if s <= t else 1e-12),
+         "flat": lambda s: 1e-3 if s <= t else -1e-3}[shape]
+    fronts, evs = fr.find_frontiers(_fake(t, shape=f), ["a"], rel_tol=1e-3)
+    a = fronts["a"]
+    assert a.lo <= t < a.hi <= a.lo * 1.001
+    _ends_are_evaluated(a, evs)
+    plain = math.ceil(math.log2(math.log(2) / math.log(1.001)))  # bisection inside one step of the grid
+    assert len(evs) <= 2 + 3 * (plain + 2)
 
 
 def test_a_failed_design_is_not_certified_for_any_condition():
@@ -233,12 +271,24 @@ def test_a_condition_absent_from_the_certificate_is_skipped():
 
 
 def test_a_non_monotone_verdict_is_flagged_and_the_frontier_is_conservative():
-    # "a" fails at 0.25 (a hole) yet holds at 0.5; "b" walks the grid down past the hole.
-    fronts, evs = fr.find_frontiers(_fake(0.6, hole=(0.2, 0.3), others={"b": 0.1}), ["a", "b"])
+    # "a" fails at 0.25 (a hole) yet holds at 0.5; "b" walks down past the hole (verdicts only: steps by 2).
+    fronts, evs = fr.find_frontiers(_fake(0.6, margins=False, hole=(0.2, 0.3), others={"b": 0.1}), ["a", "b"])
     a = fronts["a"]
     assert 0.25 in {e.scale for e in evs}
     assert a.lo <= 0.2 < a.hi <= 0.25  # the first failure from below: the hole's edge, not 0.6
     assert 0.5 in a.non_monotone
+
+
+def test_a_prior_slope_closes_a_moved_frontier_from_one_point():
+    """The sensitivity's searches: from the base frontier (one point) and the base slope, a frontier moved by
+    10 % is closed to 5 % by the seed and at most two more points."""
+    base_slope = -1.0
+    for moved in (0.9, 1.04, 1.1, 1.3):
+        t = 0.47 * moved
+        fronts, evs = fr.find_frontiers(_fake(t, shape=lambda s, t=t: 1.05 * (t - s)), ["a"], seeds=(0.47,),
+                                        rel_tol=0.05, factor=1.25, slopes={"a": base_slope})
+        assert fronts["a"].lo <= t < fronts["a"].hi <= fronts["a"].lo * 1.05
+        assert len(evs) <= 3, (moved, [e.scale for e in evs])
 
 
 # --------------------------------------------------------------------------- frontier() with an injected evaluator
@@ -276,9 +326,10 @@ def test_frontier_json_png_and_the_sensitivity_table(tmp_path):
     assert p1["verdict_at_1"] == "refuted" and p1["margin_at_1"] == pytest.approx(-0.7)
     assert conds["tightening"]["skipped"] == "not in this certificate"
     assert all(e["conditions"].keys() <= set(fr.CONDITIONS) for e in res["evaluations"])
-    assert res["headline"].startswith("this design is certified up to 46.")
-    assert "% of its disturbance by the direct route" in res["headline"]
-    assert "up to 29." in res["headline"] and "Proposition 1" in res["headline"]
+    # The thresholds 0.47 and 0.3 themselves are certified (rounded down, by at most the last digit's unit).
+    assert re.match(r"this design is certified up to (46\.9|47\.0) % of its disturbance by the direct route",
+                    res["headline"])
+    assert re.search(r"up to (29\.9|30\.0) % by the paper's chain \(Proposition 1\)", res["headline"])
     table = res["sensitivity"]["knobs"]
     assert table["constraints.u_max"]["proposition1"]["ratio"] == pytest.approx(1.1, rel=0.06)
     assert table["adaptive.W_bar"]["direct_invariance"]["ratio"] == pytest.approx(1 / 0.9, rel=0.06)
@@ -329,36 +380,95 @@ def test_scaled_config_writes_the_key_and_refuses_what_the_config_would():
         fr.scaled_config(cfg, 2e6)
 
 
-def test_a_pool_of_workers_finds_the_same_frontier():
-    one = fr.frontier(TINY, sensitivity=False, evaluator=fake_evaluator)
-    two = fr.frontier(TINY, sensitivity=False, evaluator=fake_evaluator, workers=2)
-    for n in ("proposition1", "direct_invariance"):
-        a, b = one["scale"]["conditions"][n]["bracket"], two["scale"]["conditions"][n]["bracket"]
-        assert a[0] <= b[1] and b[0] <= a[1]  # both contain the threshold
+def test_a_pool_of_workers_writes_the_same_frontier_json(tmp_path):
+    one = fr.frontier(EXAMPLES / "wing-rock.yaml", out=tmp_path / "one", evaluator=fake_evaluator)
+    two = fr.frontier(EXAMPLES / "wing-rock.yaml", out=tmp_path / "two", evaluator=fake_evaluator, workers=2)
+    assert (tmp_path / "one" / "frontier.json").read_bytes() == (tmp_path / "two" / "frontier.json").read_bytes()
+    assert one["timings"]["evaluations"] == two["timings"]["evaluations"]
 
 
 # --------------------------------------------------------------------------- a real frontier
 
+REAL = ("proposition1", "direct_invariance")
 
-def test_the_frontier_of_a_tiny_design_holds_at_0_9_s_and_fails_at_1_1_s():
-    names = ("proposition1", "direct_invariance")
-    res = fr.frontier(TINY, sensitivity=False, conditions=names, rel_tol=0.05)
+
+@pytest.fixture(scope="module")
+def tiny_frontier(tmp_path_factory):
+    """The frontier of TINY (default tolerance 0.1 %, one knob of the sensitivity study), with 1 and 2 workers."""
+    out = tmp_path_factory.mktemp("tiny")
+    one = fr.frontier(TINY, out=out / "one", conditions=REAL, knobs=fr.KNOBS[:1])
+    two = fr.frontier(TINY, out=out / "two", conditions=REAL, knobs=fr.KNOBS[:1], workers=2)
+    return one, two, out
+
+
+def test_a_real_frontier_is_the_same_byte_for_byte_with_1_and_2_workers(tiny_frontier):
+    one, two, out = tiny_frontier
+    assert (out / "one" / "frontier.json").read_bytes() == (out / "two" / "frontier.json").read_bytes()
+    assert one["timings"]["evaluations"] == two["timings"]["evaluations"]
+
+
+def test_the_largest_certified_scale_is_certified_by_certify_s_own_proof_and_the_bracket_end_is_not(tiny_frontier):
+    """An independent check: certify's design and proof (no memo, a fresh config with uncertainty.scale written) at
+    ``largest_certified`` certify the condition, with the margin frontier.json recorded; at the bracket's upper end
+    they do not."""
+    res, _, _ = tiny_frontier
     cfg = load_config(TINY)
-    checked = 0
-    for n in names:
+    for n in REAL:
         c = res["scale"]["conditions"][n]
-        assert not c.get("skipped"), n
         lo, hi = c["bracket"]
-        assert lo is not None and hi is not None, c
+        assert lo is not None and hi is not None and c["largest_certified"] == lo, c
+        assert hi / lo <= 1.001
+        recorded = {e["scale"]: e["conditions"][n] for e in res["evaluations"]}
+        for s, certified in ((lo, True), (hi, False)):
+            text = config_text(fr.scaled_config(cfg, s))
+            assert f"scale: {s!r}" in text
+            proof = prove(design(yaml.safe_load(text)))
+            assert (proof.data["conditions"][n]["verdict"] == "certified") is certified, (n, s)
+            assert proof.data["conditions"][n]["margin"] == recorded[s]["margin"]
+        # And around it, as far as the verdict is monotone there: 10 % below certified, 10 % above not.
         assert fr.evaluate_scale(cfg, 0.9 * lo, [n]).certified(n)
         assert not fr.evaluate_scale(cfg, 1.1 * lo, [n]).certified(n)
-        checked += 1
-    assert checked == 2
-    # The frontier's evaluation is certify's design and proof of the config with uncertainty.scale written.
-    s = res["scale"]["conditions"]["proposition1"]["largest_certified"]
-    text = config_text(fr.scaled_config(cfg, s))
-    assert f"scale: {s!r}" in text
-    direct = prove(design(yaml.safe_load(text)))
-    ev = next(e for e in res["evaluations"] if e["scale"] == s)
-    assert direct.data["conditions"]["proposition1"]["verdict"] == "certified"
-    assert direct.data["conditions"]["proposition1"]["margin"] == ev["conditions"]["proposition1"]["margin"]
+    knob = res["sensitivity"]["knobs"]["constraints.u_max"]
+    for n in REAL:
+        lo, hi = knob[n]["bracket"]
+        assert lo is not None and hi / lo <= 1.05 and knob[n]["ratio"] == lo / res["scale"]["conditions"][n]["bracket"][0]
+
+
+def test_the_root_search_lies_within_the_bracket_of_grid_and_bisection(tiny_frontier):
+    """The old search (steps by 2 from s = 1, then bisection on log s to 1 %) brackets the same frontier."""
+    res, _, _ = tiny_frontier
+    cfg = load_config(TINY)
+    old, _ = fr.find_frontiers(lambda s: fr.evaluate_scale(cfg, s, REAL), REAL, seeds=(1.0,), interpolate=False,
+                               rel_tol=1e-2)
+    for n in REAL:
+        lo, hi = res["scale"]["conditions"][n]["bracket"]
+        assert old[n].lo <= lo < old[n].hi or old[n].lo < hi <= old[n].hi, (n, (lo, hi), (old[n].lo, old[n].hi))
+        assert lo < old[n].hi and old[n].lo < hi
+
+
+def test_the_memo_gives_the_proof_recomputed():
+    """The scale-independent proofs reused (certificates.memo) are the numbers a fresh proof computes: the whole
+    certificate is the same, at a scale and at another."""
+    from certificates.memo import memoizing, stats
+
+    cfg = load_config(TINY)
+    with memoizing() as store:
+        fr.evaluate_scale(cfg, 0.7)
+        reused = [prove(design(fr.scaled_config(cfg, s))) for s in (0.35, 1.3)]
+    assert stats(store)["network_constants"]["hits"] >= 2 and stats(store)["unscaled_h_bound"]["hits"] >= 2
+    for s, cert in zip((0.35, 1.3), reused):
+        fresh = prove(design(fr.scaled_config(cfg, s)))
+        assert cert.to_json() == fresh.to_json()
+
+
+@pytest.mark.slow
+def test_the_paper_s_frontier_lies_within_the_old_brackets():
+    """The paper's config (no sensitivity): within the brackets grid and bisection found (measured with the old
+    code on this config: steps by 2 from s = 1 to 2^-7, then bisection or secant steps to 1 %)."""
+    old = {"proposition1": (0.008995567671375335, 0.009018494119622385),
+           "direct_invariance": (0.47279828101670957, 0.4751652274110494),
+           "tightening": (0.47279828101670957, 0.4751652274110494)}
+    res = fr.frontier(EXAMPLES / "wing-rock.yaml", sensitivity=False, workers=2)
+    for n, (a, b) in old.items():
+        lo, hi = res["scale"]["conditions"][n]["bracket"]
+        assert hi / lo <= 1.001 and lo < b and a < hi, (n, lo, hi)
