@@ -240,7 +240,7 @@ class Strict(BaseModel):
 def _doc(meaning: str, default: str | None = None, unit: str | None = None) -> str:
     """A field's description in the JSON Schema: what it means, then ``Unit: ...`` and ``Default: ...`` (or ``Required.``).
 
-    :func:`schema_table` splits it back into the README's columns; every key
+    :func:`schema_table` splits it back into the columns of docs/CONFIG.md; every key
     of the schema has one (``tests/deepmpc_verify/test_config.py`` walks the schema).
     """
     text = meaning.rstrip()
@@ -623,7 +623,7 @@ class MonteCarlo(Strict):
 
 
 class Config(Strict):
-    """A Deep MPC design: the config of deepmpc-verify (README, section "The config"; `deepmpc-verify example NAME`).
+    """A Deep MPC design: the config of deepmpc-verify (docs/CONFIG.md, section "The config"; `deepmpc-verify example NAME`).
 
     Every number is finite with |v| <= 1e12 and may be written as a safe expression (pi/6); integers are integers
     (not booleans); the sizes are bounded by what the tool can do (the limits of each field, and the table of
@@ -2091,7 +2091,7 @@ def describe_key(prop: dict) -> dict[str, str]:
 
 
 def schema_table() -> str:
-    """The README's table of config keys (section "The config"), made from the schema's descriptions."""
+    """The table of config keys of docs/CONFIG.md (section "The config"), made from the schema's descriptions."""
     def cell(text: str) -> str:
         return text.replace("|", "\\|")
 
