@@ -623,7 +623,7 @@ class MonteCarlo(Strict):
 
 
 class Config(Strict):
-    """A Deep MPC design: the config of deepmpc-verify (docs/CONFIG.md, section "The config"; `deepmpc-verify example NAME`).
+    """A Deep MPC design: the config of deepmpc-verify (README, section "The config"; `deepmpc-verify example NAME`).
 
     Every number is finite with |v| <= 1e12 and may be written as a safe expression (pi/6); integers are integers
     (not booleans); the sizes are bounded by what the tool can do (the limits of each field, and the table of
