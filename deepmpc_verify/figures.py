@@ -59,8 +59,9 @@ def _fit_canvas(fig) -> bool:
     bottom, top = max(0.0, -tight.y0), max(0.0, tight.y1 - h)
     if max(left, right, bottom, top) <= tol:
         return False
-    fig.set_size_inches(w + (left + right + 2 * pad if max(left, right) > tol else 0.0),
-                        h + (bottom + top + 2 * pad if max(bottom, top) > tol else 0.0))
+    grow_w = left + right + 2 * pad if max(left, right) > tol else 0.0
+    grow_h = bottom + top + 2 * pad if max(bottom, top) > tol else 0.0
+    fig.set_size_inches(math.ceil((w + grow_w) * fig.dpi) / fig.dpi, math.ceil((h + grow_h) * fig.dpi) / fig.dpi)
     return True
 
 
