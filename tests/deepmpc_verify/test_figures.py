@@ -360,3 +360,134 @@ def test_deep_mpc_with_frozen_features_has_its_colour_label_and_style_in_every_f
     finally:
         plt.close(fig)
     _nonblank_png(F.phase_figure(arrays, names, cert, meta, tmp_path / "p.png"))
+
+
+# --------------------------------------------------------------------------- phase plane: the runs and the panels
+
+def _legend_text(fig) -> str:
+    return " ".join(t.get_text().replace("\n", " ") for leg in fig.legends for t in leg.get_texts())
+
+
+def _run_collections(fig):
+    return [c for ax in fig.axes for c in ax.collections if (c.get_gid() or "").startswith("runs:")]
+
+
+@pytest.mark.parametrize("runs", [3, F.MAX_RUNS_DRAWN + 10])
+def test_phase_draws_every_run_up_to_the_cap_and_the_legend_says_which(runs):
+    arrays, cert, meta = _results(2, runs=runs, T=30)
+    fig = F._phase(F._plt(), arrays, list(arrays), cert, meta)
+    try:
+        text = _legend_text(fig)
+        drawn = min(runs, F.MAX_RUNS_DRAWN)
+        for coll in _run_collections(fig):
+            assert len(coll.get_segments()) == drawn
+        for n in arrays:
+            if runs <= F.MAX_RUNS_DRAWN:
+                assert f"{F.LABELS[n]}: observed, all {runs} runs" in text
+            else:
+                assert f"{F.LABELS[n]}: observed, runs 0 to {drawn - 1}, the first {drawn} of {runs}" in text
+        assert " of 12 " not in text and "12 of" not in text
+    finally:
+        plt.close(fig)
+
+
+def _named(title: str) -> list[str]:
+    """The items a zoom panel's title names: 'zoom (8.4x) on the runs, Z and X_c(0)' -> ['the runs', 'Z', 'X_c(0)']."""
+    what = title.replace("\n", " ").split(" on ", 1)[1]
+    head, _, last = what.rpartition(" and ")
+    return [w for w in head.split(", ") if w] + [last] if head else [last]
+
+
+def _pixel_box(ax, xy):
+    pts = ax.transData.transform(np.asarray(xy, dtype=float))
+    return pts.min(axis=0), pts.max(axis=0)
+
+
+def _check_panels_show_what_they_name(fig, cert_sets_names):
+    """Every zoom panel shows each item its title names inside its axes, spanning a visible share of it; an overview
+    shows X at a visible size; no panel carries an annotation."""
+    fig.canvas.draw()
+    zooms = 0
+    for ax in fig.axes:
+        if not ax.axison:
+            continue
+        assert not ax.texts, [t.get_text() for t in ax.texts]  # no 'too small to see here' pointing at nothing
+        title = ax.get_title().replace("\n", " ")
+        w, h = ax.bbox.width, ax.bbox.height
+        sets = {a.get_gid()[4:]: a for a in ax.patches if (a.get_gid() or "").startswith("set:")}
+        if "zoom (" in title:
+            zooms += 1
+            for item in _named(title):
+                if item == "the runs":
+                    pts = np.vstack([np.vstack(c.get_segments()) for c in ax.collections
+                                     if (c.get_gid() or "").startswith("runs:")])
+                    pts = pts[np.all(np.isfinite(pts), axis=1)]
+                else:
+                    key = cert_sets_names[item]
+                    pts = sets[key].get_xy()
+                lo, hi = _pixel_box(ax, pts)
+                assert _inside(ax, pts, 1e-6), (title, item)
+                assert max((hi[0] - lo[0]) / w, (hi[1] - lo[1]) / h) >= F.VISIBLE * 0.99, (title, item)
+        if "every set drawn" in title:
+            lo, hi = _pixel_box(ax, sets["X"].get_xy())
+            assert max((hi[0] - lo[0]) / w, (hi[1] - lo[1]) / h) >= 1 / (1.1 * F.OVERVIEW_MAX), title
+    return zooms
+
+
+NAMES = {"X": "X", "X_r": "X_r", "Z": "Z", "S": "S_direct", "Z of A_0": "Z_direct", "X_f": "X_f", "X_c(0)": "X_c",
+         "X_c_bar(0)": "X_c_bar"}
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_phase_zooms_on_the_runs_and_every_panel_shows_what_its_title_names(d):
+    arrays, cert, meta = _results(d)
+    for a in arrays.values():  # runs spanning a tenth of X or so, as wing rock's
+        a["x"] = 0.3 * a["x"]
+    fig = F._phase(F._plt(), arrays, list(arrays), cert, meta)
+    try:
+        titles = " ".join(ax.get_title().replace("\n", " ") for ax in fig.axes)
+        assert titles.count("on the runs") == len(F._pairs(d))  # the runs span a small part of X: a panel on them
+        assert _check_panels_show_what_they_name(fig, NAMES) >= 2 * len(F._pairs(d))  # the runs, and the tiny Z
+    finally:
+        plt.close(fig)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_a_set_far_beyond_X_gets_no_panel_of_its_own_and_the_legend_gives_its_width(d):
+    arrays, cert, meta = _results(d)
+    sets = cert["sets"]
+    sets["X_c_bar"]["level"] = 3e6  # about a thousand times the width of X
+    sets["X_c_bar"].pop("boundary", None)
+    fig = F._phase(F._plt(), arrays, list(arrays), cert, meta)
+    try:
+        titles = " ".join(ax.get_title() for ax in fig.axes)
+        assert "every set" not in titles  # the overview would show X_c_bar(0) alone
+        assert "set:X_c_bar" not in {a.get_gid() for ax in fig.axes for a in ax.patches}
+        text = _legend_text(fig)
+        assert "X_c_bar(0) inside {x'Px <= 3e+06}" in text and "not drawn: it spans" in text
+        assert "x the width of X" in text and ("on (x1, x2)" in text) == (d > 2)
+        _check_panels_show_what_they_name(fig, NAMES)
+    finally:
+        plt.close(fig)
+
+
+def test_phase_legend_says_what_is_sound_and_what_is_observed():
+    arrays, cert, meta = _results(2)
+    cert["transient"] = {"tube": {"run": 0, "steps": 3, "proven": True, "nominal": [[0.1, 0.1]] * 4,
+                                  "half_widths": [[0.01, 0.01]] * 4}}
+    fig = F._phase(F._plt(), arrays, list(arrays), cert, meta)
+    try:
+        text = _legend_text(fig)
+        assert "X_c(0) = {V_m <= 0.5} (sound level;" in text and "X_c_bar(0) = {V_m <= 300} (sound level;" in text
+        assert "transient of run 0, sound: the proven reachable boxes" in text
+        assert "X (the state constraints of the config)" in text
+        assert all(f"{F.LABELS[n]}: observed" in text for n in arrays)
+    finally:
+        plt.close(fig)
+    fig = F._value(F._plt(), arrays["deep"], "deep", cert, meta)
+    try:
+        labels = " ".join(t.get_text().replace("\n", " ") for leg in fig.legends for t in leg.get_texts())
+        assert "c = 0.5 (sound value;" in labels and "c_bar = 300 (sound value;" in labels
+        assert "V_m(x_t), observed: all 3 runs" in labels
+    finally:
+        plt.close(fig)
