@@ -2,11 +2,16 @@
 
 Three numbers, in the 2-norm:
 
-* :func:`spectral_norm_product`: ``prod_k |W_k|_2 * slope_k`` (sound, loose);
+* :func:`spectral_norm_product`: ``prod_k |W_k|_2 * slope_k`` (sound, loose),
+  every norm proven (:func:`certificates.matrix_bounds.spectral_norm_upper`);
 * :func:`lipsdp_neuron`: LipSDP-Neuron (Fazlyab, Robey, Hassani, Morari,
-  Pappas, NeurIPS 2019, Theorem 2) with one multiplier per neuron, solved
-  with Clarabel and then re-checked in exact rational arithmetic after a
-  small inflation of ``rho = L^2`` (sound once verified);
+  Pappas, NeurIPS 2019, Theorem 2) with one multiplier per neuron: a float
+  solution (by default the structured interior-point method of
+  :mod:`certificates.lipsdp_ipm`) is *repaired* to a point of strict
+  feasibility and then *proven* (:func:`verify_lipsdp_certificate`: an
+  interval enclosure of the LMI matrix and a float Cholesky factor with a
+  rigorous residual bound, :mod:`certificates.float_psd`); sound once
+  verified, else the product with the reason;
 * :func:`empirical_lipschitz`: the largest Jacobian norm found at points of
   the box (a lower bound of the Lipschitz constant on the box).
 
@@ -29,8 +34,26 @@ restricted to ``[alpha_i, beta_i]``, so for the increments of two inputs
 
 (``E_k`` selects ``z_k``, ``C`` is the output map, the identity here) implies
 ``|dz_L|^2 <= rho |dx|^2``.  Layers with the identity activation are first
-multiplied into their neighbours (exactly, in rational arithmetic for the
-check), so they need no multiplier.
+multiplied into their neighbours (in interval arithmetic for the proof,
+exactly in rationals for :func:`check_lipsdp_certificate`), so they need no
+multiplier.  ``S = -M`` is block tridiagonal over ``(z_0, ..., z_L)``.
+
+The proof (:func:`lipsdp_neuron`)
+---------------------------------
+1. *Candidate.*  Multipliers ``lambda`` from a float solver (every dual
+   iterate of the interior-point method is strictly feasible; a cvxpy
+   solution, ``solver="CLARABEL"`` or ``"SCS"``, is clipped at 0).
+2. *Repair.*  ``lambda_theta = (1 - theta) lambda + theta lambda_0`` for
+   ``theta`` in :data:`REPAIR_MIX` (``lambda_0`` the strictly feasible
+   multipliers of the product of norms, :func:`certificates.lipsdp_ipm.feasible_start`;
+   ``S`` is affine, so the mix is feasible once the float candidate is only
+   slightly infeasible), then ``rho = rho_min (1 + eta)`` for ``eta`` in
+   :data:`INFLATIONS`, ``rho_min = lambda_max(S_01 Y^-1 S_10 - S_00)`` the
+   least ``rho`` for those multipliers (a float Schur complement).
+3. *Check.*  The first ``(rho, lambda_theta)`` for which every matrix of the
+   interval enclosure of ``S`` is proven positive definite gives the bound
+   ``sqrt(rho)`` rounded up.  The check never trusts the solver, LAPACK or
+   the enclosure's midpoint: see :mod:`certificates.float_psd`.
 """
 
 from __future__ import annotations
@@ -56,10 +79,16 @@ SLOPES: dict[str, tuple[float, float]] = {
     "identity": (1.0, 1.0),
 }
 
-#: Relative inflations of rho tried, in order, by the exact post-check.
-INFLATIONS = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+#: Relative inflations of ``rho`` above the least ``rho`` of the multipliers, tried in order by the proof.  The
+#: first ones suffice for a solved candidate (the check needs a margin of about ``10 n u`` on the scaled matrix);
+#: the last ones rescue a poor one at a cost of at most 1 %.
+INFLATIONS = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 
-_EPS = float(np.finfo(float).eps)
+#: Weights ``theta`` of the strictly feasible start in the repair ``(1 - theta) lambda + theta lambda_0``, in order.
+REPAIR_MIX = (0.0, 1e-6, 1e-4, 1e-2, 1.0)
+
+#: The solvers :func:`lipsdp_neuron` takes: the structured interior-point method, or cvxpy with a named solver.
+SOLVERS = ("IPM", "CLARABEL", "SCS")
 
 
 def _check(weights: Weights, activations: Sequence[str]) -> None:
@@ -152,44 +181,88 @@ def _exact_nsd_local(M: np.ndarray) -> bool:
 # ---------------------------------------------------------------------------
 
 
-def _spectral_norm_upper(W: np.ndarray, exact_max_dim: int = 40) -> float:
-    """An upper bound of ``|W|_2``, checked exactly for small matrices.
+#: Relative margins ``t = s (1 + m)`` above a float SVD value ``s`` tried, in order, by :func:`_spectral_norm_upper`.
+_NORM_MARGINS = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)
 
-    The SVD value is inflated by ``8 (n + m) eps`` (the backward error of a
-    stable SVD); for matrices whose smaller side is at most
-    ``exact_max_dim`` the inflated value ``s`` is then certified exactly
-    (``s^2 I - W W^T >= 0`` in rationals), and doubled-inflated until it is.
+
+def _gram_enclosure(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Floats ``lo <= G^T G <= hi`` (exactly symmetric) for a float matrix ``G`` (``p x n``).
+
+    ``s = sum_k G_k^T G_k`` as a recursive sum of rounded products (numpy
+    elementwise, rows in order), so by (R3) of :mod:`certificates.matrix_bounds`
+    ``|s_ij - (G^T G)_ij| <= gamma_p sum_k |G_ki| |G_kj| + p 2^-1074 <=
+    gamma_p c_i c_j + p 2^-1074`` with ``c_i >= |G e_i|_2`` (Cauchy-Schwarz);
+    the error bound and the ends are rounded outward.
     """
+    from .float_psd import _fro_upper
+    from .matrix_bounds import down, gamma, up
+
+    p, n = G.shape
+    s = np.zeros((n, n))
+    with np.errstate(all="ignore"):
+        for k in range(p):
+            s += G[k][:, None] * G[k][None, :]
+        c = np.array([_fro_upper(G[:, i]) for i in range(n)])
+        err = up(up(gamma(p) * up(c[:, None] * c[None, :])) + p * 2.0**-1074)
+        lo, hi = down(s - err), up(s + err)
+    return np.maximum(lo, lo.T), np.minimum(hi, hi.T)
+
+
+#: Relative margins ``t = s (1 + m)`` above a float estimate ``s`` of the norm tried, in order, by
+#: :func:`_spectral_norm_upper`, as multiples of ``(n + 3) u`` (the proof needs about ten of them).
+_NORM_MARGINS = (16.0, 256.0, 4096.0, 2.0**20, 2.0**30, 2.0**40)
+
+
+def _spectral_norm_upper(W: np.ndarray) -> float:
+    """A proven upper bound of ``|W|_2``.
+
+    The candidate ``t = s (1 + m)`` from a float value ``s`` (the root of the
+    largest eigenvalue of the Gram matrix) is proven by ``t^2 I - W^T W > 0``
+    (the smaller Gram matrix): ``W^T W`` enclosed by :func:`_gram_enclosure`,
+    ``t^2`` by the two roundings of ``t t``, the interval matrix proven
+    positive definite by :func:`certificates.float_psd.prove_psd`; if no
+    margin works, the Frobenius norm rounded up (always a bound).
+    """
+    import scipy.linalg as sla
+
+    from .float_psd import _fro_upper, prove_psd
+    from .matrix_bounds import down, interval_add, up
+
     W = np.asarray(W, dtype=float)
-    if W.size == 0:
+    if W.size == 0 or not np.any(W):
         return 0.0
-    s = float(np.linalg.norm(W, 2))
-    s = s * (1.0 + 8.0 * sum(W.shape) * _EPS) + np.finfo(float).tiny
-    if min(W.shape) > exact_max_dim:
-        return s
-    Wf = _to_fraction_matrix(W if W.shape[0] <= W.shape[1] else W.T)
-    G = Wf @ Wf.T
-    rel = 8.0 * sum(W.shape) * _EPS
-    for _ in range(60):
-        S2 = Fraction(s) ** 2
-        M = -G.copy()
-        for i in range(M.shape[0]):
-            M[i, i] += S2
-        if _exact_psd(M):
-            return s
-        rel *= 2.0
-        s = s * (1.0 + rel)
-    raise RuntimeError("could not certify a spectral-norm bound")  # pragma: no cover
+    if not np.all(np.isfinite(W)):
+        return math.inf
+    fro = _fro_upper(W)
+    G = W if W.shape[0] >= W.shape[1] else W.T  # |W|_2 = |W^T|_2; the Gram matrix of the smaller order
+    n = G.shape[1]
+    if n == 1:
+        return fro
+    g_lo, g_hi = _gram_enclosure(G)
+    F = G.T @ G
+    top = float(sla.eigh(0.5 * (F + F.T), eigvals_only=True, subset_by_index=[n - 1, n - 1])[0])
+    s = math.sqrt(max(top, 0.0))
+    idx = np.arange(n)
+    for factor in _NORM_MARGINS:
+        t = float(up(s * (1.0 + factor * (n + 3) * 2.0**-53)))
+        if not t < fro:
+            break
+        lo, hi = -g_hi, -g_lo
+        lo[idx, idx], hi[idx, idx] = interval_add(lo[idx, idx], hi[idx, idx], float(down(t * t)), float(up(t * t)))
+        if prove_psd(lo, hi).holds:
+            return t
+    return fro
 
 
 def spectral_norm_product(weights: Weights, activations: Sequence[str]) -> float:
     """Sound upper bound ``prod_k |W_k|_2 max|act_k'|`` of Lip(``z_L``)."""
+    from .rounding import mul_up
+
     _check(weights, activations)
-    value = 1.0
+    factors = []
     for (W, _), act in zip(weights, activations):
-        value *= _spectral_norm_upper(W) * SLOPES[act][1]
-    # rounding of the product itself (L multiplications)
-    return float(value * (1.0 + 2.0 * (len(weights) + 1) * _EPS))
+        factors += [_spectral_norm_upper(W), SLOPES[act][1]]
+    return mul_up(*factors)  # the exact product of the proven factors, rounded up
 
 
 # ---------------------------------------------------------------------------
@@ -315,6 +388,147 @@ def _neuron_matrices(A: np.ndarray, alpha, beta, d: int, dim: int):
     return sp.csc_matrix((vals, (rows, cols)), shape=(dim * dim, A.shape[0]))
 
 
+# ---------------------------------------------------------------------------
+# The network in floats and in intervals
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _IntervalNet:
+    """The network with identity layers multiplied into their neighbours, in interval arithmetic.
+
+    ``layers[k] = (lo, hi)`` encloses the exact product of the layer's own
+    weights and those of the identity layers before it (a point ``lo is hi``
+    when there are none); ``out = (lo, hi)`` the output map, or ``None`` for
+    the identity.  ``problem`` holds the midpoints, for the solver.
+    """
+
+    layers: tuple[tuple[np.ndarray, np.ndarray], ...]
+    slopes: tuple[tuple[float, float], ...]
+    out: tuple[np.ndarray, np.ndarray] | None
+    d: int
+    problem: "Problem"
+
+
+def _interval_collapse(weights: Weights, activations: Sequence[str]) -> _IntervalNet:
+    from .lipsdp_ipm import Problem
+    from .matrix_bounds import interval_matmul
+
+    d = np.asarray(weights[0][0]).shape[1]
+    pend: tuple[np.ndarray, np.ndarray] | None = None  # None: the identity
+    layers, slopes = [], []
+    for (W, _), act in zip(weights, activations):
+        W = np.asarray(W, dtype=float)
+        cur = (W, W) if pend is None else interval_matmul(W, W, pend[0], pend[1])
+        if act == "identity":
+            pend = cur
+            continue
+        layers.append(cur)
+        slopes.append(SLOPES[act])
+        pend = None
+    mid = lambda lh: lh[0] if lh[0] is lh[1] else 0.5 * lh[0] + 0.5 * lh[1]  # noqa: E731
+    n_last = layers[-1][0].shape[0] if layers else d
+    C = np.eye(n_last) if pend is None else mid(pend)
+    problem = Problem(d, tuple(mid(w) for w in layers), tuple(slopes), C)
+    return _IntervalNet(tuple(layers), tuple(slopes), pend, d, problem)
+
+
+def _exact_interval(q: Fraction) -> tuple[float, float]:
+    from .rounding import float_down, float_up
+
+    return float_down(q), float_up(q)
+
+
+def _with_rho(base: tuple[np.ndarray, np.ndarray], d: int, rho: float) -> tuple[np.ndarray, np.ndarray]:
+    """``base + rho E_0``, rounded outward (``base`` encloses ``S(0, lambda)``)."""
+    from .matrix_bounds import interval_add
+
+    lo, hi = base[0].copy(), base[1].copy()
+    idx = np.arange(d)
+    lo[idx, idx], hi[idx, idx] = interval_add(lo[idx, idx], hi[idx, idx], rho, rho)
+    return lo, hi
+
+
+def _lmi_enclosure(net: _IntervalNet, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Float matrices ``lo <= S(0, lambda) <= hi`` (exactly symmetric) for the exact weights, ``S = -M``.
+
+    Every product and sum is rounded outward (:mod:`certificates.matrix_bounds`); ``lambda`` is taken at its
+    exact float value.  :func:`_with_rho` adds ``rho E_0``.
+    """
+    from .matrix_bounds import interval_add, interval_matmul, interval_mul
+
+    sizes = [lh[0].shape[0] for lh in net.layers]
+    d = net.d
+    n = d + sum(sizes)
+    off = [0, d]
+    for n_k in sizes:
+        off.append(off[-1] + n_k)
+    lo = np.zeros((n, n))
+    hi = np.zeros((n, n))
+    r = 0
+    for k, ((Wl, Wh), (a, b)) in enumerate(zip(net.layers, net.slopes), start=1):
+        lk = lam[r : r + sizes[k - 1]]
+        r += sizes[k - 1]
+        prev, cur = slice(off[k - 1], off[k]), slice(off[k], off[k + 1])
+        # -(a + b) lambda_i W_ij on block (k, k-1) and its transpose
+        c_lo, c_hi = _exact_interval(-(Fraction(a) + Fraction(b)))
+        t_lo, t_hi = interval_mul(c_lo, c_hi, lk, lk)
+        o_lo, o_hi = interval_mul(t_lo[:, None], t_hi[:, None], Wl, Wh)
+        lo[cur, prev], hi[cur, prev] = o_lo, o_hi
+        lo[prev, cur], hi[prev, cur] = o_lo.T, o_hi.T
+        # 2 lambda_i on the diagonal of block k (exact)
+        idx = np.arange(off[k], off[k + 1])
+        bl, bh = interval_add(lo[idx, idx], hi[idx, idx], 2.0 * lk, 2.0 * lk)
+        lo[idx, idx], hi[idx, idx] = bl, bh
+        if a * b != 0.0:
+            # 2 a b W^T diag(lambda) W on block (k-1, k-1)
+            q_lo, q_hi = _exact_interval(2 * Fraction(a) * Fraction(b))
+            ql, qh = interval_mul(q_lo, q_hi, lk, lk)
+            D_lo, D_hi = interval_mul(ql[:, None], qh[:, None], Wl, Wh)
+            P_lo, P_hi = interval_matmul(Wl.T, Wh.T, D_lo, D_hi)
+            bl, bh = interval_add(lo[prev, prev], hi[prev, prev], P_lo, P_hi)
+            lo[prev, prev], hi[prev, prev] = bl, bh
+    last = slice(off[-2], off[-1]) if net.layers else slice(0, d)
+    if net.out is None:
+        idx = np.arange(last.start, last.stop)
+        bl, bh = interval_add(lo[idx, idx], hi[idx, idx], -1.0, -1.0)
+        lo[idx, idx], hi[idx, idx] = bl, bh
+    else:
+        Cl, Ch = net.out
+        P_lo, P_hi = interval_matmul(Cl.T, Ch.T, Cl, Ch)
+        bl, bh = interval_add(lo[last, last], hi[last, last], -P_hi, -P_lo)
+        lo[last, last], hi[last, last] = bl, bh
+    # The exact matrix is symmetric: each entry lies in both of its enclosures.
+    return np.maximum(lo, lo.T), np.minimum(hi, hi.T)
+
+
+def verify_lipsdp_certificate(
+    weights: Weights, activations: Sequence[str], rho: float, multipliers: Sequence[float]
+):
+    """Proof that ``M(rho, lambda) < 0`` for the exact weights (:class:`certificates.float_psd.PSDProof`).
+
+    Fast and rigorous: the interval enclosure of ``S = -M`` (every rounding
+    outward) is proven positive definite by a float Cholesky factor and a
+    rigorous residual bound (:func:`certificates.float_psd.prove_psd`).  The
+    weights, ``rho`` and the multipliers are read at their exact float
+    values; a negative or non-finite multiplier fails.  ``M < 0`` implies
+    ``Lip(z_L) <= sqrt(rho)``.  It may fail to prove a true but barely
+    feasible certificate (a margin of about ``10 n u`` is needed), never the
+    other way round.
+    """
+    from .float_psd import PSDProof, prove_psd
+
+    _check(weights, activations)
+    net = _interval_collapse(weights, activations)
+    lam = np.asarray(multipliers, dtype=float).ravel()
+    N = net.problem.neurons
+    if lam.size != N:
+        raise ValueError(f"{lam.size} multipliers for {N} neurons")
+    if not (np.all(np.isfinite(lam)) and np.all(lam >= 0) and math.isfinite(float(rho))):
+        return PSDProof(False, math.nan, "a multiplier is negative or not finite, or rho is not finite")
+    return prove_psd(*_with_rho(_lmi_enclosure(net, lam), net.d, float(rho)))
+
+
 def lmi_matrix(
     weights: Weights, activations: Sequence[str], rho: float, multipliers: Sequence[float]
 ) -> np.ndarray:
@@ -323,19 +537,11 @@ def lmi_matrix(
     ``multipliers`` has one entry per neuron of the non-identity layers (in
     layer order).  ``M <= 0`` certifies ``Lip(z_L) <= sqrt(rho)``.
     """
-    net = _collapse(weights, activations)
-    A, B, alpha, beta, Pout, dim, N = _lmi_blocks(net, exact=False)
-    lam = np.asarray(multipliers, dtype=float)
-    al, be = np.asarray(alpha), np.asarray(beta)
-    M = (
-        A.T @ np.diag(-2 * al * be * lam) @ A
-        + A.T @ np.diag((al + be) * lam) @ B
-        + B.T @ np.diag((al + be) * lam) @ A
-        + B.T @ np.diag(-2 * lam) @ B
-        + Pout
-    )
-    M[: net.d, : net.d] -= rho * np.eye(net.d)
-    return M
+    from .lipsdp_ipm import lmi_float
+
+    _check(weights, activations)
+    net = _interval_collapse(weights, activations)
+    return -lmi_float(net.problem, float(rho), np.asarray(multipliers, dtype=float))
 
 
 def check_lipsdp_certificate(
@@ -345,7 +551,9 @@ def check_lipsdp_certificate(
 
     The weights, ``rho`` and the multipliers are read as the exact rationals
     of their float values; negative multipliers make the check fail (they
-    would not give a valid quadratic constraint).
+    would not give a valid quadratic constraint).  Independent of
+    :func:`verify_lipsdp_certificate` (no float step at all) and slow: meant
+    for small networks and for the tests.
     """
     _check(weights, activations)
     lam = [Fraction(float(v)) for v in multipliers]
@@ -363,9 +571,11 @@ def check_lipsdp_certificate(
 class LipSDPResult:
     """Outcome of :func:`lipsdp_neuron`.
 
-    ``bound`` is sound: ``sqrt(rho_verified)`` when the exact check passed
+    ``bound`` is sound: ``sqrt(rho)`` rounded up when the proof passed
     (``verified``), otherwise the spectral-norm product.  ``raw`` is the
-    solver's ``sqrt(rho)`` before inflation (not proven).
+    solver's ``sqrt(rho)`` before the repair (not proven); ``inflation`` the
+    relative step of ``rho`` above the least ``rho`` of the multipliers and
+    ``mix`` the weight of the strictly feasible start in them (the repair).
     """
 
     bound: float
@@ -379,6 +589,7 @@ class LipSDPResult:
     status: str
     method: str
     product: float = field(default=float("nan"))
+    mix: float | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -387,6 +598,7 @@ class LipSDPResult:
             "raw": None if self.raw is None else float(self.raw),
             "rho": None if self.rho is None else float(self.rho),
             "inflation": None if self.inflation is None else float(self.inflation),
+            "mix": None if self.mix is None else float(self.mix),
             "multipliers": [float(v) for v in self.multipliers],
             "solve_time_s": float(self.solve_time_s),
             "verify_time_s": float(self.verify_time_s),
@@ -397,106 +609,150 @@ class LipSDPResult:
 
 
 def _sqrt_up(rho: float) -> float:
-    """A float ``L`` with ``L^2 >= rho`` exactly."""
-    L = math.sqrt(rho)
-    R = Fraction(rho)
-    while Fraction(L) ** 2 < R:
-        L = math.nextafter(L, math.inf)
-    return L
+    """A float ``L`` with ``L^2 >= rho`` exactly (``rho >= 0``)."""
+    from .rounding import sqrt_up
+
+    return sqrt_up(Fraction(max(float(rho), 0.0)))
 
 
-def lipsdp_neuron(
-    weights: Weights,
-    activations: Sequence[str],
-    inflations: Sequence[float] = INFLATIONS,
-    solver: str = "CLARABEL",
-) -> LipSDPResult:
-    """LipSDP-Neuron bound of Lip(``z_L``), post-verified exactly.
-
-    Minimises ``rho`` over ``rho`` and ``lambda >= 0`` (one multiplier per
-    neuron) subject to ``M(rho, lambda) <= 0`` (module docstring).  The
-    solution is only approximately feasible, so ``rho`` is inflated by the
-    relative factors ``inflations`` in turn until ``M`` with the inflated
-    ``rho`` and the solver's multipliers (clipped at 0) is negative
-    semidefinite in exact rational arithmetic.  If none passes (or the solver
-    fails) the bound falls back to :func:`spectral_norm_product`.
-    """
+def _cvxpy_candidate(problem, solver: str) -> tuple[float | None, np.ndarray | None, str]:
+    """``(rho, lambda, status)`` of LipSDP-Neuron solved by cvxpy with the named solver (floats, unproven)."""
     import cvxpy as cp
+
     from controller.cvx import solve
 
-    _check(weights, activations)
-    product = spectral_norm_product(weights, activations)
-    net = _collapse(weights, activations)
-    A, B, alpha, beta, Pout, dim, N = _lmi_blocks(net, exact=False)
+    from .lipsdp_ipm import _Structure
 
-    t0 = time.perf_counter()
+    st = _Structure(problem)
+    d, N, dim = st.d, st.N, st.n
+    A = np.zeros((N, dim))
+    for k, W in enumerate(problem.layers, start=1):
+        A[st.rows(k), st.block(k - 1)] = W
+    alpha = problem.per_neuron([sl[0] for sl in problem.slopes])
+    beta = problem.per_neuron([sl[1] for sl in problem.slopes])
+    Pout = np.zeros((dim, dim))
+    Pout[dim - st.CtC.shape[0]:, dim - st.CtC.shape[0]:] = st.CtC
     rho = cp.Variable(nonneg=True)
     E0 = np.zeros((dim, dim))
-    E0[: net.d, : net.d] = np.eye(net.d)
+    E0[:d, :d] = np.eye(d)
     if N:
         lam = cp.Variable(N, nonneg=True)
         # M = sum_i lam_i G_i + const, with vec(G_i) the columns of a sparse
         # matrix: far cheaper for cvxpy to compile than A^T diag(lam) A.
-        G = _neuron_matrices(A, alpha, beta, net.d, dim)
+        G = _neuron_matrices(A, alpha, beta, d, dim)
         M = cp.reshape(G @ lam, (dim, dim), order="F") + Pout - rho * E0
     else:
         lam = None
         M = Pout - rho * E0
     M = 0.5 * (M + M.T)
     prob = cp.Problem(cp.Minimize(rho), [-M >> 0])
-    status = "not solved"
     try:
-        solve(prob, solver)
+        solve(prob, getattr(cp, solver))
         status = str(prob.status)
     except cp.error.SolverError as exc:  # pragma: no cover - solver failure
-        status = f"solver error: {exc}"
+        return None, None, f"solver error: {exc}"
+    if rho.value is None or (lam is not None and lam.value is None) or not np.isfinite(float(rho.value)):
+        return None, None, status
+    lam_val = np.zeros(0) if lam is None else np.maximum(np.asarray(lam.value, dtype=float), 0.0)
+    return float(rho.value), lam_val, status
+
+
+def _candidate(problem, solver: str) -> tuple[float | None, np.ndarray | None, str]:
+    """``(rho, lambda, status)`` from the named solver; the interior-point method by default."""
+    if solver == "IPM":
+        from .lipsdp_ipm import solve
+
+        try:
+            res = solve(problem)
+        except np.linalg.LinAlgError as exc:
+            return None, None, f"interior point: {exc}"
+        return res.rho, res.multipliers, f"interior point: {res.status} after {res.iterations} iterations"
+    if solver in SOLVERS:
+        return _cvxpy_candidate(problem, solver)
+    raise ValueError(f"unknown solver {solver!r}; known: {', '.join(SOLVERS)}")
+
+
+def lipsdp_neuron(
+    weights: Weights,
+    activations: Sequence[str],
+    inflations: Sequence[float] = INFLATIONS,
+    solver: str = "IPM",
+) -> LipSDPResult:
+    """LipSDP-Neuron bound of Lip(``z_L``), repaired and proven (module docstring, "The proof").
+
+    Minimises ``rho`` over ``rho`` and ``lambda >= 0`` (one multiplier per
+    neuron) subject to ``M(rho, lambda) <= 0`` with ``solver`` (``"IPM"``:
+    :mod:`certificates.lipsdp_ipm`; ``"CLARABEL"`` or ``"SCS"``: cvxpy),
+    then repairs the float solution (:data:`REPAIR_MIX`, ``inflations``)
+    until :func:`verify_lipsdp_certificate` proves it.  If nothing is proven
+    (or the solver fails) the bound falls back to
+    :func:`spectral_norm_product`, and ``method`` says why.  Deterministic:
+    the same network gives the same bytes (fixed solver settings, one BLAS
+    thread for the interior-point method).
+    """
+    from .float_psd import prove_psd
+    from .lipsdp_ipm import best_rho, blas_single_thread, feasible_start
+
+    _check(weights, activations)
+    product = spectral_norm_product(weights, activations)
+    net = _interval_collapse(weights, activations)
+    problem = net.problem
+
+    t0 = time.perf_counter()
+    rho_c, lam_c, status = _candidate(problem, solver)
     solve_time = time.perf_counter() - t0
+    name = "interior point" if solver == "IPM" else solver
 
     t1 = time.perf_counter()
-    rho_val = None if rho.value is None else float(rho.value)
-    if lam is None:
-        lam_val = np.zeros(0)
-    elif lam.value is None:
-        lam_val = None
-    else:
-        lam_val = np.maximum(np.asarray(lam.value, dtype=float), 0.0)
 
-    if rho_val is None or lam_val is None or not np.isfinite(rho_val):
+    def fallback(why: str, raw=None, lam=()) -> LipSDPResult:
         return LipSDPResult(
-            bound=product, verified=False, raw=None, rho=None, inflation=None,
-            multipliers=(), solve_time_s=solve_time,
+            bound=product, verified=False, raw=raw, rho=None, inflation=None,
+            multipliers=tuple(float(v) for v in lam), solve_time_s=solve_time,
             verify_time_s=time.perf_counter() - t1, status=status,
-            method=f"LipSDP-Neuron ({solver}) gave no solution ({status}); "
-            "bound is the spectral-norm product",
-            product=product,
+            method=f"LipSDP-Neuron ({name}) {why}; bound is the spectral-norm product", product=product,
         )
 
-    rho_val = max(rho_val, 0.0)
-    raw = math.sqrt(rho_val)
-    lam_x = [Fraction(float(v)) for v in lam_val]
-    # Scale-aware floor so that a zero rho can still be inflated.
-    scale = max(rho_val, 1e-300)
-    for infl in inflations:
-        rho_try = scale * (1.0 + infl)
-        M_x = _lmi_exact(net, Fraction(rho_try), lam_x)
-        if _exact_nsd(M_x):
-            bound = _sqrt_up(rho_try)
-            return LipSDPResult(
-                bound=bound, verified=True, raw=raw, rho=rho_try, inflation=infl,
-                multipliers=tuple(float(v) for v in lam_val), solve_time_s=solve_time,
-                verify_time_s=time.perf_counter() - t1, status=status,
-                method=f"LipSDP-Neuron ({solver}), rho inflated by {infl:g} relative, "
-                "M <= 0 checked by exact rational LDL^T",
-                product=product,
-            )
-    return LipSDPResult(
-        bound=product, verified=False, raw=raw, rho=None, inflation=None,
-        multipliers=tuple(float(v) for v in lam_val), solve_time_s=solve_time,
-        verify_time_s=time.perf_counter() - t1, status=status,
-        method=f"LipSDP-Neuron ({solver}) not verified up to inflation "
-        f"{max(inflations, default=0.0):g}; bound is the spectral-norm product",
-        product=product,
-    )
+    if rho_c is None or lam_c is None:
+        return fallback(f"gave no solution ({status})")
+    raw = math.sqrt(max(rho_c, 0.0))
+    with blas_single_thread():
+        _, lam0 = feasible_start(problem)
+        lam_c = np.maximum(np.asarray(lam_c, dtype=float), 0.0)
+        tried = 0
+        for mix in REPAIR_MIX:
+            lam = lam_c if mix == 0.0 else (1.0 - mix) * lam_c + mix * lam0
+            rho_min = best_rho(problem, lam)
+            if rho_min is None or not math.isfinite(rho_min):
+                continue
+            # A scale for a zero (or negative) least rho: the network's own, so that a constant map still gets a
+            # tiny proven bound.
+            scale = abs(rho_min) if rho_min > 0 else 1e-300
+            base = None
+            for infl in inflations:
+                rho_try = rho_min + infl * scale
+                if not rho_try > 0:
+                    continue
+                tried += 1
+                if base is None:
+                    base = _lmi_enclosure(net, lam)  # S(0, lambda): the same for every rho
+                proof = prove_psd(*_with_rho(base, net.d, rho_try))
+                if proof.holds:
+                    repair = "" if mix == 0.0 else f", mixed with {mix:g} of the product's multipliers"
+                    return LipSDPResult(
+                        bound=_sqrt_up(rho_try), verified=True, raw=raw, rho=float(rho_try), inflation=float(infl),
+                        multipliers=tuple(float(v) for v in lam), solve_time_s=solve_time,
+                        verify_time_s=time.perf_counter() - t1, status=status,
+                        method=f"LipSDP-Neuron ({name}{repair}), rho {infl:g} relative above the least rho of its "
+                        "multipliers, M < 0 proven by a float Cholesky factor with a rigorous residual bound "
+                        "on an outward-rounded enclosure",
+                        product=product, mix=float(mix),
+                    )
+    if not tried:
+        return fallback("not repaired (no inflation tried)" if not inflations else
+                        "not repaired (no mixture of the multipliers is positive definite in floats)",
+                        raw, lam_c)
+    return fallback(f"not proven up to inflation {max(inflations):g} and mix {max(REPAIR_MIX):g}", raw, lam_c)
 
 
 # ---------------------------------------------------------------------------
