@@ -1,0 +1,183 @@
+"""Benchmark of the Monte Carlo stage of ``certify`` on the paper's config, against its physical floor.
+
+    .venv/bin/python -m benchmarks.montecarlo [--runs N | --quick] [--workers 2] [--no-profile] [--out DIR]
+
+The stage is timed as ``certify --runs N --workers W`` runs it: ``pipeline.simulate`` with a results
+folder (every finished run saved in ``.runs``), the pool's start-up included, on the paper's config
+(``deepmpc_verify/examples/wing-rock.yaml``, all its controllers). ``--runs 1000`` is the default,
+``--quick`` is 100 runs.
+
+Beside it the physical floor: ``runs x steps x median step time`` summed over the controllers (each
+controller's own median step, from the same runs), divided by the workers, i.e. what the stage would
+cost if a run were nothing but its control steps; and their ratio. Where the rest of the workers' time
+goes is read from the runs themselves (the retraining events' ``seconds``, the loss floors'
+``diagnostics_s``, ``run_s``), and once from cProfile over a few runs in this process (``--no-profile``
+skips it): the share of the SGD steps (the gradient passes and the momentum updates of the trainer).
+
+Target: the Monte Carlo stage <= 45 s for 1000 runs on 2 workers (a shorter ``--runs`` is
+extrapolated linearly, its fixed start-up counted in full). Prints a table (measure, value, target,
+status), writes ``DIR/montecarlo.json`` and exits 1 when a target is missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import os
+import pstats
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.run import PAPER, ROOT, table_header, table_row
+
+TARGET_S, TARGET_RUNS = 45.0, 1000
+
+
+def _plan():
+    from deepmpc_verify.pipeline import design, load
+
+    text = PAPER.read_text()
+    return design(load(PAPER), text=text)
+
+
+def stage_time(runs: int, workers: int) -> tuple[float, object]:
+    """Wall time of ``pipeline.simulate`` as ``certify`` calls it (a results folder: runs saved in ``.runs``)."""
+    from deepmpc_verify.pipeline import simulate
+
+    plan = _plan()
+    with tempfile.TemporaryDirectory(prefix="deepmpc-mc-bench-") as tmp:
+        t0 = time.perf_counter()
+        sim = simulate(plan, runs, workers=workers, resume=tmp)
+        wall = time.perf_counter() - t0
+    return wall, sim
+
+
+def floor_and_shares(sim, workers: int) -> dict:
+    """The physical floor of the runs in ``sim`` and where the workers' time went, from the runs' own records."""
+    out = {"controllers": {}}
+    cpu_floor = cpu_total = train_s = floors_s = 0.0
+    for name, trs in sim.trajectories.items():
+        med = float(np.median(np.concatenate([tr.step_us for tr in trs])))
+        steps = sum(tr.step_us.size * tr.episodes for tr in trs)
+        floor = steps * med * 1e-6
+        run_s = sum(tr.run_s or 0.0 for tr in trs)
+        diag = sum(tr.diagnostics_s or 0.0 for tr in trs)
+        train = sum(e.get("seconds") or 0.0 for tr in trs for e in tr.events)
+        out["controllers"][name] = {"median_step_us": med, "steps": steps, "floor_cpu_s": floor, "run_s": run_s,
+                                    "diagnostics_s": diag, "training_s": train, "runs": len(trs)}
+        cpu_floor += floor
+        cpu_total += run_s + diag
+        train_s += train
+        floors_s += diag
+    out.update(floor_cpu_s=cpu_floor, floor_wall_s=cpu_floor / workers, worker_cpu_s=cpu_total,
+               training_share=train_s / cpu_total if cpu_total else None,
+               floors_share=floors_s / cpu_total if cpu_total else None)
+    return out
+
+
+#: cProfile groups: (label, file suffix, function names). A group's time is the largest cumulative time of its
+#: functions (each summed over its call sites): list a function with the ones it calls, never beside them.
+PROFILE_GROUPS = (
+    # The SGD loop: ``_sgd_epochs`` where it is a function of its own, else the gradient passes alone (the
+    # momentum updates were written inline in train_hidden_layers: then the share is a lower bound).
+    ("SGD steps (gradient passes, momentum updates)", "controller/trainer.py", ("_sgd_epochs", "grads")),
+    ("trainings (all of train_hidden_layers)", "controller/trainer.py", ("train_hidden_layers",)),
+    ("loss floors (diagnostics after each run)", "controller/trainer.py", ("fill_floors",)),
+    ("buffer selection (svd rule)", "controller/buffer.py", ("flush",)),
+    ("controller act (features, adaptive input, QP)", "controller/controllers.py", ("act",)),
+    ("controller learn (update, buffer, schedule, trainings)", "controller/controllers.py", ("learn",)),
+)
+
+
+def profile(runs: int) -> dict:
+    """cProfile over ``runs`` runs of every controller in this process: the shares of :data:`PROFILE_GROUPS`."""
+    from deepmpc_verify.montecarlo import Task, install_plan, run_task
+
+    plan = _plan()
+    names = tuple(plan.ingredients)
+    install_plan(plan.text, names, plan)
+    for name in names:  # warm: imports, first calls
+        run_task(plan.text, names, Task(name, 0))
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    for r in range(runs):
+        for name in names:
+            run_task(plan.text, names, Task(name, r))
+    prof.disable()
+    total = time.perf_counter() - t0
+    stats = pstats.Stats(prof).stats
+    groups = {}
+    for label, suffix, funcs in PROFILE_GROUPS:
+        cum = max(sum(st[3] for (file, _, fn), st in stats.items() if fn == func and file.endswith(suffix))
+                  for func in funcs)
+        groups[label] = {"s": cum, "share": cum / total if total else None}
+    top = sorted(((st[2], f"{Path(file).name}:{line}({fn})") for (file, line, fn), st in stats.items()), reverse=True)[:12]
+    return {"runs": runs, "controllers": list(names), "total_s": total, "groups": groups,
+            "top_tottime": [{"s": s, "function": f} for s, f in top]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=TARGET_RUNS, help=f"runs per controller (default {TARGET_RUNS})")
+    ap.add_argument("--quick", action="store_true", help="100 runs (the target is extrapolated)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-profile", action="store_true", help="skip the cProfile pass")
+    ap.add_argument("--profile-runs", type=int, default=4, help="runs per controller of the cProfile pass")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    args = ap.parse_args(argv)
+    runs = 100 if args.quick else args.runs
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # as the workers run (and the cProfile pass in this process)
+    lines, missed = [table_header()], []
+
+    def row(what, value, target="", ok=None):
+        lines.append(table_row(what, value, target, ok))
+        if ok is False:
+            missed.append(what)
+
+    load_before = os.getloadavg()[0]
+    wall, sim = stage_time(runs, args.workers)
+    fs = floor_and_shares(sim, args.workers)
+    load_after = os.getloadavg()[0]
+    res = {"runs": runs, "workers": args.workers, "monte_carlo_s": wall, "load_average": [load_before, load_after],
+           "floor": fs, "machine": {"cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M")}}
+    per_target = wall * TARGET_RUNS / runs
+    what = f"Monte Carlo stage, paper config, {runs} runs, {args.workers} workers (s)"
+    if runs == TARGET_RUNS:
+        row(what, f"{wall:.1f} s", f"<= {TARGET_S:g} s", wall <= TARGET_S)
+    else:
+        row(what, f"{wall:.1f} s")
+        row(f"  the same per {TARGET_RUNS} runs (linear; start-up counted in full)", f"{per_target:.1f} s",
+            f"<= {TARGET_S:g} s", per_target <= TARGET_S)
+    for name, c in fs["controllers"].items():
+        row(f"  {name}: median step (us), steps x median / {args.workers} workers (s)",
+            f"{c['median_step_us']:.1f} us, {c['floor_cpu_s'] / args.workers:.1f} s")
+    row(f"physical floor: runs x steps x median step / {args.workers} workers (s)", f"{fs['floor_wall_s']:.1f} s")
+    row("Monte Carlo stage / physical floor", f"{wall / fs['floor_wall_s']:.2f}x")
+    row("  workers' time in trainings (events' seconds) / in loss floors",
+        f"{100 * fs['training_share']:.0f} % / {100 * fs['floors_share']:.0f} %")
+    row("  load average before / after (the machine is shared)", f"{load_before:.1f} / {load_after:.1f}")
+    if not args.no_profile:
+        pr = profile(args.profile_runs)
+        res["profile"] = pr
+        row(f"cProfile, {pr['runs']} runs of each controller in process (s)", f"{pr['total_s']:.1f} s")
+        for label, g in pr["groups"].items():
+            row(f"  {label}", f"{100 * g['share']:.0f} %")
+    res["targets"] = {"missed": missed, "all_met": not missed}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "montecarlo.json").write_text(json.dumps(res, indent=2) + "\n")
+    print("\n".join(lines))
+    print(f"\nwritten: {args.out / 'montecarlo.json'}")
+    if missed:
+        print(f"targets missed ({len(missed)}): " + "; ".join(missed), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
