@@ -337,6 +337,98 @@ class _NumpyModel:
         np.dot(g, xa, out=self.G[0])
 
 
+# --------------------------------------------------------------------------- stacked numpy path
+
+def _stacked_blocks(v: np.ndarray, shapes) -> list[np.ndarray]:
+    """:func:`_blocks` of each row of ``v`` (shape ``(B, P)``): views of shape ``(B, n_k, n_{k-1} + 1)``."""
+    out, o = [], 0
+    for n_out, n_in in shapes:
+        out.append(v[:, o : o + n_out * (n_in + 1)].reshape(v.shape[0], n_out, n_in + 1))
+        o += n_out * (n_in + 1)
+    return out
+
+
+class _StackedModel:
+    """:class:`_NumpyModel` for ``B`` networks of one shape at once, each network's arithmetic unchanged.
+
+    Every array gains a leading axis of length ``B``; a product is one
+    ``np.matmul`` over the stack, which calls BLAS once per network with the
+    operands, layouts and transpositions of :class:`_NumpyModel`'s
+    ``np.dot``, and the activations and the momentum updates are elementwise:
+    network ``b`` of the stack computes the same bits as alone
+    (``tests/controller/test_trainer_stacked.py`` checks it over every
+    activation, batch size and split). The saving is numpy's fixed cost per
+    call, paid once for ``B`` networks.
+    """
+
+    def __init__(self, activations, K: np.ndarray, params, grads, weights) -> None:
+        self.acts = [_Activation(a) for a in activations]
+        self.K1T = np.ascontiguousarray(np.swapaxes(K[:, 1:], 1, 2))
+        self.K1 = np.ascontiguousarray(K[:, 1:])
+        self.P = params
+        self.WT = [np.swapaxes(P[:, :, :-1], 1, 2) for P in params]
+        self.G = grads
+        self.weights = list(weights)
+        self.B = K.shape[0]
+        self.widths = [params[0].shape[2] - 1] + [P.shape[1] for P in params]
+        self._work: dict[int, _Workspace] = {}
+
+    def _workspace(self, n: int) -> "_Workspace":
+        w = self._work.get(n)
+        if w is None:
+            B, widths = self.B, self.widths
+            w = self._work[n] = _Workspace.__new__(_Workspace)
+            L = len(widths) - 1
+            w.a = [np.empty((B, k, n)) for k in widths[1:]]
+            w.zin = [None] + [np.ones((B, k + 1, n)) for k in widths[1:-1]]
+            w.z = [w.zin[k + 1][:, :-1] for k in range(L - 1)] + [np.empty((B, widths[-1], n))]
+            w.g = [np.empty((B, k, n)) for k in widths[1:]]
+            w.tmp = [np.empty((B, k, n)) for k in widths[1:]]
+            w.mask = [np.empty((B, k, n), dtype=bool) for k in widths[1:]]
+            w.r = np.empty((B, self.K1.shape[2], n))
+            # (2 weight / n) K_1 per network, the factor computed as _Workspace does.
+            factors = np.array([2.0 * weight / max(n, 1) for weight in self.weights])
+            w.K1s = self.K1 * factors[:, None, None]
+        return w
+
+    def _forward(self, xa, uk) -> "_Workspace":
+        w = self._workspace(xa.shape[1])
+        np.matmul(self.P[0], np.swapaxes(xa, 1, 2), out=w.a[0])
+        self.acts[0].forward(w.a[0], w.z[0], w.mask[0])
+        for k in range(1, len(self.acts)):
+            np.matmul(self.P[k], w.zin[k], out=w.a[k])
+            self.acts[k].forward(w.a[k], w.z[k], w.mask[k])
+        np.matmul(self.K1T, w.z[-1], out=w.r)
+        w.r += np.swapaxes(uk, 1, 2)
+        return w
+
+    def loss(self, xa, uk) -> np.ndarray:
+        """The loss of each network, shape ``(B,)`` (``np.vdot`` of each residual: one BLAS dot per network)."""
+        r = self._forward(xa, uk).r
+        n = r.shape[2]
+        if not n:
+            return np.full(self.B, math.nan)
+        flat = r.reshape(self.B, 1, -1)
+        return np.matmul(flat, flat.reshape(self.B, -1, 1))[:, 0, 0] / n
+
+    def grads(self, xa, uk) -> None:
+        w = self._forward(xa, uk)
+        g = w.g[-1]
+        np.matmul(w.K1s, w.r, out=g)
+        for k in range(len(self.acts) - 1, 0, -1):
+            self.acts[k].backward(g, w.a[k], w.z[k], w.tmp[k], w.mask[k])
+            np.matmul(g, np.swapaxes(w.zin[k], 1, 2), out=self.G[k])
+            WT = self.WT[k]
+            if g.shape[2] == 1 and min(WT.shape[1:]) > 1:
+                # One sample: np.dot's matrix-vector product copies the strided W_k^T to C order first, and
+                # matmul on the view would call another BLAS kernel (other bits).
+                WT = np.ascontiguousarray(WT)
+            np.matmul(WT, g, out=w.g[k - 1])
+            g = w.g[k - 1]
+        self.acts[0].backward(g, w.a[0], w.z[0], w.tmp[0], w.mask[0])
+        np.matmul(g, xa, out=self.G[0])
+
+
 # --------------------------------------------------------------------------- torch path
 
 class _TorchModel:
@@ -418,24 +510,41 @@ def smooth_floors(X: np.ndarray, U: np.ndarray, X_held: np.ndarray | None, U_hel
     med = med if med > 0 else 1.0
     mu = U.mean(axis=0)
     Y = U - mu
-    best = [(np.inf, None, None, None) for _ in clips]
-    for w in np.sqrt(med) * np.array([0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.5, 5.0]):
-        G = np.exp(-D / (2.0 * w * w))
+    widths = np.sqrt(med) * np.array(FLOOR_WIDTHS)
+    ridges = np.array(FLOOR_RIDGES)
+    # Every (width, ridge) pair at once, in blocks of widths (one eigendecomposition per width): each value
+    # is computed by the operations, in the order, of a loop over the pairs, so the floors are those of
+    # that loop, bit for bit (tests/controller/test_trainer_stacked.py).
+    errs = [[] for _ in clips]
+    eig = []
+    per_block = max(1, FLOOR_BLOCK_VALUES // (n * n))
+    for w0 in range(0, widths.size, per_block):
+        ws = widths[w0 : w0 + per_block]
+        G = np.exp(-D[None] / (2.0 * ws * ws)[:, None, None])
         lam_G, V = np.linalg.eigh(G)
         lam_G = np.maximum(lam_G, 0.0)
-        VY = V.T @ Y
-        for ridge in (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0):
-            f = lam_G / (lam_G + ridge)
-            fit = V @ (f[:, None] * VY)
-            h = (V * V) @ f
-            loo = Y - (Y - fit) / np.maximum(1.0 - h, 1e-12)[:, None] + mu
-            for c, clip in enumerate(clips):
-                pred = loo if clip is None else np.clip(loo, clip[0], clip[1])
-                err = float(((pred - U) ** 2).sum(axis=1).mean())
-                if err < best[c][0]:
-                    best[c] = (err, w, ridge, V @ (VY / (lam_G + ridge)[:, None]))
+        VY = np.swapaxes(V, 1, 2) @ Y
+        f = lam_G[:, None, :] / (lam_G[:, None, :] + ridges[None, :, None])
+        fit = V[:, None] @ (f[..., None] * VY[:, None])
+        h = ((V * V)[:, None] @ f[..., None])[..., 0]
+        loo = Y - (Y - fit) / np.maximum(1.0 - h, 1e-12)[..., None] + mu
+        for c, clip in enumerate(clips):
+            pred = loo if clip is None else np.clip(loo, clip[0], clip[1])
+            errs[c].append(((pred - U) ** 2).sum(axis=-1).mean(axis=-1))
+        eig += [(lam_G[k], V[k], VY[k]) for k in range(ws.size)]
     out = []
-    for (err, w, ridge, alpha), clip in zip(best, clips):
+    for c, clip in enumerate(clips):
+        # The first pair of the least error (a pair is taken when its error is below the best so far).
+        e = np.concatenate(errs[c]).ravel()
+        valid = e < np.inf
+        if not valid.any():  # no pair gives a finite error: no floor (as for fewer than 3 samples)
+            out.append((None, None, None))
+            continue
+        k = int(np.argmin(np.where(valid, e, np.inf)))
+        iw, ir = divmod(k, ridges.size)
+        w, ridge = widths[iw], FLOOR_RIDGES[ir]
+        lam_G, V, VY = eig[iw]
+        alpha = V @ (VY / (lam_G + ridge)[:, None])
         held = None
         if X_held is not None and X_held.shape[0]:
             Dh = ((X_held[:, None, :] - X[None, :, :]) ** 2).sum(axis=2)
@@ -443,8 +552,15 @@ def smooth_floors(X: np.ndarray, U: np.ndarray, X_held: np.ndarray | None, U_hel
             if clip is not None:
                 ph = np.clip(ph, clip[0], clip[1])
             held = float(((ph - U_held) ** 2).sum(axis=1).mean())
-        out.append((err, held, {"width": float(w), "ridge": float(ridge)}))
+        out.append((float(e[k]), held, {"width": float(w), "ridge": float(ridge)}))
     return out
+
+
+#: The kernel widths (times the median pairwise distance) and ridges :func:`smooth_floors` chooses from.
+FLOOR_WIDTHS = (0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.5, 5.0)
+FLOOR_RIDGES = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+#: Entries of the kernel matrices decomposed at once (a bound on the floors' memory: 8 bytes each, a few copies).
+FLOOR_BLOCK_VALUES = 1 << 18
 
 
 def _reachable_labels(K: np.ndarray, last_activation: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -465,14 +581,49 @@ def _reachable_labels(K: np.ndarray, last_activation: str) -> tuple[np.ndarray, 
 
 # --------------------------------------------------------------------------- training
 
-def train_hidden_layers(job: TrainingJob) -> TrainingResult:
-    """Run one training of the hidden layers; returns the new weights.
+@dataclass
+class _Prepared:
+    """One job made ready for its SGD loop (:func:`_prepare`): the split, the scaled samples, the flat parameters.
 
-    The split, the mini-batches and the early stopping are drawn from a
-    numpy generator seeded with ``job.seed``, in float64, on one thread: the
-    result is a function of the job alone, and the numpy and torch paths
-    differ by rounding only.
+    ``train`` and ``held`` are ``(rows [x_s, 1], u + K_0)``; ``flat`` holds the blocks ``[W_k  b_k]``
+    (``W_1`` times the input scale ``c``); ``rng`` has drawn the split only, the epochs' orders come next.
     """
+
+    job: TrainingJob
+    start: float
+    rng: np.random.Generator
+    X: np.ndarray
+    U: np.ndarray
+    Xh: np.ndarray | None
+    Uh: np.ndarray | None
+    Xs: np.ndarray
+    Xhs: np.ndarray | None
+    c: np.ndarray
+    weight: float
+    backend: str
+    shapes: list
+    flat: np.ndarray
+    K: np.ndarray
+    train: tuple
+    held: tuple | None
+    bs: int
+
+    @property
+    def has_held(self) -> bool:
+        return self.held is not None
+
+    @property
+    def n(self) -> int:
+        return self.Xs.shape[0]
+
+    @property
+    def full_batch(self) -> bool:
+        """One mini-batch holds every sample: the epochs need no order (:func:`_sgd_epochs`)."""
+        return len(range(0, self.n, self.bs)) == 1
+
+
+def _prepare(job: TrainingJob) -> _Prepared:
+    """Everything of :func:`train_hidden_layers` before its SGD loop (shared by the one-job and the stacked path)."""
     start = time.perf_counter()
     s = job.settings
     rng = np.random.default_rng(job.seed)
@@ -516,37 +667,62 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
         np.hstack([np.asarray(W, dtype=float) * (c[None, :] if k == 0 else 1.0), np.asarray(b, dtype=float)[:, None]]).ravel()
         for k, (W, b) in enumerate(job.weights)
     ])
-    gflat = np.zeros_like(flat)
-    params = _blocks(flat, shapes)
     K = np.asarray(job.K, dtype=float)
-    model_type = _NumpyModel if backend == "numpy" else _TorchModel
-    model = model_type(job.activations, K, params, _blocks(gflat, shapes), weight)
 
     # The samples as rows [x_s, 1] and u + K_0: each epoch permutes them into
     # two buffers, whose fixed slices are the mini-batches.
     n = Xs.shape[0]
     train = np.hstack([Xs, np.ones((n, 1))]), U + K[0]
     held = (np.hstack([Xhs, np.ones((Xhs.shape[0], 1))]), Uh + K[0]) if has_held else None
-    shuffled = np.empty_like(train[0]), np.empty_like(train[1])
     bs = max(1, min(s.batch_size, n))
-    batches = [(shuffled[0][st : st + bs], shuffled[1][st : st + bs]) for st in range(0, n, bs)]
+    return _Prepared(job, start, rng, X, U, Xh, Uh, Xs, Xhs, c, weight, backend, shapes, flat, K, train, held, bs)
 
-    loss_before = model.loss(*train)
-    held_before = model.loss(*held) if has_held else None
-    val_data = held if has_held else train
+
+#: Epochs whose sample orders are drawn at once (:func:`_epoch_orders`).
+ORDER_BLOCK = 64
+
+
+def _epoch_orders(rng: np.random.Generator, n: int, epochs: int):
+    """``rng.permutation(n)`` for each of ``epochs`` epochs, in turn, drawn :data:`ORDER_BLOCK` epochs at a time.
+
+    ``rng.permuted`` shuffles the rows of a block one after the other with
+    the draws of ``permutation`` (the same orders from the same generator,
+    tested), for one call per block instead of one per epoch. The orders of
+    a block past an early stop are drawn and never used: the generator is
+    the training's own and draws nothing after its epochs.
+    """
+    left = epochs
+    while left > 0:
+        block = rng.permuted(np.tile(np.arange(n), (min(left, ORDER_BLOCK), 1)), axis=1)
+        left -= block.shape[0]
+        yield from block
+
+
+def _sgd_epochs(p: _Prepared, model, flat: np.ndarray, gflat: np.ndarray, loss_before: float,
+                held_before: float | None) -> tuple[int, bool]:
+    """The SGD loop of one job: epochs of mini-batches, momentum, early stopping; ``flat`` ends as the result.
+
+    Returns ``(epochs, diverged)``.
+    """
+    s = p.job.settings
+    rng, n, bs, train = p.rng, p.n, p.bs, p.train
+    shuffled = np.empty_like(train[0]), np.empty_like(train[1])
+    batches = [(shuffled[0][st : st + bs], shuffled[1][st : st + bs]) for st in range(0, n, bs)]
+    val_data = p.held if p.has_held else train
     lr, mom = s.lr, s.momentum
     buf = np.zeros_like(flat)
     step = np.empty_like(flat)
-    best_flat, best_val, since = flat.copy(), (held_before if has_held else loss_before), 0
+    best_flat, best_val, since = flat.copy(), (held_before if p.has_held else loss_before), 0
     epochs = 0
     diverged = False
     if len(batches) == 1:
         # Full batch: the order of the samples would change only the rounding.
         batches, shuffled = [train], None
     grads = model.grads
+    orders = _epoch_orders(rng, n, s.epochs) if shuffled is not None else None
     for epoch in range(1, s.epochs + 1):
         if shuffled is not None:
-            order = rng.permutation(n)
+            order = next(orders)
             np.take(train[0], order, axis=0, out=shuffled[0], mode="clip")
             np.take(train[1], order, axis=0, out=shuffled[1], mode="clip")
         for xa, uk in batches:
@@ -572,24 +748,195 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
                 break
     if s.patience is not None:
         flat[:] = best_flat
-    loss_after = model.loss(*train)
-    held_after = model.loss(*held) if has_held else None
+    return epochs, diverged
 
+
+def _finish(p: _Prepared, flat: np.ndarray, loss_before: float, held_before: float | None, loss_after: float,
+            held_after: float | None, epochs: int, diverged: bool, seconds: float) -> TrainingResult:
+    """The result of one job from its trained flat parameters (shared by the one-job and the stacked path)."""
+    job, s = p.job, p.job.settings
+    params = _blocks(flat, p.shapes)
+    c = p.c
     new = tuple(
         (P[:, :-1] / c[None, :] if k == 0 else P[:, :-1].copy(), P[:, -1].copy()) for k, P in enumerate(params)
     )
     if diverged or not all(np.all(np.isfinite(W)) and np.all(np.isfinite(b)) for W, b in new):
         # A diverged training must not reach the controller.
         new = job.weights
-    floor_inputs = (Xs, U, Xhs, Uh, _reachable_labels(K, job.activations[-1]))
+    floor_inputs = (p.Xs, p.U, p.Xhs, p.Uh, _reachable_labels(p.K, job.activations[-1]))
     floors = {} if s.defer_floors else _floors(floor_inputs)
-    result = TrainingResult(new, loss_before, loss_after, time.perf_counter() - start,
-                            held_loss_before=held_before, held_loss_after=held_after,
-                            epochs=epochs, n_train=n, n_held=Xh.shape[0] if has_held else 0, backend=backend, **floors)
+    n_held = p.Xh.shape[0] if p.has_held else 0
+    result = TrainingResult(new, loss_before, loss_after, seconds, held_loss_before=held_before,
+                            held_loss_after=held_after, epochs=epochs, n_train=p.n, n_held=n_held,
+                            backend=p.backend, **floors)
     if s.defer_floors:
         # Copies of the labels (the scaled states are new arrays): the floors must not follow a caller's later edits.
-        result._floor_inputs = (Xs, U.copy(), Xhs, None if Uh is None else Uh.copy(), floor_inputs[4])
+        result._floor_inputs = (p.Xs, p.U.copy(), p.Xhs, None if p.Uh is None else p.Uh.copy(), floor_inputs[4])
     return result
+
+
+def train_hidden_layers(job: TrainingJob) -> TrainingResult:
+    """Run one training of the hidden layers; returns the new weights.
+
+    The split, the mini-batches and the early stopping are drawn from a
+    numpy generator seeded with ``job.seed``, in float64, on one thread: the
+    result is a function of the job alone, and the numpy and torch paths
+    differ by rounding only. :func:`train_many` gives the same results, bit
+    for bit, for many jobs at once.
+    """
+    p = _prepare(job)
+    flat = p.flat
+    gflat = np.zeros_like(flat)
+    model_type = _NumpyModel if p.backend == "numpy" else _TorchModel
+    model = model_type(job.activations, p.K, _blocks(flat, p.shapes), _blocks(gflat, p.shapes), p.weight)
+    loss_before = model.loss(*p.train)
+    held_before = model.loss(*p.held) if p.has_held else None
+    epochs, diverged = _sgd_epochs(p, model, flat, gflat, loss_before, held_before)
+    loss_after = model.loss(*p.train)
+    held_after = model.loss(*p.held) if p.has_held else None
+    return _finish(p, flat, loss_before, held_before, loss_after, held_after, epochs, diverged,
+                   time.perf_counter() - p.start)
+
+
+def _group_key(p: _Prepared) -> tuple | None:
+    """Jobs with one key train together in :func:`_train_stacked` (None: alone, by :func:`train_hidden_layers`)."""
+    s = p.job.settings
+    if p.backend != "numpy" or p.n == 0:
+        return None
+    return (tuple(p.job.activations), tuple(p.shapes), p.K.shape, p.n, p.held[0].shape[0] if p.has_held else -1, p.bs,
+            s.epochs, s.patience, s.lr, s.momentum)
+
+
+def train_many(jobs: list[TrainingJob]) -> list[TrainingResult]:
+    """:func:`train_hidden_layers` of each job, bit for bit, the jobs of one shape trained in lockstep.
+
+    Jobs whose networks, sample counts, batch size and optimiser settings
+    agree (:func:`_group_key`) run their SGD loops together
+    (:class:`_StackedModel`): one numpy call per operation for the whole
+    group instead of one per job, each network's arithmetic unchanged (its
+    own split, epochs' orders and early stopping). The others train one by
+    one. Each result's ``seconds`` is its share of the wall time of the
+    call (which no training here has alone).
+    """
+    start = time.perf_counter()
+    results: list[TrainingResult | None] = [None] * len(jobs)
+    groups: dict[tuple, list[tuple[int, _Prepared]]] = {}
+    for i, job in enumerate(jobs):
+        p = _prepare(job)
+        key = _group_key(p)
+        if key is None:
+            results[i] = train_hidden_layers(job)
+        else:
+            groups.setdefault(key, []).append((i, p))
+    for members in groups.values():
+        if len(members) == 1:
+            i, p = members[0]
+            results[i] = train_hidden_layers(p.job)
+            continue
+        for (i, _), res in zip(members, _train_stacked([p for _, p in members])):
+            results[i] = res
+    share = (time.perf_counter() - start) / max(len(jobs), 1)
+    for res in results:
+        res.seconds = share
+    return results  # type: ignore[return-value]
+
+
+def _train_stacked(preps: list[_Prepared]) -> list[TrainingResult]:
+    """The SGD loops of jobs of one :func:`_group_key`, in lockstep: :func:`_sgd_epochs` for each, stacked.
+
+    The networks that stop early (patience, or a non-finite held-out loss)
+    leave the stack; the others go on in a smaller one (their arrays copied,
+    which changes no value).
+    """
+    p0 = preps[0]
+    s = p0.job.settings
+    acts, shapes, n, bs, B = p0.job.activations, p0.shapes, p0.n, p0.bs, len(preps)
+    has_held, full = p0.has_held, p0.full_batch
+    lr, mom, patience = s.lr, s.momentum, s.patience
+    tx, tu = np.stack([p.train[0] for p in preps]), np.stack([p.train[1] for p in preps])
+    hx = np.stack([p.held[0] for p in preps]) if has_held else None
+    hu = np.stack([p.held[1] for p in preps]) if has_held else None
+    K = np.stack([p.K for p in preps])
+    weights = [p.weight for p in preps]
+
+    def model_of(flat, rows):
+        gflat = np.zeros_like(flat)
+        model = _StackedModel(acts, K[rows], _stacked_blocks(flat, shapes), _stacked_blocks(gflat, shapes),
+                              [weights[i] for i in rows])
+        return model, gflat
+
+    flat = np.stack([p.flat for p in preps])
+    model, gflat = model_of(flat, np.arange(B))
+    loss_before = model.loss(tx, tu)
+    held_before = model.loss(hx, hu) if has_held else None
+    final = np.empty_like(flat)
+    epochs = np.zeros(B, dtype=int)
+    diverged = np.zeros(B, dtype=bool)
+
+    rows = np.arange(B)  # the networks still training, as indices into preps
+    x, u, vx, vu = tx, tu, (hx if has_held else tx), (hu if has_held else tu)
+    buf = np.zeros_like(flat)
+    step = np.empty_like(flat)
+    best_flat = flat.copy()
+    best_val = (held_before if has_held else loss_before).copy()
+    since = np.zeros(B, dtype=int)
+
+    def mini_batches(x, u):
+        if full:
+            return None, [(x, u)]
+        shuffled = np.empty_like(x), np.empty_like(u)
+        return shuffled, [(shuffled[0][:, st : st + bs], shuffled[1][:, st : st + bs]) for st in range(0, n, bs)]
+
+    shuffled, batches = mini_batches(x, u)
+    orders = [_epoch_orders(p.rng, n, s.epochs) for p in preps] if not full else None
+    for epoch in range(1, s.epochs + 1):
+        if shuffled is not None:
+            order = np.stack([next(orders[i]) for i in rows])
+            at = np.arange(rows.size)[:, None]
+            shuffled[0][...] = x[at, order]
+            shuffled[1][...] = u[at, order]
+        for xa, uk in batches:
+            model.grads(xa, uk)
+            buf *= mom
+            buf += gflat
+            np.multiply(buf, lr, out=step)
+            flat -= step
+        epochs[rows] = epoch
+        if patience is None:
+            continue
+        val = model.loss(vx, vu)
+        bad = ~np.isfinite(val)
+        better = ~bad & (val < best_val)
+        best_val[better] = val[better]
+        since[better] = 0
+        best_flat[better] = flat[better]
+        worse = ~bad & ~better
+        since[worse] += 1
+        stop = bad | (worse & (since >= patience))
+        if not stop.any():
+            continue
+        diverged[rows[bad]] = True
+        final[rows[stop]] = best_flat[stop]
+        keep = ~stop
+        if not keep.any():
+            rows = rows[keep]
+            break
+        rows = rows[keep]
+        x, u, vx, vu = x[keep], u[keep], vx[keep], vu[keep]
+        flat, buf, best_flat, best_val, since = flat[keep], buf[keep], best_flat[keep], best_val[keep], since[keep]
+        step = np.empty_like(flat)
+        model, gflat = model_of(flat, rows)
+        shuffled, batches = mini_batches(x, u)
+    if rows.size:
+        final[rows] = best_flat if patience is not None else flat
+
+    model, _ = model_of(final, np.arange(B))
+    loss_after = model.loss(tx, tu)
+    held_after = model.loss(hx, hu) if has_held else None
+    return [_finish(p, final[i].copy(), float(loss_before[i]), float(held_before[i]) if has_held else None,
+                    float(loss_after[i]), float(held_after[i]) if has_held else None, int(epochs[i]),
+                    bool(diverged[i]), 0.0)
+            for i, p in enumerate(preps)]
 
 
 def _floors(inputs: tuple) -> dict[str, float | None]:
@@ -689,6 +1036,84 @@ class DeterministicTrainer:
         return None
 
     def close(self) -> None:
+        self._pending = None
+
+
+class TrainingPool:
+    """Trainings of many closed loops, held until one of them needs its result, then trained together.
+
+    Each loop gets a :class:`PooledTrainer` (:meth:`trainer`), which
+    behaves as a :class:`DeterministicTrainer`: training starts at ``T_k``,
+    its result is applied ``delay`` steps later. The pool trains every
+    pending job at the first poll that needs one of them (or at a close),
+    by :func:`train_many`: loops stepped side by side (one step of each, in
+    turn) submit their trainings at the same steps and have them trained in
+    lockstep. Each result is that of :func:`train_hidden_layers` of its
+    job, bit for bit, whichever jobs share its call: the trajectories do not
+    depend on how the loops are grouped.
+
+    ``seconds`` is the wall time spent training so far (a loop's step that
+    triggered the pool's trainings excludes it: each event's ``seconds`` is
+    its share).
+    """
+
+    def __init__(self) -> None:
+        self._pending: list[tuple[TrainingJob, TrainingEvent, list]] = []
+        self.seconds = 0.0
+        self.calls = 0
+
+    def trainer(self, delay: int = 10) -> "PooledTrainer":
+        return PooledTrainer(self, delay)
+
+    def _add(self, job: TrainingJob, event: TrainingEvent) -> list:
+        slot: list = [None]
+        self._pending.append((job, event, slot))
+        return slot
+
+    def flush(self) -> None:
+        """Train every pending job now (their events recorded, their results in their trainers' slots)."""
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        start = time.perf_counter()
+        for (_, event, slot), result in zip(pending, train_many([job for job, _, _ in pending])):
+            event.record(result)
+            slot[0] = result
+        self.seconds += time.perf_counter() - start
+        self.calls += 1
+
+
+class PooledTrainer:
+    """A :class:`DeterministicTrainer` whose trainings a :class:`TrainingPool` runs, with those of other loops."""
+
+    mode = "deterministic"
+
+    def __init__(self, pool: TrainingPool, delay: int = 10) -> None:
+        self.pool = pool
+        self.delay = int(delay)
+        self._pending: tuple[int, list, TrainingEvent] | None = None
+
+    @property
+    def busy(self) -> bool:
+        return self._pending is not None
+
+    def submit(self, t: int, job: TrainingJob, event: TrainingEvent) -> None:
+        self._pending = (t + self.delay, self.pool._add(job, event), event)
+
+    def poll(self, t: int) -> tuple[TrainingResult, TrainingEvent] | None:
+        if self._pending is not None and t >= self._pending[0]:
+            _, slot, event = self._pending
+            if slot[0] is None:
+                self.pool.flush()
+            self._pending = None
+            return slot[0], event
+        return None
+
+    def close(self) -> None:
+        """Drop the pending result; a job not trained yet is trained first (its event records its losses, as
+        a :class:`DeterministicTrainer`'s does at submission)."""
+        if self._pending is not None and self._pending[1][0] is None:
+            self.pool.flush()
         self._pending = None
 
 
