@@ -9,7 +9,7 @@ import numpy as np
 
 from .controllers import DeepMPCController
 from .system import LinearPrior
-from .trainer import fill_floors
+from .trainer import TrainingPool, fill_floors
 from .uncertainty import Uncertainty
 
 
@@ -91,80 +91,179 @@ def simulate(
     learned (:meth:`~controller.controllers.DeepMPCController.new_episode`).
     A diverged episode ends the run.
     """
-    d, m = prior.d, prior.m
-    N = controller.mpc.N
-    T = int(steps)
-    x = np.zeros((T + 1, d))
-    u = np.zeros((T, m))
-    u_a = np.zeros((T, m))
-    u_m = np.zeros((T, m))
-    h = np.zeros((T, m))
-    h_det = np.zeros((T, m))
-    K_norms = np.zeros((T, m))
-    seqs = np.zeros((T, N, m))
-    n_phi = controller.learning.network.n_features if controller.learning else 1
-    phi = np.ones((T, n_phi))
-    step_us = np.zeros(T)
-    ref = controller.mpc.reference
-    x_ref = ref.states(0, T)
-    u_ref = ref.inputs(0, T)
-    clock = time.perf_counter
-    learning = controller.learning is not None
-    act, learn, step = controller.act, controller.learn, prior.step
-    limit = 1e9
-    episode_rms, episode_of_event = [], []
-    for episode in range(int(episodes)):
+    return _simulate([_Loop(prior, uncertainty, controller, x0, steps, rng)], int(steps), int(episodes), pace_s)[0]
+
+
+def simulate_many(
+    prior: LinearPrior,
+    uncertainties: list[Uncertainty],
+    controllers: list[DeepMPCController],
+    x0s: list[np.ndarray],
+    steps: int,
+    rngs: list[np.random.Generator],
+    episodes: int = 1,
+    pool: TrainingPool | None = None,
+) -> list[Trajectory]:
+    """:func:`simulate` of several runs side by side: step ``t`` of every run, then step ``t + 1``.
+
+    Each run has its own controller, uncertainty, start and noise
+    generator, and computes exactly what :func:`simulate` computes for it
+    alone: nothing is shared between the runs but the order in which their
+    steps are taken. With controllers whose trainers belong to ``pool``
+    (:class:`~controller.trainer.TrainingPool`), the runs' trainings, which
+    start at the same steps, are trained together (the same results as
+    alone, bit for bit), and so are the loss floors after the loops.
+
+    The time the pool trains is left out of the step that triggered it
+    (``step_us``); each run's ``run_s`` is the wall time of its own steps,
+    the bookkeeping of its loop and its share of the trainings.
+    """
+    loops = [_Loop(prior, unc, ctrl, x0, steps, rng, pool)
+             for unc, ctrl, x0, rng in zip(uncertainties, controllers, x0s, rngs)]
+    return _simulate(loops, int(steps), int(episodes), 0.0)
+
+
+class _Loop:
+    """The state of one run of the closed loop: its arrays, controller, uncertainty and clock."""
+
+    def __init__(self, prior, uncertainty, controller, x0, steps: int, rng, pool: TrainingPool | None = None) -> None:
+        d, m = prior.d, prior.m
+        N = controller.mpc.N
+        T = int(steps)
+        self.prior, self.uncertainty, self.controller, self.x0, self.rng, self.pool = prior, uncertainty, controller, x0, rng, pool
+        self.T, self.N, self.m = T, N, m
+        self.x = np.zeros((T + 1, d))
+        self.u = np.zeros((T, m))
+        self.u_a = np.zeros((T, m))
+        self.u_m = np.zeros((T, m))
+        self.h = np.zeros((T, m))
+        self.h_det = np.zeros((T, m))
+        self.K_norms = np.zeros((T, m))
+        self.seqs = np.zeros((T, N, m))
+        n_phi = controller.learning.network.n_features if controller.learning else 1
+        self.phi = np.ones((T, n_phi))
+        self.step_us = np.zeros(T)
+        ref = controller.mpc.reference
+        self.x_ref = ref.states(0, T)
+        self.u_ref = ref.inputs(0, T)
+        self.learning = controller.learning is not None
+        self.episode_rms: list[float] = []
+        self.episode_of_event: list[int] = []
+        self.diverged_at: int | None = None
+        self.busy_s = 0.0  # wall time of this run's own work (steps, bookkeeping), the pool's trainings left out
+        self.start = 0.0
+
+    def begin(self, episode: int) -> None:
+        t0 = time.perf_counter()
         if episode:
-            controller.new_episode(T)
-        uncertainty.reset(rng, T)
-        x[0] = x0
-        start = clock()
-        diverged_at = None
+            self.controller.new_episode(self.T)
+        self.uncertainty.reset(self.rng, self.T)
+        self.x[0] = self.x0
+        self.diverged_at = None
+        self.start = time.perf_counter()
+        self.busy_s += self.start - t0
+
+    def step(self, t: int, pace_s: float = 0.0) -> bool:
+        """Step ``t``; False once the state left every sensible bound (later entries are NaN)."""
+        clock = time.perf_counter
+        if pace_s > 0:
+            wait = self.start + t * pace_s - clock()
+            if wait > 0:
+                time.sleep(wait)
+        t_in = clock()
+        controller, pool = self.controller, self.pool
+        x = self.x
+        xt = x[t]
+        self.K_norms[t] = controller.K_norms()
+        t0 = clock()
+        ut = controller.act(t, xt)
+        t1 = clock()
+        ht = self.uncertainty(t, xt)
+        x_next = self.prior.step(xt, ut, ht)
+        trained = pool.seconds if pool is not None else 0.0
+        t2 = clock()
+        controller.learn(t, xt, x_next)
+        t3 = clock()
+        trained = (pool.seconds - trained) if pool is not None else 0.0
+        self.step_us[t] = 1e6 * max((t1 - t0) + (t3 - t2) - trained, 0.0)
+        x[t + 1] = x_next
+        diverged = not (np.abs(x_next).max() < DIVERGENCE_LIMIT)  # also catches NaN
+        self.u[t], self.u_a[t], self.u_m[t], self.h[t] = ut, controller.u_a, controller.u_m, ht
+        self.h_det[t] = self.uncertainty.deterministic(t, xt)
+        self.seqs[t] = controller.inputs.reshape(self.N, self.m)
+        if self.learning:
+            self.phi[t] = controller.last_features
+        if diverged:
+            self.diverged_at = t + 1
+            for a in (x[t + 2:], self.u[t + 1:], self.u_a[t + 1:], self.u_m[t + 1:], self.h[t + 1:],
+                      self.h_det[t + 1:], self.seqs[t + 1:], self.phi[t + 1:], self.K_norms[t + 1:]):
+                a[...] = np.nan
+        self.busy_s += clock() - t_in - trained
+        return not diverged
+
+    def end(self, episode: int) -> None:
+        events = self.controller.events
+        self.episode_of_event += [episode] * (len(events) - len(self.episode_of_event))
+        if self.diverged_at is not None:
+            self.episode_rms.append(float("inf"))
+        else:
+            err = self.x[: self.T] - self.x_ref
+            self.episode_rms.append(float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))))
+
+    def close(self) -> None:
+        """Values and predictions of the whole (last) episode at once (not in the loop); the controller closed."""
+        t0 = time.perf_counter()
+        T, N, m = self.T, self.N, self.m
+        with np.errstate(invalid="ignore", over="ignore"):
+            self.V, self.predicted = self.controller.mpc.evaluate(np.arange(T), self.x[:T], self.seqs.reshape(T, N * m))
+        trained = self.pool.seconds if self.pool is not None else 0.0
+        self.controller.close()  # a training still pending is trained now (its event records its losses)
+        trained = (self.pool.seconds - trained) if self.pool is not None else 0.0
+        self.busy_s += time.perf_counter() - t0 - trained
+
+    def trajectory(self, episodes: int, diagnostics_s: float) -> Trajectory:
+        controller = self.controller
+        tr = Trajectory(
+            x=self.x, u=self.u, u_a=self.u_a, u_m=self.u_m, h=self.h, h_det=self.h_det, x_ref=self.x_ref,
+            u_ref=self.u_ref, V=self.V, K_norms=self.K_norms, predicted_next=self.predicted[:, 1],
+            terminal=self.predicted[:, -1], mpc_inputs=self.seqs, phi=self.phi, step_us=self.step_us,
+            events=[e.to_dict() | ({"episode": k} if episodes > 1 else {})
+                    for e, k in zip(controller.events, self.episode_of_event)],
+            qp_fallbacks=controller.mpc.fallbacks, diverged_at=self.diverged_at,
+            episodes=len(self.episode_rms), episode_rms_tracking=self.episode_rms, diagnostics_s=diagnostics_s,
+        )
+        if self.pool is not None:
+            tr.run_s = self.busy_s + sum(e.seconds or 0.0 for e in controller.events)
+        return tr
+
+
+#: A state beyond this (or not finite) ends the run as diverged.
+DIVERGENCE_LIMIT = 1e9
+
+
+def _simulate(loops: list[_Loop], T: int, episodes: int, pace_s: float) -> list[Trajectory]:
+    if pace_s > 0 and len(loops) > 1:
+        raise ValueError("a paced loop runs alone")
+    live = list(loops)
+    for episode in range(episodes):
+        for loop in live:
+            loop.begin(episode)
+        running = list(live)
         for t in range(T):
-            if pace_s > 0:
-                wait = start + t * pace_s - clock()
-                if wait > 0:
-                    time.sleep(wait)
-            xt = x[t]
-            K_norms[t] = controller.K_norms()
-            t0 = clock()
-            ut = act(t, xt)
-            t1 = clock()
-            ht = uncertainty(t, xt)
-            x_next = step(xt, ut, ht)
-            t2 = clock()
-            learn(t, xt, x_next)
-            t3 = clock()
-            step_us[t] = 1e6 * ((t1 - t0) + (t3 - t2))
-            x[t + 1] = x_next
-            if not (np.abs(x_next).max() < limit):  # also catches NaN
-                diverged_at = t + 1
-            u[t], u_a[t], u_m[t], h[t] = ut, controller.u_a, controller.u_m, ht
-            h_det[t] = uncertainty.deterministic(t, xt)
-            seqs[t] = controller.inputs.reshape(N, m)
-            if learning:
-                phi[t] = controller.last_features
-            if diverged_at is not None:
-                for a in (x[t + 2:], u[t + 1:], u_a[t + 1:], u_m[t + 1:], h[t + 1:], h_det[t + 1:], seqs[t + 1:], phi[t + 1:], K_norms[t + 1:]):
-                    a[...] = np.nan
+            running = [loop for loop in running if loop.step(t, pace_s)]
+            if not running:
                 break
-        episode_of_event += [episode] * (len(controller.events) - len(episode_of_event))
-        episode_rms.append(float("inf") if diverged_at is not None
-                           else float(np.sqrt(np.mean(np.sum((x[:T] - x_ref) ** 2, axis=1)))))
-        if diverged_at is not None:
+        for loop in live:
+            loop.end(episode)
+        live = [loop for loop in live if loop.diverged_at is None]
+        if not live:
             break
-    # Values and predictions of the whole (last) episode at once (not in the loop).
-    with np.errstate(invalid="ignore", over="ignore"):
-        V, predicted = controller.mpc.evaluate(np.arange(T), x[:T], seqs.reshape(T, N * m))
-    pred = predicted[:, 1]
-    term = predicted[:, -1]
-    # Diagnostics of the run, not work of the controller: the training events' loss floors (deferred).
-    diagnostics_s = fill_floors(controller.events)
-    controller.close()
-    return Trajectory(
-        x=x, u=u, u_a=u_a, u_m=u_m, h=h, h_det=h_det, x_ref=x_ref, u_ref=u_ref, V=V,
-        K_norms=K_norms, predicted_next=pred, terminal=term, mpc_inputs=seqs, phi=phi, step_us=step_us,
-        events=[e.to_dict() | ({"episode": k} if episodes > 1 else {}) for e, k in zip(controller.events, episode_of_event)],
-        qp_fallbacks=controller.mpc.fallbacks, diverged_at=diverged_at,
-        episodes=len(episode_rms), episode_rms_tracking=episode_rms, diagnostics_s=diagnostics_s,
-    )
+    for loop in loops:
+        loop.close()
+    # Diagnostics of the runs, not work of the controllers: the training events' loss floors (deferred), of all
+    # the runs at once; each run is given the share of its events.
+    counts = [sum(e._floor_inputs is not None for e in loop.controller.events) for loop in loops]
+    seconds = fill_floors([e for loop in loops for e in loop.controller.events])
+    total = sum(counts)
+    return [loop.trajectory(episodes, seconds * k / total if total else seconds / len(loops))
+            for loop, k in zip(loops, counts)]

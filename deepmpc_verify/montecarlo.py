@@ -48,6 +48,21 @@ class Task:
     run: int
 
 
+@dataclass(frozen=True)
+class Batch:
+    """Runs of one controller that one worker simulates side by side (:func:`run_batch`)."""
+
+    controller: str
+    runs: tuple[int, ...]
+
+
+#: Runs of one controller simulated side by side in one task, their trainings in lockstep
+#: (:func:`run_batch`): runs ``0 .. B-1`` of a controller form its first task, ``B .. 2B-1`` the next,
+#: whatever the executor and its number of workers (a resumed job leaves out the saved runs). A run's
+#: results do not depend on the runs it is batched with (tested), only the cost does.
+RUNS_PER_TASK = 25
+
+
 def _shown(text: object) -> str:
     """``text`` on one line: control and line-breaking characters escaped (paths and addresses in notes)."""
     s = str(text)
@@ -96,6 +111,71 @@ def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: 
     # The run's wall time: set-up, steps and training, not the diagnostics measured after it (loss floors).
     tr.run_s = time.perf_counter() - start - (tr.diagnostics_s or 0.0)
     return tr
+
+
+def run_batch(text: str, controllers: tuple[str, ...], batch: Batch, trainer_mode: str | None = None) -> list[Trajectory]:
+    """Simulate the runs of ``batch`` (what a worker executes): ``run_task`` of each, side by side.
+
+    The closed loops of the runs step together (:func:`controller.closed_loop.simulate_many`) and their
+    trainings, which start at the same steps, are trained in lockstep by one
+    :class:`~controller.trainer.TrainingPool`: each trajectory is, bit for bit, the one :func:`run_task`
+    gives (only ``step_us``, ``run_s`` and the events' ``seconds``, which are timings, differ). Paced runs
+    (a background trainer, ``simulation.realtime_factor``) run one after the other.
+    """
+    import torch
+
+    from controller.closed_loop import simulate_many
+    from controller.trainer import DeterministicTrainer, TrainingPool
+
+    torch.set_num_threads(1)
+    plan = _plan_from_text(text, controllers)
+    sim = plan.cfg.simulation
+    if runs_per_task(plan.cfg, trainer_mode) == 1 or len(batch.runs) == 1:
+        return [run_task(text, controllers, Task(batch.controller, r), trainer_mode) for r in batch.runs]
+    pool = TrainingPool()
+    ctrls, uncs, x0s, rngs, setup = [], [], [], [], []
+    for run in batch.runs:
+        start = time.perf_counter()
+        seeds = run_seeds(plan.cfg.seed, run)
+        ctrl = make_controller(plan, batch.controller, run, trainer_mode=trainer_mode)
+        if ctrl.learning is not None and type(ctrl.learning.trainer) is DeterministicTrainer:
+            ctrl.learning.trainer = pool.trainer(ctrl.learning.trainer.delay)
+        ctrls.append(ctrl)
+        uncs.append(make_uncertainty(plan.cfg, plan.dz))
+        x0s.append(plan.initial_state(run))
+        rngs.append(np.random.default_rng(seeds["noise"]))
+        setup.append(time.perf_counter() - start)
+    trajectories = simulate_many(plan.prior.model, uncs, ctrls, x0s, sim.steps, rngs, episodes=sim.episodes, pool=pool)
+    for tr, s in zip(trajectories, setup):
+        # The run's wall time: its set-up, its steps and its share of the trainings (simulate_many's run_s).
+        tr.run_s = (tr.run_s or 0.0) + s
+    return trajectories
+
+
+def runs_per_task(cfg, trainer_mode: str | None = None) -> int:
+    """:data:`RUNS_PER_TASK`, or 1 for paced runs (a background trainer, ``simulation.realtime_factor``): a paced
+    loop runs alone, in wall-clock time, so its runs are tasks of their own."""
+    mode = trainer_mode or cfg.network.trainer
+    paced = cfg.simulation.realtime_factor is not None or mode == "background"
+    return 1 if paced else RUNS_PER_TASK
+
+
+def batches_of(tasks: list[Task], size: int = RUNS_PER_TASK) -> list[Batch]:
+    """The tasks grouped by controller and by ``run // size`` (a fixed assignment of runs to batches).
+
+    The batches of the controllers that retrain come first (they cost the most: the last task to finish
+    is then a cheap one).
+    """
+    groups: dict[tuple[str, int], list[int]] = {}
+    for t in tasks:
+        groups.setdefault((t.controller, t.run // max(1, int(size))), []).append(t.run)
+    order = {c: k for k, c in enumerate(dict.fromkeys(t.controller for t in tasks))}
+    keys = sorted(groups, key=lambda cb: (cb[0] in _CHEAP, cb[1], order[cb[0]]))
+    return [Batch(c, tuple(sorted(groups[(c, b)]))) for c, b in keys]
+
+
+#: Controllers without retraining: their runs are steps only.
+_CHEAP = ("tube", "deep_frozen")
 
 
 class Executor(Protocol):
@@ -466,9 +546,9 @@ def dask_stall_limit(cfg) -> float:
     """The most a Dask job waits without a finished run while workers are connected.
 
     ``DEEPMPC_DASK_STALL_S`` when set; else ten times an upper estimate of
-    one run of this config (its pacing, :data:`STEP_S_BOUND` per step and
-    :data:`SGD_S_BOUND` per SGD step of its trainings), and at least
-    :data:`DASK_STALL_MIN_S`.
+    one task of this config (:func:`runs_per_task` runs, each its pacing,
+    :data:`STEP_S_BOUND` per step and :data:`SGD_S_BOUND` per SGD step of
+    its trainings), and at least :data:`DASK_STALL_MIN_S`.
     """
     env = env_seconds("DEEPMPC_DASK_STALL_S", None)
     if env is not None:
@@ -478,7 +558,7 @@ def dask_stall_limit(cfg) -> float:
     w, sim = work_estimate(cfg), cfg.simulation
     steps = sim.steps * sim.episodes
     per_run = steps * ((w["pace_s"] or 0.0) + STEP_S_BOUND) + w["trainings_per_run"] * w["sgd_steps_per_training"] * SGD_S_BOUND
-    return max(DASK_STALL_MIN_S, 10.0 * per_run)
+    return max(DASK_STALL_MIN_S, 10.0 * runs_per_task(cfg) * per_run)
 
 
 class ClusterLost(DesignFailure):
@@ -758,12 +838,14 @@ def make_executor(workers: int | None) -> Executor:
 
 
 class _Runner:
-    """Picklable task runner bound to one config."""
+    """Picklable task runner bound to one config: a :class:`Batch` of runs, or one :class:`Task`."""
 
     def __init__(self, text: str, controllers: tuple[str, ...], trainer_mode: str | None) -> None:
         self.text, self.controllers, self.trainer_mode = text, controllers, trainer_mode
 
-    def __call__(self, task: Task) -> Trajectory:
+    def __call__(self, task: Batch | Task) -> list[Trajectory] | Trajectory:
+        if isinstance(task, Batch):
+            return run_batch(self.text, self.controllers, task, self.trainer_mode)
         return run_task(self.text, self.controllers, task, self.trainer_mode)
 
 
@@ -1337,15 +1419,20 @@ def run_monte_carlo(
             if on_done:
                 on_done(t, tr)
     runner = _Runner(text, tuple(controllers), trainer_mode)
+    plan = _PLANS.get((text, tuple(controllers)))
+    batches = batches_of(todo, runs_per_task(plan.cfg if plan is not None else load_config_text(text), trainer_mode))
 
     def cb(k, res):
-        t = todo[k]
-        if cache is not None:
-            cache.put(t, res)
-        if on_done:
-            on_done(t, res)
+        batch = batches[k]
+        for run, tr in zip(batch.runs, res):
+            t = Task(batch.controller, run)
+            if cache is not None:
+                cache.put(t, tr)
+            if on_done:
+                on_done(t, tr)
 
-    results = executor.run(runner, todo, cb) if todo else []
-    for t, res in zip(todo, results):
-        out[t.controller][t.run] = res
+    results = executor.run(runner, batches, cb) if batches else []
+    for batch, res in zip(batches, results):
+        for run, tr in zip(batch.runs, res):
+            out[batch.controller][run] = tr
     return out
