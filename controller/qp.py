@@ -156,6 +156,23 @@ class FallbackBoxQP:
             self.fallbacks += 1
             return self.secondary.solve(f, lb, ub)
 
+    def minimiser(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+        """``solve(f, lb, ub).z`` by the same calls (the same warm start, the same fallback), without the result
+        object: the many solves of the judge (:meth:`~controller.tracking_mpc.TrackingMPC.values_at`)."""
+        primary = self.primary
+        model = getattr(primary, "_model", None)
+        if model is None:
+            return self.solve(f, lb, ub).z
+        model.update(f=f, bupper=ub, blower=lb)
+        z, _, flag, _ = model.solve()
+        if flag >= 1:
+            return z
+        primary._model = None  # as DaqpBoxQP.solve: the next call starts cold
+        if self.secondary is None:
+            raise QPSolverError(f"daqp exitflag {flag}")
+        self.fallbacks += 1
+        return self.secondary.solve(f, lb, ub).z
+
     def solve_z(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
         """The minimiser only: the control loop's path (no result object)."""
         model = self._fast

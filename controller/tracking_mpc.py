@@ -226,6 +226,56 @@ class TrackingMPC:
             solver=res.solver,
         )
 
+    def values_at(self, ts: np.ndarray, xs: np.ndarray, uas: np.ndarray) -> np.ndarray:
+        """``V_m`` at many steps, in order: ``[solve(t, x, u_a).value for t, x, u_a in zip(ts, xs, uas)]``.
+
+        The same QPs are solved in the same order on this MPC's workspace (so the warm starts are the same),
+        and every float operation of :meth:`solve` is done in the same way, stacked: each product is the
+        same BLAS call per row (``numpy.matmul`` over a stack calls the kernel of the 1-D product on each
+        row), each sum and difference the same elementwise operation. The values are bitwise those of
+        :meth:`solve` (tested), without its per-step Python work (the predictions, the gradient, the
+        result object).
+
+        Parameters
+        ----------
+        ts : (n,) times; xs : (n, d) states; uas : (n, m) adaptive inputs.
+
+        Returns
+        -------
+        values : (n,) ``V_m(x_k)`` at time ``t_k`` with ``u^a_k``.
+        """
+        ts = np.asarray(ts, dtype=np.int64).reshape(-1)
+        n, m, d = ts.size, self.m, self.d
+        xs = np.ascontiguousarray(np.asarray(xs, float).reshape(n, d))
+        uas = np.asarray(uas, float).reshape(n, m)
+        if n == 0:
+            return np.zeros(0)
+        rows = np.minimum(ts, self._fref.shape[0] - 1)
+        col = xs[:, :, None]
+        F = np.matmul(self._Fx, col)[:, :, 0] + self._fref[rows]
+        LB = np.repeat(self._lb[None, :], n, axis=0)
+        UB = np.repeat(self._ub[None, :], n, axis=0)
+        LB[:, :m] = -self.u_max - uas
+        UB[:, :m] = self.u_max - uas
+        Z = np.empty((n, self.N * m))
+        minimiser = self.qp.minimiser
+        for k in range(n):
+            Z[k] = minimiser(F[k], LB[k], UB[k])
+        # The reference rows of _ref(t): x^r_t (zero after the reference ends), the preview from _Xr, _Ur.
+        Xr, Ur = self._Xr[rows], self._Ur[rows]
+        ref_x = self.reference.x
+        X0r = np.zeros((n, d))
+        inside = ts < ref_x.shape[0]
+        X0r[inside] = ref_x[ts[inside]]
+        E = np.matmul(self.Phi, col)[:, :, 0] + np.matmul(self.Gamma, Z[:, :, None])[:, :, 0] - Xr
+        dU = Z - Ur
+        dX0 = xs - X0r
+
+        def quad(v, M):  # (v @ M) @ v per row: a gemv, then a dot
+            return np.matmul(np.matmul(v[:, None, :], M), v[:, :, None])[:, 0, 0]
+
+        return quad(dX0, self.Q) + quad(E, self._Qbar) + quad(dU, self._Rbar)
+
     def solve_applied(self, t: int, x: np.ndarray, u_a: np.ndarray) -> np.ndarray:
         """``e:MPC`` for the loop: returns ``v = (u^m_t + u^a_t, u_{t+1|t}, ...)``, stacked ``(N m,)``.
 

@@ -79,40 +79,78 @@ class Claim:
 
     def add(self, controller: str, run: int, steps, slack, tol, certified_at=True) -> None:
         """Record the slacks of one run: ``certified_at`` (bool or per-step mask) says where the step premises hold."""
-        slack = np.asarray(slack, float).reshape(-1)
+        slack = np.asarray(slack, float).reshape(1, -1)
+        self.add_runs(controller, np.asarray(steps).reshape(-1), slack, np.asarray(tol, float).reshape(1, -1)
+                      if np.ndim(tol) else tol, np.asarray(certified_at, bool).reshape(1, -1)
+                      if np.ndim(certified_at) else certified_at, runs=[run])
+
+    def add_runs(self, controller: str, steps, slack, tol, certified_at=True, applies=None, runs=None) -> None:
+        """Record the slacks of several runs at once, exactly as :meth:`add` of each run in turn would.
+
+        Parameters
+        ----------
+        steps : (S,) the step of each column (what :attr:`worst` names).
+        slack : (R, S) one row per run.
+        tol, certified_at : broadcast to ``slack``'s shape (per run, per step or both).
+        applies : (R, S) bool, optional: where the claim applies at all (the other entries are not steps
+            of the run's check, as if :meth:`add` had been given only the columns where it holds).
+        runs : (R,) the run of each row (default ``0 .. R-1``), in increasing order as :meth:`add` would see
+            them (the first of equal worst cases is kept).
+        """
+        slack = np.asarray(slack, float)
+        if slack.ndim != 2:
+            raise ValueError(f"slack must be (runs, steps), got shape {slack.shape}")
+        R = slack.shape[0]
+        runs = np.arange(R) if runs is None else np.asarray(runs).reshape(-1)
         steps = np.asarray(steps).reshape(-1)
-        tol = np.broadcast_to(np.asarray(tol, float), slack.shape)
-        cert = np.broadcast_to(np.asarray(certified_at, bool), slack.shape) & self.certified
-        keep = np.isfinite(slack)  # steps after a divergence are not checked
-        if not keep.all():
-            slack, steps, tol, cert = slack[keep], steps[keep], tol[keep], cert[keep]
-        self.seen_runs.setdefault(controller, set()).add(int(run))
+        self.seen_runs.setdefault(controller, set()).update(int(r) for r in runs)
         if slack.size == 0:
             return
-        bad = slack < -tol
-        self._note_run(controller, int(run), bool(bad.any()), not bool(cert.all()))
-        self.checked += int(slack.size)
-        self.certified_steps += int(np.sum(cert))
-        self.violated += int(np.sum(bad))
-        self.certified_violated += int(np.sum(bad & cert))
-        k = int(np.argmin(slack))
+        keep = np.isfinite(slack)  # steps after a divergence are not checked
+        if applies is not None:
+            keep &= np.asarray(applies, bool)
+        counts = keep.sum(axis=1)
+        has = counts > 0
+        if not has.any():
+            return
+        tol = np.broadcast_to(np.asarray(tol, float), slack.shape)
+        cert = np.broadcast_to(np.asarray(certified_at, bool), slack.shape) & self.certified
+        with np.errstate(invalid="ignore"):
+            bad = (slack < -tol) & keep
+        cert_kept = cert & keep
+        bad_cert = bad & cert_kept
+        violating = bad.any(axis=1)
+        uncertified = (keep & ~cert).any(axis=1)
+        for r in runs[has & violating]:
+            self.violating_runs.setdefault(controller, set()).add(int(r))
+        for r in runs[has & uncertified]:
+            self.uncertified_runs.setdefault(controller, set()).add(int(r))
+        n_checked, n_cert = int(counts.sum()), int(cert_kept.sum())
+        n_bad, n_bad_cert = int(bad.sum()), int(bad_cert.sum())
+        self.checked += n_checked
+        self.certified_steps += n_cert
+        self.violated += n_bad
+        self.certified_violated += n_bad_cert
+        # The worst case: the first run (in order) with the smallest slack, and its first step with it.
+        masked = np.where(keep, slack, np.inf)
+        k_run = masked.argmin(axis=1)
+        lows = masked[np.arange(R), k_run]
+        rows = np.flatnonzero(has)
+        j = int(rows[np.argmin(lows[rows])])
+        k = int(k_run[j])
+        low = float(slack[j, k])
         pc = self.per_controller.setdefault(
             controller, {"checked": 0, "certified_steps": 0, "violated": 0, "certified_violated": 0, "min_slack": None})
-        pc["checked"] += int(slack.size)
-        pc["certified_steps"] += int(np.sum(cert))
-        pc["violated"] += int(np.sum(bad))
-        pc["certified_violated"] += int(np.sum(bad & cert))
-        if pc["min_slack"] is None or slack[k] < pc["min_slack"]:
-            pc["min_slack"] = float(slack[k])
-        if self.min_slack is None or slack[k] < self.min_slack:
-            self.min_slack = float(slack[k])
-            self.worst = {"controller": controller, "run": int(run), "t": int(steps[k]), "certified_step": bool(cert[k])}
-
-    def _note_run(self, controller: str, run: int, violated: bool, uncertified: bool) -> None:
-        if violated:
-            self.violating_runs.setdefault(controller, set()).add(run)
-        if uncertified:
-            self.uncertified_runs.setdefault(controller, set()).add(run)
+        pc["checked"] += n_checked
+        pc["certified_steps"] += n_cert
+        pc["violated"] += n_bad
+        pc["certified_violated"] += n_bad_cert
+        if pc["min_slack"] is None or low < pc["min_slack"]:
+            pc["min_slack"] = low
+        if self.min_slack is None or low < self.min_slack:
+            self.min_slack = low
+            self.worst = {"controller": controller, "run": int(runs[j]), "t": int(steps[k]),
+                          "certified_step": bool(cert[j, k])}
 
     def note_runs(self, controller: str, runs: int) -> None:
         """How many runs of ``controller`` were simulated (runs where the claim never applies count too)."""
@@ -266,65 +304,117 @@ def check_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]
                                  [p1, _usable(cert, "c_bar")], [reg, in_X]),
     }
     for name, arr in arrays.items():
-        ing = plan.ingredients[name]
-        alpha = float(ing.terminal.alpha)
-        Q_f = ing.terminal.Q_f
-        is_cert = name == certified_name
-        for claim in claims.values():
-            claim.note_runs(name, arr["x"].shape[0])
-        for run in range(arr["x"].shape[0]):
-            ref = plan.reference(name, run)
-            N, Ng = dz.N, ref.horizon
-            gov = plan.sets(name, run)
-            lo_r, hi_r = gov.lo, gov.hi
-            x, u, ua, um, h = arr["x"][run], arr["u"][run], arr["u_a"][run], arr["u_m"][run], arr["h"][run]
-            V, seq, term = arr["V"][run], arr["mpc_inputs"][run], arr["terminal"][run]
-            T = u.shape[0]
-            ts = np.arange(T)
-            tsx = np.arange(T + 1)
-            slack_x = np.minimum(x - dz.x_min, dz.x_max - x).min(axis=1)
-            inside_X = slack_x >= 0  # an observed step premise: exact comparison, no tolerance
-            # x_in_X: every step of a run whose transient is proven (then the direct route), or from an entry
-            # into S (the direct route) or into X_c(0) (Proposition 1: invariance) at some s >= N_g.
-            entered = np.zeros(T + 1, bool)
-            if is_cert and p1_route:
-                hit = np.nonzero((np.arange(T) >= Ng) & (V <= c_lvl))[0]
-                if hit.size:
-                    entered[hit[0]:] = True
-            if is_cert and entries is not None and entries["first_entry"][run] is not None:
-                entered[entries["first_entry"][run]:] = True
-            if is_cert and direct_route and transients is not None and transients.proven(run):
-                entered[:] = True
-            claims["x_in_X"].add(name, run, tsx, slack_x, _tol(dz.x_max.max()), entered)
-            claims["u_in_U"].add(name, run, ts, (dz.u_max - np.abs(u)).min(axis=1), _tol(dz.u_max.max()))
-            claims["first_input"].add(name, run, ts, (dz.u_max - np.abs(um + ua)).min(axis=1), _tol(dz.u_max.max()))
-            if N > 1:
-                claims["later_inputs"].add(name, run, ts, (ing.u_prime - np.abs(seq[:, 1:, :])).min(axis=(1, 2)), _tol(ing.u_prime.max()))
-            if name != "tube":
-                claims["ua_bound"].add(name, run, ts, (ing.bounds.ua_max_i - np.abs(ua)).min(axis=1), _tol(1.0))
-                claims["K_column_norms"].add(name, run, ts, (dz.W_bar - arr["K_norms"][run]).min(axis=1), _tol(dz.W_bar.max()))
-            wnorm = disturbance_norms(dz, x, ua, h)
-            claims["disturbance_bound"].add(name, run, ts, ing.bounds.w_prime_max_refined - wnorm, _tol(1.0), inside_X[:T])
-            k = np.arange(1, min(Ng, T))
-            if k.size:
-                xr = ref.x[k]
-                claims["reference_in_X_r"].add(name, run, k, np.minimum(xr - lo_r, hi_r - xr).min(axis=1), 1e-6)
-            kr = np.arange(0, min(Ng, T))
-            if kr.size:
-                claims["reference_in_U_r"].add(name, run, kr, (gov.u_r - np.abs(ref.u[kr])).min(axis=1), 1e-6)
-            # Lemma 2 (i): at every step with V_m <= c (terminal cost about the reference).
-            if c_lvl is not None:
-                xr_N = ref.states(0, T + N + 1)[N:N + T]
-                e_N = term - xr_N
-                cf = np.einsum("ti,ij,tj->t", e_N, Q_f, e_N)
-                inside = V <= c_lvl
-                claims["lemma_value_i"].add(name, run, ts[inside], (alpha - cf)[inside], _tol(alpha), c_lvl <= alpha)
-            if is_cert:
-                _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X)
+        _controller_claims(plan, name, arr, claims, name == certified_name, c_lvl, p1_route, direct_route,
+                           entries, transients, (gamma, c3, c1, c2, cbar))
     _direct_claims(plan, cert, arrays, claims, entries)
     if transients is not None and direct_route:
         _transient_claims(plan, cert, arrays, claims, transients)
     return claims
+
+
+#: Runs per chunk of the largest temporaries of :func:`_controller_claims`.
+_CHUNK = 64
+
+
+def _controller_claims(plan: Plan, name: str, arr: dict[str, np.ndarray], claims: dict[str, Claim], is_cert: bool,
+                       c_lvl, p1_route: bool, direct_route: bool, entries: dict | None, transients,
+                       constants: tuple) -> None:
+    """The per-step claims of every run of one controller, all runs at once (one row per run).
+
+    Elementwise operations and minima are taken over the stacked runs (the same floats as run by run); the
+    sums (the disturbance norms, the terminal cost) are computed run by run, as they always were, so that
+    every slack is bitwise the one of a run-by-run check.
+    """
+    dz = plan.dz
+    ing = plan.ingredients[name]
+    alpha = float(ing.terminal.alpha)
+    Q_f = ing.terminal.Q_f
+    R = arr["x"].shape[0]
+    for claim in claims.values():
+        claim.note_runs(name, R)
+    if R == 0:
+        return
+    x, u, ua, um, h = arr["x"], arr["u"], arr["u_a"], arr["u_m"], arr["h"]
+    V, seq, term = arr["V"], arr["mpc_inputs"], arr["terminal"]
+    N, T = dz.N, u.shape[1]
+    runs = np.arange(R)
+    ts, tsx = np.arange(T), np.arange(T + 1)
+    refs = [plan.reference(name, run) for run in runs]
+    sets = [plan.sets(name, run) for run in runs]
+    Ng = np.array([ref.horizon for ref in refs], dtype=np.int64)
+    slack_x = np.minimum(x - dz.x_min, dz.x_max - x).min(axis=2)
+    inside_X = slack_x >= 0  # an observed step premise: exact comparison, no tolerance
+    # x_in_X: every step of a run whose transient is proven (then the direct route), or from an entry
+    # into S (the direct route) or into X_c(0) (Proposition 1: invariance) at some s >= N_g.
+    start = np.full(R, T + 1, dtype=np.int64)
+    if is_cert and p1_route:
+        hit = (ts[None, :] >= Ng[:, None]) & (V <= c_lvl)
+        first = hit.argmax(axis=1)
+        start = np.where(hit.any(axis=1), np.minimum(start, first), start)
+    if is_cert and entries is not None:
+        for run, te in enumerate(entries["first_entry"][:R]):
+            if te is not None:
+                start[run] = min(start[run], te)
+    if is_cert and direct_route and transients is not None:
+        for run in runs:
+            if transients.proven(int(run)):
+                start[run] = 0
+    entered = tsx[None, :] >= start[:, None]
+    claims["x_in_X"].add_runs(name, tsx, slack_x, _tol(dz.x_max.max()), entered)
+    claims["u_in_U"].add_runs(name, ts, (dz.u_max - np.abs(u)).min(axis=2), _tol(dz.u_max.max()))
+    claims["first_input"].add_runs(name, ts, (dz.u_max - np.abs(um + ua)).min(axis=2), _tol(dz.u_max.max()))
+    if N > 1:
+        later = np.empty((R, T))
+        for a in range(0, R, _CHUNK):  # (runs, T, N - 1, m) temporaries a chunk of runs at a time
+            later[a:a + _CHUNK] = (ing.u_prime - np.abs(seq[a:a + _CHUNK, :, 1:, :])).min(axis=(2, 3))
+        claims["later_inputs"].add_runs(name, ts, later, _tol(ing.u_prime.max()))
+    if name != "tube":
+        claims["ua_bound"].add_runs(name, ts, (ing.bounds.ua_max_i - np.abs(ua)).min(axis=2), _tol(1.0))
+        claims["K_column_norms"].add_runs(name, ts, (dz.W_bar - arr["K_norms"]).min(axis=2), _tol(dz.W_bar.max()))
+    wnorm = np.stack([disturbance_norms(dz, x[run], ua[run], h[run]) for run in runs])
+    claims["disturbance_bound"].add_runs(name, ts, ing.bounds.w_prime_max_refined - wnorm, _tol(1.0),
+                                         inside_X[:, :T])
+    # The reference claims depend on the run only through its reference and sets: one row per pair.
+    rows_x, rows_u, rows_cf = {}, {}, {}
+    ref_x = np.zeros((R, T))
+    ref_u = np.zeros((R, T))
+    for run, (ref, gov) in enumerate(zip(refs, sets)):
+        key = (id(ref), id(gov))
+        if key not in rows_x:
+            ng = ref.horizon
+            rx, ru = np.zeros(T), np.zeros(T)
+            k = np.arange(1, min(ng, T))
+            if k.size:
+                xr = ref.x[k]
+                rx[k] = np.minimum(xr - gov.lo, gov.hi - xr).min(axis=1)
+            kr = np.arange(0, min(ng, T))
+            if kr.size:
+                ru[kr] = (gov.u_r - np.abs(ref.u[kr])).min(axis=1)
+            rows_x[key], rows_u[key] = rx, ru
+        ref_x[run], ref_u[run] = rows_x[key], rows_u[key]
+    called_x, called_u = np.minimum(Ng, T) > 1, np.minimum(Ng, T) > 0
+    if called_x.any():
+        applies = (ts[None, :] >= 1) & (ts[None, :] < np.minimum(Ng, T)[:, None])
+        claims["reference_in_X_r"].add_runs(name, ts, ref_x[called_x], 1e-6, applies=applies[called_x],
+                                            runs=runs[called_x])
+    if called_u.any():
+        applies = ts[None, :] < np.minimum(Ng, T)[:, None]
+        claims["reference_in_U_r"].add_runs(name, ts, ref_u[called_u], 1e-6, applies=applies[called_u],
+                                            runs=runs[called_u])
+    # Lemma 2 (i): at every step with V_m <= c (terminal cost about the reference).
+    if c_lvl is not None:
+        cf = np.empty((R, T))
+        for run, ref in enumerate(refs):
+            if id(ref) not in rows_cf:
+                rows_cf[id(ref)] = ref.states(0, T + N + 1)[N:N + T]
+            e_N = term[run] - rows_cf[id(ref)]
+            cf[run] = np.einsum("ti,ij,tj->t", e_N, Q_f, e_N)
+        claims["lemma_value_i"].add_runs(name, ts, alpha - cf, _tol(alpha), c_lvl <= alpha, applies=V <= c_lvl)
+    if is_cert:
+        gamma, c3, c1, c2, cbar = constants
+        for run in runs:
+            _lemma_claims(plan, name, claims, int(run), arr, c_lvl, gamma, c3, c1, c2, cbar, int(Ng[run]),
+                          inside_X[run])
 
 
 #: Relative tolerance of the direct route's linear-law claim (the QP solver's accuracy on an unconstrained solve).
@@ -393,19 +483,40 @@ def _transient_claims(plan: Plan, cert: dict, arrays: dict, claims: dict[str, Cl
     x_all, um_all = arrays[name]["x"], arrays[name]["u_m"]
     for claim in made.values():
         claim.note_runs(name, x_all.shape[0])
+    # One row per proven run (in run order), computed run by run; recorded at once.
+    R, S = x_all.shape[0], x_all.shape[1]
+    tube, tube_tol, tube_runs, tube_len = [], [], [], []
+    law, law_runs, law_len = [], [], []
     for r in transients.runs:
-        if not r.proven or r.run >= x_all.shape[0]:
+        if not r.proven or r.run >= R:
             continue
         p, x, um = r.proof, x_all[r.run], um_all[r.run]
         T = min(p.entry_step, x.shape[0] - 1)
         ts = np.arange(T + 1)
         dev = np.abs(x[ts] - p.nominal[ts])
-        made["transient_tube"].add(name, r.run, ts, (p.supports_X[ts] - dev).min(axis=1), _tol(np.abs(p.nominal).max()))
+        row = np.zeros(S)
+        row[ts] = (p.supports_X[ts] - dev).min(axis=1)
+        tube.append(row)
+        tube_tol.append(_tol(np.abs(p.nominal).max()))
+        tube_runs.append(r.run)
+        tube_len.append(T + 1)
         tu = np.arange(min(p.entry_step, um.shape[0]))
         if tu.size:
             gap = np.abs(um[tu] - (x[tu] @ K0.T + p.offsets[tu])).max(axis=1)
             allowed = p.eps_steps[tu] + LAW_TOL * np.maximum(1.0, np.abs(um[tu]).max(axis=1))
-            made["transient_law"].add(name, r.run, tu, allowed - gap, 0.0)
+            row = np.zeros(um.shape[0])
+            row[tu] = allowed - gap
+            law.append(row)
+            law_runs.append(r.run)
+            law_len.append(tu.size)
+    if tube:
+        applies = np.arange(S)[None, :] < np.array(tube_len)[:, None]
+        made["transient_tube"].add_runs(name, np.arange(S), np.array(tube), np.array(tube_tol)[:, None],
+                                        applies=applies, runs=tube_runs)
+    if law:
+        cols = um_all.shape[1]
+        applies = np.arange(cols)[None, :] < np.array(law_len)[:, None]
+        made["transient_law"].add_runs(name, np.arange(cols), np.array(law), 0.0, applies=applies, runs=law_runs)
 
 
 def _direct_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarray]], claims: dict[str, Claim],
@@ -440,19 +551,35 @@ def _direct_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarra
     x_all, um_all = arrays[name]["x"], arrays[name]["u_m"]
     for claim in made.values():
         claim.note_runs(name, x_all.shape[0])
-    for run, te in enumerate(entries["first_entry"]):
-        if te is None:
-            continue
+    entered = [(run, te) for run, te in enumerate(entries["first_entry"]) if te is not None]
+    if not entered:
+        return
+    S, T = x_all.shape[1], um_all.shape[1]
+    # The free responses A_0^k x_{t_e}, k = 0 .. S - 1 - t_e, of every entered run at once: each step is the
+    # product A_0 v of every run's last state (numpy.matmul over the stack: the same gemv per run as A_0 @ v).
+    starts = np.array([x_all[run, te] for run, te in entered])
+    lengths = np.array([S - te for _, te in entered])
+    free_all = np.empty((int(lengths.max()), len(entered), starts.shape[1]))
+    free_all[0] = starts
+    for k in range(1, free_all.shape[0]):
+        free_all[k] = np.matmul(A0, free_all[k - 1][:, :, None])[:, :, 0]
+    in_S, bound, linear = np.zeros((len(entered), S)), np.zeros((len(entered), S)), np.zeros((len(entered), T))
+    for i, (run, te) in enumerate(entered):
         x, um = x_all[run], um_all[run]
         ts = np.arange(te, x.shape[0])
-        made["direct_in_S"].add(name, run, ts, (g - x[ts] @ F.T).min(axis=1), _tol(g.max()))
-        free = [x[te]]  # the free response A_0^k x_{t_e}, k = 0 .. T - t_e
-        for _ in range(ts.size - 1):
-            free.append(A0 @ free[-1])
-        made["direct_ultimate_bound"].add(name, run, ts, (gZ - (x[ts] - free) @ FZ.T).min(axis=1), _tol(gZ.max()))
+        in_S[i, ts] = (g - x[ts] @ F.T).min(axis=1)
+        free = free_all[:ts.size, i]
+        bound[i, ts] = (gZ - (x[ts] - free) @ FZ.T).min(axis=1)
         tu = ts[ts < um.shape[0]]
         gap = np.abs(um[tu] - x[tu] @ K0.T).max(axis=1)
-        made["direct_linear_law"].add(name, run, tu, LAW_TOL * np.maximum(1.0, np.abs(um[tu]).max(axis=1)) - gap, 0.0)
+        linear[i, tu] = LAW_TOL * np.maximum(1.0, np.abs(um[tu]).max(axis=1)) - gap
+    runs = [run for run, _ in entered]
+    te = np.array([te for _, te in entered])[:, None]
+    after = np.arange(S)[None, :] >= te
+    made["direct_in_S"].add_runs(name, np.arange(S), in_S, _tol(g.max()), applies=after, runs=runs)
+    made["direct_ultimate_bound"].add_runs(name, np.arange(S), bound, _tol(gZ.max()), applies=after, runs=runs)
+    made["direct_linear_law"].add_runs(name, np.arange(T), linear, 0.0, applies=np.arange(T)[None, :] >= te,
+                                       runs=runs)
 
 
 def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X) -> None:
@@ -469,8 +596,7 @@ def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, 
         return
     # Stage cost of the optimal first move (reference 0 for t >= N_g).
     cs = np.einsum("ti,ij,tj->t", x[t], dz.Q, x[t]) + np.einsum("ti,ij,tj->t", um[t], dz.R, um[t])
-    mpc = make_mpc(plan, name, run)
-    V_hat = np.array([mpc.solve(int(k) + 1, pred[k], ua[k + 1]).value for k in t])
+    V_hat = predicted_values(make_mpc(plan, name, run), t + 1, pred[t], ua[t + 1])
     claims["lemma_stability_i"].add(name, run, t, -cs - (V_hat - V[t]), _tol(V[t]))
     g_ut = disturbance_norms(dz, x, ua, h)[t]
     if gamma is not None and c3 is not None:
@@ -482,6 +608,19 @@ def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, 
         t2 = np.arange(Ng, T - 1)
         t2 = t2[V[t2] <= cbar]
         claims["proposition1_ii"].add(name, run, t2, cbar - V[t2 + 1], _tol(cbar), inside_X[t2])
+
+
+def predicted_values(mpc, ts: np.ndarray, xs: np.ndarray, uas: np.ndarray) -> np.ndarray:
+    """``V_m`` of ``mpc`` solved at each ``(t, x, u^a)`` in turn: ``mpc.solve(t, x, u^a).value``.
+
+    A linear prior's :class:`~controller.tracking_mpc.TrackingMPC` does the same solves, in the same order,
+    in one call (``values_at``: bitwise the same values); another MPC (the nonlinear prior's) is solved step
+    by step.
+    """
+    values_at = getattr(mpc, "values_at", None)
+    if values_at is not None:
+        return values_at(ts, xs, uas)
+    return np.array([mpc.solve(int(k), x, a).value for k, x, a in zip(ts, xs, uas)])
 
 
 def defects(claims: dict[str, Claim]) -> list[str]:

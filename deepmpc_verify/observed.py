@@ -109,13 +109,12 @@ def _fit_beta(h: np.ndarray, phi: np.ndarray, r2: np.ndarray) -> dict:
         # calls a feasible LP infeasible) while |x_t| stays above it.
         from scipy.optimize import linprog
 
-        A_ub = np.vstack([np.hstack([U / s, -s]), np.hstack([-U / s, -s])])
-        b_ub = np.concatenate([h[:, 0] / s[:, 0], -h[:, 0] / s[:, 0]])
+        Us, hs = U / s, h[:, 0] / s[:, 0]
         c = np.zeros(p + 1)
         c[-1] = 1.0
         failures = []
         for method in ("highs", "highs-ipm"):
-            res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * p + [(0, None)], method=method)
+            res = _beta_lp(linprog, Us, s, hs, c, [(None, None)] * p + [(0, None)], method)
             if res.status == 0 and res.x is not None and np.all(np.isfinite(res.x)):
                 return result(res.x[:p, None], float(res.x[-1]), "LP", f"HiGHS {method}")
             failures.append(f"HiGHS {method} reported {_linprog_status(res.status)} ({res.message})")
@@ -138,6 +137,62 @@ def _fit_beta(h: np.ndarray, phi: np.ndarray, r2: np.ndarray) -> dict:
             return result(np.asarray(w.value), float(beta.value), "SOCP", solver)
         failures.append(f"{solver} ended with status {prob.status}")
     return {"value": None, "problem": "SOCP", "failure": "; ".join(failures)}
+
+
+#: Up to this many points the beta LP is solved whole; above, by constraint generation (:func:`_beta_lp`).
+LP_WHOLE_POINTS = 20_000
+#: The points a generated LP starts with, and at most the points each round adds.
+LP_ROUND_POINTS = 2_000
+#: A point outside the generated LP counts as met when its ratio ``|h_t - W*^T phi_t| / |x_t|^2`` is at most
+#: ``beta (1 + LP_RELATIVE_TOL)`` (relative: an absolute tolerance on the rows, which are divided by ``|x_t|``,
+#: would allow a large ratio at a tiny ``|x_t|``).
+LP_RELATIVE_TOL = 1e-9
+
+
+def _beta_lp(linprog, Us: np.ndarray, s: np.ndarray, hs: np.ndarray, c: np.ndarray, bounds: list, method: str):
+    """The LP of :func:`_fit_beta` (rows ``+-(Us_t w - hs_t) <= beta s_t``), solved by ``linprog``.
+
+    With more than :data:`LP_WHOLE_POINTS` points (a thousand runs have some 300,000), by constraint
+    generation: the LP has ``p + 1`` variables, so its optimum is fixed by a few points. It starts from the
+    points that bind at ``W* = 0`` (the largest ``|h_t| / |x_t|^2``) and an even spread of the others,
+    solves, and adds the most violated points (at most :data:`LP_ROUND_POINTS` a round) until every other
+    point's ratio is within :data:`LP_RELATIVE_TOL` of the LP's ``beta``. The last LP's optimum then meets
+    every row of the whole LP (its own rows to the solver's tolerance, as the whole LP's solution does, the
+    others to that relative tolerance), and its value is at most the whole LP's (it has fewer rows): it is
+    the whole LP's optimum, to those tolerances, in a small fraction of the time. The result is
+    ``linprog``'s of the last round (or of the first round that did not solve).
+    """
+    n = Us.shape[0]
+    sc = s[:, 0]
+
+    def solve(idx):
+        A_ub = np.vstack([np.hstack([Us[idx], -s[idx]]), np.hstack([-Us[idx], -s[idx]])])
+        b_ub = np.concatenate([hs[idx], -hs[idx]])
+        return linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method=method)
+
+    if n <= LP_WHOLE_POINTS:
+        return solve(slice(None))
+    active = np.zeros(n, bool)
+    active[_largest(np.abs(hs) / sc, LP_ROUND_POINTS)] = True
+    active[np.linspace(0, n - 1, LP_ROUND_POINTS).astype(np.int64)] = True
+    while True:
+        res = solve(np.flatnonzero(active))
+        if not (res.status == 0 and res.x is not None and np.all(np.isfinite(res.x))):
+            return res
+        beta = res.x[-1]
+        excess = np.abs(Us @ res.x[:-1] - hs) - beta * sc  # = |x_t| (ratio_t - beta)
+        excess[active] = -np.inf
+        out = np.flatnonzero(excess > LP_RELATIVE_TOL * beta * sc)
+        if out.size == 0:
+            return res
+        active[out[_largest(excess[out], LP_ROUND_POINTS)]] = True
+
+
+def _largest(v: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the ``k`` largest entries of ``v`` (all of them when ``v`` has at most ``k``)."""
+    if v.size <= k:
+        return np.arange(v.size)
+    return np.argpartition(v, v.size - k)[v.size - k:]
 
 
 def _linprog_status(status: int) -> str:

@@ -199,17 +199,25 @@ def run_transients(plan: Plan, data: dict, runs: int | None, arrays: dict | None
     cache = plan.__dict__.setdefault("_transient_proofs", {})
     out, made = [], 0
     arr = (arrays or {}).get(name)
+    # Runs that share a start share a reference (the objects the plan hands out): their proof's key, the
+    # reference it was made for and the runs' check against the simulation are computed once per pair.
+    keys: dict[tuple[int, int], tuple] = {}
+    expected: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    same = _same_as_proven(arr, name, plan, indices) if (arr is not None and reason is None) else {}
     for run in indices:
         x0, ref, sets = plan.initial_state(run), plan.reference(name, run), plan.sets(name, run)
         proof, why = None, None
         if reason is None:
-            key = (name, id(law), np.asarray(x0, float).tobytes(), ref.x.tobytes(), ref.u.tobytes())
+            pair = (id(x0), id(ref))
+            if pair not in keys:
+                keys[pair] = (name, id(law), np.asarray(x0, float).tobytes(), ref.x.tobytes(), ref.u.tobytes())
+            key = keys[pair]
             if key not in cache:
                 cache[key] = prove_transient(law, ref, x0)
                 made += 1
             proof = cache[key]
             if arr is not None:
-                why = _mismatch(arr, run, x0, ref)
+                why = same[run] if run in same else _mismatch(arr, run, x0, ref, expected)
         out.append(RunTransient(run=run, x0=np.asarray(x0, float), governor_uses=_uses(sets), proof=proof, reason=why))
     return Transients(controller=name, runs=out, reason=reason, simulated=runs is not None, proofs=made,
                       law=None if reason is not None else law)
@@ -222,7 +230,13 @@ def leaving_X(arr: dict | None, x_min: np.ndarray, x_max: np.ndarray, names: lis
     if arr is None:
         return []
     out = []
-    for run, x in enumerate(arr["x"]):
+    X = arr["x"]
+    with np.errstate(invalid="ignore"):
+        # Over all runs at once: the largest excess of each state (NaN only where every entry is NaN).
+        worst = np.fmax.reduce(np.fmax(X - x_max, x_min - X), axis=2) if X.size else np.zeros(X.shape[:2])
+        leaving = np.flatnonzero(np.any(worst > tol, axis=1))
+    for run in leaving:
+        x = X[run]
         with np.errstate(invalid="ignore"):
             over, under = x - x_max, x_min - x
         excess = np.fmax(over, under)
@@ -231,21 +245,45 @@ def leaving_X(arr: dict | None, x_min: np.ndarray, x_max: np.ndarray, names: lis
             t = int(bad[0])
             i = int(np.nanargmax(excess[t]))
             face = f"{names[i]} > {x_max[i]:.6g}" if over[t, i] >= under[t, i] else f"{names[i]} < {x_min[i]:.6g}"
-            out.append({"run": run, "step": t, "face": face, "amount": float(excess[t, i]),
+            out.append({"run": int(run), "step": t, "face": face, "amount": float(excess[t, i]),
                         "state": [float(v) for v in x[t]]})
     return out
 
 
-def _mismatch(arr: dict, run: int, x0: np.ndarray, ref) -> str | None:
-    """Why the simulated run is not the one proven (its start or its reference differ), or None."""
+def _mismatch(arr: dict, run: int, x0: np.ndarray, ref, expected: dict | None = None) -> str | None:
+    """Why the simulated run is not the one proven (its start or its reference differ), or None.
+
+    ``expected`` caches the reference's first ``T`` states and inputs by the reference object (exact copies).
+    """
     if run >= arr["x"].shape[0]:
         return "not simulated"
     T = arr["u"].shape[1]
     if not np.array_equal(arr["x"][run, 0], x0):
         return "the simulated start differs from the start the proof was made for"
-    if not (np.array_equal(arr["x_ref"][run], ref.states(0, T)) and np.array_equal(arr["u_ref"][run], ref.inputs(0, T))):
+    cache = {} if expected is None else expected
+    if id(ref) not in cache:
+        cache[id(ref)] = (ref, ref.states(0, T), ref.inputs(0, T))
+    _, xr, ur = cache[id(ref)]
+    if not (np.array_equal(arr["x_ref"][run], xr) and np.array_equal(arr["u_ref"][run], ur)):
         return "the simulated run tracked another reference than the one the proof was made for"
     return None
+
+
+def _same_as_proven(arr: dict, name: str, plan: Plan, indices: list[int]) -> dict[int, None]:
+    """The runs that start at the design's ``x0`` and track its reference exactly, found for all runs at once
+    (the same exact comparisons as :func:`_mismatch`): ``{run: None}``; the other runs are left to it."""
+    x0, ref = plan.dz.x0, plan.references.get(name)
+    if ref is None:
+        return {}
+    R, T = arr["x"].shape[0], arr["u"].shape[1]
+    runs = np.array([r for r in indices if r < R and plan.initial_state(r) is x0 and plan.reference(name, r) is ref],
+                    dtype=np.int64)
+    if runs.size == 0:
+        return {}
+    xr, ur = ref.states(0, T), ref.inputs(0, T)
+    ok = (np.all(arr["x"][runs, 0] == np.asarray(x0, float), axis=1)
+          & np.all(arr["x_ref"][runs] == xr, axis=(1, 2)) & np.all(arr["u_ref"][runs] == ur, axis=(1, 2)))
+    return {int(r): None for r in runs[ok]}
 
 
 def governor_uses(plan: Plan, data: dict, transients: Transients) -> tuple[str, list[str]]:

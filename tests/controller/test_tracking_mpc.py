@@ -132,3 +132,28 @@ def test_the_loop_inputs_lie_in_their_box_exactly(solver):
         assert np.all(np.abs(v[1:]) <= u_prime)
         at_bound += int(np.sum(np.abs(v[1:]) == u_prime))
     assert at_bound > 0  # the bounds are active in these trials
+
+
+@pytest.mark.parametrize("d,m,solver", [(2, 1, "daqp"), (3, 2, "daqp"), (2, 1, "osqp")])
+def test_values_at_are_bitwise_the_values_of_solve_in_turn(d, m, solver):
+    """values_at (the judge's many solves) against solve(t, x, u^a).value one by one on a second MPC of the
+    same data: the same QPs in the same order, so every value is the same double, on a moving reference (t
+    before and after N_g), saturated and unsaturated states."""
+    rng = np.random.default_rng(5 + d)
+    A, B = random_stabilisable(rng, d, m)
+    Q, R = np.eye(d), 2.0 * np.eye(m)
+    Qf = sla.solve_discrete_are(A, B, Q, R)
+    Ng = 6
+    ref = Reference(x=np.vstack([np.linspace(1.0, 0.0, Ng + 1)[:, None] * np.ones(d)]),
+                    u=rng.uniform(-0.1, 0.1, (Ng, m)), cost=0.0)
+    mpc = TrackingMPC(A, B, Q, R, Qf, 8, np.ones(m), 0.6 * np.ones(m), ref, solver=solver)
+    one, many = mpc.clone(), mpc.clone()
+    n = 60
+    ts = np.sort(rng.integers(0, 3 * Ng, n))
+    xs = rng.standard_normal((n, d)) * rng.choice([0.01, 1.0, 10.0], (n, 1))
+    uas = rng.uniform(-0.3, 0.3, (n, m))
+    expected = np.array([one.solve(int(t), x, ua).value for t, x, ua in zip(ts, xs, uas)])
+    got = many.values_at(ts, xs, uas)
+    assert got.shape == (n,) and np.array_equal(got.view(np.int64), expected.view(np.int64))
+    assert many.values_at(ts[:0], xs[:0], uas[:0]).shape == (0,)
+

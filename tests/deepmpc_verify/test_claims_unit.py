@@ -972,3 +972,69 @@ def test_verdict_statistics_without_its_claims_counts_no_run():
     assert out["claims"] == ["x_in_X", "proposition1_i", "proposition1_ii"]
     cert["conditions"]["proposition1"]["verdict"] = "certified"
     assert verdict_statistics(cert, {}, 0.95) == {}
+
+
+# --------------------------------------------------------------------------- add_runs: all runs at once
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_add_runs_records_exactly_what_add_of_each_run_in_turn_records(seed):
+    """Random slacks with ties, NaN and infinite steps, per-step tolerances and premises, a mask of the steps
+    where the claim applies and a subset of runs: every count, set, minimum and worst case is the same."""
+    rng = np.random.default_rng(seed)
+    R, S = 7, 12
+    slack = rng.choice([-1e-3, -5e-8, 0.0, 0.25, 0.5, 1.0], (R, S)) * rng.choice([1.0, 2.0], (R, S))
+    slack[rng.random((R, S)) < 0.1] = np.nan
+    slack[rng.random((R, S)) < 0.05] = -np.inf
+    tol = _tol(rng.choice([0.5, 3.0], (R, S)))
+    cert = rng.random((R, S)) < 0.7
+    applies = rng.random((R, S)) < 0.8
+    applies[2] = False  # a run where the claim never applies
+    runs = np.array([0, 2, 3, 5, 8, 9, 11])
+    steps = np.arange(10, 10 + S)
+    for holds in (True, False):
+        one, many = _claim(holds), _claim(holds)
+        one.add("tube", 0, [0, 1], [0.5, 0.4], _tol(1.0))  # an earlier controller's record
+        many.add("tube", 0, [0, 1], [0.5, 0.4], _tol(1.0))
+        for i, run in enumerate(runs):
+            k = applies[i]
+            one.add("deep", run, steps[k], slack[i, k], tol[i, k], cert[i, k])
+        many.add_runs("deep", steps, slack, tol, cert, applies=applies, runs=runs)
+        for attr in ("checked", "certified_steps", "violated", "certified_violated", "min_slack", "worst",
+                     "per_controller", "seen_runs", "violating_runs", "uncertified_runs"):
+            assert getattr(many, attr) == getattr(one, attr), (attr, holds)
+        assert many.to_dict(0.99, "deep") == one.to_dict(0.99, "deep")
+
+
+def test_add_runs_with_nothing_checked_only_sees_the_runs():
+    c = _claim()
+    c.add_runs("deep", np.arange(3), np.full((2, 3), np.nan), _tol(1.0), runs=[4, 6])
+    assert c.seen_runs == {"deep": {4, 6}} and c.checked == 0 and c.per_controller == {} and c.min_slack is None
+    c.add_runs("deep", np.arange(0), np.zeros((2, 0)), _tol(1.0))
+    assert c.seen_runs == {"deep": {0, 1, 4, 6}}
+
+
+def test_check_claims_over_several_runs_counts_each_run_as_alone(real_run):
+    """Three runs stacked (the real one, one with a jump above c_bar, one diverged): every claim's counts are the
+    sums of each run judged alone, its minimum the smallest, and its worst case names the run it came from."""
+    plan, cert, arrays = real_run
+    t = _late_step(plan, cert, arrays)
+    a = arrays["deep"]
+    jump, gone = copy.deepcopy(a), copy.deepcopy(a)
+    jump["V"][0, t + 1] = cert["constants"]["c_bar"]["sound"] + 0.5
+    jump["x"][0, t, 1] = plan.dz.x_max[1] + 1e-3
+    for f in ("x",):
+        gone[f][0, 120:] = np.nan
+    alone = [check_claims(plan, cert, {"deep": r}) for r in (a, jump, gone)]
+    stacked = {"deep": {f: np.concatenate([a[f], jump[f], gone[f]]) for f in a}}
+    together = check_claims(plan, cert, stacked)
+    for name, c in together.items():
+        parts = [claims[name] for claims in alone]
+        for attr in ("checked", "certified_steps", "violated", "certified_violated"):
+            assert getattr(c, attr) == sum(getattr(p, attr) for p in parts), (name, attr)
+        lows = [p.min_slack for p in parts if p.min_slack is not None]
+        assert c.min_slack == (min(lows) if lows else None), name
+        if c.worst is not None:
+            k = next(i for i, p in enumerate(parts) if p.min_slack == c.min_slack)
+            assert c.worst == {**parts[k].worst, "run": k}, name
+        assert c.violating_run_count("deep") == sum(p.violating_run_count("deep") for p in parts), name
