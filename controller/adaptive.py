@@ -155,15 +155,18 @@ class AdaptiveLaw:
 
     def update(self, phi: np.ndarray, u_tilde: np.ndarray) -> None:
         """One step of ``e:update_law`` followed by ``e:projection`` (``K_t`` becomes ``K_{t+1}``)."""
-        c = self.theta / phi.dot(phi)
         if self._single:
-            # One input: the same arithmetic on the single column, with floats.
+            # One input: the same arithmetic on the single column, its scalars as Python floats (the same
+            # IEEE operations as on numpy scalars, without their overhead).
             w = self._w
-            w -= (c * u_tilde[0]) * phi
-            n2 = w.dot(w)
+            pp = float(phi.dot(phi))
+            c = self.theta / pp if pp != 0.0 else float(np.float64(self.theta) / np.float64(pp))
+            w -= (c * float(u_tilde[0])) * phi
+            n2 = float(w.dot(w))
             if n2 > self._W2_0:
                 w *= self._W_eff0 / math.sqrt(n2)
             return
+        c = self.theta / phi.dot(phi)
         self._W -= np.multiply.outer(phi, u_tilde * c)
         self._project()
 

@@ -173,11 +173,20 @@ class FallbackBoxQP:
         self.fallbacks += 1
         return self.secondary.solve(f, lb, ub).z
 
-    def solve_z(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
-        """The minimiser only: the control loop's path (no result object)."""
+    def solve_z(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray, fixed_bounds: bool = False) -> np.ndarray:
+        """The minimiser only: the control loop's path (no result object).
+
+        ``fixed_bounds``: ``lb`` and ``ub`` are the values of every earlier call on this workspace (the
+        loop's constant box, :meth:`~controller.tracking_mpc.TrackingMPC.solve_applied`): a warm DAQP
+        workspace then gets only the new ``f`` (``Model.update`` keeps what it is not given; the bounds it
+        holds are these), which saves copying and checking the bounds every step. The minimiser is the same.
+        """
         model = self._fast
         if model is not None:
-            model.update(f=f, bupper=ub, blower=lb)
+            if fixed_bounds:
+                model.update(f=f)
+            else:
+                model.update(f=f, bupper=ub, blower=lb)
             z, _, flag, _ = model.solve()
             if flag >= 1:
                 return z

@@ -293,10 +293,12 @@ class TrackingMPC:
         f = self._f
         np.dot(self._Fxa, xa, out=f)
         f += self._fref[t if t < self._last_row else self._last_row]
-        z = self.qp_v.solve_z(f, self._lb_v, self._ub_v)
+        z = self.qp_v.solve_z(f, self._lb_v, self._ub_v, fixed_bounds=True)  # _lb_v, _ub_v never change
         # The solver meets the input bounds to its tolerance only (DAQP: about 1e-7 seen): the inputs are
-        # projected onto their box, so that the applied and the later inputs lie in U and U' exactly.
-        return np.clip(z, self._lb_v, self._ub_v)
+        # projected onto their box, so that the applied and the later inputs lie in U and U' exactly. In place
+        # (the solver returns a new array), as min(max(z, lb), ub): what np.clip computes, without its wrapper.
+        np.maximum(z, self._lb_v, out=z)
+        return np.minimum(z, self._ub_v, out=z)
 
     def solve_inputs(self, t: int, x: np.ndarray, u_a: np.ndarray) -> np.ndarray:
         """The optimal input sequence ``(u_{t|t}, ..., u_{t+N-1|t})``, stacked ``(N m,)``."""

@@ -157,3 +157,24 @@ def test_values_at_are_bitwise_the_values_of_solve_in_turn(d, m, solver):
     assert got.shape == (n,) and np.array_equal(got.view(np.int64), expected.view(np.int64))
     assert many.values_at(ts[:0], xs[:0], uas[:0]).shape == (0,)
 
+
+def test_the_loop_path_with_its_fixed_box_is_bitwise_the_path_that_passes_the_box_every_step():
+    """solve_applied gives DAQP only the new f (its box never changes): the same inputs, bit for bit, as
+    updating the bounds every step, over a saturating run."""
+    from controller.qp import FallbackBoxQP
+
+    rng = np.random.default_rng(3)
+    A, B = random_stabilisable(rng, 3, 2)
+    Q, R = np.eye(3), np.eye(2)
+    Qf = sla.solve_discrete_are(A, B, Q, R)
+    mpc = TrackingMPC(A, B, Q, R, Qf, 10, np.array([0.7, 0.4]), np.array([0.5, 0.3]), Reference.zero(3, 2))
+    other = mpc.clone()
+    qp = FallbackBoxQP("daqp", "osqp")
+    qp.setup(other.H, other.N * other.m)
+    for _ in range(200):
+        x = rng.standard_normal(3) * rng.choice([0.1, 1.0, 10.0, 100.0])
+        ua = rng.uniform(-0.2, 0.2, 2)
+        v = mpc.solve_applied(0, x, ua)
+        f = other._Fxa @ np.concatenate([x, ua]) + other._fref[0]
+        z = np.clip(qp.solve_z(f, other._lb_v.copy(), other._ub_v.copy()), other._lb_v, other._ub_v)
+        assert np.array_equal(v, z)
