@@ -26,9 +26,10 @@ The argument
    sharpest (van der Sluis).  From here ``lo, hi`` are the scaled ends.
 2. *Midpoint and radius.*  ``A = 0.5 lo + 0.5 hi`` (exactly symmetric) and
    ``rad >= max(hi - A, A - lo)`` rounded up, so ``|M - A|_2 <= | |M - A| |_2
-   <= |rad|_F <= r`` for every ``M`` of the interval, ``r`` the Frobenius
-   norm of ``rad`` rounded up (squares rounded up, :func:`math.fsum`, ``sqrt``
-   rounded up).
+   <= |rad|_2 <= r`` for every ``M`` of the interval, ``r`` the smaller of
+   the Frobenius norm of ``rad`` and its largest row sum (``rad`` is
+   symmetric, so ``|rad|_2 <= |rad|_inf``), each rounded up (squares rounded
+   up, :func:`math.fsum`, ``sqrt`` rounded up).
 3. *Residual.*  For a float ``delta > 0`` and the float upper-triangular
    Cholesky factor ``R`` of ``fl(A - (r + delta) I)``, the exact residual
    ``E = A - (r + delta) I - R^T R`` is evaluated as the recursive sum
@@ -95,6 +96,16 @@ def _fro_upper(M: np.ndarray) -> float:
     return float(up(math.sqrt(total))) if math.isfinite(total) else math.inf
 
 
+def _row_sum_upper(M: np.ndarray) -> float:
+    """A float ``>= max_i sum_j |M_ij|`` (``>= |M|_2`` for a symmetric ``M``): each row by ``fsum``, rounded up."""
+    a = np.abs(np.asarray(M, dtype=float))
+    if a.size == 0:
+        return 0.0
+    if not np.all(np.isfinite(a)):
+        return math.inf
+    return max(float(up(math.fsum(row))) for row in a.tolist())
+
+
 def _scale_exponents(diag: np.ndarray) -> np.ndarray:
     """``e_i`` with ``2^{e_i} ~ diag_i^{-1/2}`` (``diag > 0`` finite)."""
     _, ex = np.frexp(diag)  # diag = m 2^ex, m in [0.5, 1)
@@ -142,7 +153,7 @@ def prove_psd(lo, hi=None) -> PSDProof:
         rad = up(np.maximum(hi_s - A, A - lo_s))
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(rad))):
         return PSDProof(False, math.nan, "an entry overflows after scaling")
-    r = _fro_upper(rad)
+    r = min(_fro_upper(rad), _row_sum_upper(rad))
     N = n + 3
     g = gamma(N)
     absA = np.abs(A)

@@ -85,7 +85,11 @@ SLOPES: dict[str, tuple[float, float]] = {
 INFLATIONS = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 
 #: Weights ``theta`` of the strictly feasible start in the repair ``(1 - theta) lambda + theta lambda_0``, in order.
-REPAIR_MIX = (0.0, 1e-6, 1e-4, 1e-2, 1.0)
+REPAIR_MIX = (0.0, 1e-9, 1e-7, 1e-5, 1e-3, 1e-1, 1.0)
+
+#: Fixed settings of the cvxpy solvers (their defaults).  Measured on [2, 32, 32, 16]: the repaired SCS solution
+#: proves a bound up to 5 % above the optimum (1.6 % with eps 1e-6, at 4x the time); Clarabel's is within 1e-9.
+CVXPY_OPTIONS: dict[str, dict] = {"CLARABEL": {}, "SCS": {}}
 
 #: The solvers :func:`lipsdp_neuron` takes: the structured interior-point method, or cvxpy with a named solver.
 SOLVERS = ("IPM", "CLARABEL", "SCS")
@@ -647,7 +651,7 @@ def _cvxpy_candidate(problem, solver: str) -> tuple[float | None, np.ndarray | N
     M = 0.5 * (M + M.T)
     prob = cp.Problem(cp.Minimize(rho), [-M >> 0])
     try:
-        solve(prob, getattr(cp, solver))
+        solve(prob, getattr(cp, solver), **CVXPY_OPTIONS[solver])
         status = str(prob.status)
     except cp.error.SolverError as exc:  # pragma: no cover - solver failure
         return None, None, f"solver error: {exc}"
@@ -699,7 +703,8 @@ def lipsdp_neuron(
     problem = net.problem
 
     t0 = time.perf_counter()
-    rho_c, lam_c, status = _candidate(problem, solver)
+    with blas_single_thread():
+        rho_c, lam_c, status = _candidate(problem, solver)
     solve_time = time.perf_counter() - t0
     name = "interior point" if solver == "IPM" else solver
 
