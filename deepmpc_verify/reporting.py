@@ -30,18 +30,31 @@ flag that disagrees (``require.satisfied``, ``all_certified``,
 unmet; the certificate's sentence of guarantee is printed only when the
 recomputation says it holds, else a "No guarantee ..." line says why.
 
-The text is written for a reviewer of the control design: a headline
-first (the verdict ``certify``'s exit code implies, and when not certified
-the reason and the knobs that would move it, from the numbers), what is
-proven and what is only observed, a legend, then the tables. Every text the
-report renders passes through :func:`paper_names`, which replaces the
-paper's cross-reference labels (``prop:main_tube``) by the names its reader
-knows ("Proposition 1 (invariant and attractive tubes)").
+The text is written for a control engineer who reads it in two minutes
+(:func:`report_blocks`). The first page answers, in this order: the verdict
+``certify``'s exit code implies, as a coloured banner (green certified, red
+when a refuted item or a defect blocks it, amber when only inconclusive
+verdicts do: :func:`banner_state`); the sentence of guarantee; why not and
+what would raise it, from the numbers (with ``frontier.json`` only the knobs
+its sensitivity study measured to raise a frontier, with their factors;
+without it only the knobs whose direction is certain); the frontier and its
+figure; the controllers' tracking error with its confidence intervals
+(:mod:`deepmpc_verify.ablation`). Then the one table of verdicts, each verdict
+stated there once, its two sides named. Everything else is an appendix of
+collapsible sections (``<details>``; in report.md below ``# Appendix``), each
+fact once. Every number says its side (sound: proven; empirical: attained by
+a witness or a simulation). The only links are inside the page: the soundness
+ledger's entries that the constants cite are copied into the last appendix
+(:func:`ledger_entries`), so the report works wherever it is moved or sent.
+Every text the report renders passes through :func:`paper_names`, which
+replaces the paper's cross-reference labels (``prop:main_tube``) by the names
+its reader knows ("Proposition 1 (invariant and attractive tubes)").
 """
 
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import html
 import json
@@ -262,9 +275,24 @@ def _check_cert(path: Path, cert: dict) -> None:
             raise ConfigError(f"{path}: wrong structure: require.spec: {exc}") from None
 
 
+#: The largest frontier.png the report embeds.
+MAX_PNG_BYTES = 64 * 2**20
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _read_png(path: Path) -> bytes:
+    """``frontier.png`` (written by ``deepmpc-verify frontier`` beside its frontier.json), read once through
+    :func:`read_guarded`, for the report to embed."""
+    data = read_guarded(path, MAX_PNG_BYTES)
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ConfigError(f"{path}: not a PNG image")
+    return data
+
+
 def load_results(directory: Path) -> dict:
-    """The saved results of ``directory``: ``{"dir", "cert", "sim", "run", "frontier", "arrays", "sha256"}``
-    (None for a missing file; ``sha256``: the digest of the bytes read of each file).
+    """The saved results of ``directory``: ``{"dir", "cert", "sim", "run", "frontier", "frontier_png", "arrays",
+    "sha256"}`` (None for a missing file; ``frontier_png``: the bytes of frontier.png when frontier.json is there
+    too; ``sha256``: the digest of the bytes read of each data file).
 
     Every file is read once, through :func:`~deepmpc_verify.output.read_guarded`: a FIFO, a device, a folder
     or a file above the size limit is refused, never waited on or read whole.
@@ -284,6 +312,8 @@ def load_results(directory: Path) -> dict:
         _check_cert(d / "certificate.json", out["cert"])
     if out["sim"] is not None:
         _check_meta(d / "simulation.json", out["sim"])
+    png = d / "frontier.png"
+    out["frontier_png"] = _read_png(png) if out["frontier"] is not None and (png.exists() or png.is_symlink()) else None
     npz = d / "trajectories.npz"
     out["arrays"] = read_arrays(npz, out["sha256"]) if (npz.exists() or npz.is_symlink()) else None
     if out["arrays"] is not None and out["sim"] is not None:
@@ -446,6 +476,11 @@ def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
             ctrl = cert["controller"]
             if ctrl in arrays:
                 figs["fig_value"] = figures.value_figure(arrays[ctrl], ctrl, cert, sim["meta"], d / "fig_value.png")
+    frontier = res.get("frontier")
+    if cert and frontier and res.get("frontier_png") is None and _frontier_conditions(cert, frontier) is not None:
+        p = _draw_frontier(frontier, d / "fig_frontier.png")
+        if p is not None:
+            figs["fig_frontier"] = p
     events = (res.get("run") or {}).get("training_events")
     if events:
         dt = (sim or {}).get("meta", {}).get("dt")
@@ -453,6 +488,20 @@ def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
         if p is not None:
             figs["fig_training"] = p
     return figs
+
+
+def _draw_frontier(frontier: dict, path: Path) -> Path | None:
+    """frontier.json's figure (:func:`deepmpc_verify.frontier.plot_frontier`) when the folder has no frontier.png;
+    None when frontier.json lacks the evaluations it is drawn from (the report then states its numbers only)."""
+    from .frontier import plot_frontier
+
+    evaluations = frontier.get("evaluations")
+    if not isinstance(evaluations, list) or not evaluations:
+        return None
+    try:
+        return plot_frontier(frontier, path)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError):
+        return None
 
 
 # --------------------------------------------------------------------------- the paper's names
@@ -622,37 +671,6 @@ def _head(c: dict) -> dict:
     return c.get("sub_conditions", {}).get(c.get("headline"), c)
 
 
-def _evaluated_with(c: dict) -> str | None:
-    """``"sound"`` or ``"empirical"``: the side whose numbers decided the verdict (None without both sides)."""
-    how = _head(c).get("evaluated_with")
-    return how.split()[0] if isinstance(how, str) and how.split() else None
-
-
-def _ratio_phrase(lhs: float, rhs: float) -> str:
-    if lhs > 0 and rhs > 0:
-        return f"{lhs / rhs:.3g}x too large"
-    return f"short by {_fmt(lhs - rhs)}"
-
-
-def _decisive_side(c: dict) -> str | None:
-    """The side with both numbers: ``"sound"``, else ``"empirical"`` (None when neither has both)."""
-    return next((side for side in ("sound", "empirical")
-                 if _finite((c.get(side) or {}).get("lhs")) and _finite((c.get(side) or {}).get("rhs"))), None)
-
-
-def _inequality_reason(c: dict) -> str | None:
-    """``"w'_max = ... = 0.04306 must be below c1 c / (c2 c3) = 1.278e-04: 337x too large"`` (sound sides)."""
-    texts = str(c.get("condition", "")).split(" < ", 1)
-    for side in ("sound", "empirical"):
-        ev = c.get(side) or {}
-        lhs, rhs = ev.get("lhs"), ev.get("rhs")
-        if len(texts) == 2 and _finite(lhs) and _finite(rhs):
-            name = _LHS_NAMES.get(texts[0], texts[0])
-            where = "" if side == "sound" else " (empirical sides: no sound side exists)"
-            return f"{name} = {_fmt(lhs)} must be below {texts[1]} = {_fmt(rhs)}{where}: {_ratio_phrase(lhs, rhs)}"
-    return None
-
-
 def _constant_reason(cert: dict, name: str, side: str) -> str:
     """Why ``name`` has no ``side`` value: the sound part of its method when it says "none; ..."."""
     method = paper_names(str(cert["constants"].get(name, {}).get("method", "")))
@@ -708,8 +726,45 @@ def _proof_cell(name: str, c: dict, cert: dict) -> str:
 
 # --------------------------------------------------------------------------- verdicts
 
-VERDICT_HEADER = ["condition", "verdict", "statement", "sound evaluation", "empirical evaluation", "margin (side)",
-                  "decided by / reason"]
+VERDICT_HEADER = ["condition", "verdict", "requires (lhs < rhs)", "sound side (proven constants)",
+                  "empirical side (witnessed constants)", "decided by / why"]
+VERDICTS_TITLE = "Verdicts"
+#: Under the verdicts table: what its sides are, and which side decides each verdict.
+VERDICTS_KEY = ("**sound**: every constant at its proven bound; **empirical**: at the value a witness attains (samples, "
+                "simulated states); the best possible constants lie between. Each verdict is decided by one side: "
+                "**certified** when the sound side holds, **refuted** when even the empirical side fails (no valid "
+                "constants satisfy it), **inconclusive** when only the sound side fails (a tighter proof could "
+                "decide it).")
+#: Longer statements are shortened in the verdicts table (in full in the appendix).
+STATEMENT_CHARS = 110
+CONDITIONS_TITLE = "Conditions as the certificate states them"
+_SHORT_STATEMENTS = {
+    "direct_invariance": "Z ⊂ S ⊂ C = O' ∩ X, S robust positively invariant: O' is where the MPC law is linear",
+    "transient": "from t = 0 each run's reachable set stays in X with no QP constraint active, until it enters S",
+}
+
+
+def _short_statement(name: str, statement: str) -> str:
+    """``statement`` as the verdicts table prints it: whole when short, else its head (in full in the appendix)."""
+    if len(statement) <= STATEMENT_CHARS:
+        return statement
+    if name in _SHORT_STATEMENTS:
+        return _SHORT_STATEMENTS[name] + " (in full in the appendix)"
+    head = re.sub(r"\s*\([^()]*\)$", "", statement)
+    if len(head) <= STATEMENT_CHARS:
+        return head + " (in full in the appendix)"
+    return head[:STATEMENT_CHARS].rsplit(" ", 1)[0] + " … (in full in the appendix)"
+
+
+def _statement_rows(cert: dict) -> list[list[str]]:
+    """The statements the verdicts table shortened, in full."""
+    rows = []
+    for name, c in cert["conditions"].items():
+        for n, part in [(name, c)] + list(c.get("sub_conditions", {}).items()):
+            text = str(part.get("condition", ""))
+            if len(text) > STATEMENT_CHARS and [n, text] not in rows:
+                rows.append([n, text])
+    return rows
 
 
 def _shared(sub: str, part: dict, conds: dict, parent: str) -> str | None:
@@ -734,59 +789,54 @@ def _shared_phrase(names: list[str]) -> str:
     return " and ".join(words)
 
 
-def _margin_cell(c: dict) -> str:
-    margin = c.get("margin")
-    if not _finite(margin):
-        return "— (a side is missing)" if "sound" in _head(c) else "—"
-    side = _evaluated_with(c)
-    of = f", of {c['headline']}" if c.get("headline") in c.get("sub_conditions", {}) else ""
-    return _fmt(margin) + (f" ({side}{of})" if side else "")
-
-
-def _reason_cell(name: str, c: dict, direct_section: bool) -> str:
-    """Why the verdict: the failing parts of a conjunction, the deciding constants, the certificate's reason."""
+def _reason_cell(name: str, c: dict, direct_section: bool, said: str = "") -> str:
+    """Why the verdict: the failing parts of a conjunction, the deciding constants, the certificate's reason (or
+    where the report says it: the guarantee above, the direct route's appendix)."""
     if c["verdict"] == "certified" and not c.get("reason"):
         return c.get("note", "")
     out = []
     subs = c.get("sub_conditions", {})
     if subs and c["verdict"] != "certified":
-        out.append(f"{c['verdict']} by its parts " + ", ".join(k for k, p in subs.items() if p["verdict"] == c["verdict"]))
-    side = _decisive_side(c) if not subs and c["verdict"] != "certified" else None
-    if side:
-        out.append(f"{_ratio_phrase(c[side]['lhs'], c[side]['rhs'])} ({side} sides)")
+        out.append("decided by its parts " + ", ".join(k for k, p in subs.items() if p["verdict"] == c["verdict"]))
     if c.get("decided_by"):
         out.append("decided by the sound/empirical gap of " + ", ".join(c["decided_by"]))
     if c.get("reason"):
-        direct = name == "direct_invariance" and direct_section
-        out.append(f"why: the section {DIRECT_TITLE} below" if direct else str(c["reason"]))
+        if name == "direct_invariance" and direct_section:
+            out.append(f"why: the appendix {DIRECT_TITLE}")
+        elif said and str(c["reason"]) in said:
+            out.append("why: the sentence of guarantee above")
+        else:
+            out.append(str(c["reason"]))
     return "; ".join(out)
 
 
 def _condition_row(name: str, c: dict, cert: dict, statement: str, parent: dict | None = None,
-                   direct_section: bool = False) -> list[str]:
+                   direct_section: bool = False, said: str = "") -> list[str]:
     label = name if parent is not None else f"{name}: {_title(name)}" if name in CONDITION_NAMES else name
     return [("— " if parent is not None else "") + label, c["verdict"], statement,
-            _side_cell(c, "sound", cert, parent, name), _side_cell(c, "empirical", cert, parent, name), _margin_cell(c),
-            _reason_cell(name, c, direct_section)]
+            _side_cell(c, "sound", cert, parent, name), _side_cell(c, "empirical", cert, parent, name),
+            _reason_cell(name, c, direct_section, said)]
 
 
 def _verdict_rows(cert: dict, direct_section: bool = False) -> list[list[str]]:
     """One row per condition; a conjunction's parts as sub-rows, except those the table has already."""
     conds = cert["conditions"]
+    said = (cert.get("guarantee") or {}).get("text", "") if isinstance(cert.get("guarantee"), dict) else ""
     order = list(conds)
     rows = []
     for at, (name, c) in enumerate(conds.items()):
         subs = c.get("sub_conditions", {})
         shared = {sub: _shared(sub, part, conds, name) for sub, part in subs.items()}
         own = [sub for sub, top in shared.items() if top is None]
-        statement = c.get("condition", "")
+        statement = _short_statement(name, str(c.get("condition", "")))
         tops = [top for top in shared.values() if top is not None]
         if subs:
             where = "above" if all(order.index(t) < at for t in tops) else "their own rows"
             statement += (f" — parts: {', '.join(own)} (below)" if own else " — parts:") + (
                 f"{' and' if own else ''} {_shared_phrase(tops)} ({where})" if tops else "")
-        rows.append(_condition_row(name, c, cert, statement, direct_section=direct_section))
-        rows += [_condition_row(sub, subs[sub], cert, subs[sub].get("condition", ""), parent=c) for sub in own]
+        rows.append(_condition_row(name, c, cert, statement, direct_section=direct_section, said=said))
+        rows += [_condition_row(sub, subs[sub], cert, _short_statement(sub, str(subs[sub].get("condition", ""))),
+                                parent=c) for sub in own]
     return rows
 
 
@@ -1007,16 +1057,45 @@ def _assessed(cert: dict, sim: dict | None, arrays: dict | None) -> dict:
     return out
 
 
-# --------------------------------------------------------------------------- the headline and why
+# --------------------------------------------------------------------------- the banner, why not, what would raise it
 
 #: What each route's relative margin measures the room of.
 _ROOM = {"tightening": ("the tube (tightening)", "Z (and K Z) must fit in X (and U')"),
          "direct_invariance": ("the direct route",
                                "its ultimate bound Z must fit in the region where the MPC law is linear")}
+#: The banner's states and colours: green certified, red when a refuted item or a defect blocks the requirement,
+#: amber when only inconclusive verdicts block it (a tighter proof could still certify it), grey not judged.
+BANNER_COLORS = {"certified": "#1a7f37", "refuted": "#cf222e", "inconclusive": "#9a6700", "not-judged": "#57606a"}
+#: Items of ``--require`` that are checks of the data, not conditions.
+_CHECKS = ("no defect", "no tripwire breach", "no diverged run", CONSISTENT)
+
+
+def banner_state(cert: dict) -> str:
+    """The banner's state (a key of :data:`BANNER_COLORS`) from the recomputed requirement.
+
+    ``certified``: ``--require`` met. ``refuted``: an unmet item is a check (a defect, a tripwire breach, a
+    diverged run, a certificate that contradicts itself) or a condition refuted in every alternative (``a or
+    b``: both). ``inconclusive``: every unmet item has an alternative that is only inconclusive. ``not-judged``:
+    no requirement (no simulation).
+    """
+    req = cert.get("require")
+    if req is None:
+        return "not-judged"
+    if req["satisfied"]:
+        return "certified"
+    conds = cert["conditions"]
+    for label in {u.split(": ", 1)[0] for u in req.get("unmet", [])}:
+        if label in _CHECKS:
+            return "refuted"
+        verdicts = [conds.get(n, {}).get("verdict", "refuted") for n in label.split(" or ")]
+        if all(v == "refuted" for v in verdicts):
+            return "refuted"
+    return "inconclusive"
 
 
 def _headline(cert: dict) -> str:
-    """One line first: does the design meet ``--require`` (the exit code it implies), and if not, what is unmet."""
+    """The banner's text: does the design meet ``--require`` (the exit code it implies), and if not, which of its
+    items are unmet (their verdicts are in the verdicts table, their numbers under Why not)."""
     req = cert.get("require")
     if req is None:
         return "**NOT JUDGED**: no simulation, no requirement evaluated."
@@ -1026,7 +1105,10 @@ def _headline(cert: dict) -> str:
               for label in req["conditions"]]
         which = f" ({', '.join(by)})" if by else ""
         return f"**CERTIFIED ({req['spec']})**: every required condition is certified{which} and there is no defect (exit 0)."
-    return f"**NOT CERTIFIED ({req['spec']})**: unmet: " + "; ".join(req["unmet"]) + " (exit 1)."
+    unmet = list(dict.fromkeys(u.split(": ", 1)[0] for u in req["unmet"]))
+    amber = (" Only inconclusive verdicts block it: a tighter proof (a smaller gap between the sound and empirical "
+             "sides) could still certify it." if banner_state(cert) == "inconclusive" else "")
+    return f"**NOT CERTIFIED ({req['spec']})**: not met: " + "; ".join(unmet) + f" (exit 1).{amber}"
 
 
 def _unmet_conditions(cert: dict) -> list[str]:
@@ -1041,12 +1123,37 @@ def _unmet_conditions(cert: dict) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+def _ratio_word(lhs: float, rhs: float) -> str:
+    if lhs > 0 and rhs > 0:
+        return f"{lhs / rhs:.3g}x too large" if lhs >= rhs else f"{rhs / lhs:.3g}x below"
+    return f"short by {_fmt(lhs - rhs)}" if lhs >= rhs else f"room {_fmt(rhs - lhs)}"
+
+
+def _inequality_reason(c: dict) -> str | None:
+    """``"w'_max = delta_g u^a_max + w_max must be below c1 c / (c2 c3): 337x too large on the sound side, 334x too
+    large on the empirical side"``: both sides, each named (their numbers are in the verdicts table)."""
+    texts = str(c.get("condition", "")).split(" < ", 1)
+    if len(texts) != 2:
+        return None
+    sides = []
+    for side in ("sound", "empirical"):
+        ev = c.get(side) or {}
+        lhs, rhs = ev.get("lhs"), ev.get("rhs")
+        if _finite(lhs) and _finite(rhs):
+            sides.append(f"{_ratio_word(lhs, rhs)} on the {side} side")
+    if not sides:
+        return None
+    if not sides[0].endswith("sound side"):
+        sides.insert(0, "no sound side")
+    return f"{_LHS_NAMES.get(texts[0], texts[0])} must be below {texts[1]}: " + ", ".join(sides)
+
+
 def _part_reason(name: str, part: dict, parent: dict, cert: dict) -> str:
-    return _inequality_reason(part) or f"{name}: {_side_cell(part, 'sound', cert, parent)}"
+    return _inequality_reason(part) or f"{name}: {_side_cell(part, 'sound', cert, parent)} (sound)"
 
 
 def _condition_reason(name: str, cert: dict) -> str:
-    """One clause: which number decides ``name`` and by how much."""
+    """One clause: which number decides ``name`` and by how much, each number with its side."""
     c = cert["conditions"].get(name)
     title = _ROOM.get(name, (_title(name).split(" (")[0],))[0]
     if c is None:
@@ -1054,26 +1161,24 @@ def _condition_reason(name: str, cert: dict) -> str:
         return f"{title}: {t.get('reason') or 'not proven'}" if name == "tightening" else f"{name} is not in the certificate"
     if c.get("defect"):
         return f"{title}: {c.get('reason', 'a defect')}"
-    verdict = "" if c["verdict"] == "refuted" else f" ({c['verdict']})"
     margin = c.get("margin")
     if name in _ROOM and _finite(margin) and margin < 0:
-        return f"{title}: {_ROOM[name][1]} and needs {1 - margin:.3g}x its room (relative margin {_fmt(margin)}){verdict}"
+        return f"{title}: {_ROOM[name][1]}; it needs {1 - margin:.3g}x its room (sound side: the proven sets)"
     subs = c.get("sub_conditions", {})
     if subs:
         conds = cert["conditions"]
         own = [k for k, p in subs.items() if p["verdict"] != "certified" and _shared(k, p, conds, name) is None]
         shared = [t for k, p in subs.items() if p["verdict"] != "certified" and (t := _shared(k, p, conds, name))]
         text = "; ".join(_part_reason(k, subs[k], c, cert) for k in own)
-        also = f"{'; and ' if text else ''}{_shared_phrase(shared)} not certified" if shared else ""
-        return f"{title}{verdict}: {text}{also}"
+        also = f"{'; and ' if text else ''}{_shared_phrase(shared)} (their own rows)" if shared else ""
+        return f"{title}: {text}{also}"
     reason = _inequality_reason(c) or c.get("reason") or f"margin {_fmt(margin)}"
-    return f"{reason}{verdict}" if reason.startswith(title) else f"{title}{verdict}: {reason}"
+    return reason if reason.startswith(title) else f"{title}: {reason}"
 
 
 def _defect_reasons(cert: dict) -> list[str]:
     req = cert.get("require") or {}
-    checks = ("no defect", "no tripwire breach", "no diverged run", CONSISTENT)
-    return [f"{u.split(': ', 1)[1]} (see DEFECTS)" for u in req.get("unmet", []) if u.split(": ", 1)[0] in checks
+    return [f"{u.split(': ', 1)[1]} (see DEFECTS)" for u in req.get("unmet", []) if u.split(": ", 1)[0] in _CHECKS
             and ": " in u]
 
 
@@ -1107,108 +1212,148 @@ def _frontier_share(name: str, entry: dict) -> str:
     return f"{least}up to {_percent(entry['largest_certified'])} {route}"
 
 
-def _knobs(names: list[str], cert: dict, frontier: dict | None) -> str:
-    """What would move the unmet conditions: by how much from ``frontier.json``, else which config keys."""
+#: What certainly moves each condition the right way, when there is no frontier.json to measure it: only knobs
+#: whose direction is known (a smaller disturbance set, more input authority); mpc.Q, mpc.R, mpc.horizon, the
+#: constraints on x (which also bound sup |h| over X) and, for Proposition 1, adaptive.W_bar move them both ways.
+_KNOBS = {
+    "proposition1": "a smaller uncertainty h (it lowers w'_max and cannot raise c3); adaptive.W_bar, mpc.Q, mpc.R "
+                    "and mpc.horizon move c, c2, c3 too, either way",
+    "tightening": "a smaller uncertainty h or adaptive.W_bar (a smaller tube Z), a larger constraints.u_max (more "
+                  "of U' left)",
+    "direct_invariance": "a smaller uncertainty h or adaptive.W_bar (a smaller Z), a larger constraints.u_max (a "
+                         "wider region where the MPC law is linear)",
+    "assumption3": "an uncertainty with no noise at x = 0 and |h(x)| <= beta |x|^2 near 0",
+    "gamma_squared": "c1/c2 > 1 - 1/sqrt(2) = 0.293 (gamma = 1 - c1/c2)",
+    "gamma_below_1": "c1/c2 > 0",
+    "beta": "a proven beta (nothing proves Assumption 3 here)",
+}
+#: The unmet conditions whose advice is that of another (the parts of a conjunction that repeat it).
+_SAME_KNOBS = {"proposition1_condition": "proposition1"}
+
+
+def _knob_name(key: str, change: str) -> str:
+    """``("adaptive.W_bar", "W_bar x 0.9")`` as ``"adaptive.W_bar × 0.9"`` (the config key, then the change)."""
+    rest = change.split(" ", 1)[1] if " " in change else change
+    return f"{key} {rest.replace('x ', '× ', 1) if rest.startswith('x ') else rest}"
+
+
+def _raising_knobs(name: str, frontier: dict) -> list[tuple[float, str]]:
+    """The knobs of ``frontier.json``'s sensitivity study that raise the frontier of ``name`` (factor > 1), the
+    largest first."""
+    knobs = ((frontier.get("sensitivity") or {}).get("knobs") or {})
+    out = []
+    for key, entry in knobs.items():
+        part = entry.get(name) if isinstance(entry, dict) else None
+        ratio = part.get("ratio") if isinstance(part, dict) else None
+        if _finite(ratio) and ratio > 1:
+            out.append((float(ratio), _knob_name(key, str(entry.get("change", key)))))
+    return sorted(out, key=lambda r: -r[0])
+
+
+def _knob_items(names: list[str], cert: dict, frontier: dict | None) -> list[str]:
+    """What would raise each unmet condition: measured by ``frontier.json`` (only the knobs that raise its frontier,
+    with their factors), else the knobs whose direction is certain."""
     fr = _frontier_conditions(cert, frontier)
-    parts = []
-    measured = [n for n in names if fr and n in fr]
-    if measured:
-        parts.append(f"a smaller disturbance: certified {_frontier_shares(fr, measured)} (frontier.json)")
-        most = ((frontier.get("sensitivity") or {}).get("most_sensitive") or {})
-        parts += [f"the knob that moves the frontier of {n} most: {most[n]['change']} (x{most[n]['ratio']:.3g})"
-                  for n in measured if isinstance(most.get(n), dict) and _finite(most[n].get("ratio"))]
-    applies = {n for n in names if n not in _ROOM or _finite(cert["conditions"].get(n, {}).get("margin"))}
-    rest = [n for n in names if n not in measured and n in _KNOBS and n in applies]
-    parts += [f"for {n}, {_KNOBS[n]}" for n in rest]
-    if not fr and any(n in ROUTES for n in names):
-        parts.append("`deepmpc-verify frontier CONFIG` measures how much smaller the disturbance must be "
-                     "(with its frontier.json in this folder, the report says it here)")
-    return "; ".join(parts)
+    sens = (frontier or {}).get("sensitivity") if fr is not None else None
+    items = []
+    names = list(dict.fromkeys(_SAME_KNOBS.get(n, n) for n in names))
+    for n in names:
+        title = _ROOM.get(n, (_title(n).split(" (")[0],))[0]
+        if fr and n in fr and not fr[n].get("skipped"):
+            entry = fr[n]
+            if entry.get("largest_certified") is None:
+                low = (entry.get("bracket") or [None, None])[-1]
+                items.append(f"{title}: not certified at any scale tried"
+                             + (f" (down to {_percent(low)} of this disturbance)" if _finite(low) else ""))
+                continue
+            share = _frontier_share(n, entry).replace(f" {ROUTES.get(n, f'for {n}')}", "")
+            text = f"{title}: certified {share} of this disturbance"
+            if isinstance(sens, dict) and sens.get("knobs"):
+                ups = _raising_knobs(n, frontier)
+                text += ("; " + ", ".join(f"{k} raises it ×{r:.4g}" for r, k in ups)) if ups else \
+                        "; no knob of the sensitivity study raises it"
+            items.append(text)
+        elif n in _KNOBS and (n not in _ROOM or _finite(cert["conditions"].get(n, {}).get("margin"))):
+            items.append(f"{title}: {_KNOBS[n]}")
+    return _merged(items)
 
 
-def _why_lines(cert: dict, frontier: dict | None) -> list[str]:
-    """When not certified: the reason (which number decides, by how much) and what would move it."""
+def _merged(items: list[str]) -> list[str]:
+    """``"A: text"`` and ``"B: text"`` as one ``"A and B: text"``."""
+    by: dict[str, list[str]] = {}
+    for item in items:
+        title, _, text = item.partition(": ")
+        by.setdefault(text, []).append(title)
+    return [f"{' and '.join(titles)}: {text}" for text, titles in by.items()]
+
+
+def _knob_lead(cert: dict, frontier: dict | None, names: list[str]) -> str:
+    """The line above the knobs: where the numbers come from."""
+    fr = _frontier_conditions(cert, frontier)
+    if fr is not None and any(n in fr for n in names):
+        sens = (frontier or {}).get("sensitivity")
+        if isinstance(sens, dict) and sens.get("knobs"):
+            tol = sens.get("rel_tol")
+            within = f", each factor within about {100 * tol:g} %" if _finite(tol) else ""
+            return (f"**What would raise it** (frontier.json: the largest certified share of the disturbance, and the "
+                    f"one-knob changes that raise it{within}):")
+        return ("**What would raise it** (frontier.json, without its sensitivity study: `deepmpc-verify frontier "
+                "CONFIG` measures the knobs):")
+    return ("**What would raise it** (the knobs whose direction is certain; `deepmpc-verify frontier CONFIG` measures "
+            "by how much, and the others):")
+
+
+def _why_blocks(cert: dict, frontier: dict | None) -> list[tuple]:
+    """When not certified: which numbers decide each unmet item, and what would raise it."""
     req = cert.get("require")
     if not req or req["satisfied"]:
         return []
     names = _unmet_conditions(cert)
-    reasons = [_condition_reason(n, cert) for n in names] + _defect_reasons(cert)
-    out = ["**Why**: " + "; ".join(reasons) + "."] if reasons else []
-    knobs = _knobs(names, cert, frontier)
-    return out + ([f"**What would move it**: {knobs}."] if knobs else [])
+    said = (cert.get("guarantee") or {}).get("text", "")
+    reasons = []
+    for n in names:
+        c = cert["conditions"].get(n) or {}
+        if n == "transient" and c.get("reason") and str(c["reason"]) in said:
+            continue  # the sentence of guarantee above says it
+        reasons.append(_condition_reason(n, cert))
+    reasons += _defect_reasons(cert)
+    out: list[tuple] = [("p", "**Why not**:"), ("ul", reasons)] if reasons else []
+    knobs = _knob_items(names, cert, frontier)
+    if knobs:
+        out += [("p", _knob_lead(cert, frontier, names)), ("ul", knobs)]
+    return out
 
 
 def _controller_line(cert: dict) -> str:
     others = [n for n in cert.get("controllers", {}) if n != cert["controller"]]
     also = f"; {', '.join(others)} {'is' if len(others) == 1 else 'are'} simulated for comparison" if others else ""
-    return (f"Certificate for controller: **{cert['controller']}** (every verdict and certified claim below is about "
-            f"this controller's design{also}). Config sha256 `{cert['config_sha256'][:16]}…`.")
+    return (f"Certificate for controller: **{cert['controller']}** (every verdict below is about this controller's "
+            f"design{also}). Config sha256 `{cert['config_sha256'][:16]}…`.")
 
 
 # --------------------------------------------------------------------------- what is proven, what is observed
 
-SUMMARY_TITLE = "What is proven and what is only observed"
-
-
-def _summary_items(cert: dict, frontier: dict | None) -> list[str]:
-    conds = cert["conditions"]
-    claims = cert.get("simulation", {}).get("claims", {})
-    proven = [n for n, c in conds.items() if c["verdict"] == "certified"]
-    items = ["**Proven** (sound: for every run the assumptions allow): " + (", ".join(proven) or "no condition")
-             + (f"; {sum(c['certified'] for c in claims.values())} of {len(claims)} claims along the trajectories, at "
-                "the steps their premises hold (see Claims along the trajectories)" if claims else "") + "."]
-    refused = [f"{n} ({c['verdict']})" for n, c in conds.items() if c["verdict"] != "certified"]
-    if refused:
-        items.append("**Not proven**: " + ", ".join(refused) + " (see Verdicts).")
-    items += _route_items(cert, frontier)
-    observed = _observed_item(cert)
-    if observed:
-        items.append(observed)
-    return items
-
-
-def _route_items(cert: dict, frontier: dict | None) -> list[str]:
-    """The direct route, the tube and the frontier, one item each."""
-    conds, out = cert["conditions"], []
-    d = conds.get("direct_invariance")
-    if d is not None:
-        entry = cert.get("simulation", {}).get("direct_invariance")
-        ran = f"; {entry['entered_runs']} of {entry['runs']} runs of {entry['controller']} entered S" if entry else ""
-        what = (": once x_t enters S it stays in S inside X, the MPC law is linear there, and x_t converges to Z"
-                if d["verdict"] == "certified" else "")
-        margin = f", margin {_fmt(d['margin'])}" if _finite(d.get("margin")) else ""
-        out.append(f"**Direct invariance route**: {d['verdict']}{margin}{what}{ran} (see Direct invariance route).")
-    tr = conds.get("transient")
-    if tr is not None:
-        out.append(f"**Transient** (from t = 0 to the entry into S, per run): {tr['verdict']}"
-                   + (f"; {tr['reason']}" if tr.get("reason") else f" for all {tr.get('runs')} runs")
-                   + f" (see {TRANSIENT_TITLE}).")
-    t = cert["sets"]["tightening"]
-    tv = conds.get("tightening", {}).get("verdict") or ("feasible" if t["feasible"] else "infeasible")
-    out.append(f"**Tube** ({t['method']}): {tv}; the governor uses {cert['sets']['governor_uses']} (see Sets).")
-    fr = _frontier_conditions(cert, frontier)
-    if fr is not None:
-        out.append(f"**Frontier**: certified {_frontier_shares(fr, list(fr))} (see Frontier).")
-    elif frontier is not None:
-        out.append("**Frontier**: the frontier.json in this folder is of another config (its config_sha256 differs): "
-                   "not used.")
-    else:
-        out.append("**Frontier**: not computed (no frontier.json in this folder; `deepmpc-verify frontier CONFIG` "
-                   "computes it).")
-    return out
-
-
 def _observed_item(cert: dict) -> str | None:
+    """The claims that are only observed (not certified): how often they held, and their statistical bound."""
     sim = cert.get("simulation", {})
     claims = {n: c for n, c in sim.get("claims", {}).items() if not c["certified"]}
     if not claims:
         return None
-    runs = sim.get("runs")
-    listed = ", ".join(f"{n} ({c['violated']} violations in {c['checked']} steps)" for n, c in sorted(claims.items()))
-    bounds = [f"{n}: P(a run violates it) at most {_stat_bound(c['statistical'])}"
-              for n, c in sorted(claims.items()) if c.get("statistical")]
-    return (f"**Only observed** (simulation{f' of {runs} runs per controller' if runs else ''}, not a proof): {listed}"
-            + (f"; statistical bounds, not proven: {'; '.join(bounds)} (see {STAT_TITLE})" if bounds else "") + ".")
+    runs, ctrl = sim.get("runs"), cert["controller"]
+
+    def held(n, c):
+        return (f"{n} held at all {c['checked']} steps checked" if not c["violated"]
+                else f"{n} violated at {c['violated']} of {c['checked']} steps")
+
+    listed = ", ".join(held(n, c) for n, c in sorted(claims.items()))
+    bounds = {n: _stat_bound(c["statistical"]) for n, c in sorted(claims.items()) if c.get("statistical")}
+    if len(set(bounds.values())) == 1 and len(bounds) > 1:
+        stat = f"for each, P(a run of {ctrl} violates it) at most {next(iter(bounds.values()))}"
+    else:
+        stat = "; ".join(f"{n}: P(a run of {ctrl} violates it) at most {b}" for n, b in bounds.items())
+    where = f"{runs} simulated runs per controller" if runs else "the simulation"
+    return (f"**Only observed** (empirical: {where}, not a proof): {listed}"
+            + (f"; {stat} (statistical, not proven: {STAT_TITLE} in the appendix)" if bounds else "") + ".")
 
 
 def _stat_bound(st: dict) -> str:
@@ -1223,22 +1368,19 @@ def _stat_bound(st: dict) -> str:
 # --------------------------------------------------------------------------- the frontier
 
 FRONTIER_TITLE = "Frontier (largest certified disturbance scale, frontier.json)"
-FRONTIER_HEADER = ["condition", "largest certified s", "bracket", "verdict at s = 1", "margin at s = 1", "status"]
+FRONTIER_HEADER = ["condition", "largest certified s", "bracket [certified, not certified]", "verdict at s = 1",
+                   "margin at s = 1", "status"]
 
 
 def _frontier_lines(cert: dict, frontier: dict) -> list[str]:
     out = []
     if _frontier_conditions(cert, frontier) is None:
         out.append(f"computed for another config (config_sha256 `{frontier.get('config_sha256', '')[:16]}…`, this "
-                   f"certificate `{cert['config_sha256'][:16]}…`): not used in the headline")
-    if frontier.get("headline"):
-        out.append(frontier["headline"])
+                   f"certificate `{cert['config_sha256'][:16]}…`): not used above")
     meaning = frontier["scale"].get("meaning")
     if meaning:
-        out.append(f"s: {meaning}")
-    most = (frontier.get("sensitivity") or {}).get("most_sensitive") or {}
-    out += [f"{n}: the knob that moves its frontier most is {m['change']} (x{m['ratio']:.3g})"
-            for n, m in most.items() if isinstance(m, dict) and _finite(m.get("ratio"))]
+        out.append(f"s: {meaning}; every verdict at a scale is that of certify's proof at that scale (sound sides "
+                   "decide certified)")
     return out
 
 
@@ -1253,23 +1395,51 @@ def _frontier_rows(frontier: dict) -> list[list[str]]:
     return rows
 
 
+def _sensitivity_table(frontier: dict) -> tuple[list[str], list[list[str]]] | None:
+    """Every knob of the sensitivity study against every condition: the factor on its frontier."""
+    sens = frontier.get("sensitivity")
+    knobs = sens.get("knobs") if isinstance(sens, dict) else None
+    if not isinstance(knobs, dict) or not knobs:
+        return None
+    names = [n for n, e in frontier["scale"]["conditions"].items() if not e.get("skipped")]
+    header = ["knob", "change"] + [f"{n}: frontier ×" for n in names]
+    rows = []
+    for key, entry in knobs.items():
+        if not isinstance(entry, dict):
+            continue
+        cells = []
+        for n in names:
+            part = entry.get(n)
+            ratio = part.get("ratio") if isinstance(part, dict) else None
+            cells.append(_fmt(ratio) if _finite(ratio) else "—")
+        rows.append([key, str(entry.get("skipped") or entry.get("change", "")), *cells])
+    return header, rows
+
+
+def _frontier_appendix(cert: dict, frontier: dict) -> list[tuple]:
+    blocks: list[tuple] = [("ul", _frontier_lines(cert, frontier)), ("table", FRONTIER_HEADER, _frontier_rows(frontier), {})]
+    table = _sensitivity_table(frontier)
+    if table:
+        tol = (frontier.get("sensitivity") or {}).get("rel_tol")
+        blocks += [("p", "The sensitivity study: each knob changed alone, every frontier searched again; the factor "
+                         "is the new largest certified s over the old one"
+                         + (f" (within about {100 * tol:g} %)" if _finite(tol) else "") + "."),
+                   ("table", table[0], table[1], {})]
+    return blocks
+
+
 # --------------------------------------------------------------------------- legend
 
 LEGEND_TITLE = "Legend"
 LEGEND = [
-    ("**sound**: a value proven to bound the true constant (exact or outward-rounded arithmetic); a condition is "
-     "certified only with every constant at its sound side."),
-    ("**empirical**: a value attained by a witness (samples, simulated states): the true constant lies between the "
-     "empirical and the sound side."),
-    ("**gap**: sound / empirical, the conservatism of a constant (1: tight)."),
+    ("**sound**, **empirical** and the verdicts **certified**, **refuted**, **inconclusive**: under the verdicts "
+     "table."),
+    ("**gap**: the ratio of a constant's two sides, its conservatism (1: tight)."),
     ("**margin**: right side minus left side of a condition, on the side that decided its verdict (positive: holds); "
      "for the tube and the direct route the relative slack (room - need) / room of the tightest face (-3 means four "
      "times the room is needed)."),
     ("**—**: not available; the cell or the reason column says why (no sound value exists, a bound that does not "
      "exist, a condition decided by a proof alone)."),
-    ("**certified**: holds with every constant at its sound side (a proof). **refuted**: fails even at the empirical "
-     "sides (no constants valid for this design satisfy it: the condition is false here, not only unproven). "
-     "**inconclusive**: neither; \"decided by\" names the constant whose sound/empirical gap decides."),
     ("**defect**: a certified claim violated in simulation, or a sound side beaten by its own witness (tripwire): a "
      "bug or a false stated assumption; any defect makes certify exit 1."),
     ("**tolerance**: the slack a claim's inequality is checked with (solver and float rounding); a negative min slack "
@@ -1287,15 +1457,64 @@ LEGEND = [
 LEDGER = Path(__file__).resolve().parents[1] / "docs" / "SOUNDNESS.md"
 
 
-def ledger_link(name: str) -> str:
-    """Where the ledger explains ``name`` (an absolute file URI when the ledger is installed)."""
-    anchor = name.lower().replace("_", "-")
-    base = LEDGER.as_uri() if LEDGER.exists() else "docs/SOUNDNESS.md"
-    return f"{base}#{anchor}"
+LEDGER_TITLE = "Soundness ledger (the entries this report cites, from docs/SOUNDNESS.md)"
+#: An anchor of the ledger (``<a id="c3-hat"></a>``).
+_LEDGER_ANCHOR = re.compile(r'<a id="([\w-]+)"></a>')
 
 
-CONSTANTS_INTRO = "The best possible value of each constant lies between its empirical and its sound side; `gap` is their ratio."
-CONSTANT_HEADER = ["constant", "sound", "empirical", "paper", "gap", "role", "method", "proof"]
+def ledger_anchor(name: str) -> str:
+    """The ledger's anchor of the constant ``name`` (``c3_hat`` -> ``c3-hat``)."""
+    return name.lower().replace("_", "-")
+
+
+def ledger_link(name: str) -> str | None:
+    """The report's in-page link to its copy of the ledger's entry of ``name`` (``#ledger-c3-hat``), or None when
+    the ledger (docs/SOUNDNESS.md) is not installed or has no such entry. The entries are embedded in the report
+    (:func:`ledger_entries`), so the link works wherever the report is moved or sent."""
+    anchor = ledger_anchor(name)
+    return f"#ledger-{anchor}" if anchor in _ledger_index() else None
+
+
+def _ledger_index() -> dict[str, str]:
+    """Anchor -> the ledger's paragraph that holds it ({} without the ledger)."""
+    try:
+        st = LEDGER.stat()
+    except OSError:
+        return {}
+    return _ledger_paragraphs(str(LEDGER), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=4)
+def _ledger_paragraphs(path: str, mtime_ns: int, size: int) -> dict[str, str]:
+    try:
+        text = read_guarded(Path(path), MAX_JSON_BYTES).decode("utf-8", "replace")
+    except ConfigError:
+        return {}
+    out: dict[str, str] = {}
+    for para in re.split(r"\n[ \t]*\n", text):
+        for anchor in _LEDGER_ANCHOR.findall(para):
+            out.setdefault(anchor, para)
+    return out
+
+
+def ledger_entries(names) -> list[tuple[list[str], str]]:
+    """The ledger's paragraphs that ``names`` cite, each once, in the order cited: ``(anchors, text)`` with the
+    anchors of the cited names that lead to it and its text (markdown, the anchor tags removed)."""
+    index = _ledger_index()
+    paragraphs: dict[str, list[str]] = {}
+    for n in names:
+        anchor = ledger_anchor(n)
+        if anchor in index and anchor not in paragraphs.get(index[anchor], []):
+            paragraphs.setdefault(index[anchor], []).append(anchor)
+    return [(anchors, " ".join(_LEDGER_ANCHOR.sub("", para).split())) for para, anchors in paragraphs.items()]
+
+
+CONSTANTS_INTRO = ("The best possible value of each constant lies between its empirical side (attained by a witness) "
+                   "and its sound side (proven: an upper bound where `role` is upper, a lower bound where it is "
+                   "lower); `gap` is their ratio. `proof` links to the entry of the soundness ledger, in the last "
+                   "appendix.")
+CONSTANT_HEADER = ["constant", "sound (proven bound)", "empirical (witness)", "paper", "gap (1: tight)",
+                   "role of the sound side", "method", "proof"]
 
 
 def _constant_rows(cert: dict) -> list[list[str]]:
@@ -1310,7 +1529,7 @@ def _constant_rows(cert: dict) -> list[list[str]]:
     return rows
 
 
-CLAIM_HEADER = ["claim", "certified (why not)", "checked", "checked as certified", "violated", "min slack",
+CLAIM_HEADER = ["claim", "certified (why not)", "checked", "checked as certified", "violated", "min slack (empirical)",
                 "tolerance", "status", "statement", "premises"]
 
 
@@ -1395,10 +1614,10 @@ def _transient_blocks(cert: dict) -> list[tuple]:
     if len(runs) > TRANSIENT_ROWS:
         blocks.append(("p", f"{len(runs) - TRANSIENT_ROWS} more runs in certificate.json (transient.runs)."))
     return blocks
-DEEP_VS_SHALLOW_TITLE = "Deep against shallow MPC"
 DIRECT_TITLE = "Direct invariance route (the closed loop where the MPC is linear)"
 STAT_TITLE = "Statistical bounds (not proven)"
-STAT_HEADER = ["claim", "controller", "runs", "violating runs", "confidence", "P(a run violates it) at most"]
+STAT_HEADER = ["claim", "controller", "runs", "violating runs", "confidence",
+               "P(a run violates it) at most (statistical, not proven)"]
 
 
 def _require_lines(cert: dict) -> list[str]:
@@ -1474,12 +1693,12 @@ def _tracking(sim: dict) -> bool:
     return any("rms_tracking" in c for c in sim["controllers"].values())
 
 
-def _sim_header(sim: dict) -> list[str]:
-    head = ["controller", "runs", "RMS |x|"] + (["RMS |x - x^r|"] if _tracking(sim) else [])
+def _sim_header(sim: dict, tracking: bool = True) -> list[str]:
+    head = ["controller", "runs", "RMS |x| (empirical)"] + (["RMS |x - x^r| (empirical)"] if tracking and _tracking(sim) else [])
     return head + ["max outside X", "max excess |u|", "max |u^a|", "retrainings", "faults"]
 
 
-def _sim_rows(sim: dict) -> list[list[str]]:
+def _sim_rows(sim: dict, tracking: bool = True) -> list[list[str]]:
     rows = []
     for name, c in sim["controllers"].items():
         faults = []
@@ -1489,17 +1708,29 @@ def _sim_rows(sim: dict) -> list[list[str]]:
             faults.append(f"trainer died in runs {c['trainer_died_runs']} (last weights kept)")
         if c.get("qp_fallbacks"):
             faults.append(f"{c['qp_fallbacks']} QP solves by the fallback solver")
-        rms = [_rms(c, "rms_state")] + ([_rms(c, "rms_tracking")] if _tracking(sim) else [])
+        rms = [_rms(c, "rms_state")] + ([_rms(c, "rms_tracking")] if tracking and _tracking(sim) else [])
         rows.append([name, str(c["runs"]), *rms, _fmt(c["max_state_violation"]),
                      _fmt(c["max_input_violation"]), _fmt(c["max_abs_u_a"]), str(c["retrainings_applied"]),
                      "; ".join(faults) or "none"])
     return rows
 
 
-#: What the closed-loop table's RMS columns measure.
-SIM_INTRO = ("RMS over the steps of each run, mean ± standard deviation over the runs. RMS |x| includes the "
-             "transient the reference governor plans (x^r starts at x_0); RMS |x - x^r| is the error of tracking that "
-             "reference.")
+#: What the closed-loop table's numbers are.
+SIM_INTRO = ("Every number here is empirical (the simulated runs): RMS over the steps of each run, mean ± standard "
+             "deviation over the runs; the largest violations of X and U over every run. RMS |x| is mostly the "
+             "transient the reference governor plans (x^r starts at x_0), the same for every controller")
+SIM_INTRO_TRACKING = "; RMS |x - x^r| is the error of tracking that reference"
+
+
+def _sim_intro(sim: dict, tracking: bool) -> str:
+    comp = sim.get("comparison") or {}
+    parts = []
+    for key, v in comp.items():
+        m = re.fullmatch(r"(\w+)_vs_(\w+)_rms_reduction", key)
+        what = f"{m[1].replace('_', ' ')} against {m[2]}" if m else key.replace("_", " ")
+        parts.append(f"{what} {100 * v:.1f} % lower" if _finite(v) else f"{what} not finite (a diverged run)")
+    return (SIM_INTRO + (SIM_INTRO_TRACKING if tracking and _tracking(sim) else " (the tracking error is compared on "
+                         "the first page)") + "." + (f" RMS |x|: {'; '.join(parts)}." if parts else ""))
 
 
 #: Where the tightening's reason is printed (once); elsewhere a reference to it.
@@ -1521,7 +1752,22 @@ def _sets_items(cert: dict) -> list[str]:
             + why, f"the governor uses {cert['sets']['governor_uses']}"]
 
 
+def _words(text: str) -> list[str]:
+    return re.sub(r"[^\w\s]", " ", text.lower()).split()
+
+
+def _restates(a: str, b: str) -> bool:
+    """Whether note ``b`` says what note ``a`` says (most of their words, in order: e.g. the terminal cost as the
+    run's choice and as the certificate's note)."""
+    import difflib
+
+    wa, wb = _words(a), _words(b)
+    return min(len(wa), len(wb)) >= 8 and difflib.SequenceMatcher(None, wa, wb, autojunk=False).ratio() >= 0.7
+
+
 def _choices(cert: dict, sim: dict | None, run: dict | None) -> list[str]:
+    """The choices of the run and the notes of the certificate and of each controller's design, each once: a note
+    that several controllers share is one line naming them, a note that restates another is left out."""
     out = list((run or {}).get("choices", []))
     out += cert.get("notes", [])
     if sim:
@@ -1531,7 +1777,23 @@ def _choices(cert: dict, sim: dict | None, run: dict | None) -> list[str]:
     reason = _tightening_reason(cert)
     if reason:
         out = [note.replace(reason, TIGHTENING_REF) for note in out]
-    return list(dict.fromkeys(out))
+    names = set(cert.get("controllers") or {}) | set((sim or {}).get("controllers") or {})
+    shared: dict[str, list[str]] = {}
+    lines: list[str | tuple] = []
+    for note in dict.fromkeys(out):
+        who, _, text = note.partition(": ")
+        if who in names and text:
+            if text not in shared:
+                lines.append(("shared", text))
+            shared.setdefault(text, []).append(who)
+        else:
+            lines.append(note)
+    merged = [f"{', '.join(shared[ln[1]])}: {ln[1]}" if isinstance(ln, tuple) else ln for ln in lines]
+    kept: list[str] = []
+    for note in merged:
+        if not any(_restates(k, note) for k in kept):
+            kept.append(note)
+    return kept
 
 
 def _defect_items(cert: dict) -> list[str]:
@@ -1596,66 +1858,133 @@ def _at(entry: dict, key: str, i: int):
 
 # --------------------------------------------------------------------------- the document
 
-#: The figures, in the report's order.
+#: The figures of the appendix, in the report's order.
 FIGURES = (("fig_states", "The paper's figure"), ("fig_phase", "Phase plane"), ("fig_value", "Value function"),
            ("fig_inputs", "Inputs and adaptive inputs"), ("fig_learned", "Learned uncertainty"))
+#: Where the appendix starts: everything below it is in collapsible sections (``<details>`` in HTML).
+APPENDIX_TITLE = "Appendix"
+FRONTIER_FIGURE = "Frontier: the margin of each condition against the disturbance scale s"
 
 
 def _section(title: str, *blocks) -> list[tuple]:
     return [("h2", title), *blocks]
 
 
-def _top_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[tuple]:
-    """The headline area: the verdict and its exit code, why and what would move it, then the summary."""
-    out = [("h1", f"Design report: {cert['name']}"), ("p", _headline(cert))]
-    if cert.get("_provenance"):
-        out.append(("p", cert["_provenance"]))
-    out += [("p", line) for line in _why_lines(cert, frontier)]
-    if cert.get("guarantee"):
-        out.append(("p", f"**Guarantee**: {cert['guarantee']['text']}"))
-    out += [("p", _controller_line(cert)), ("p", "; ".join(f"{k}: **{v}**" for k, v in cert["verdicts"].items()))]
-    comp = (sim or {}).get("comparison", {})
-    if comp:
-        out.append(("p", "; ".join(f"{k.replace('_', ' ')}: " + (f"{100 * v:.1f} %" if v is not None else "not finite")
-                                   for k, v in comp.items())))
-    return out + _section(SUMMARY_TITLE, ("ul", _summary_items(cert, frontier)))
+def _appendix(title: str, *blocks) -> list[tuple]:
+    """One collapsible section of the appendix (nothing when it has no blocks)."""
+    return [("appendix", title, [b for b in blocks if b])] if any(blocks) else []
 
 
-def _route_blocks(cert: dict, sim: dict | None, frontier: dict | None) -> list[tuple]:
-    """Defects, stated assumptions, the requirement, the direct route and the frontier: what the headline rests on."""
-    out = []
-    items = _defect_items(cert)
-    if items:
-        out.append(("defects", items))
-    assumed = _assumption_items(cert)
-    if assumed:
-        out += _section("Assumptions (stated in the config, not proven)", ("ul", assumed))
-    req = _require_lines(cert)
-    if req:
-        out += _section(REQUIRE_TITLE, ("ul", req))
-    direct = _direct_lines(cert, sim)
-    if direct:
-        out += _section(DIRECT_TITLE, ("ul", direct))
-    transient = _transient_blocks(cert)
-    if transient:
-        out += _section(TRANSIENT_TITLE, *transient)
-    if frontier:
-        out += _section(FRONTIER_TITLE, ("ul", _frontier_lines(cert, frontier)),
-                        ("table", FRONTIER_HEADER, _frontier_rows(frontier), {}))
-    return out
+def _as_appendix(section: list[tuple]) -> list[tuple]:
+    """A section made by :func:`_section` (``("h2", title), blocks...``) as one section of the appendix."""
+    if not section or section[0][0] != "h2":
+        return [("appendix", "", list(section))] if section else []
+    return _appendix(section[0][1], *section[1:])
 
 
-def _deep_vs_shallow_blocks(arrays: dict | None) -> list[tuple]:
-    """Deep against shallow MPC: the paired RMS tracking error over runs with its confidence interval."""
-    from .figures import deep_vs_shallow
-
-    if not arrays:
+def _frontier_top(cert: dict, frontier: dict | None, figure: tuple | None) -> list[tuple]:
+    """How far from the edge: frontier.json's largest certified share of the disturbance, per route (unless the
+    knobs above said it), and its figure."""
+    if frontier is None:
         return []
-    cmp = deep_vs_shallow(arrays)
-    if not cmp.get("available"):
+    fr = _frontier_conditions(cert, frontier)
+    if fr is None:
+        return [("p", "**Frontier**: the frontier.json in this folder is of another config (its config_sha256 "
+                      "differs): not used.")]
+    said = {n for n in _unmet_conditions(cert) if n in fr} if not (cert.get("require") or {}).get("satisfied") else set()
+    rest = [n for n in fr if n not in said]
+    shares = f": certified {_frontier_shares(fr, rest)}" if rest else ""
+    lead = "for the other conditions" if said and rest else ""
+    out = [("p", f"**Frontier** (frontier.json; s = 1 is this design's disturbance{', ' + lead if lead else ''})"
+                 f"{shares}{'.' if shares else ': the margin of each condition against s.'}")]
+    return out + ([figure] if figure else [])
+
+
+def _ablation_of(sim: dict | None, arrays: dict | None) -> dict | None:
+    """``simulation.json``'s ablation when available; for older results (without one) the same measures from the
+    saved trajectories (:func:`deepmpc_verify.ablation.ablation`), when they hold the reference x^r."""
+    ab = (sim or {}).get("ablation")
+    if isinstance(ab, dict):
+        return ab if ab.get("available") else None
+    if not sim or not arrays or any("x_ref" not in a for a in arrays.values()):
+        return None
+    from .ablation import ablation
+
+    try:
+        runs = {n: [{"x": a["x"][r], "x_ref": a["x_ref"][r]} for r in range(a["x"].shape[0])] for n, a in arrays.items()}
+        steps = min(int(a["x_ref"].shape[1]) for a in arrays.values())
+        return ablation(runs, list(sim["meta"].get("switch_instants") or []), steps)
+    except (IndexError, ValueError, TypeError, AttributeError):
+        return None
+
+
+#: The order of the controllers in the comparison: the baseline first.
+_CONTROLLER_ORDER = ("tube", "shallow", "deep_frozen", "deep")
+
+
+def _pct_of(d: dict) -> str:
+    rel = d.get("relative")
+    return f"{100 * rel:+.1f} %" if _finite(rel) else "—"
+
+
+def _comparison_table(ab: dict, metric: str, label: str) -> tuple[list[str], list[list[str]]]:
+    """Per controller the mean of ``metric`` over the runs, then the paired differences, with their intervals."""
+    from .figures import LABELS
+
+    level = ab.get("level")
+    pct = f"{100 * level:g} %" if _finite(level) else "the"
+    ctrls = ab.get("controllers") or {}
+    order = sorted(ctrls, key=lambda n: _CONTROLLER_ORDER.index(n) if n in _CONTROLLER_ORDER else len(_CONTROLLER_ORDER))
+    header = ["controller, or paired difference (run by run)", f"{label} (empirical, mean over {_fmt(ab.get('runs'))} runs)",
+              f"{pct} CI", "difference relative to the second"]
+    rows = [[LABELS.get(n, n), _fmt((ctrls[n].get(metric) or {}).get("mean")), _ci_cell(ctrls[n].get(metric)), ""]
+            for n in order if ctrls[n].get(metric)]
+    for d in ab.get("differences") or []:
+        if d.get("metric") == metric:
+            rows.append([f"{LABELS.get(d['a'], d['a'])} − {LABELS.get(d['b'], d['b'])}", _fmt(d.get("mean")),
+                         _ci_cell(d), _pct_of(d)])
+    return header, rows
+
+
+#: How the reading names the controllers.
+_CONTROLLER_PHRASES = {"deep_frozen": "deep MPC with frozen features"}
+
+
+def _comparison_reading(ab: dict, controller: str) -> str | None:
+    """One sentence: whether the certified controller tracks better or worse than each other one, where the paired
+    interval excludes 0 (the numbers are in the table above it)."""
+    from .figures import LABELS
+
+    diffs = [d for d in ab.get("differences") or [] if d.get("metric") == "rms_tracking" and d.get("a") == controller]
+    if not diffs:
+        return None
+    name = lambda n: _CONTROLLER_PHRASES.get(n, LABELS.get(n, n))  # noqa: E731
+    better = [name(d["b"]) for d in diffs if d.get("excludes_zero") and _finite(d.get("mean")) and d["mean"] < 0]
+    worse = [name(d["b"]) for d in diffs if d.get("excludes_zero") and _finite(d.get("mean")) and d["mean"] > 0]
+    none = [name(d["b"]) for d in diffs if name(d["b"]) not in better + worse]
+    level = ab.get("level")
+    pct = f"{100 * level:g} %" if _finite(level) else "the"
+    parts = ([f"better than {_and(better)}"] if better else []) + ([f"worse than {_and(worse)}"] if worse else [])
+    text = f"{name(controller)[0].upper()}{name(controller)[1:]} tracks the reference " + " and ".join(parts) \
+        + f" (each paired {pct} CI excludes 0)" if parts else ""
+    if none:
+        text += ("; " if text else "") + f"no difference from {_and(none)} is shown (the {pct} CI contains 0)"
+    return text[0].upper() + text[1:] + "."
+
+
+def _and(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def _comparison_blocks(ab: dict | None, cert: dict) -> list[tuple]:
+    """Does the network help: the tracking error of every controller and the paired differences, on the first page."""
+    if not ab or len(ab.get("controllers") or {}) < 2:
         return []
-    return _section(DEEP_VS_SHALLOW_TITLE, ("p", "RMS tracking error |x - x^r|, paired by run (the same noise): " + cmp["verdict"]),
-                    ("table", cmp["table"]["header"], cmp["table"]["rows"], {}))
+    header, rows = _comparison_table(ab, "rms_tracking", "RMS tracking error |x - x^r|")
+    reading = _comparison_reading(ab, cert["controller"])
+    return ([("p", "**Does the network help?** RMS over each run of the error of tracking the governor's reference, "
+                   "|x_t - x^r_t| (RMS |x| is mostly the governor's planned transient, the same for every controller)."),
+             ("table", header, rows, {})] + ([("p", reading)] if reading else []))
 
 
 ABLATION_TITLE = "Ablation: does the learned network help?"
@@ -1686,13 +2015,7 @@ def _ablation_intro(ab: dict) -> str:
     kept = [n for n, c in ctrls.items() if c.get("retraining") is False]
     if retrained or kept:
         out += f" Hidden layers retrained: {', '.join(retrained) or 'none'}; never retrained: {', '.join(kept) or 'none'}."
-    return out
-
-
-def _mean_cell(m: dict | None) -> str:
-    if not m:
-        return "—"
-    return f"{_fmt(m.get('mean'))} ± {_fmt(m.get('std'), 2)}"
+    return out + " The RMS tracking error over the whole run is compared on the first page; here the rest."
 
 
 def _ci_cell(m: dict | None) -> str:
@@ -1700,19 +2023,13 @@ def _ci_cell(m: dict | None) -> str:
     return "—" if not ci else f"[{_fmt(ci[0])}, {_fmt(ci[1])}]"
 
 
-def _ablation_table(ab: dict) -> tuple[list[str], list[list[str]]]:
-    """The table of ``ab["table"]`` when it has one that fits, else built from ``ab["controllers"]``."""
+def _runs_table(ab: dict) -> tuple[list[str], list[list[str]]]:
+    """Per controller: the runs used, the diverged runs, whether its hidden layers are retrained."""
     from .figures import LABELS
 
-    t = ab.get("table") or {}
-    header, rows = t.get("header"), t.get("rows")
-    if header and isinstance(rows, list) and all(isinstance(r, list) and len(r) == len(header) for r in rows):
-        return [str(h) for h in header], [[str(c) for c in r] for r in rows]
-    header = ["controller", "RMS tracking (mean ± std)", "CI", "tracking after switches (mean ± std)", "CI",
-              "runs used", "diverged runs", "hidden layers retrained"]
-    rows = [[LABELS.get(n, n), _mean_cell(c.get("rms_tracking")), _ci_cell(c.get("rms_tracking")),
-             _mean_cell(c.get("switch_tracking")), _ci_cell(c.get("switch_tracking")), _fmt(c.get("runs_used")),
-             ", ".join(map(str, c.get("diverged_runs") or [])) or "none", _fmt(c.get("retraining"))]
+    header = ["controller", "runs used", "diverged runs (left out)", "hidden layers retrained"]
+    rows = [[LABELS.get(n, n), _fmt(c.get("runs_used")), ", ".join(map(str, c.get("diverged_runs") or [])) or "none",
+             "—" if n == "tube" else _fmt(c.get("retraining"))]
             for n, c in (ab.get("controllers") or {}).items()]
     return header, rows
 
@@ -1725,27 +2042,28 @@ def _episode_blocks(ab: dict) -> list[tuple]:
     if not per:
         return []
     count = ep.get("count") or max(len(v) for v in per.values())
-    header = ["controller"] + [f"episode {k + 1}" for k in range(count)]
+    header = ["controller"] + [f"episode {k + 1} (empirical)" for k in range(count)]
     rows = [[LABELS.get(n, n)] + [_fmt(v[k]) if k < len(v) else "—" for k in range(count)] for n, v in per.items()]
     return [("p", f"RMS tracking error |x - x^r| per episode ({count} episodes per run), mean over the runs: does "
                   "a controller keep what it learned from one episode to the next?"),
             ("table", header, rows, {})]
 
 
-def _ablation_blocks(sim: dict | None, arrays: dict | None) -> list[tuple]:
-    """The ablation of ``simulation.json: ablation``; without it the older deep against shallow section."""
-    ab = (sim or {}).get("ablation")
+def _ablation_blocks(sim: dict | None, ab: dict | None) -> list[tuple]:
+    """The ablation's detail (what the first page does not show): the tracking after the switches, the runs used,
+    the episodes; or why it is not available."""
+    stored = (sim or {}).get("ablation")
+    if isinstance(stored, dict) and not stored.get("available"):
+        return _appendix(ABLATION_TITLE, ("p", f"Not available: {stored.get('reason') or 'no reason recorded'}."))
     if not ab:
-        return _deep_vs_shallow_blocks(arrays)
-    if not ab.get("available"):
-        return (_section(ABLATION_TITLE, ("p", f"Not available: {ab.get('reason') or 'no reason recorded'}."))
-                + _deep_vs_shallow_blocks(arrays))
-    header, rows = _ablation_table(ab)
-    blocks = [("p", _ablation_intro(ab)), ("table", header, rows, {})]
-    verdicts = [str(d["verdict"]) for d in ab.get("differences") or [] if d.get("verdict")]
-    if verdicts:
-        blocks.append(("ul", verdicts))
-    return _section(ABLATION_TITLE, *blocks, *_episode_blocks(ab))
+        return []
+    blocks: list[tuple] = [("p", _ablation_intro(ab))]
+    if any((c or {}).get("switch_tracking") for c in (ab.get("controllers") or {}).values()):
+        header, rows = _comparison_table(ab, "switch_tracking", "RMS tracking error after the switches")
+        blocks.append(("table", header, rows, {}))
+    header, rows = _runs_table(ab)
+    blocks.append(("table", header, rows, {}))
+    return _appendix(ABLATION_TITLE, *blocks, *_episode_blocks(ab))
 
 
 TRAINING_TITLE = "Training of the hidden layers"
@@ -1807,43 +2125,100 @@ def _training_blocks(run: dict | None, figs: dict[str, Path]) -> list[tuple]:
     return _section(TRAINING_TITLE, *blocks)
 
 
-def _table_blocks(cert: dict, sim: dict | None, arrays: dict | None = None) -> list[tuple]:
+def _verdict_blocks(cert: dict) -> list[tuple]:
+    """The one table of verdicts, what its sides are, and what is only observed."""
     direct = "direct_invariance" in cert["conditions"]
-    out = _section(LEGEND_TITLE, ("ul", LEGEND))
-    out += _section("Verdicts", ("table", VERDICT_HEADER, _verdict_rows(cert, direct), {"verdict_col": 1}))
-    out += _section("Constants", ("p", CONSTANTS_INTRO),
-                    ("table", CONSTANT_HEADER, _constant_rows(cert), {"link_col": 7}))
-    out += _section("Sets", ("ul", _sets_items(cert)))
+    out = _section(VERDICTS_TITLE, ("p", _controller_line(cert)),
+                   ("table", VERDICT_HEADER, _verdict_rows(cert, direct), {"verdict_col": 1}), ("p", VERDICTS_KEY))
+    observed = _observed_item(cert)
+    return out + ([("p", observed)] if observed else [])
+
+
+def _appendix_blocks(cert: dict, sim: dict | None, run: dict | None, frontier: dict | None, ab: dict | None,
+                     figs: dict[str, Path], tracked_above: bool) -> list[tuple]:
+    """Everything else, one collapsible section each."""
+    out: list[tuple] = []
+    req = _require_lines(cert)
+    out += _appendix(REQUIRE_TITLE, ("ul", req) if req else None)
+    assumed = _assumption_items(cert)
+    out += _appendix("Assumptions (stated in the config, not proven)", ("ul", assumed) if assumed else None)
+    direct = _direct_lines(cert, sim)
+    out += _appendix(DIRECT_TITLE, ("ul", direct) if direct else None)
+    out += _appendix(TRANSIENT_TITLE, *_transient_blocks(cert))
+    if frontier:
+        out += _appendix(FRONTIER_TITLE, *_frontier_appendix(cert, frontier))
+    statements = _statement_rows(cert)
+    out += _appendix(CONDITIONS_TITLE, ("table", ["condition", "statement"], statements, {}) if statements else None)
+    out += _appendix("Constants", ("p", CONSTANTS_INTRO), ("table", CONSTANT_HEADER, _constant_rows(cert), {"link_col": 7}))
+    out += _appendix("Sets", ("ul", _sets_items(cert)))
     if cert.get("simulation", {}).get("claims"):
-        out += _section("Claims along the trajectories", ("p", _claims_intro(cert)),
-                        ("table", CLAIM_HEADER, _claim_rows(cert), {}))
+        out += _appendix("Claims along the trajectories", ("p", _claims_intro(cert)),
+                         ("table", CLAIM_HEADER, _claim_rows(cert), {}))
     stats = _stat_rows(cert)
     if stats:
-        out += _section(STAT_TITLE, ("p", _stat_intro(cert)), ("table", STAT_HEADER, stats, {}))
+        out += _appendix(STAT_TITLE, ("p", _stat_intro(cert)), ("table", STAT_HEADER, stats, {}))
     ob = _observed_rows(cert)
     if ob:
-        out += _section("Observed against certified",
-                        ("table", ["quantity", "observed", "proven", "conservatism"], ob, {}))
+        out += _appendix("Observed against certified",
+                         ("table", ["quantity", "observed (empirical)", "proven (sound)", "conservatism (proven / observed)"],
+                          ob, {}))
     if sim:
-        out += _section("Closed loop", *((("p", SIM_INTRO),) if _tracking(sim) else ()),
-                        ("table", _sim_header(sim), _sim_rows(sim), {}))
-    return out + _ablation_blocks(sim, arrays)
+        tracking = not tracked_above
+        out += _appendix("Closed loop", ("p", _sim_intro(sim, tracking)),
+                         ("table", _sim_header(sim, tracking), _sim_rows(sim, tracking), {}))
+    out += _ablation_blocks(sim, ab)
+    out += _as_appendix(_training_blocks(run, figs))
+    for key, title in FIGURES:
+        if key in figs:
+            out += _appendix(title, ("img", title, figs[key]))
+    out += _appendix(LEGEND_TITLE, ("ul", LEGEND))
+    choices = _choices(cert, sim, run)
+    out += _appendix("Choices made where the paper is silent", ("ul", choices) if choices else None)
+    entries = ledger_entries(cert["constants"])
+    if entries:
+        out += _appendix(LEDGER_TITLE, ("p", LEDGER_INTRO), *(("ledger", anchors, text) for anchors, text in entries))
+    return [("part", APPENDIX_TITLE)] + out if out else []
+
+
+LEDGER_INTRO = ("How each sound side is proven, its premises and the tests that guard it: the entries of the "
+                "project's soundness ledger (docs/SOUNDNESS.md) that the constants cite, copied here.")
+
+
+def _frontier_figure(res: dict, figs: dict[str, Path]) -> tuple | None:
+    """The frontier's figure: frontier.png of the folder (as read), else the one the report drew from frontier.json."""
+    if res.get("frontier_png") is not None:
+        return ("img", FRONTIER_FIGURE, Path("frontier.png"), res["frontier_png"])
+    if "fig_frontier" in figs:
+        return ("img", FRONTIER_FIGURE, figs["fig_frontier"])
+    return None
 
 
 def report_blocks(res: dict, figs: dict[str, Path]) -> list[tuple]:
-    """The report as blocks (``("h1"|"h2"|"p", text)``, ``("ul", items)``, ``("table", header, rows, opts)``,
-    ``("defects", items)``, ``("img", title, path)``), rendered by :func:`markdown` and :func:`html_report`."""
+    """The report as blocks, rendered by :func:`markdown` and :func:`html_report`.
+
+    First the page a reviewer reads: the title (``h1``), the verdict as a banner (``("banner", state, text)``,
+    :func:`banner_state`), the sentence of guarantee, the defects, why not and what would raise it, the frontier
+    and its figure, the comparison of the controllers' tracking error; then the one table of verdicts; then
+    ``("part", "Appendix")`` and the rest, each section ``("appendix", title, blocks)`` (collapsible in HTML).
+    Other blocks: ``("h1"|"h2"|"p", text)``, ``("ul", items)``, ``("table", header, rows, opts)``,
+    ``("defects", items)``, ``("img", title, path[, png bytes])``, ``("ledger", anchors, text)``.
+    """
     sim, run, frontier = res["sim"], res["run"], res.get("frontier")
     cert = {**_assessed(res["cert"], sim, res.get("arrays")), "_provenance": res.get("provenance")}
-    out = _top_blocks(cert, sim, frontier) + _route_blocks(cert, sim, frontier) + _table_blocks(cert, sim, res.get("arrays"))
-    out += _training_blocks(run, figs)
-    for key, title in FIGURES:
-        if key in figs:
-            out += _section(title, ("img", title, figs[key]))
-    choices = _choices(cert, sim, run)
-    if choices:
-        out += _section("Choices made where the paper is silent", ("ul", choices))
-    return out
+    ab = _ablation_of(sim, res.get("arrays"))
+    out: list[tuple] = [("h1", f"Design report: {cert['name']}"), ("banner", banner_state(cert), _headline(cert))]
+    if cert.get("_provenance"):
+        out.append(("p", cert["_provenance"]))
+    if cert.get("guarantee"):
+        out.append(("p", f"**Guarantee**: {cert['guarantee']['text']}"))
+    items = _defect_items(cert)
+    if items:
+        out.append(("defects", items))
+    out += _why_blocks(cert, frontier)
+    out += _frontier_top(cert, frontier, _frontier_figure(res, figs) if _frontier_conditions(cert, frontier) else None)
+    comparison = _comparison_blocks(ab, cert)
+    out += comparison + _verdict_blocks(cert)
+    return out + _appendix_blocks(cert, sim, run, frontier, ab, figs, tracked_above=bool(comparison))
 
 
 def _md_cell(s) -> str:
@@ -1852,30 +2227,41 @@ def _md_cell(s) -> str:
 
 def _md_table(header: list[str], rows: list[list[str]], link_col: int | None = None) -> str:
     out = ["| " + " | ".join(_md_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(f"[ledger]({c})" if i == link_col else _md_cell(c) for i, c in enumerate(r)) + " |"
-            for r in rows]
+    out += ["| " + " | ".join((f"[ledger]({c})" if c else "—") if i == link_col else _md_cell(c) for i, c in enumerate(r))
+            + " |" for r in rows]
     return "\n".join(out)
+
+
+def _anchors(anchors: list[str]) -> str:
+    return "".join(f'<a id="ledger-{html.escape(a, quote=True)}"></a>' for a in anchors)
 
 
 def _md_block(b: tuple) -> str:
     kind = b[0]
     if kind == "h1":
         return f"# {paper_names(b[1])}"
+    if kind == "part":
+        return f"# {paper_names(b[1])}"
     if kind == "h2":
         return f"## {paper_names(b[1])}"
-    if kind == "p":
-        return paper_names(b[1])
+    if kind in ("p", "banner"):
+        return paper_names(b[-1])
     if kind == "ul":
         return "\n".join(f"- {paper_names(i)}" for i in b[1])
     if kind == "defects":
         return "## DEFECTS\n\n" + "\n".join(f"- {paper_names(i)}" for i in b[1])
     if kind == "img":
         return f"![{b[1]}]({b[2].name})"
+    if kind == "appendix":
+        return "\n\n".join([f"## {paper_names(b[1])}"] + [_md_block(x) for x in b[2]])
+    if kind == "ledger":
+        return f"{_anchors(b[1])}{paper_names(b[2])}"
     return _md_table(b[1], b[2], b[3].get("link_col"))
 
 
 def markdown(res: dict, figs: dict[str, Path]) -> str:
-    """``report.md``: the blocks of :func:`report_blocks`, every text through :func:`paper_names`."""
+    """``report.md``: the blocks of :func:`report_blocks`, every text through :func:`paper_names`; the appendix
+    starts at the heading ``# Appendix``."""
     return "\n\n".join(_md_block(b) for b in report_blocks(res, figs)) + "\n"
 
 
@@ -1913,7 +2299,7 @@ def _html_table(header: list[str], rows: list[list[str]], verdict_col: int | Non
             if c == "DEFECT":
                 text = f'<span class="badge" style="background:#cf222e">{text}</span>'
             if i == link_col:
-                text = f'<a href="{html.escape(str(c), quote=True)}">ledger</a>'
+                text = f'<a href="{html.escape(str(c), quote=True)}">ledger</a>' if c else "—"
             cells.append(f"<td>{text}</td>")
         out.append("<tr>" + "".join(cells) + "</tr>")
     out.append("</tbody></table>")
@@ -1923,17 +2309,32 @@ def _html_table(header: list[str], rows: list[list[str]], verdict_col: int | Non
 CSS = """
 body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#1f2328;line-height:1.45}
 h1{font-size:1.6em}h2{font-size:1.25em;margin-top:1.8em;border-bottom:1px solid #d0d7de;padding-bottom:.2em}
-table{border-collapse:collapse;font-size:.82em;width:100%;margin:.5em 0}th,td{border:1px solid #d0d7de;padding:3px 6px;vertical-align:top;text-align:left}
-th{background:#f6f8fa}.badge{color:#fff;border-radius:4px;padding:1px 6px;font-weight:600}
-img{max-width:100%;border:1px solid #d0d7de;margin:.4em 0}.defect{background:#ffebe9;border:2px solid #cf222e;padding:.6em 1em}
-code{background:#f6f8fa;padding:0 3px}.num{white-space:nowrap}
+.banner{color:#fff;border-radius:6px;padding:.7em 1em;margin:.6em 0 1em;font-size:1.1em}
+.banner-certified{background:#1a7f37}.banner-refuted{background:#cf222e}.banner-inconclusive{background:#9a6700}
+.banner-not-judged{background:#57606a}
+table{border-collapse:collapse;font-size:.82em;width:100%;margin:.5em 0}th,td{border:1px solid #d0d7de;padding:3px 6px;vertical-align:top;text-align:left;overflow-wrap:break-word}
+th{background:#f6f8fa}.badge{color:#fff;border-radius:4px;padding:1px 6px;font-weight:600;white-space:nowrap}
+img{max-width:100%;height:auto;border:1px solid #d0d7de;margin:.4em 0}.defect{background:#ffebe9;border:2px solid #cf222e;padding:.6em 1em}
+code{background:#f6f8fa;padding:0 3px;overflow-wrap:anywhere}.num{white-space:nowrap}
+h1.appendix{font-size:1.3em;margin-top:2.5em;border-top:3px solid #d0d7de;padding-top:.6em}
+details{border-bottom:1px solid #d0d7de;padding:.1em 0}details>summary{cursor:pointer;list-style-position:outside}
+details>summary h2{display:inline;border:0;font-size:1.1em;margin:0}details[open]>summary{margin-bottom:.5em}
+.ledger{margin:.6em 0;padding:.4em .8em;background:#f6f8fa;border-left:3px solid #d0d7de}.ledger:target{border-left-color:#0969da}
 """
+
+
+def _slug(title: str) -> str:
+    return "appendix-" + (re.sub(r"[^a-z0-9]+", "-", title.lower()).strip("-") or "section")
 
 
 def _html_block(b: tuple) -> str:
     kind = b[0]
     if kind in ("h1", "h2"):
         return f"<{kind}>{_h(b[1])}</{kind}>"
+    if kind == "part":
+        return f"<h1 class='appendix' id='appendix'>{_h(b[1])}</h1>"
+    if kind == "banner":
+        return f"<div class='banner banner-{b[1]}' role='status'>{_inline_html(b[2])}</div>"
     if kind == "p":
         return f"<p>{_inline_html(b[1])}</p>"
     if kind == "ul":
@@ -1941,16 +2342,23 @@ def _html_block(b: tuple) -> str:
     if kind == "defects":
         return "<div class='defect'><h2>DEFECTS</h2><ul>" + "".join(f"<li>{_h(i)}</li>" for i in b[1]) + "</ul></div>"
     if kind == "img":
-        data = base64.b64encode(b[2].read_bytes()).decode()
+        data = base64.b64encode(b[3] if len(b) > 3 else b[2].read_bytes()).decode()
         return f"<img alt='{html.escape(b[1], quote=True)}' src='data:image/png;base64,{data}'>"
+    if kind == "appendix":
+        inner = "\n".join(_html_block(x) for x in b[2])
+        return f"<details id='{_slug(b[1])}'><summary><h2>{_h(b[1])}</h2></summary>\n{inner}\n</details>"
+    if kind == "ledger":
+        return f"<div class='ledger'>{_anchors(b[1])}{_inline_html(b[2])}</div>"
     return _html_table(b[1], b[2], b[3].get("verdict_col"), b[3].get("link_col"))
 
 
 def html_report(res: dict, figs: dict[str, Path]) -> str:
-    """``report.html``, self-contained (figures inline): the same blocks as :func:`markdown`."""
+    """``report.html``, self-contained (figures inline, links only inside the page): the same blocks as
+    :func:`markdown`, the appendix in collapsible ``<details>`` sections."""
     title = html.escape(f"Design report: {res['cert']['name']}")
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{title}</title>",
-             f"<style>{CSS}</style></head><body>"]
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+             f"<title>{title}</title><style>{CSS}</style></head><body>"]
     parts += [_html_block(b) for b in report_blocks(res, figs)]
     parts.append("</body></html>")
     return "\n".join(parts)

@@ -240,8 +240,9 @@ def test_a_stored_satisfied_flag_does_not_make_the_headline_certified(jobs, flag
     md = (d / "report.md").read_text()
     head = _headline(md)
     assert head.startswith("**NOT CERTIFIED (safety)**") and "(exit 1)" in head and "CERTIFIED (safety)**: every" not in md
-    for unmet in ("tightening: refuted", "transient: inconclusive", "consistent certificate"):
-        assert unmet in head, unmet
+    assert head.split(": not met: ", 1)[1].startswith("tightening; proposition1 or direct_invariance; transient; "
+                                                        "consistent certificate")
+    assert "<div class='banner banner-refuted'" in (d / "report.html").read_text()  # red: the certificate lies
     defects = md.split("## DEFECTS", 1)[1].split("\n## ", 1)[0]
     assert "require.satisfied says true, but the verdicts give false" in defects
     required = md.split(f"## {reporting.REQUIRE_TITLE}", 1)[1].split("\n## ", 1)[0]
