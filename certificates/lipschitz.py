@@ -807,7 +807,10 @@ def jacobians(
         W = np.asarray(W, dtype=float)
         pre = z @ W.T + np.asarray(b, dtype=float)
         D = _act_derivative(act, pre)
-        J = D[:, :, None] * np.einsum("ij,njk->nik", W, J)
+        # W J for the whole stack as one matrix product (an einsum here is a slow generic loop)
+        n_in = J.shape[1]
+        WJ = (W @ J.transpose(1, 0, 2).reshape(n_in, -1)).reshape(W.shape[0], n, d).transpose(1, 0, 2)
+        J = D[:, :, None] * WJ
         z = ACTIVATIONS[act](pre)
         if act in _KINKED:
             smooth &= np.all(pre != 0.0, axis=1)
@@ -816,7 +819,9 @@ def jacobians(
 
 def _jac_norms(weights, activations, x) -> np.ndarray:
     J, smooth = jacobians(weights, activations, x)
-    norms = np.linalg.norm(J, ord=2, axis=(1, 2))
+    # |J|_2 from the largest eigenvalue of the smaller Gram matrix (a batched SVD of tall J is several times slower)
+    G = np.matmul(np.swapaxes(J, 1, 2), J) if J.shape[1] >= J.shape[2] else np.matmul(J, np.swapaxes(J, 1, 2))
+    norms = np.sqrt(np.maximum(np.linalg.eigvalsh(G)[:, -1], 0.0)) if G.shape[1] else np.zeros(J.shape[0])
     return np.where(smooth, norms, 0.0)
 
 
@@ -833,17 +838,27 @@ def empirical_lipschitz(
 
     The largest ``|J(x)|_2`` over ``n_samples`` uniform points, the box
     centre and its vertices (up to 2^10 of them), then local ascent
-    (L-BFGS-B on ``-|J(x)|_2`` with the box as bounds) from the
-    ``n_ascent`` best points.  Only points inside the box where ``z_L`` is
-    differentiable count, so every value is ``|J(x)|_2 <= Lip`` on the box.
+    (L-BFGS-B on ``-|J(x)|_2`` with the box as bounds, its gradient by
+    central differences of the ``2 d`` neighbours in one batched Jacobian
+    evaluation) from the ``n_ascent`` best points.  Only points inside the
+    box where ``z_L`` is differentiable count, so every value is ``|J(x)|_2
+    <= Lip`` on the box.
     """
-    from scipy.optimize import minimize
+    from .lipsdp_ipm import blas_single_thread
 
     lo = np.asarray(lo, dtype=float).ravel()
     hi = np.asarray(hi, dtype=float).ravel()
-    d = lo.size
-    if hi.size != d or np.any(lo > hi):
+    if hi.size != lo.size or np.any(lo > hi):
         raise ValueError("need lo <= hi of the same length")
+    # Thousands of small products: one BLAS thread (others' spinning threads cost more than they give).
+    with blas_single_thread():
+        return _empirical(weights, activations, lo, hi, n_samples, n_ascent, seed)
+
+
+def _empirical(weights, activations, lo, hi, n_samples, n_ascent, seed) -> float:
+    from scipy.optimize import minimize
+
+    d = lo.size
     rng = np.random.default_rng(seed)
     pts = [lo + (hi - lo) * rng.random((n_samples, d)), (0.5 * (lo + hi))[None, :]]
     if d <= 10:
@@ -860,8 +875,18 @@ def empirical_lipschitz(
         x = np.clip(x, lo, hi)
         return -float(_jac_norms(weights, activations, x[None, :])[0])
 
+    # Central differences: the step a small part of the box (or of the point's size), the 2 d neighbours and the
+    # point itself in one call, so one gradient costs one batched evaluation instead of d + 1 separate ones.
+    h = np.maximum(1e-7 * (hi - lo), 1e-9)
+    eye_h = np.diag(h)
+
+    def neg_and_grad(x: np.ndarray) -> tuple[float, np.ndarray]:
+        x = np.clip(x, lo, hi)
+        vals = _jac_norms(weights, activations, np.vstack([x[None, :], x + eye_h, x - eye_h]))
+        return -float(vals[0]), -(vals[1 : d + 1] - vals[d + 1 :]) / (2.0 * h)
+
     for i in order:
-        res = minimize(neg, X[i], method="L-BFGS-B", bounds=bounds,
+        res = minimize(neg_and_grad, X[i], jac=True, method="L-BFGS-B", bounds=bounds,
                        options={"maxiter": 100})
         x = np.clip(res.x, lo, hi)
         best = max(best, -neg(x))
