@@ -6,8 +6,13 @@ Everything here is drawn from saved data only (``certificate.json``, ``simulatio
 The phase plane draws every set of the certificate (``X``, ``X_r``, ``Z``, the direct
 route's ``S`` and ``Z``, ``X_f``, ``X_c(0)``, ``X_c_bar(0)``) with exact 2-D projections
 (:func:`project_box`, :func:`project_ellipsoid`, :func:`project_polytope`) when the plant has
-more than two states, one row of panels per pair of states, a zoomed panel when a set is
-far smaller than ``X`` and an overview panel when one is far larger.
+more than two states, one row of panels per pair of states, zoomed panels on the runs and on
+the sets far smaller than ``X``, and an overview panel when one is far larger (a set too large
+for any panel to show ``X`` beside it is named in the legend with its width instead).
+
+Each figure has a builder returning the ``Figure`` and is drawn by :func:`render_png` (constrained
+layout; nothing it draws lies outside the canvas). Every label says what a number is: observed
+along the runs, a constraint of the config, a sound bound or value, or an empirical estimate.
 
 Every set and number is taken as the certificate may hold it: null, empty, not finite,
 degenerate. A set that cannot be drawn (null, empty, unbounded, a singular or indefinite
@@ -157,9 +162,10 @@ def _nanstats(data: np.ndarray):
     """Mean and 10-90 % percentiles over runs (axis 0), NaN-aware and quiet on all-NaN columns."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns after a divergence
-        mean = np.nanmean(data, axis=0) if np.isnan(data).any() else data.mean(axis=0)
-        if data.shape[0] > 1:
-            lo, hi = np.nanpercentile(data, [10, 90], axis=0)
+        gaps = bool(np.isnan(data).any())
+        mean = np.nanmean(data, axis=0) if gaps else data.mean(axis=0)
+        if data.shape[0] > 1:  # nanpercentile goes column by column: only where a run has diverged
+            lo, hi = (np.nanpercentile if gaps else np.percentile)(data, [10, 90], axis=0)
         else:
             lo = hi = mean
     return mean, lo, hi
