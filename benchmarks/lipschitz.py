@@ -4,7 +4,8 @@
 
 For random networks (``controller.network.init_weights``, weights and
 biases times ``SCALE``) of the sizes ``[2,5,5,3]``, ``[2,32,32,16]``,
-``[8,64,64,32]`` and ``[8,128,128]`` (256 hidden neurons), each with the
+``[8,64,64,32]``, ``[8,128,128]`` and ``[8,64,64,64,64]`` (256 hidden
+neurons each, the second in widths a config accepts today), each with the
 activation patterns of ``PATTERNS`` (two of them above
 ``CLARABEL_MAX_NEURONS`` neurons, where the reference takes minutes), it prints:
 
@@ -18,6 +19,8 @@ activation patterns of ``PATTERNS`` (two of them above
   per neuron, one LMI of order ``d + neurons``), solved by a named solver:
   ``cp.CLARABEL`` up to ``CLARABEL_MAX_NEURONS`` hidden neurons, ``cp.SCS``
   (``eps_abs = eps_rel = SCS_EPS``) above, and its wall time;
+* for context, the wall time of one ``network_lipschitz`` (the certificate's
+  ``L_phi``: both bounds and the empirical side on ``[-1, 1]^d``);
 * the ratio bound / optimum and the targets: the tool's median time at most
   ``TARGET_S`` seconds, the ratio at most ``TARGET_RATIO``, the 3 bounds equal.
 
@@ -42,7 +45,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SIZES = ([2, 5, 5, 3], [2, 32, 32, 16], [8, 64, 64, 32], [8, 128, 128])
+#: The last has 256 hidden neurons in the widths a config takes today (at most 64 a layer).
+SIZES = ([2, 5, 5, 3], [2, 32, 32, 16], [8, 64, 64, 32], [8, 128, 128], [8, 64, 64, 64, 64])
 #: Activation patterns, one per hidden layer (cycled to the depth); the last of each is bounded, as configs need.
 PATTERNS = {
     "relu": ("relu", "relu", "tanh"),
@@ -162,8 +166,14 @@ def child(spec: dict) -> dict:
             res = lipsdp_neuron(weights, acts)
             times.append(time.perf_counter() - t0)
             bounds.append(float(res.bound).hex())
+        from certificates.lipschitz import network_lipschitz
+
+        d = spec["sizes"][0]
+        t0 = time.perf_counter()
+        network_lipschitz(weights, acts, -np.ones(d), np.ones(d))
+        whole = time.perf_counter() - t0
         return {"times": times, "bounds": bounds, "bound": float(res.bound), "verified": bool(res.verified),
-                "product": float(res.product), "method": res.method}
+                "product": float(res.product), "method": res.method, "network_lipschitz_s": whole}
     solver = reference_solver(spec["sizes"])
     import cvxpy  # noqa: F401  - its import is not the solve's time
 
@@ -204,8 +214,8 @@ def main(argv=None) -> int:
 
     cache = json.loads(args.cache.read_text()) if args.cache and args.cache.exists() else {}
     rows, misses = [], []
-    header = (f"{'network':<16} {'acts':<8} {'bound':>12} {'ver':>3} {'time_s':>7} {'ref':>8} {'optimum':>12} "
-              f"{'ref_s':>7} {'ratio':>9}  status")
+    header = (f"{'network':<18} {'acts':<8} {'bound':>12} {'ver':>3} {'time_s':>7} {'L_phi_s':>7} {'ref':>8} "
+              f"{'optimum':>12} {'ref_s':>7} {'ratio':>9}  status")
     print(header)
     print("-" * len(header))
     for spec in cases(args.quick):
@@ -225,9 +235,10 @@ def main(argv=None) -> int:
         status, row = [], {**spec, "tool": tool, "reference": ref}
         if "error" in tool:
             status.append(f"tool {tool['error']}")
-            t_med, bound, ver = float("nan"), float("nan"), False
+            t_med, bound, ver, whole = float("nan"), float("nan"), False, float("nan")
         else:
             t_med, bound, ver = float(np.median(tool["times"])), tool["bound"], tool["verified"]
+            whole = tool.get("network_lipschitz_s", float("nan"))
             if t_med > TARGET_S:
                 status.append(f"time {t_med:.2f} s > {TARGET_S:g} s")
             if len(set(tool["bounds"])) != 1:
@@ -247,9 +258,9 @@ def main(argv=None) -> int:
         row.update(median_s=t_med, ratio=ratio, status=status)
         rows.append(row)
         misses += [f"{name} {spec['pattern']}: {s}" for s in status]
-        print(f"{name:<16} {spec['pattern']:<8} {bound:>12.6g} {'yes' if ver else 'no':>3} {t_med:>7.3f} "
-              f"{solver:>8} {opt:>12.6g} {ref_s:>7.2f} {ratio:>9.6f}  {'ok' if not status else '; '.join(status)}",
-              flush=True)
+        print(f"{name:<18} {spec['pattern']:<8} {bound:>12.6g} {'yes' if ver else 'no':>3} {t_med:>7.3f} "
+              f"{whole:>7.2f} {solver:>8} {opt:>12.6g} {ref_s:>7.2f} {ratio:>9.6f}  "
+              f"{'ok' if not status else '; '.join(status)}", flush=True)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
     print()
