@@ -1413,7 +1413,7 @@ def _phase_1d(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
     """One state: the sets as intervals of x_1 (horizontal bands) over time, with the trajectories."""
     sets = cert["sets"]
     lo, hi = float(meta["x_min"][0]), float(meta["x_max"][0])
-    iv = [("X", "X", (lo, hi))]
+    iv = [("X", "X (the state constraints of the config)", (lo, hi))]
     notes = []
 
     def add(key, name, entry, kind):
@@ -1438,7 +1438,8 @@ def _phase_1d(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
         if alpha is None or alpha <= 0:
             notes.append("X_f: no positive level alpha, not drawn")
         else:
-            add("X_f", f"X_f, level {alpha:.3g}", sets["X_f"], ("ellipsoid", "Q_f", "alpha"))
+            add("X_f", f"X_f (terminal set{_verdict_tag(cert, 'assumption1')}), level alpha = {alpha:.3g}", sets["X_f"],
+                ("ellipsoid", "Q_f", "alpha"))
     for key in ("X_c", "X_c_bar"):
         if key in sets:
             e = sets[key] if isinstance(sets[key], dict) else {}
@@ -1459,14 +1460,24 @@ def _phase_1d(plt, arrays: dict, names: list[str], cert: dict, meta: dict):
                                          lw=0.6, alpha=0.55, gid=f"runs:{n}"), autolim=False)
         ax.plot([], [], color=COLORS.get(n, "0.5"), lw=1.2, label=f"{LABELS.get(n, n)}: observed, {which}")
         ax.set_xlim(float(t[0]), float(t[-1]) if len(t) > 1 else float(t[0]) + 1.0)
+    # The axis frames X, the sets reaching at most LARGE times its width beyond it, and the runs (so far as they stay
+    # as close); an interval reaching farther is named in the legend with its ends, its lines off the axis.
+    width = (hi - lo) or max(abs(lo), abs(hi), 1.0)
+    near = lambda v: lo - LARGE * width <= v <= hi + LARGE * width  # noqa: E731
+    vals = [v for _, _, ab in iv for v in ab if near(v)]
+    for n in names:
+        x = np.asarray(arrays[n]["x"], dtype=float)[:_drawn_runs(len(arrays[n]["x"]))[0], :, 0]
+        x = x[np.isfinite(x)]
+        vals += [float(np.clip(x.min(), lo - LARGE * width, hi + LARGE * width)),
+                 float(np.clip(x.max(), lo - LARGE * width, hi + LARGE * width))] if x.size else []
     for key, name, (a, b) in iv:
         st = SET_STYLES[key]
+        off = "" if near(a) and near(b) else " (beyond the axis)"
         for k, v in enumerate((a, b) if b != a else (a,)):
             ax.axhline(v, color=st["ec"], lw=min(st["lw"], 2.0), ls=st["ls"], gid=f"set:{key}",
-                       label=f"{name}: [{a:.3g}, {b:.3g}]" + (" (a point)" if a == b else "") if k == 0 else None)
+                       label=f"{name}: [{a:.3g}, {b:.3g}]" + (" (a point)" if a == b else "") + off if k == 0 else None)
     for note in notes:
         ax.plot([], [], " ", label=note)
-    vals = [v for _, _, ab in iv for v in ab]
     span = (max(vals) - min(vals)) or max(abs(max(vals)), abs(min(vals)), 1.0)
     ax.set_ylim(min(vals) - 0.05 * span, max(vals) + 0.05 * span)
     ax.set_xlabel(tlabel)

@@ -491,3 +491,26 @@ def test_phase_legend_says_what_is_sound_and_what_is_observed():
         assert "V_m(x_t), observed: all 3 runs" in labels
     finally:
         plt.close(fig)
+
+
+def test_one_state_axis_frames_X_and_the_runs_and_names_an_interval_far_beyond():
+    arrays, cert, meta = _results(2)
+    for a in arrays.values():
+        a["x"], a["x_ref"] = a["x"][:, :, :1], a["x_ref"][:, :, :1]
+    meta.update(x_min=meta["x_min"][:1], x_max=meta["x_max"][:1], states=["x1"])
+    s = cert["sets"]
+    s.update(X_r={"A": [[1.0], [-1.0]], "b": [0.8, 0.8]}, Z={"A": [[1.0], [-1.0]], "b": [0.01, 0.01]}, direct={})
+    s["X_f"]["Q_f"] = [[2.0]]
+    for k in ("X_c", "X_c_bar"):
+        s[k] = {"level": s[k]["level"], "outer_ellipsoid": [[2.0]]}  # X_c_bar: +-12.2, six times X's half width
+    fig = F._phase(F._plt(), arrays, list(arrays), cert, meta)
+    try:
+        (ax,) = fig.axes
+        lo, hi = ax.get_ylim()
+        assert -1.2 < lo < -1.0 and 1.0 < hi < 1.2  # X and the runs, not X_c_bar(0)
+        text = _legend_text(fig)
+        assert "X_c_bar(0), sound level 300: [-12.2, 12.2] (beyond the axis)" in text
+        assert "X_c(0), sound level 0.5: [-0.5, 0.5]" in text and "X_c(0), sound level 0.5: [-0.5, 0.5] (" not in text
+        assert all(f"{F.LABELS[n]}: observed, all 3 runs" in text for n in arrays)
+    finally:
+        plt.close(fig)
