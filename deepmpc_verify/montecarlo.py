@@ -973,6 +973,47 @@ def _remove(path: Path) -> None:
         pass  # left as it is: the rewrite of the entry replaces it, or the entry is recomputed again next time
 
 
+def _write_arrays(path: Path, data: bytes) -> None:
+    """A saved run's ``.npz``, written in place: whatever was at ``path`` removed first, then a new file (never
+    through a link, never into a FIFO: ``O_EXCL | O_NOFOLLOW``), no temporary file, no fsync.
+
+    The ``.json`` written after it (:func:`_write_envelope`) is the entry's commit: an ``.npz`` without its
+    ``.json`` is an interrupted save, which a later read removes, and one torn or changed fails the checksum the
+    ``.json`` holds. The temporary file, rename and fsync of ``output.write_bytes`` cost 5-15 ms a run here (a
+    job of 1000 runs of 4 controllers saves 4000), and protect nothing the checksums do not.
+    """
+    from .output import file_mode
+
+    _remove(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), file_mode())
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+
+
+def _write_envelope(path: Path, data: bytes) -> None:
+    """A saved run's ``.json``, atomically (a temporary file, then a rename, as ``output.write_bytes``), without
+    fsync: a run lost with the machine is only computed again (every entry is checked before reuse)."""
+    import tempfile
+
+    from .output import file_mode
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        try:
+            os.fchmod(fd, file_mode())
+        except OSError:  # a file system without modes: mkstemp's 0o600, the safe side
+            pass
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
 def _read_cache_file(path: Path, limit: int) -> bytes:
     """The bytes of a cache file by :func:`~deepmpc_verify.output.read_guarded` (no read can hang or exhaust memory)."""
     from .output import read_guarded
@@ -1277,11 +1318,10 @@ class RunCache:
         """Save a finished run (the ``.npz``, then the ``.json`` envelope); a failure to save is noted once, not fatal."""
         from certificates.jsonable import jsonable
 
-        from .output import dumps, write_bytes
-
         meta, npz = self._paths(task)
         buf = io.BytesIO()
-        np.savez_compressed(buf, **{f: np.asarray(getattr(tr, f), dtype=np.float64) for f in _ARRAY_FIELDS})
+        # Stored, not deflated: the float64 arrays of a run shrink by 15 % for 5x the time of the whole save.
+        np.savez(buf, **{f: np.asarray(getattr(tr, f), dtype=np.float64) for f in _ARRAY_FIELDS})
         data = buf.getvalue()
         payload = jsonable({"events": tr.events, "qp_fallbacks": tr.qp_fallbacks, "diverged_at": tr.diverged_at,
                             "run_s": tr.run_s, "episodes": tr.episodes,
@@ -1289,8 +1329,9 @@ class RunCache:
         env = {"schema": RUN_SCHEMA, **self._envelope(), "controller": task.controller, "run": task.run,
                "npz_sha256": sha256_hex(data), "sha256": sha256_hex(canonical_json(payload)), "payload": payload}
         try:
-            write_bytes(npz, data)
-            write_bytes(meta, dumps(env).encode())
+            self.folder.mkdir(parents=True, exist_ok=True)
+            _write_arrays(npz, data)
+            _write_envelope(meta, canonical_json(env))  # compact: the C encoder (an indented dump took 5 ms)
         except OSError as exc:
             if not self._put_failed:
                 self._put_failed = True
