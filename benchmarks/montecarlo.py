@@ -21,17 +21,24 @@ status), writes ``DIR/montecarlo.json`` and exits 1 when a target is missed.
 
 from __future__ import annotations
 
-import argparse
-import cProfile
-import json
 import os
-import pstats
-import sys
-import tempfile
-import time
-from pathlib import Path
 
-import numpy as np
+# One BLAS thread in this process too, as in the workers (start_forkserver sets it for them): the cProfile
+# pass runs here, and a multi-threaded BLAS on a shared 2-core machine made its small eigh calls 10x slower.
+# It must be set before numpy is first imported.
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import json  # noqa: E402
+import pstats  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 from benchmarks.run import PAPER, ROOT, table_header, table_row
 
@@ -45,16 +52,65 @@ def _plan():
     return design(load(PAPER), text=text)
 
 
-def stage_time(runs: int, workers: int) -> tuple[float, object]:
-    """Wall time of ``pipeline.simulate`` as ``certify`` calls it (a results folder: runs saved in ``.runs``)."""
+class _TreeCPU:
+    """CPU seconds of this process and of every process below it (the pool's forkserver and workers), polled.
+
+    On a shared machine the wall time of the stage depends on the other users' load; its CPU time much less:
+    ``cpu / workers`` estimates the wall time on an idle machine (the stage's processes each on a core).
+    A process is polled every ``interval`` seconds while it lives; its last reading counts.
+    """
+
+    def __init__(self, interval: float = 0.2) -> None:
+        import threading
+
+        import psutil
+
+        self._psutil, self.interval = psutil, interval
+        self._me = psutil.Process()
+        self._start = self._me.cpu_times()
+        self._seen: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+
+    def _poll(self) -> None:
+        while not self._stop.wait(self.interval):
+            self._read()
+
+    def _read(self) -> None:
+        for p in self._me.children(recursive=True):
+            try:
+                t = p.cpu_times()
+                self._seen[p.pid] = t.user + t.system
+            except self._psutil.Error:
+                pass
+
+    def __enter__(self) -> "_TreeCPU":
+        self._read()
+        self._before = dict(self._seen)  # a forkserver started earlier: only what it spends from now on counts
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._read()
+        end = self._me.cpu_times()
+        self.main_s = (end.user + end.system) - (self._start.user + self._start.system)
+        self.children_s = sum(v - self._before.get(pid, 0.0) for pid, v in self._seen.items())
+
+
+def stage_time(runs: int, workers: int) -> tuple[float, object, dict]:
+    """Wall time of ``pipeline.simulate`` as ``certify`` calls it (a results folder: runs saved in ``.runs``),
+    the result, and the CPU seconds of this process and of the pool (:class:`_TreeCPU`)."""
     from deepmpc_verify.pipeline import simulate
 
     plan = _plan()
     with tempfile.TemporaryDirectory(prefix="deepmpc-mc-bench-") as tmp:
-        t0 = time.perf_counter()
-        sim = simulate(plan, runs, workers=workers, resume=tmp)
-        wall = time.perf_counter() - t0
-    return wall, sim
+        with _TreeCPU() as cpu:
+            t0 = time.perf_counter()
+            sim = simulate(plan, runs, workers=workers, resume=tmp)
+            wall = time.perf_counter() - t0
+    return wall, sim, {"main_s": cpu.main_s, "pool_s": cpu.children_s}
 
 
 def floor_and_shares(sim, workers: int) -> dict:
@@ -87,7 +143,8 @@ PROFILE_GROUPS = (
     # momentum updates were written inline in train_hidden_layers: then the share is a lower bound).
     ("SGD steps (gradient passes, momentum updates)", "controller/trainer.py", ("_sgd_epochs", "grads")),
     ("trainings (all of train_hidden_layers)", "controller/trainer.py", ("train_hidden_layers",)),
-    ("loss floors (diagnostics after each run)", "controller/trainer.py", ("fill_floors",)),
+    # _floors: the floors of one training (fill_floors, a function and a method of that name, nest).
+    ("loss floors (diagnostics after each run)", "controller/trainer.py", ("_floors",)),
     ("buffer selection (svd rule)", "controller/buffer.py", ("flush",)),
     ("controller act (features, adaptive input, QP)", "controller/controllers.py", ("act",)),
     ("controller learn (update, buffer, schedule, trainings)", "controller/controllers.py", ("learn",)),
@@ -132,7 +189,6 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
     runs = 100 if args.quick else args.runs
-    os.environ.setdefault("OMP_NUM_THREADS", "1")  # as the workers run (and the cProfile pass in this process)
     lines, missed = [table_header()], []
 
     def row(what, value, target="", ok=None):
@@ -141,24 +197,31 @@ def main(argv=None) -> int:
             missed.append(what)
 
     load_before = os.getloadavg()[0]
-    wall, sim = stage_time(runs, args.workers)
+    wall, sim, cpu = stage_time(runs, args.workers)
     fs = floor_and_shares(sim, args.workers)
     load_after = os.getloadavg()[0]
-    res = {"runs": runs, "workers": args.workers, "monte_carlo_s": wall, "load_average": [load_before, load_after],
-           "floor": fs, "machine": {"cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M")}}
-    per_target = wall * TARGET_RUNS / runs
+    idle = (cpu["main_s"] + cpu["pool_s"]) / args.workers
+    res = {"runs": runs, "workers": args.workers, "monte_carlo_s": wall, "cpu": cpu, "idle_estimate_s": idle,
+           "load_average": [load_before, load_after], "floor": fs,
+           "machine": {"cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M")}}
+    scale = TARGET_RUNS / runs
     what = f"Monte Carlo stage, paper config, {runs} runs, {args.workers} workers (s)"
+    per = "" if runs == TARGET_RUNS else f", per {TARGET_RUNS} runs (linear; start-up counted in full)"
     if runs == TARGET_RUNS:
         row(what, f"{wall:.1f} s", f"<= {TARGET_S:g} s", wall <= TARGET_S)
     else:
         row(what, f"{wall:.1f} s")
-        row(f"  the same per {TARGET_RUNS} runs (linear; start-up counted in full)", f"{per_target:.1f} s",
-            f"<= {TARGET_S:g} s", per_target <= TARGET_S)
+        row(f"  the same{per}", f"{wall * scale:.1f} s", f"<= {TARGET_S:g} s", wall * scale <= TARGET_S)
+    row("  CPU seconds: this process (run cache, results) / the pool (workers)",
+        f"{cpu['main_s']:.1f} / {cpu['pool_s']:.1f} s")
+    row(f"  CPU / {args.workers} workers: the stage on an idle machine (estimate{per})", f"{idle * scale:.1f} s",
+        f"<= {TARGET_S:g} s", idle * scale <= TARGET_S)
     for name, c in fs["controllers"].items():
         row(f"  {name}: median step (us), steps x median / {args.workers} workers (s)",
             f"{c['median_step_us']:.1f} us, {c['floor_cpu_s'] / args.workers:.1f} s")
     row(f"physical floor: runs x steps x median step / {args.workers} workers (s)", f"{fs['floor_wall_s']:.1f} s")
-    row("Monte Carlo stage / physical floor", f"{wall / fs['floor_wall_s']:.2f}x")
+    row("Monte Carlo stage / physical floor (wall; CPU estimate)",
+        f"{wall / fs['floor_wall_s']:.2f}x; {idle / fs['floor_wall_s']:.2f}x")
     row("  workers' time in trainings (events' seconds) / in loss floors",
         f"{100 * fs['training_share']:.0f} % / {100 * fs['floors_share']:.0f} %")
     row("  load average before / after (the machine is shared)", f"{load_before:.1f} / {load_after:.1f}")
