@@ -266,6 +266,10 @@ def spectral_norm_product(weights: Weights, activations: Sequence[str]) -> float
     factors = []
     for (W, _), act in zip(weights, activations):
         factors += [_spectral_norm_upper(W), SLOPES[act][1]]
+    if 0.0 in factors:
+        return 0.0
+    if not all(math.isfinite(f) for f in factors):
+        return math.inf
     return mul_up(*factors)  # the exact product of the proven factors, rounded up
 
 
@@ -703,8 +707,9 @@ def lipsdp_neuron(
     problem = net.problem
 
     t0 = time.perf_counter()
+    finite = all(np.all(np.isfinite(np.asarray(W, dtype=float))) for W, _ in weights)
     with blas_single_thread():
-        rho_c, lam_c, status = _candidate(problem, solver)
+        rho_c, lam_c, status = _candidate(problem, solver) if finite else (None, None, "a weight is not finite")
     solve_time = time.perf_counter() - t0
     name = "interior point" if solver == "IPM" else solver
 

@@ -519,7 +519,8 @@ def solve(p: Problem, tol: float = TOL, max_iter: int = MAX_ITER) -> IPMResult:
     is not positive definite in floats (a network whose norms under- or
     overflow).  Runs with one BLAS thread (:func:`blas_single_thread`).
     """
-    with blas_single_thread():
+    # Overflow or 0/0 in an iterate only makes it a poor candidate (the caller proves whatever comes back).
+    with blas_single_thread(), np.errstate(all="ignore"):
         return _solve(p, tol, max_iter)
 
 

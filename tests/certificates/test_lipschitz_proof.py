@@ -397,3 +397,15 @@ def test_network_lipschitz_reports_the_proven_side():
     assert out["verified"] and out["sound"] == out["lipsdp"] <= out["product"]
     assert out["empirical"] <= out["sound"]
     assert "rigorous residual bound" in out["method"]
+
+
+def test_degenerate_networks_fall_back_or_stay_sound():
+    zero = ((np.zeros((3, 2)), np.zeros(3)), (np.zeros((2, 3)), np.zeros(2)))
+    out = network_lipschitz(zero, ("relu", "tanh"), -np.ones(2), np.ones(2), n_samples=50, n_ascent=1)
+    assert out["product"] == 0.0 and out["sound"] == 0.0 and out["empirical"] == 0.0
+    bad = ((np.array([[np.nan, 1.0]]), np.zeros(1)),)
+    res = lipsdp_neuron(bad, ("tanh",))
+    assert not res.verified and res.bound == np.inf and "not finite" in res.method
+    huge = ((np.array([[1e200, 1.0]]), np.zeros(1)), (np.array([[1e200]]), np.zeros(1)))
+    res = lipsdp_neuron(huge, ("tanh", "tanh"))
+    assert not res.verified and res.bound == np.inf
