@@ -177,3 +177,80 @@ class ExperienceBuffer:
         idx = rng.choice(self.count, size=min(n, self.count), replace=False)
         rest = np.setdiff1d(np.arange(self.count), idx)
         return self.X[idx].copy(), self.U[idx].copy(), self.X[rest].copy(), self.U[rest].copy()
+
+
+def flush_many(buffers: list[ExperienceBuffer]) -> None:
+    """:meth:`ExperienceBuffer.flush` of each buffer, with the ``svd`` rule's linear algebra of the buffers'
+    ``k``-th offers done together.
+
+    Buffers of loops stepped side by side hold their queued pairs at the same
+    steps. The pairs are offered in turn, each buffer its own in its order,
+    as :meth:`~ExperienceBuffer.flush` does; for the offers the ``svd`` rule
+    decides (the buffer full), the decompositions of the buffers whose
+    ``lambda_min(G)`` and eigenvector must be computed again are one stacked
+    ``eigh`` (and ``eigvalsh``), and the candidate matrices of all of them one
+    ``eigvalsh``: LAPACK once per matrix, on the same matrix, so every
+    decision and every stored value is the one of the buffer alone
+    (``tests/controller/test_buffer_many.py``).
+    """
+    queues = []
+    for b in buffers:
+        n, b._n_pending = b._n_pending, 0
+        if n:
+            queues.append((b, n))
+    for k in range(max((n for _, n in queues), default=0)):
+        decided: dict[tuple, list] = {}
+        for b, n in queues:
+            if k >= n:
+                continue
+            x, u = b._pending_X[k].copy(), b._pending_U[k].copy()
+            if b.count < b.p_max or b.selection != "svd":
+                b.add(x, u)
+            else:
+                decided.setdefault((b._G.shape[0], b.p_max), []).append((b, x, u, b._vector(x, u)))
+        for offers in decided.values():
+            _offer_svd_many(offers)
+
+
+def _offer_svd_many(offers: list) -> None:
+    """:meth:`ExperienceBuffer._offer_svd` of each ``(buffer, x, u, z)``, the buffers' matrices of one size."""
+    stale = [b for b, _, _, _ in offers if b._svd is None or b._svd[1] is None]
+    if stale:
+        G = np.stack([b._G for b in stale])
+        V = np.linalg.eigh(G)[1][:, :, 0]  # each row the strided column eigh(G)[1][:, 0] of the buffer alone
+        fresh = [r for r, b in enumerate(stale) if b._svd is None]
+        lam_fresh = dict(zip(fresh, np.linalg.eigvalsh(G[fresh])[:, 0])) if fresh else {}
+        vGv = np.matmul(np.matmul(V[:, None, :], G), V[:, :, None])[:, 0, 0]
+        tv = np.matmul(np.stack([b._T for b in stale]), V[:, :, None])[:, :, 0]
+        for r, b in enumerate(stale):
+            lam_G = lam_fresh[r] if r in lam_fresh else b._svd[0]
+            slack = float(vGv[r]) - lam_G + 1e-12 * float(np.trace(b._G))
+            b._svd = (lam_G, V[r], slack, tv[r] ** 2)
+    cands, owners = [], []
+    for b, x, u, z in offers:
+        lam_G, v, slack, tv2 = b._svd
+        slots = (tv2 < float(z @ v) ** 2 + slack + 1e-12 * float(z @ z)).nonzero()[0]
+        if slots.size:
+            T = b._T[slots]
+            # np.outer(z, z) is z[:, None] * z[None, :] (the same products), without its Python wrapper.
+            cands.append(b._G[None] - T[:, :, None] * T[:, None, :] + (z[:, None] * z[None, :])[None])
+            owners.append((b, x, u, z, slots))
+        else:
+            b.rejections += 1
+    if not cands:
+        return
+    lam_all = np.linalg.eigvalsh(np.concatenate(cands))[:, 0]
+    start = 0
+    for (b, x, u, z, slots), cand in zip(owners, cands):
+        lam = lam_all[start : start + slots.size]
+        start += slots.size
+        j = int(np.argmax(lam))
+        if lam[j] > b._svd[0]:
+            i = int(slots[j])
+            b._G = cand[j]
+            b.X[i], b.U[i], b._T[i] = x, u, z
+            b._svd = (lam[j], None, None, None)
+            b.replacements += 1
+        else:
+            b.rejections += 1
+

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .buffer import flush_many
 from .controllers import DeepMPCController
 from .system import LinearPrior
 from .trainer import TrainingPool, fill_floors
@@ -245,11 +246,23 @@ def _simulate(loops: list[_Loop], T: int, episodes: int, pace_s: float) -> list[
     if pace_s > 0 and len(loops) > 1:
         raise ValueError("a paced loop runs alone")
     live = list(loops)
+    # Loops side by side queue their buffers' pairs at the same steps: the queues are offered together before
+    # the steps at which the controllers retrain (flush_many; the same buffers as each loop's own flush).
+    learning = [loop.controller.learning for loop in loops]
+    every = min((L.retrain_every for L in learning if L is not None and L.retrain), default=0) if len(loops) > 1 else 0
     for episode in range(episodes):
         for loop in live:
             loop.begin(episode)
         running = list(live)
         for t in range(T):
+            if every and t % every == 0:
+                start = time.perf_counter()
+                buffers = [loop.controller.learning.buffer for loop in running
+                           if loop.controller.learning is not None and loop.controller.learning.retrain]
+                flush_many(buffers)
+                share = (time.perf_counter() - start) / max(len(buffers), 1)
+                for loop in running:
+                    loop.busy_s += share
             running = [loop for loop in running if loop.step(t, pace_s)]
             if not running:
                 break
