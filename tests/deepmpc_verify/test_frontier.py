@@ -392,58 +392,44 @@ def test_a_pool_of_workers_writes_the_same_frontier_json(tmp_path):
 REAL = ("proposition1", "direct_invariance")
 
 
-@pytest.fixture(scope="module")
-def tiny_frontier(tmp_path_factory):
-    """The frontier of TINY (default tolerance 0.1 %, one knob of the sensitivity study), with 1 and 2 workers."""
-    out = tmp_path_factory.mktemp("tiny")
-    one = fr.frontier(TINY, out=out / "one", conditions=REAL, knobs=fr.KNOBS[:1])
-    two = fr.frontier(TINY, out=out / "two", conditions=REAL, knobs=fr.KNOBS[:1], workers=2)
-    return one, two, out
+def test_a_real_frontier_is_proven_at_its_ends_and_the_same_with_1_and_2_workers(tmp_path):
+    """TINY at the default tolerance (0.1 %), one knob of the sensitivity study.
 
-
-def test_a_real_frontier_is_the_same_byte_for_byte_with_1_and_2_workers(tiny_frontier):
-    one, two, out = tiny_frontier
-    assert (out / "one" / "frontier.json").read_bytes() == (out / "two" / "frontier.json").read_bytes()
+    - ``frontier.json`` is the same byte for byte with 1 and 2 workers;
+    - an independent check: certify's design and proof (no memo, a fresh config with uncertainty.scale written)
+      at ``largest_certified`` certify the condition, with the margin frontier.json recorded, and at the bracket's
+      upper end do not (nor 10 % above; 10 % below they do);
+    - the old search (steps by 2 from s = 1, then bisection on log s to 1 %) brackets the same frontier.
+    """
+    one = fr.frontier(TINY, out=tmp_path / "one", conditions=REAL, knobs=fr.KNOBS[:1])
+    two = fr.frontier(TINY, out=tmp_path / "two", conditions=REAL, knobs=fr.KNOBS[:1], workers=2)
+    assert (tmp_path / "one" / "frontier.json").read_bytes() == (tmp_path / "two" / "frontier.json").read_bytes()
     assert one["timings"]["evaluations"] == two["timings"]["evaluations"]
-
-
-def test_the_largest_certified_scale_is_certified_by_certify_s_own_proof_and_the_bracket_end_is_not(tiny_frontier):
-    """An independent check: certify's design and proof (no memo, a fresh config with uncertainty.scale written) at
-    ``largest_certified`` certify the condition, with the margin frontier.json recorded; at the bracket's upper end
-    they do not."""
-    res, _, _ = tiny_frontier
     cfg = load_config(TINY)
     for n in REAL:
-        c = res["scale"]["conditions"][n]
+        c = one["scale"]["conditions"][n]
         lo, hi = c["bracket"]
         assert lo is not None and hi is not None and c["largest_certified"] == lo, c
         assert hi / lo <= 1.001
-        recorded = {e["scale"]: e["conditions"][n] for e in res["evaluations"]}
+        recorded = {e["scale"]: e["conditions"][n] for e in one["evaluations"]}
         for s, certified in ((lo, True), (hi, False)):
             text = config_text(fr.scaled_config(cfg, s))
             assert f"scale: {s!r}" in text
             proof = prove(design(yaml.safe_load(text)))
             assert (proof.data["conditions"][n]["verdict"] == "certified") is certified, (n, s)
             assert proof.data["conditions"][n]["margin"] == recorded[s]["margin"]
-        # And around it, as far as the verdict is monotone there: 10 % below certified, 10 % above not.
+        # Around it, as far as the verdict is monotone there: 10 % below certified, 10 % above not.
         assert fr.evaluate_scale(cfg, 0.9 * lo, [n]).certified(n)
         assert not fr.evaluate_scale(cfg, 1.1 * lo, [n]).certified(n)
-    knob = res["sensitivity"]["knobs"]["constraints.u_max"]
+    knob = one["sensitivity"]["knobs"]["constraints.u_max"]
     for n in REAL:
         lo, hi = knob[n]["bracket"]
-        assert lo is not None and hi / lo <= 1.05 and knob[n]["ratio"] == lo / res["scale"]["conditions"][n]["bracket"][0]
-
-
-def test_the_root_search_lies_within_the_bracket_of_grid_and_bisection(tiny_frontier):
-    """The old search (steps by 2 from s = 1, then bisection on log s to 1 %) brackets the same frontier."""
-    res, _, _ = tiny_frontier
-    cfg = load_config(TINY)
+        assert lo is not None and hi / lo <= 1.05 and knob[n]["ratio"] == lo / one["scale"]["conditions"][n]["bracket"][0]
     old, _ = fr.find_frontiers(lambda s: fr.evaluate_scale(cfg, s, REAL), REAL, seeds=(1.0,), interpolate=False,
                                rel_tol=1e-2)
     for n in REAL:
-        lo, hi = res["scale"]["conditions"][n]["bracket"]
+        lo, hi = one["scale"]["conditions"][n]["bracket"]
         assert old[n].lo <= lo < old[n].hi or old[n].lo < hi <= old[n].hi, (n, (lo, hi), (old[n].lo, old[n].hi))
-        assert lo < old[n].hi and old[n].lo < hi
 
 
 def test_the_memo_gives_the_proof_recomputed():
