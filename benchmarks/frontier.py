@@ -10,6 +10,9 @@ and the first proof in each worker included), and prints:
 
 * the wall time (median, min, max over the runs) against the target
   ``TARGET_S`` (20 s);
+* the CPU time of all the study's processes (this one, the forkserver and
+  the workers, polled with psutil), and half of it: about the wall time on
+  2 idle cores;
 * the number of proofs (evaluations: a design and a proof at one scale),
   the wall time per proof and, where the code records it, the CPU time
   per proof and in all proofs (the machines are shared: CPU seconds do not
@@ -19,6 +22,8 @@ and the first proof in each worker included), and prints:
 * unless ``--no-cpu``, the CPU time of the whole study run once in one
   process (``workers=1``: everything is in that process), and half of it,
   about what 2 idle cores would take;
+* whether every run (2 workers, and the one-process run) gave the same
+  ``frontier.json`` (a miss if not);
 * per condition, the largest certified scale and its bracket's relative
   width ``hi / lo - 1`` against ``TARGET_WIDTH`` (0.1 %), and the widths of
   the sensitivity study (``sensitivity_tol``).
@@ -50,12 +55,31 @@ TARGET_WIDTH = 1e-3
 
 #: Run in a child interpreter whose working directory is the checkout timed: one study, its result as JSON.
 _CHILD = r"""
-import json, os, sys, time
+import json, os, sys, threading, time
+import psutil
 t0, c0 = time.perf_counter(), time.process_time()
+me, seen, stop = psutil.Process(), {}, threading.Event()
+
+def read():  # the CPU seconds of every process below this one (the forkserver, the workers), while they live
+    for p in me.children(recursive=True):
+        try:
+            t = p.cpu_times()
+            seen[p.pid] = t.user + t.system
+        except psutil.Error:
+            pass
+
+def poll():
+    while not stop.wait(0.2):
+        read()
+
+threading.Thread(target=poll, daemon=True).start()
 from deepmpc_verify.frontier import frontier
 res = frontier(sys.argv[1], workers=int(sys.argv[2]), sensitivity=True)
+stop.set()
+read()
 res["timings"]["process_wall_s"] = time.perf_counter() - t0
-res["timings"]["process_cpu_s"] = time.process_time() - c0  # this process only (all of it with workers=1)
+res["timings"]["process_cpu_s"] = time.process_time() - c0  # this process (all of the study with workers=1)
+res["timings"]["tree_cpu_s"] = res["timings"]["process_cpu_s"] + sum(seen.values())
 print(json.dumps({k: res[k] for k in ("scale", "sensitivity", "timings", "headline")}, default=str))
 """
 
@@ -90,8 +114,13 @@ def summary(runs: list[dict], single: dict | None = None) -> dict:
     t = runs[-1]["timings"]
     n = t["evaluations"]
     cpu = t.get("evaluation_cpu_s")
+    trees = [r["timings"]["tree_cpu_s"] for r in runs]
+    results = {json.dumps({k: r[k] for k in ("scale", "sensitivity", "headline")}, sort_keys=True)
+               for r in runs + ([single] if single else [])}
     out = {
+        "identical": len(results) == 1,
         "wall_s": {"median": statistics.median(walls), "min": min(walls), "max": max(walls), "runs": walls},
+        "tree_cpu_s": {"median": statistics.median(trees), "runs": trees},
         "frontier_total_s": [r["timings"]["total_s"] for r in runs],
         "proofs": n,
         "proofs_base": t.get("evaluations_base"),
@@ -141,6 +170,9 @@ def report(label: str, s: dict) -> list[str]:
              + (f", {s['rounds']} rounds" if s["rounds"] else ""),
              f"  per proof  wall {s['wall_per_proof_s']:.2f} s of the study's wall time; one proof {s['proof_wall_s_mean']:.2f} s "
              f"wall, {_fmt(s['proof_cpu_s_mean'], '.2f')} s CPU (all proofs: {_fmt(s['proofs_cpu_s'], '.1f')} CPU s)",
+             f"  frontier.json the same in every run (2 workers and 1): {'yes' if s['identical'] else 'NO'}",
+             f"  CPU of the study's processes (this one, the forkserver, the workers)  median "
+             f"{s['tree_cpu_s']['median']:.1f} s: on 2 idle cores about {s['tree_cpu_s']['median'] / 2:.1f} s",
              "  load average  " + ", ".join(f"{a:.1f}->{b:.1f}" for a, b in s["load"])]
     one = s.get("one_process")
     if one:
@@ -194,6 +226,8 @@ def main(argv=None) -> int:
     a = results["after"]
     if not a["wall_s"]["median"] <= TARGET_S:
         misses.append(f"wall time {a['wall_s']['median']:.1f} s > {TARGET_S:g} s")
+    if not a["identical"]:
+        misses.append("frontier.json differs between runs (workers 1 and 2 must give the same)")
     for name, b in a["brackets"].items():
         if b["width"] is not None and not b["width"] <= TARGET_WIDTH * (1 + 1e-9):
             misses.append(f"{name}: bracket width {100 * b['width']:.3g} % > {100 * TARGET_WIDTH:g} %")
