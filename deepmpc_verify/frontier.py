@@ -797,7 +797,9 @@ def _start_workers(workers: int) -> None:
     """Start the processes' forkserver now, in the background, preloading :data:`WORKER_PRELOAD` (workers > 1).
 
     It imports while this process evaluates the first round. A forkserver
-    already running (an earlier pool of this process) is kept as it is. Its
+    already running (an earlier pool of this process) is kept as it is; a
+    later Monte Carlo pool of this process forks from this one (its workers
+    then import torch themselves: the same runs, a slower start). Its
     workers get one BLAS/OpenMP thread each, as the Monte Carlo's.
     """
     import multiprocessing as mp
