@@ -158,20 +158,32 @@ class FallbackBoxQP:
 
     def minimiser(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
         """``solve(f, lb, ub).z`` by the same calls (the same warm start, the same fallback), without the result
-        object: the many solves of the judge (:meth:`~controller.tracking_mpc.TrackingMPC.values_at`)."""
+        object."""
+        return self.minimisers(f[None, :], lb[None, :], ub[None, :])[0]
+
+    def minimisers(self, F: np.ndarray, LB: np.ndarray, UB: np.ndarray) -> np.ndarray:
+        """``[solve(f, lb, ub).z for f, lb, ub in zip(F, LB, UB)]`` (rows, in turn), by the same calls: the same
+        warm starts, the same fallback, without a result object per solve (the judge's many solves,
+        :meth:`~controller.tracking_mpc.TrackingMPC.values_at`). Returns ``(n, N m)``."""
         primary = self.primary
-        model = getattr(primary, "_model", None)
-        if model is None:
-            return self.solve(f, lb, ub).z
-        model.update(f=f, bupper=ub, blower=lb)
-        z, _, flag, _ = model.solve()
-        if flag >= 1:
-            return z
-        primary._model = None  # as DaqpBoxQP.solve: the next call starts cold
-        if self.secondary is None:
-            raise QPSolverError(f"daqp exitflag {flag}")
-        self.fallbacks += 1
-        return self.secondary.solve(f, lb, ub).z
+        out = []
+        append = out.append
+        for f, lb, ub in zip(F, LB, UB):
+            model = getattr(primary, "_model", None)
+            if model is None:
+                append(self.solve(f, lb, ub).z)
+                continue
+            model.update(f=f, bupper=ub, blower=lb)
+            z, _, flag, _ = model.solve()
+            if flag >= 1:
+                append(z)
+                continue
+            primary._model = None  # as DaqpBoxQP.solve: the next call starts cold
+            if self.secondary is None:
+                raise QPSolverError(f"daqp exitflag {flag}")
+            self.fallbacks += 1
+            append(self.secondary.solve(f, lb, ub).z)
+        return np.array(out, dtype=float).reshape(len(out), F.shape[1])
 
     def solve_z(self, f: np.ndarray, lb: np.ndarray, ub: np.ndarray, fixed_bounds: bool = False) -> np.ndarray:
         """The minimiser only: the control loop's path (no result object).

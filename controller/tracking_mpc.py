@@ -167,6 +167,9 @@ class TrackingMPC:
         # linear term, f_v = F_x x + f_ref(t) - H[:, :m] u^a (see solve_applied).
         self._Fxa = np.ascontiguousarray(np.hstack([self._Fx, -self.H[:, :m]]))
         self._xa = np.zeros(d + m)
+        self._xa_views()
+        #: The rows of f_ref(t) as a list of views: the loop indexes a list, not the array.
+        self._fref_rows = list(self._fref)
         self._lb_v, self._ub_v = self._lb.copy(), self._ub.copy()
         self._lb_v[:m], self._ub_v[:m] = -self.u_max, self.u_max
         self.qp = FallbackBoxQP(solver, fallback)
@@ -182,11 +185,16 @@ class TrackingMPC:
         other._ub = self._ub.copy()
         other._f = self._f.copy()
         other._xa = self._xa.copy()
+        other._xa_views()
         other.qp_v = FallbackBoxQP(*self._solver_args)
         other.qp_v.setup(self.H, self.N * self.m)
         other.qp = FallbackBoxQP(*self._solver_args)
         other.qp.setup(self.H, self.N * self.m)
         return other
+
+    def _xa_views(self) -> None:
+        """The views of ``[x; u^a]`` the loop writes into (each MPC, each clone, its own ``_xa``)."""
+        self._xa_x, self._xa_u = self._xa[: self.d], self._xa[self.d :]
 
     def _ref(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         k = min(t, self._fref.shape[0] - 1)
@@ -257,10 +265,7 @@ class TrackingMPC:
         UB = np.repeat(self._ub[None, :], n, axis=0)
         LB[:, :m] = -self.u_max - uas
         UB[:, :m] = self.u_max - uas
-        Z = np.empty((n, self.N * m))
-        minimiser = self.qp.minimiser
-        for k in range(n):
-            Z[k] = minimiser(F[k], LB[k], UB[k])
+        Z = self.qp.minimisers(F, LB, UB)
         # The reference rows of _ref(t): x^r_t (zero after the reference ends), the preview from _Xr, _Ur.
         Xr, Ur = self._Xr[rows], self._Ur[rows]
         ref_x = self.reference.x
@@ -287,18 +292,18 @@ class TrackingMPC:
         The value, gradient and predictions are computed afterwards, for a
         whole run at once, by :meth:`evaluate`.
         """
-        xa = self._xa
-        xa[: self.d] = x
-        xa[self.d :] = u_a
+        self._xa_x[...] = x
+        self._xa_u[...] = u_a
         f = self._f
-        np.dot(self._Fxa, xa, out=f)
-        f += self._fref[t if t < self._last_row else self._last_row]
-        z = self.qp_v.solve_z(f, self._lb_v, self._ub_v, fixed_bounds=True)  # _lb_v, _ub_v never change
+        self._Fxa.dot(self._xa, f)  # the product np.dot(Fxa, xa, out=f) computes, without its dispatch
+        f += self._fref_rows[t if t < self._last_row else self._last_row]
+        lb, ub = self._lb_v, self._ub_v
+        z = self.qp_v.solve_z(f, lb, ub, fixed_bounds=True)  # _lb_v, _ub_v never change
         # The solver meets the input bounds to its tolerance only (DAQP: about 1e-7 seen): the inputs are
         # projected onto their box, so that the applied and the later inputs lie in U and U' exactly. In place
         # (the solver returns a new array), as min(max(z, lb), ub): what np.clip computes, without its wrapper.
-        np.maximum(z, self._lb_v, out=z)
-        return np.minimum(z, self._ub_v, out=z)
+        np.maximum(z, lb, out=z)
+        return np.minimum(z, ub, out=z)
 
     def solve_inputs(self, t: int, x: np.ndarray, u_a: np.ndarray) -> np.ndarray:
         """The optimal input sequence ``(u_{t|t}, ..., u_{t+N-1|t})``, stacked ``(N m,)``."""

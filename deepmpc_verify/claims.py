@@ -411,10 +411,24 @@ def _controller_claims(plan: Plan, name: str, arr: dict[str, np.ndarray], claims
             cf[run] = np.einsum("ti,ij,tj->t", e_N, Q_f, e_N)
         claims["lemma_value_i"].add_runs(name, ts, alpha - cf, _tol(alpha), c_lvl <= alpha, applies=V <= c_lvl)
     if is_cert:
+        # Each run's lemma slacks (its own MPC solves), recorded for all runs at once: a row per run where
+        # add would have been called, the slack, tolerance and premise at its steps.
         gamma, c3, c1, c2, cbar = constants
+        rows: dict[str, list] = {claim: [] for claim in LEMMA_CLAIMS}
         for run in runs:
-            _lemma_claims(plan, name, claims, int(run), arr, c_lvl, gamma, c3, c1, c2, cbar, int(Ng[run]),
-                          inside_X[run])
+            got = _lemma_rows(plan, name, int(run), arr, c_lvl, gamma, c3, c1, c2, cbar, int(Ng[run]),
+                              inside_X[run], wnorm[run])
+            for claim, row in got.items():
+                rows[claim].append((int(run), *row))
+        for claim, got in rows.items():
+            if not got:
+                continue
+            n = len(got)
+            slack, tol = np.zeros((n, T)), np.zeros((n, T))
+            cert, applies = np.zeros((n, T), bool), np.zeros((n, T), bool)
+            for i, (_, steps, sl, tl, ce) in enumerate(got):
+                slack[i, steps], tol[i, steps], cert[i, steps], applies[i, steps] = sl, tl, ce, True
+            claims[claim].add_runs(name, ts, slack, tol, cert, applies=applies, runs=[g[0] for g in got])
 
 
 #: Relative tolerance of the direct route's linear-law claim (the QP solver's accuracy on an unconstrained solve).
@@ -582,32 +596,46 @@ def _direct_claims(plan: Plan, cert: dict, arrays: dict[str, dict[str, np.ndarra
                                        runs=runs)
 
 
+#: The claims of :func:`_lemma_rows`, in the order it gives them.
+LEMMA_CLAIMS = ("lemma_stability_i", "lemma_stability_iv", "proposition1_i", "proposition1_ii")
+
+
 def _lemma_claims(plan, name, claims, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X) -> None:
     """Lemma 3 (i), (iv) and Proposition 1 (i), (ii) of the certified controller, t >= N_g, on X_c(0)."""
+    for claim, (steps, slack, tol, cert) in _lemma_rows(plan, name, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng,
+                                                         inside_X).items():
+        claims[claim].add(name, run, steps, slack, tol, cert)
+
+
+def _lemma_rows(plan, name, run, arr, c_lvl, gamma, c3, c1, c2, cbar, Ng, inside_X, g_ut_all=None) -> dict:
+    """The slacks :func:`_lemma_claims` records for one run: ``{claim: (steps, slack, tol, certified_at)}``
+    (only the claims it checks on this run). ``g_ut_all``: the run's ``|g u_tilde_t|`` if already computed."""
     dz = plan.dz
     x, ua, um, h, V = arr["x"][run], arr["u_a"][run], arr["u_m"][run], arr["h"][run], arr["V"][run]
     pred = arr["predicted_next"][run]
     T = um.shape[0]
+    out: dict = {}
     if c_lvl is None:
-        return
+        return out
     t = np.arange(Ng, T - 1)
     t = t[V[t] <= c_lvl]
     if t.size == 0:
-        return
+        return out
     # Stage cost of the optimal first move (reference 0 for t >= N_g).
     cs = np.einsum("ti,ij,tj->t", x[t], dz.Q, x[t]) + np.einsum("ti,ij,tj->t", um[t], dz.R, um[t])
     V_hat = predicted_values(make_mpc(plan, name, run), t + 1, pred[t], ua[t + 1])
-    claims["lemma_stability_i"].add(name, run, t, -cs - (V_hat - V[t]), _tol(V[t]))
-    g_ut = disturbance_norms(dz, x, ua, h)[t]
+    out["lemma_stability_i"] = (t, -cs - (V_hat - V[t]), _tol(V[t]), True)
+    g_ut = (disturbance_norms(dz, x, ua, h) if g_ut_all is None else g_ut_all)[t]
     if gamma is not None and c3 is not None:
         rhs_iv = gamma * V[t] + c3 * g_ut
-        claims["lemma_stability_iv"].add(name, run, t, rhs_iv - V[t + 1], _tol(rhs_iv), inside_X[t])
+        out["lemma_stability_iv"] = (t, rhs_iv - V[t + 1], _tol(rhs_iv), inside_X[t])
     if None not in (cbar, c1, c2):
         rhs_p = (c1 / c2) * (cbar - V[t])
-        claims["proposition1_i"].add(name, run, t, rhs_p - (V[t + 1] - V[t]), _tol(np.maximum(V[t], cbar)), inside_X[t])
+        out["proposition1_i"] = (t, rhs_p - (V[t + 1] - V[t]), _tol(np.maximum(V[t], cbar)), inside_X[t])
         t2 = np.arange(Ng, T - 1)
         t2 = t2[V[t2] <= cbar]
-        claims["proposition1_ii"].add(name, run, t2, cbar - V[t2 + 1], _tol(cbar), inside_X[t2])
+        out["proposition1_ii"] = (t2, cbar - V[t2 + 1], _tol(cbar), inside_X[t2])
+    return out
 
 
 def predicted_values(mpc, ts: np.ndarray, xs: np.ndarray, uas: np.ndarray) -> np.ndarray:

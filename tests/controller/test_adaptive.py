@@ -71,3 +71,29 @@ def test_projection_property_e_effect_projection():
             w = rng.standard_normal(4)
             w *= W[i] * rng.uniform(0, 1) / np.linalg.norm(w)
             assert (w - K[:, i]) @ (K_bar[:, i] - K[:, i]) <= 1e-12
+
+
+def test_single_input_update_is_bitwise_the_numpy_scalar_arithmetic():
+    """The one-input update on Python floats against the same steps on numpy scalars (the form it replaced):
+    theta / |phi|^2, times u_tilde_0, times phi, subtracted; the projection when |w|^2 > W2; every weight the
+    same double, also with the projection active and with phi = 0 (an infinite step, as numpy gives it)."""
+    import math
+
+    rng = np.random.default_rng(7)
+    for W_bar in (0.05, 100.0):
+        law = AdaptiveLaw(4, 1, 0.5, [W_bar], K0=rng.standard_normal((4, 1)) * 0.01)
+        w = law._w.copy()
+        for k in range(300):
+            phi = np.concatenate([[1.0], np.tanh(rng.standard_normal(3) * 3)])
+            ut = rng.standard_normal(1) * rng.choice([1e-6, 1.0, 100.0])
+            c = law.theta / phi.dot(phi)
+            w -= (c * ut[0]) * phi
+            n2 = w.dot(w)
+            if n2 > law._W2_0:
+                w *= law._W_eff0 / math.sqrt(n2)
+            law.update(phi, ut)
+            assert np.array_equal(law._w, w), k
+    zero = AdaptiveLaw(3, 1, 0.5, [1.0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zero.update(np.zeros(3), np.array([0.1]))
+    assert np.all(np.isnan(zero._w))
