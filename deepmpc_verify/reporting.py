@@ -2312,7 +2312,7 @@ h1{font-size:1.6em}h2{font-size:1.25em;margin-top:1.8em;border-bottom:1px solid 
 .banner{color:#fff;border-radius:6px;padding:.7em 1em;margin:.6em 0 1em;font-size:1.1em}
 .banner-certified{background:#1a7f37}.banner-refuted{background:#cf222e}.banner-inconclusive{background:#9a6700}
 .banner-not-judged{background:#57606a}
-table{border-collapse:collapse;font-size:.82em;width:100%;margin:.5em 0}th,td{border:1px solid #d0d7de;padding:3px 6px;vertical-align:top;text-align:left;overflow-wrap:break-word}
+table{border-collapse:collapse;font-size:.82em;width:100%;margin:.5em 0}th,td{border:1px solid #d0d7de;padding:3px 6px;vertical-align:top;text-align:left;overflow-wrap:anywhere}
 th{background:#f6f8fa}.badge{color:#fff;border-radius:4px;padding:1px 6px;font-weight:600;white-space:nowrap}
 img{max-width:100%;height:auto;border:1px solid #d0d7de;margin:.4em 0}.defect{background:#ffebe9;border:2px solid #cf222e;padding:.6em 1em}
 code{background:#f6f8fa;padding:0 3px;overflow-wrap:anywhere}.num{white-space:nowrap}
