@@ -262,10 +262,13 @@ def spectral_norm_product(weights: Weights, activations: Sequence[str]) -> float
     """Sound upper bound ``prod_k |W_k|_2 max|act_k'|`` of Lip(``z_L``)."""
     from .rounding import mul_up
 
+    from .lipsdp_ipm import blas_single_thread
+
     _check(weights, activations)
     factors = []
-    for (W, _), act in zip(weights, activations):
-        factors += [_spectral_norm_upper(W), SLOPES[act][1]]
+    with blas_single_thread():  # the float candidates, hence the bound's last bits, independent of the threads
+        for (W, _), act in zip(weights, activations):
+            factors += [_spectral_norm_upper(W), SLOPES[act][1]]
     if 0.0 in factors:
         return 0.0
     if not all(math.isfinite(f) for f in factors):
@@ -534,7 +537,10 @@ def verify_lipsdp_certificate(
         raise ValueError(f"{lam.size} multipliers for {N} neurons")
     if not (np.all(np.isfinite(lam)) and np.all(lam >= 0) and math.isfinite(float(rho))):
         return PSDProof(False, math.nan, "a multiplier is negative or not finite, or rho is not finite")
-    return prove_psd(*_with_rho(_lmi_enclosure(net, lam), net.d, float(rho)))
+    from .lipsdp_ipm import blas_single_thread
+
+    with blas_single_thread():
+        return prove_psd(*_with_rho(_lmi_enclosure(net, lam), net.d, float(rho)))
 
 
 def lmi_matrix(

@@ -371,7 +371,7 @@ from controller.network import init_weights
 from certificates.lipschitz import lipsdp_neuron
 w = tuple((3 * W, 3 * b) for W, b in init_weights([3, 48, 24], np.random.default_rng(70)))
 r = lipsdp_neuron(w, ("elu", "tanh"))
-print(json.dumps([r.bound.hex(), r.rho.hex(), [float(v).hex() for v in r.multipliers], r.method]))
+print(json.dumps([r.bound.hex(), r.rho.hex(), r.product.hex(), [float(v).hex() for v in r.multipliers], r.method]))
 """
 
 
@@ -381,7 +381,7 @@ def test_the_certificate_is_the_same_bytes_in_every_run_and_thread_setting():
     b = lipsdp_neuron(w, ("elu", "tanh"))
     strip = lambda r: {k: v for k, v in r.to_dict().items() if not k.endswith("_time_s")}  # noqa: E731
     assert json.dumps(strip(a)) == json.dumps(strip(b))
-    here = json.dumps([a.bound.hex(), a.rho.hex(), [float(v).hex() for v in a.multipliers], a.method])
+    here = json.dumps([a.bound.hex(), a.rho.hex(), a.product.hex(), [float(v).hex() for v in a.multipliers], a.method])
     for threads in ("1", "2"):
         env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "PYTHONPATH": str(ROOT)}
         out = subprocess.run([sys.executable, "-c", _SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
