@@ -491,9 +491,9 @@ def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
 
 
 def _draw_frontier(frontier: dict, path: Path) -> Path | None:
-    """frontier.json's figure (:func:`deepmpc_verify.frontier.plot_frontier`) when the folder has no frontier.png;
+    """frontier.json's figure (:func:`deepmpc_verify.frontier_figure.plot_frontier`) when the folder has no frontier.png;
     None when frontier.json lacks the evaluations it is drawn from (the report then states its numbers only)."""
-    from .frontier import plot_frontier
+    from .frontier_figure import plot_frontier
 
     evaluations = frontier.get("evaluations")
     if not isinstance(evaluations, list) or not evaluations:
