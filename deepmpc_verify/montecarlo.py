@@ -90,13 +90,20 @@ def install_plan(text: str, controllers: tuple[str, ...], plan: Plan) -> None:
     _PLANS[(text, tuple(controllers))] = plan
 
 
+def _one_torch_thread() -> None:
+    """One torch thread in this worker, if torch is loaded. Torch is not imported for it: only the torch
+    training backend (networks above ``NUMPY_MAX_NEURONS``) needs it, and it sets one thread itself; its
+    import costs a worker 1.4 s of CPU."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
 def run_task(text: str, controllers: tuple[str, ...], task: Task, trainer_mode: str | None = None) -> Trajectory:
     """Simulate one run of one controller (what a worker executes)."""
     import time
 
-    import torch
-
-    torch.set_num_threads(1)
+    _one_torch_thread()
     start = time.perf_counter()
     plan = _plan_from_text(text, controllers)
     seeds = run_seeds(plan.cfg.seed, task.run)
@@ -122,12 +129,10 @@ def run_batch(text: str, controllers: tuple[str, ...], batch: Batch, trainer_mod
     gives (only ``step_us``, ``run_s`` and the events' ``seconds``, which are timings, differ). Paced runs
     (a background trainer, ``simulation.realtime_factor``) run one after the other.
     """
-    import torch
-
     from controller.closed_loop import simulate_many
     from controller.trainer import DeterministicTrainer, TrainingPool
 
-    torch.set_num_threads(1)
+    _one_torch_thread()
     plan = _plan_from_text(text, controllers)
     sim = plan.cfg.simulation
     if runs_per_task(plan.cfg, trainer_mode) == 1 or len(batch.runs) == 1:
@@ -279,12 +284,14 @@ def _die_with_parent(main_pid: int | None) -> None:  # pragma: no cover - runs i
 #: Thread limits of the worker processes (unless set already).
 WORKER_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
-#: What the forkserver imports once, before it forks the workers.
-FORKSERVER_PRELOAD = ("deepmpc_verify.montecarlo", "controller.trainer", "torch")
+#: What the forkserver imports once, before it forks the workers. Not torch: the workers need it only for the
+#: torch training backend (networks above ``trainer.NUMPY_MAX_NEURONS`` hidden neurons), which imports it then;
+#: preloading it cost every job 1.4 s of CPU (and seconds of wall time on a busy machine).
+FORKSERVER_PRELOAD = ("deepmpc_verify.montecarlo", "controller.trainer")
 
 
 def start_forkserver() -> bool:
-    """Start the forkserver now, in the background (its imports, torch's included, take seconds).
+    """Start the forkserver now, in the background (its imports take a second or more).
 
     Returns at once; the server imports :data:`FORKSERVER_PRELOAD` in its own
     process while the caller goes on (``certify`` proves meanwhile), and a
@@ -299,7 +306,7 @@ def start_forkserver() -> bool:
     from multiprocessing import forkserver
 
     mp.get_context("forkserver").set_forkserver_preload(list(FORKSERVER_PRELOAD))
-    # One BLAS/OpenMP thread per worker: the server imports numpy and torch, so the limits must be in
+    # One BLAS/OpenMP thread per worker: the server imports numpy (and a worker maybe torch), so the limits must be in
     # its environment when it starts (setting them in a worker comes too late). Without them two
     # workers, each with a thread per core, ran the paper's Monte Carlo 5x slower than one.
     saved = {k: os.environ.get(k) for k in WORKER_THREAD_VARS}
@@ -973,8 +980,8 @@ def _remove(path: Path) -> None:
         pass  # left as it is: the rewrite of the entry replaces it, or the entry is recomputed again next time
 
 
-def _write_arrays(path: Path, data: bytes) -> None:
-    """A saved run's ``.npz``, written in place: whatever was at ``path`` removed first, then a new file (never
+def _write_arrays(path: Path, data: bytes, mode: int) -> None:
+    """A saved run's ``.npz`` (file mode ``mode``), written in place: whatever was at ``path`` removed first, then a new file (never
     through a link, never into a FIFO: ``O_EXCL | O_NOFOLLOW``), no temporary file, no fsync.
 
     The ``.json`` written after it (:func:`_write_envelope`) is the entry's commit: an ``.npz`` without its
@@ -982,25 +989,21 @@ def _write_arrays(path: Path, data: bytes) -> None:
     ``.json`` holds. The temporary file, rename and fsync of ``output.write_bytes`` cost 5-15 ms a run here (a
     job of 1000 runs of 4 controllers saves 4000), and protect nothing the checksums do not.
     """
-    from .output import file_mode
-
     _remove(path)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), file_mode())
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), mode)
     with os.fdopen(fd, "wb") as fh:
         fh.write(data)
 
 
-def _write_envelope(path: Path, data: bytes) -> None:
+def _write_envelope(path: Path, data: bytes, mode: int) -> None:
     """A saved run's ``.json``, atomically (a temporary file, then a rename, as ``output.write_bytes``), without
     fsync: a run lost with the machine is only computed again (every entry is checked before reuse)."""
     import tempfile
 
-    from .output import file_mode
-
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         try:
-            os.fchmod(fd, file_mode())
+            os.fchmod(fd, mode)
         except OSError:  # a file system without modes: mkstemp's 0o600, the safe side
             pass
         with os.fdopen(fd, "wb") as fh:
@@ -1329,9 +1332,12 @@ class RunCache:
         env = {"schema": RUN_SCHEMA, **self._envelope(), "controller": task.controller, "run": task.run,
                "npz_sha256": sha256_hex(data), "sha256": sha256_hex(canonical_json(payload)), "payload": payload}
         try:
+            from .output import file_mode
+
             self.folder.mkdir(parents=True, exist_ok=True)
-            _write_arrays(npz, data)
-            _write_envelope(meta, canonical_json(env))  # compact: the C encoder (an indented dump took 5 ms)
+            mode = file_mode()  # read from /proc once a run
+            _write_arrays(npz, data, mode)
+            _write_envelope(meta, canonical_json(env), mode)  # compact: the C encoder (an indented dump took 5 ms)
         except OSError as exc:
             if not self._put_failed:
                 self._put_failed = True

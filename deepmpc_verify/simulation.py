@@ -206,19 +206,26 @@ def run_simulation(
 
 
 def _versions() -> dict:
-    import cvxpy
-    import daqp  # noqa: F401
-    import scipy
-    import torch
+    """The versions of the libraries the results depend on, from the packages' metadata where the module is not
+    loaded (importing torch for its version string alone cost this process 1.4 s of CPU beside the workers)."""
+    import sys
+    from importlib.metadata import PackageNotFoundError, version
 
-    from importlib.metadata import version
+    def of(module: str, dist: str | None = None) -> str | None:
+        loaded = sys.modules.get(module)
+        if loaded is not None and getattr(loaded, "__version__", None):
+            return loaded.__version__
+        try:
+            return version(dist or module)
+        except PackageNotFoundError:
+            return None
 
     return {
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "cvxpy": cvxpy.__version__,
-        "torch": torch.__version__,
+        "scipy": of("scipy"),
+        "cvxpy": of("cvxpy"),
+        "torch": of("torch"),
         "daqp": version("daqp"),
     }
 
