@@ -226,31 +226,34 @@ def _offer_svd_many(offers: list) -> None:
             lam_G = lam_fresh[r] if r in lam_fresh else b._svd[0]
             slack = float(vGv[r]) - lam_G + 1e-12 * float(np.trace(b._G))
             b._svd = (lam_G, V[r], slack, tv[r] ** 2)
-    cands, owners = [], []
-    for b, x, u, z in offers:
-        lam_G, v, slack, tv2 = b._svd
-        slots = (tv2 < float(z @ v) ** 2 + slack + 1e-12 * float(z @ z)).nonzero()[0]
-        if slots.size:
-            T = b._T[slots]
-            # np.outer(z, z) is z[:, None] * z[None, :] (the same products), without its Python wrapper.
-            cands.append(b._G[None] - T[:, :, None] * T[:, None, :] + (z[:, None] * z[None, :])[None])
-            owners.append((b, x, u, z, slots))
-        else:
-            b.rejections += 1
-    if not cands:
-        return
-    lam_all = np.linalg.eigvalsh(np.concatenate(cands))[:, 0]
+    # The Rayleigh test of every slot of every buffer at once: (z.v)^2 + slack + 1e-12 |z|^2 per buffer, each
+    # product the one _offer_svd takes (z against the strided eigenvector column, z against itself).
+    R, k = len(offers), offers[0][0]._G.shape[0]
+    Z = np.stack([z for _, _, _, z in offers])
+    cols = np.empty((R, k, k))
+    cols[:, :, 0] = np.stack([b._svd[1] for b, _, _, _ in offers])
+    zv = np.matmul(Z[:, None, :], cols[:, :, :1])[:, 0, 0]
+    zz = np.matmul(Z[:, None, :], Z[:, :, None])[:, 0, 0]
+    slack = np.array([b._svd[2] for b, _, _, _ in offers])
+    thr = zv ** 2 + slack + 1e-12 * zz
+    owner, slot = np.nonzero(np.stack([b._svd[3] for b, _, _, _ in offers]) < thr[:, None])
+    counts = np.bincount(owner, minlength=R)
+    if owner.size:
+        T = np.stack([b._T for b, _, _, _ in offers])[owner, slot]
+        G = np.stack([b._G for b, _, _, _ in offers])
+        cand = G[owner] - T[:, :, None] * T[:, None, :] + (Z[:, :, None] * Z[:, None, :])[owner]
+        lam = np.linalg.eigvalsh(cand)[:, 0]
     start = 0
-    for (b, x, u, z, slots), cand in zip(owners, cands):
-        lam = lam_all[start : start + slots.size]
-        start += slots.size
-        j = int(np.argmax(lam))
-        if lam[j] > b._svd[0]:
-            i = int(slots[j])
-            b._G = cand[j]
-            b.X[i], b.U[i], b._T[i] = x, u, z
-            b._svd = (lam[j], None, None, None)
-            b.replacements += 1
-        else:
-            b.rejections += 1
-
+    for r, (b, x, u, z) in enumerate(offers):
+        c = int(counts[r])
+        if c:
+            j = start + int(np.argmax(lam[start : start + c]))
+            start += c
+            if lam[j] > b._svd[0]:
+                i = int(slot[j])
+                b._G = cand[j]
+                b.X[i], b.U[i], b._T[i] = x, u, z
+                b._svd = (lam[j], None, None, None)
+                b.replacements += 1
+                continue
+        b.rejections += 1
