@@ -15,8 +15,11 @@ goes is read from the runs themselves (the retraining events' ``seconds``, the l
 skips it): the share of the SGD steps (the gradient passes and the momentum updates of the trainer).
 
 Target: the Monte Carlo stage <= 45 s for 1000 runs on 2 workers (a shorter ``--runs`` is
-extrapolated linearly, its fixed start-up counted in full). Prints a table (measure, value, target,
-status), writes ``DIR/montecarlo.json`` and exits 1 when a target is missed.
+extrapolated linearly, its fixed start-up counted in full), judged twice: on the wall time, and on
+the CPU seconds of the stage's processes divided by the workers (what the stage takes on an idle
+machine: on a shared one the other users' load inflates the wall time, not the work). Prints a
+table (measure, value, target, status), writes ``DIR/montecarlo.json`` and exits 1 when a target
+is missed.
 """
 
 from __future__ import annotations
@@ -136,46 +139,60 @@ def floor_and_shares(sim, workers: int) -> dict:
     return out
 
 
-#: cProfile groups: (label, file suffix, function names). A group's time is the largest cumulative time of its
-#: functions (each summed over its call sites): list a function with the ones it calls, never beside them.
+#: cProfile groups: (label, file suffix, alternatives). An alternative is a tuple of functions whose cumulative
+#: times add up (none of them calling another); the group takes the first alternative found in the profile, so
+#: that one table reads the code before and after a function was split or renamed.
 PROFILE_GROUPS = (
-    # The SGD loop: ``_sgd_epochs`` where it is a function of its own, else the gradient passes alone (the
-    # momentum updates were written inline in train_hidden_layers: then the share is a lower bound).
-    ("SGD steps (gradient passes, momentum updates)", "controller/trainer.py", ("_sgd_epochs", "grads")),
-    ("trainings (all of train_hidden_layers)", "controller/trainer.py", ("train_hidden_layers",)),
-    # _floors: the floors of one training (fill_floors, a function and a method of that name, nest).
-    ("loss floors (diagnostics after each run)", "controller/trainer.py", ("_floors",)),
-    ("buffer selection (svd rule)", "controller/buffer.py", ("flush",)),
-    ("controller act (features, adaptive input, QP)", "controller/controllers.py", ("act",)),
-    ("controller learn (update, buffer, schedule, trainings)", "controller/controllers.py", ("learn",)),
+    # The SGD loops: _sgd_epochs (one job) and _stacked_epochs (jobs in lockstep); in older code the loop was
+    # inline in train_hidden_layers, and only its gradient passes ("grads") can be told apart (a lower bound).
+    ("SGD steps (gradient passes, momentum updates)", "controller/trainer.py", (("_sgd_epochs", "_stacked_epochs"),
+                                                                              ("grads",))),
+    ("trainings (train_hidden_layers, train_many)", "controller/trainer.py", (("train_many",),
+                                                                            ("train_hidden_layers",))),
+    # _floors: the floors of one training (fill_floors is the name of a function and of a method calling it).
+    ("loss floors (diagnostics after each run)", "controller/trainer.py", (("_floors",),)),
+    ("buffer selection (svd rule)", "controller/buffer.py", (("flush_many", "flush"),)),
+    ("controller act (features, adaptive input, QP)", "controller/controllers.py", (("act",),)),
+    ("controller learn (update, buffer, schedule, trainings)", "controller/controllers.py", (("learn",),)),
 )
 
 
 def profile(runs: int) -> dict:
-    """cProfile over ``runs`` runs of every controller in this process: the shares of :data:`PROFILE_GROUPS`."""
-    from deepmpc_verify.montecarlo import Task, install_plan, run_task
+    """cProfile over ``runs`` runs of every controller in this process, as a worker runs them (one batch of
+    runs side by side per controller where the code has ``run_batch``): the shares of :data:`PROFILE_GROUPS`."""
+    import deepmpc_verify.montecarlo as mc
 
     plan = _plan()
     names = tuple(plan.ingredients)
-    install_plan(plan.text, names, plan)
-    for name in names:  # warm: imports, first calls
-        run_task(plan.text, names, Task(name, 0))
+    mc.install_plan(plan.text, names, plan)
+    batched = hasattr(mc, "run_batch")
+
+    def work(r0: int, n: int) -> None:
+        for name in names:
+            if batched:
+                mc.run_batch(plan.text, names, mc.Batch(name, tuple(range(r0, r0 + n))))
+            else:
+                for r in range(r0, r0 + n):
+                    mc.run_task(plan.text, names, mc.Task(name, r))
+
+    work(0, 2)  # warm: imports, first calls
     prof = cProfile.Profile()
     t0 = time.perf_counter()
     prof.enable()
-    for r in range(runs):
-        for name in names:
-            run_task(plan.text, names, Task(name, r))
+    work(0, runs)
     prof.disable()
     total = time.perf_counter() - t0
     stats = pstats.Stats(prof).stats
+
+    def cum(func: str, suffix: str) -> float:
+        return sum(st[3] for (file, _, fn), st in stats.items() if fn == func and file.endswith(suffix))
+
     groups = {}
-    for label, suffix, funcs in PROFILE_GROUPS:
-        cum = max(sum(st[3] for (file, _, fn), st in stats.items() if fn == func and file.endswith(suffix))
-                  for func in funcs)
-        groups[label] = {"s": cum, "share": cum / total if total else None}
+    for label, suffix, alternatives in PROFILE_GROUPS:
+        s = next((t for t in (sum(cum(f, suffix) for f in alt) for alt in alternatives) if t > 0), 0.0)
+        groups[label] = {"s": s, "share": s / total if total else None}
     top = sorted(((st[2], f"{Path(file).name}:{line}({fn})") for (file, line, fn), st in stats.items()), reverse=True)[:12]
-    return {"runs": runs, "controllers": list(names), "total_s": total, "groups": groups,
+    return {"runs": runs, "controllers": list(names), "batched": batched, "total_s": total, "groups": groups,
             "top_tottime": [{"s": s, "function": f} for s, f in top]}
 
 
@@ -185,7 +202,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="100 runs (the target is extrapolated)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-profile", action="store_true", help="skip the cProfile pass")
-    ap.add_argument("--profile-runs", type=int, default=4, help="runs per controller of the cProfile pass")
+    ap.add_argument("--profile-runs", type=int, default=10, help="runs per controller of the cProfile pass")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
     runs = 100 if args.quick else args.runs
@@ -228,7 +245,8 @@ def main(argv=None) -> int:
     if not args.no_profile:
         pr = profile(args.profile_runs)
         res["profile"] = pr
-        row(f"cProfile, {pr['runs']} runs of each controller in process (s)", f"{pr['total_s']:.1f} s")
+        how = "side by side" if pr["batched"] else "one by one"
+        row(f"cProfile, {pr['runs']} runs of each controller in process, {how} (s)", f"{pr['total_s']:.1f} s")
         for label, g in pr["groups"].items():
             row(f"  {label}", f"{100 * g['share']:.0f} %")
     res["targets"] = {"missed": missed, "all_met": not missed}

@@ -1,10 +1,13 @@
 """Monte Carlo runs of the closed loop, behind a small executor seam.
 
-A task is ``(controller, run)``; a worker rebuilds the plan from the config
-text (cached per process), builds the controller for that run and
-simulates it. Results depend only on ``(config, controller, run)``, so any
-executor (in-process, local processes, a Dask cluster) gives the same
-trajectories.
+A task is a :class:`Batch`: up to :data:`RUNS_PER_TASK` runs of one
+controller (runs ``0 .. 24``, ``25 .. 49``, ...); a worker rebuilds the plan
+from the config text (cached per process), builds the controllers of those
+runs and simulates them side by side, their trainings in lockstep
+(:func:`run_batch`). Results depend only on ``(config, controller, run)``,
+bit for bit, not on the runs a run is batched with, so any executor
+(in-process, local processes, a Dask cluster) and any number of workers
+give the same trajectories. Paced runs are tasks of one run.
 
 Local worker processes never import the caller's ``__main__``
 (:class:`LocalProcesses`): the Monte Carlo runs the same from a script
