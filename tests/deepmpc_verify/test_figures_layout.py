@@ -250,8 +250,16 @@ def _certify(config: Path, out: Path, workers: int = 1) -> Path:
 
 
 def _check_report_figures(folder: Path, into: Path, checked) -> None:
+    """Redraw the report's figures of a results folder as ``report DIR`` does, each one checked."""
     figs = reporting.make_report_figures(reporting.load_results(folder), into)
     assert set(figs) == REPORT_FIGURES
+    _assert_nothing_clipped(checked, len(REPORT_FIGURES))
+
+
+def _check_certify_figures(config: Path, out: Path, checked, workers: int = 1) -> None:
+    """certify with every figure it draws checked as it draws it (the ``checked`` fixture is on during the job)."""
+    _certify(config, out, workers)
+    assert {p.stem for p in out.glob("fig_*.png")} == REPORT_FIGURES
     _assert_nothing_clipped(checked, len(REPORT_FIGURES))
 
 
@@ -273,8 +281,7 @@ SHIPPED = sorted(p.stem for p in EXAMPLES.glob("*.yaml"))
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_report_figure_of_every_shipped_example_keeps_its_texts_on_the_canvas(name, tmp_path, checked):
     """Every shipped example as shipped (its runs and length: what a user's report shows)."""
-    out = _certify(EXAMPLES / f"{name}.yaml", tmp_path / "out", workers=2)
-    _check_report_figures(out, tmp_path / "figs", checked)
+    _check_certify_figures(EXAMPLES / f"{name}.yaml", tmp_path / "out", checked, workers=2)
 
 
 @pytest.mark.slow
@@ -285,5 +292,4 @@ def test_every_report_figure_of_a_three_state_plant_keeps_its_texts_on_the_canva
     cfg["monte_carlo"] = {"runs": 4}
     path = tmp_path / "chain.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    out = _certify(path, tmp_path / "out")
-    _check_report_figures(out, tmp_path / "figs", checked)
+    _check_certify_figures(path, tmp_path / "out", checked)
