@@ -1106,8 +1106,8 @@ def _headline(cert: dict) -> str:
         which = f" ({', '.join(by)})" if by else ""
         return f"**CERTIFIED ({req['spec']})**: every required condition is certified{which} and there is no defect (exit 0)."
     unmet = list(dict.fromkeys(u.split(": ", 1)[0] for u in req["unmet"]))
-    amber = (" Only inconclusive verdicts block it: a tighter proof (a smaller gap between the sound and empirical "
-             "sides) could still certify it." if banner_state(cert) == "inconclusive" else "")
+    amber = (" Only inconclusive verdicts block it: no required item is refuted." if banner_state(cert) == "inconclusive"
+             else "")
     return f"**NOT CERTIFIED ({req['spec']})**: not met: " + "; ".join(unmet) + f" (exit 1).{amber}"
 
 
@@ -1353,7 +1353,7 @@ def _observed_item(cert: dict) -> str | None:
         stat = "; ".join(f"{n}: P(a run of {ctrl} violates it) at most {b}" for n, b in bounds.items())
     where = f"{runs} simulated runs per controller" if runs else "the simulation"
     return (f"**Only observed** (empirical: {where}, not a proof): {listed}"
-            + (f"; {stat} (statistical, not proven: {STAT_TITLE} in the appendix)" if bounds else "") + ".")
+            + (f"; {stat} (statistical, not a proof: the appendix {STAT_TITLE})" if bounds else "") + ".")
 
 
 def _stat_bound(st: dict) -> str:
@@ -1982,7 +1982,9 @@ def _comparison_blocks(ab: dict | None, cert: dict) -> list[tuple]:
         return []
     header, rows = _comparison_table(ab, "rms_tracking", "RMS tracking error |x - x^r|")
     reading = _comparison_reading(ab, cert["controller"])
-    return ([("p", "**Does the network help?** RMS over each run of the error of tracking the governor's reference, "
+    count = (ab.get("episodes") or {}).get("count")
+    over = f"the last of its {count} episodes (every episode: the appendix)" if count else "each run"
+    return ([("p", f"**Does the network help?** RMS over {over} of the error of tracking the governor's reference, "
                    "|x_t - x^r_t| (RMS |x| is mostly the governor's planned transient, the same for every controller)."),
              ("table", header, rows, {})] + ([("p", reading)] if reading else []))
 
