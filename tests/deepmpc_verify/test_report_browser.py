@@ -12,9 +12,11 @@ it was written), and the certified design's folder also holds a
 with a fast stand-in for the proofs at each scale: ``test_frontier.fake_evaluator``).
 
 Screenshots (the first screen and the whole page, appendix closed) are saved
-in ``$DEEPMPC_ARTIFACTS`` (default ``test-artifacts/`` at the repository root).
-With ``DEEPMPC_SCREENSHOTS=1`` one more test certifies every shipped example
-at its shipped size and saves its screenshots there (slow: minutes). Without
+in ``$DEEPMPC_ARTIFACTS`` (default ``test-artifacts/`` at the repository root)
+as ``report-browser-test-EXAMPLE*.png``. With ``DEEPMPC_SCREENSHOTS=1`` one
+more test certifies every shipped example at its shipped size and saves its
+screenshots there as ``report-EXAMPLE*.png`` (slow: minutes; the committed
+ones). Without
 Chromium the tests are skipped with the reason (``apt install chromium``;
 ``.ci/run`` installs it when it can).
 """
@@ -191,7 +193,8 @@ def rendered(request, tmp_path_factory):
     moved.parent.mkdir()
     shutil.move(out, moved)
     probes = {w: probe(moved / "report.html", PROBE, tmp / f"profile-{w}", w) for w in WIDTHS}
-    shots = screenshots(moved / "report.html", example, tmp / "profile-shot", probes[1280]["closedHeight"])
+    # Named apart from the shipped examples' screenshots (committed, of full runs): this run is a short one.
+    shots = screenshots(moved / "report.html", f"browser-test-{example}", tmp / "profile-shot", probes[1280]["closedHeight"])
     return request.param, moved, out, probes, shots
 
 
