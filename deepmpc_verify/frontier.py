@@ -203,6 +203,7 @@ def evaluate_scale(config: Config, scale: float, names: Sequence[str] = CONDITIO
     """
     t0, c0 = time.perf_counter(), time.process_time()
     cfg = scaled_config(config, scale)
+    _forget_governor_problems()
     try:
         plan = design(cfg, [certified_controller(cfg)])
         cert = prove(plan)
@@ -211,6 +212,23 @@ def evaluate_scale(config: Config, scale: float, names: Sequence[str] = CONDITIO
                           seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
     found = {n: {"verdict": c.get("verdict"), "margin": c.get("margin")} for n, c in cert.data["conditions"].items()}
     return Evaluation(scale, found, seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
+
+
+def _forget_governor_problems() -> None:
+    """Drop the governor's compiled problems, so that an evaluation solves as a new process would.
+
+    ``controller.governor`` keeps one compiled (DPP) problem per ``(A, B, Q,
+    R, N, F)`` for the process, and cvxpy warm-starts Clarabel from that
+    problem's last solve (``warm_start=True``, an updated solver): the
+    reference of a scale then differs in its last bits with what the process
+    solved before it (measured: 2.8e-17 in ``x^r`` on the paper's config,
+    enough to move a transient margin in its 12th digit), so ``frontier.json``
+    would depend on which worker evaluated what. Compiling anew costs about
+    20 ms an evaluation.
+    """
+    from controller import governor
+
+    governor._PROBLEMS.clear()
 
 
 _CONFIGS: dict[str, Config] = {}

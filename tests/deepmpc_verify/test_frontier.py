@@ -415,6 +415,7 @@ def test_a_real_frontier_is_proven_at_its_ends_and_the_same_with_1_and_2_workers
         for s, certified in ((lo, True), (hi, False)):
             text = config_text(fr.scaled_config(cfg, s))
             assert f"scale: {s!r}" in text
+            fr._forget_governor_problems()  # as in a new process (see the test below)
             proof = prove(design(yaml.safe_load(text)))
             assert (proof.data["conditions"][n]["verdict"] == "certified") is certified, (n, s)
             assert proof.data["conditions"][n]["margin"] == recorded[s]["margin"]
@@ -432,19 +433,32 @@ def test_a_real_frontier_is_proven_at_its_ends_and_the_same_with_1_and_2_workers
         assert old[n].lo <= lo < old[n].hi or old[n].lo < hi <= old[n].hi, (n, (lo, hi), (old[n].lo, old[n].hi))
 
 
+def test_an_evaluation_does_not_depend_on_what_the_process_evaluated_before():
+    """The governor keeps its compiled problem per process and cvxpy warm-starts its solver from the last solve:
+    an evaluation must not see that (frontier.json would depend on which worker evaluated what)."""
+    cfg = load_config(TINY)
+    first = fr.evaluate_scale(cfg, 0.8).to_dict(REAL)
+    fr.evaluate_scale(cfg, 2.5)
+    fr.evaluate_scale(fr._perturbed(cfg, fr.KNOBS[2])[0], 0.3)
+    assert fr.evaluate_scale(cfg, 0.8).to_dict(REAL) == first
+
+
 def test_the_memo_gives_the_proof_recomputed():
     """The scale-independent proofs reused (certificates.memo) are the numbers a fresh proof computes: the whole
     certificate is the same, at a scale and at another."""
     from certificates.memo import memoizing, stats
 
     cfg = load_config(TINY)
+    def proved(s):
+        fr._forget_governor_problems()  # each as in a new process (see the test above)
+        return prove(design(fr.scaled_config(cfg, s)))
+
     with memoizing() as store:
         fr.evaluate_scale(cfg, 0.7)
-        reused = [prove(design(fr.scaled_config(cfg, s))) for s in (0.35, 1.3)]
+        reused = [proved(s) for s in (0.35, 1.3)]
     assert stats(store)["network_constants"]["hits"] >= 2 and stats(store)["unscaled_h_bound"]["hits"] >= 2
     for s, cert in zip((0.35, 1.3), reused):
-        fresh = prove(design(fr.scaled_config(cfg, s)))
-        assert cert.to_json() == fresh.to_json()
+        assert cert.to_json() == proved(s).to_json()
 
 
 @pytest.mark.slow
