@@ -348,6 +348,28 @@ def _stacked_blocks(v: np.ndarray, shapes) -> list[np.ndarray]:
     return out
 
 
+class _StackedWorkspace:
+    """:class:`_Workspace` for ``B`` networks: every array with a leading axis of length ``B``.
+
+    Each network's slice has the layout of :class:`_Workspace`'s array (a
+    hidden layer's ``z`` the leading rows of the next ``zin``), and the
+    transposed views the products read are made once here.
+    """
+
+    def __init__(self, B: int, n: int, widths: list[int], K1: np.ndarray, weights: list[float]) -> None:
+        L = len(widths) - 1
+        self.a = [np.empty((B, w, n)) for w in widths[1:]]
+        self.zin = [None] + [np.ones((B, w + 1, n)) for w in widths[1:-1]]
+        self.zinT = [None] + [z.swapaxes(1, 2) for z in self.zin[1:]]
+        self.z = [self.zin[k + 1][:, :-1] for k in range(L - 1)] + [np.empty((B, widths[-1], n))]
+        self.g = [np.empty((B, w, n)) for w in widths[1:]]
+        self.tmp = [np.empty((B, w, n)) for w in widths[1:]]
+        self.mask = [np.empty((B, w, n), dtype=bool) for w in widths[1:]]
+        self.r = np.empty((B, K1.shape[2], n))
+        # (2 weight / n) K_1 of each network, its factor computed as _Workspace computes it.
+        self.K1s = K1 * np.array([2.0 * weight / max(n, 1) for weight in weights])[:, None, None]
+
+
 class _StackedModel:
     """:class:`_NumpyModel` for ``B`` networks of one shape at once, each network's arithmetic unchanged.
 
@@ -359,74 +381,72 @@ class _StackedModel:
     (``tests/controller/test_trainer_stacked.py`` checks it over every
     activation, batch size and split). The saving is numpy's fixed cost per
     call, paid once for ``B`` networks.
+
+    A batch is ``(xa, xaT, uk, ukT)``: the samples ``(B, n, d + 1)``, their
+    transposed view, ``u + K_0`` ``(B, n, m)`` and its transposed view.
     """
 
     def __init__(self, activations, K: np.ndarray, params, grads, weights) -> None:
         self.acts = [_Activation(a) for a in activations]
-        self.K1T = np.ascontiguousarray(np.swapaxes(K[:, 1:], 1, 2))
+        self.forwards = [a.forward for a in self.acts]
+        self.backwards = [a.backward for a in self.acts]
+        self.K1T = np.ascontiguousarray(K[:, 1:].swapaxes(1, 2))
         self.K1 = np.ascontiguousarray(K[:, 1:])
         self.P = params
-        self.WT = [np.swapaxes(P[:, :, :-1], 1, 2) for P in params]
+        self.WT = [P[:, :, :-1].swapaxes(1, 2) for P in params]
+        # With one sample, np.dot's matrix-vector product copies a strided W_k^T to C order first, and
+        # matmul on the view would call another BLAS kernel (other bits): such layers use a copy.
+        self._copy_WT = [min(WT.shape[1:]) > 1 for WT in self.WT]
         self.G = grads
         self.weights = list(weights)
         self.B = K.shape[0]
         self.widths = [params[0].shape[2] - 1] + [P.shape[1] for P in params]
-        self._work: dict[int, _Workspace] = {}
+        self._work: dict[int, _StackedWorkspace] = {}
 
-    def _workspace(self, n: int) -> "_Workspace":
+    def _forward(self, batch) -> _StackedWorkspace:
+        xa, xaT, uk, ukT = batch
+        n = xa.shape[1]
         w = self._work.get(n)
         if w is None:
-            B, widths = self.B, self.widths
-            w = self._work[n] = _Workspace.__new__(_Workspace)
-            L = len(widths) - 1
-            w.a = [np.empty((B, k, n)) for k in widths[1:]]
-            w.zin = [None] + [np.ones((B, k + 1, n)) for k in widths[1:-1]]
-            w.z = [w.zin[k + 1][:, :-1] for k in range(L - 1)] + [np.empty((B, widths[-1], n))]
-            w.g = [np.empty((B, k, n)) for k in widths[1:]]
-            w.tmp = [np.empty((B, k, n)) for k in widths[1:]]
-            w.mask = [np.empty((B, k, n), dtype=bool) for k in widths[1:]]
-            w.r = np.empty((B, self.K1.shape[2], n))
-            # (2 weight / n) K_1 per network, the factor computed as _Workspace does.
-            factors = np.array([2.0 * weight / max(n, 1) for weight in self.weights])
-            w.K1s = self.K1 * factors[:, None, None]
+            w = self._work[n] = _StackedWorkspace(self.B, n, self.widths, self.K1, self.weights)
+        matmul, P, a, z, mask, fwd = np.matmul, self.P, w.a, w.z, w.mask, self.forwards
+        matmul(P[0], xaT, out=a[0])
+        fwd[0](a[0], z[0], mask[0])
+        for k in range(1, len(fwd)):
+            matmul(P[k], w.zin[k], out=a[k])
+            fwd[k](a[k], z[k], mask[k])
+        matmul(self.K1T, z[-1], out=w.r)
+        w.r += ukT
         return w
 
-    def _forward(self, xa, uk) -> "_Workspace":
-        w = self._workspace(xa.shape[1])
-        np.matmul(self.P[0], np.swapaxes(xa, 1, 2), out=w.a[0])
-        self.acts[0].forward(w.a[0], w.z[0], w.mask[0])
-        for k in range(1, len(self.acts)):
-            np.matmul(self.P[k], w.zin[k], out=w.a[k])
-            self.acts[k].forward(w.a[k], w.z[k], w.mask[k])
-        np.matmul(self.K1T, w.z[-1], out=w.r)
-        w.r += np.swapaxes(uk, 1, 2)
-        return w
-
-    def loss(self, xa, uk) -> np.ndarray:
+    def loss(self, batch) -> np.ndarray:
         """The loss of each network, shape ``(B,)`` (``np.vdot`` of each residual: one BLAS dot per network)."""
-        r = self._forward(xa, uk).r
+        r = self._forward(batch).r
         n = r.shape[2]
         if not n:
             return np.full(self.B, math.nan)
         flat = r.reshape(self.B, 1, -1)
         return np.matmul(flat, flat.reshape(self.B, -1, 1))[:, 0, 0] / n
 
-    def grads(self, xa, uk) -> None:
-        w = self._forward(xa, uk)
+    def grads(self, batch) -> None:
+        w = self._forward(batch)
+        matmul, bwd, G = np.matmul, self.backwards, self.G
         g = w.g[-1]
-        np.matmul(w.K1s, w.r, out=g)
-        for k in range(len(self.acts) - 1, 0, -1):
-            self.acts[k].backward(g, w.a[k], w.z[k], w.tmp[k], w.mask[k])
-            np.matmul(g, np.swapaxes(w.zin[k], 1, 2), out=self.G[k])
+        matmul(w.K1s, w.r, out=g)
+        one = batch[0].shape[1] == 1
+        for k in range(len(bwd) - 1, 0, -1):
+            bwd[k](g, w.a[k], w.z[k], w.tmp[k], w.mask[k])
+            matmul(g, w.zinT[k], out=G[k])
             WT = self.WT[k]
-            if g.shape[2] == 1 and min(WT.shape[1:]) > 1:
-                # One sample: np.dot's matrix-vector product copies the strided W_k^T to C order first, and
-                # matmul on the view would call another BLAS kernel (other bits).
-                WT = np.ascontiguousarray(WT)
-            np.matmul(WT, g, out=w.g[k - 1])
+            matmul(np.ascontiguousarray(WT) if one and self._copy_WT[k] else WT, g, out=w.g[k - 1])
             g = w.g[k - 1]
-        self.acts[0].backward(g, w.a[0], w.z[0], w.tmp[0], w.mask[0])
-        np.matmul(g, xa, out=self.G[0])
+        bwd[0](g, w.a[0], w.z[0], w.tmp[0], w.mask[0])
+        matmul(g, batch[0], out=G[0])
+
+
+def _stacked_batch(xa: np.ndarray, uk: np.ndarray) -> tuple:
+    """``(xa, xaT, uk, ukT)`` for :class:`_StackedModel`."""
+    return xa, xa.swapaxes(1, 2), uk, uk.swapaxes(1, 2)
 
 
 # --------------------------------------------------------------------------- torch path
@@ -784,7 +804,12 @@ def train_hidden_layers(job: TrainingJob) -> TrainingResult:
     differ by rounding only. :func:`train_many` gives the same results, bit
     for bit, for many jobs at once.
     """
-    p = _prepare(job)
+    return _train_one(_prepare(job))
+
+
+def _train_one(p: _Prepared) -> TrainingResult:
+    """:func:`train_hidden_layers` of a prepared job."""
+    job = p.job
     flat = p.flat
     gflat = np.zeros_like(flat)
     model_type = _NumpyModel if p.backend == "numpy" else _TorchModel
@@ -825,13 +850,13 @@ def train_many(jobs: list[TrainingJob]) -> list[TrainingResult]:
         p = _prepare(job)
         key = _group_key(p)
         if key is None:
-            results[i] = train_hidden_layers(job)
+            results[i] = _train_one(p)
         else:
             groups.setdefault(key, []).append((i, p))
     for members in groups.values():
         if len(members) == 1:
             i, p = members[0]
-            results[i] = train_hidden_layers(p.job)
+            results[i] = _train_one(p)
             continue
         for (i, _), res in zip(members, _train_stacked([p for _, p in members])):
             results[i] = res
@@ -849,13 +874,9 @@ def _train_stacked(preps: list[_Prepared]) -> list[TrainingResult]:
     which changes no value).
     """
     p0 = preps[0]
-    s = p0.job.settings
-    acts, shapes, n, bs, B = p0.job.activations, p0.shapes, p0.n, p0.bs, len(preps)
-    has_held, full = p0.has_held, p0.full_batch
-    lr, mom, patience = s.lr, s.momentum, s.patience
-    tx, tu = np.stack([p.train[0] for p in preps]), np.stack([p.train[1] for p in preps])
-    hx = np.stack([p.held[0] for p in preps]) if has_held else None
-    hu = np.stack([p.held[1] for p in preps]) if has_held else None
+    acts, shapes, B, has_held = p0.job.activations, p0.shapes, len(preps), p0.has_held
+    train = _stacked_batch(np.stack([p.train[0] for p in preps]), np.stack([p.train[1] for p in preps]))
+    held = _stacked_batch(np.stack([p.held[0] for p in preps]), np.stack([p.held[1] for p in preps])) if has_held else None
     K = np.stack([p.K for p in preps])
     weights = [p.weight for p in preps]
 
@@ -867,36 +888,61 @@ def _train_stacked(preps: list[_Prepared]) -> list[TrainingResult]:
 
     flat = np.stack([p.flat for p in preps])
     model, gflat = model_of(flat, np.arange(B))
-    loss_before = model.loss(tx, tu)
-    held_before = model.loss(hx, hu) if has_held else None
+    loss_before = model.loss(train)
+    held_before = model.loss(held) if has_held else None
+    final, epochs, diverged = _stacked_epochs(preps, model_of, model, flat, gflat, train, held,
+                                              held_before if has_held else loss_before)
+    model, _ = model_of(final, np.arange(B))
+    loss_after = model.loss(train)
+    held_after = model.loss(held) if has_held else None
+    return [_finish(p, final[i].copy(), float(loss_before[i]), float(held_before[i]) if has_held else None,
+                    float(loss_after[i]), float(held_after[i]) if has_held else None, int(epochs[i]),
+                    bool(diverged[i]), 0.0)
+            for i, p in enumerate(preps)]
+
+
+def _stacked_epochs(preps, model_of, model, flat, gflat, train, held, first_val):
+    """The epochs of :func:`_train_stacked`: returns the final flat parameters, the epochs and the divergence
+    of each network (:func:`_sgd_epochs`'s, network by network)."""
+    s = preps[0].job.settings
+    n, bs, B = preps[0].n, preps[0].bs, len(preps)
+    lr, mom, patience = s.lr, s.momentum, s.patience
+    full = preps[0].full_batch
     final = np.empty_like(flat)
     epochs = np.zeros(B, dtype=int)
     diverged = np.zeros(B, dtype=bool)
-
     rows = np.arange(B)  # the networks still training, as indices into preps
-    x, u, vx, vu = tx, tu, (hx if has_held else tx), (hu if has_held else tu)
+    x, u = train[0], train[2]
+    val = held if held is not None else train
     buf = np.zeros_like(flat)
     step = np.empty_like(flat)
     best_flat = flat.copy()
-    best_val = (held_before if has_held else loss_before).copy()
+    best_val = first_val.copy()
     since = np.zeros(B, dtype=int)
+    d1 = x.shape[2]
 
     def mini_batches(x, u):
         if full:
-            return None, [(x, u)]
+            return None, [_stacked_batch(x, u)]
         shuffled = np.empty_like(x), np.empty_like(u)
-        return shuffled, [(shuffled[0][:, st : st + bs], shuffled[1][:, st : st + bs]) for st in range(0, n, bs)]
+        return shuffled, [_stacked_batch(shuffled[0][:, st : st + bs], shuffled[1][:, st : st + bs])
+                          for st in range(0, n, bs)]
 
     shuffled, batches = mini_batches(x, u)
-    orders = [_epoch_orders(p.rng, n, s.epochs) for p in preps] if not full else None
+    orders = None  # the epochs' orders of the networks still training, a block of ORDER_BLOCK epochs
     for epoch in range(1, s.epochs + 1):
         if shuffled is not None:
-            order = np.stack([next(orders[i]) for i in rows])
-            at = np.arange(rows.size)[:, None]
-            shuffled[0][...] = x[at, order]
-            shuffled[1][...] = u[at, order]
-        for xa, uk in batches:
-            model.grads(xa, uk)
+            e = (epoch - 1) % ORDER_BLOCK
+            if e == 0:  # each network's generator draws its next block (the orders _epoch_orders gives)
+                tile = np.tile(np.arange(n), (min(s.epochs - epoch + 1, ORDER_BLOCK), 1))
+                orders = np.stack([preps[i].rng.permuted(tile, axis=1) for i in rows])
+            # The samples of each network in its order: one take over the stack (row i of network b is
+            # row b n + order[b, i] of the stacked samples).
+            at = orders[:, e] + (n * np.arange(rows.size))[:, None]
+            np.take(x.reshape(-1, d1), at.ravel(), axis=0, out=shuffled[0].reshape(-1, d1))
+            np.take(u.reshape(-1, u.shape[2]), at.ravel(), axis=0, out=shuffled[1].reshape(-1, u.shape[2]))
+        for batch in batches:
+            model.grads(batch)
             buf *= mom
             buf += gflat
             np.multiply(buf, lr, out=step)
@@ -904,10 +950,10 @@ def _train_stacked(preps: list[_Prepared]) -> list[TrainingResult]:
         epochs[rows] = epoch
         if patience is None:
             continue
-        val = model.loss(vx, vu)
-        bad = ~np.isfinite(val)
-        better = ~bad & (val < best_val)
-        best_val[better] = val[better]
+        loss = model.loss(val)
+        bad = ~np.isfinite(loss)
+        better = ~bad & (loss < best_val)
+        best_val[better] = loss[better]
         since[better] = 0
         best_flat[better] = flat[better]
         worse = ~bad & ~better
@@ -918,25 +964,20 @@ def _train_stacked(preps: list[_Prepared]) -> list[TrainingResult]:
         diverged[rows[bad]] = True
         final[rows[stop]] = best_flat[stop]
         keep = ~stop
-        if not keep.any():
-            rows = rows[keep]
-            break
         rows = rows[keep]
-        x, u, vx, vu = x[keep], u[keep], vx[keep], vu[keep]
+        if not rows.size:
+            break
+        x, u = x[keep], u[keep]
+        val = _stacked_batch(val[0][keep], val[2][keep])
         flat, buf, best_flat, best_val, since = flat[keep], buf[keep], best_flat[keep], best_val[keep], since[keep]
+        if orders is not None:
+            orders = orders[keep]
         step = np.empty_like(flat)
         model, gflat = model_of(flat, rows)
         shuffled, batches = mini_batches(x, u)
     if rows.size:
         final[rows] = best_flat if patience is not None else flat
-
-    model, _ = model_of(final, np.arange(B))
-    loss_after = model.loss(tx, tu)
-    held_after = model.loss(hx, hu) if has_held else None
-    return [_finish(p, final[i].copy(), float(loss_before[i]), float(held_before[i]) if has_held else None,
-                    float(loss_after[i]), float(held_after[i]) if has_held else None, int(epochs[i]),
-                    bool(diverged[i]), 0.0)
-            for i, p in enumerate(preps)]
+    return final, epochs, diverged
 
 
 def _floors(inputs: tuple) -> dict[str, float | None]:
