@@ -1581,8 +1581,8 @@ def _claim_rows(cert: dict) -> list[list[str]]:
 
 REQUIRE_TITLE = "Required for exit 0"
 TRANSIENT_TITLE = "Transient (each run from t = 0 to its proven entry into S)"
-TRANSIENT_HEADER = ["run", "x0", "governor sets", "proven", "entry step T", "least slack (X, QP rows, S)",
-                    "where the proof fails"]
+TRANSIENT_HEADER = ["run", "x0", "governor sets", "proven", "entry step T",
+                    "least slack of the proof (sound: X, QP rows, S)", "where the proof fails"]
 #: Runs listed in the transient's table (the unproven ones first); the certificate has them all.
 TRANSIENT_ROWS = 12
 
@@ -2078,7 +2078,8 @@ TRAINING_INTRO = (
     "the frozen output layer can produce. `gap closed` = (before - after) / (before - floor), `reachable gap closed` "
     "= (before - after) / (before - reachable floor), `most that can be closed` = (before - reachable floor) / "
     "(before - floor); a retraining whose denominator is <= 0 (nothing left to learn) is left out of that median "
-    "and counted. Medians over every retraining with the values recorded, whatever its status.")
+    "and counted. Medians over every retraining with the values recorded, whatever its status. Every number here is "
+    "empirical (the simulated runs' retrainings).")
 
 
 def _gap_cell(f: dict) -> str:

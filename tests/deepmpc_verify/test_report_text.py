@@ -293,7 +293,14 @@ def test_a_frontier_json_gives_only_the_knobs_that_raise_each_frontier_and_its_f
     (d / "frontier.json").write_text(json.dumps(_frontier(res["cert"], sha="0" * 64)))
     md, _ = _text(reporting.load_results(d))
     assert "47.2 %" not in _above(md) and "of another config" in _above(md) and "frontier.png)" not in _above(md)
-    # Damaged: a ConfigError naming the file, as for every file the report reads.
+    # Damaged: a ConfigError naming the file, as for every file the report reads; a FIFO is refused without waiting.
+    import os
+
+    (d / "frontier.png").unlink()
+    os.mkfifo(d / "frontier.png")
+    with pytest.raises(ConfigError, match="frontier.png: not a file"):
+        reporting.load_results(d)
+    (d / "frontier.png").unlink()
     (d / "frontier.png").write_bytes(b"not a png")
     (d / "frontier.json").write_text(json.dumps(data))
     with pytest.raises(ConfigError, match="frontier.png: not a PNG image"):
