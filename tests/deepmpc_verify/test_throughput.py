@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 
 import numpy as np
@@ -128,3 +129,29 @@ def test_workers_run_one_blas_thread_and_the_parent_keeps_its_environment():
         seen = {k: pool._pool.submit(os.getenv, k).result() for k in WORKER_THREAD_VARS}
     assert seen == {k: before[k] or "1" for k in WORKER_THREAD_VARS}
     assert {k: os.environ.get(k) for k in WORKER_THREAD_VARS} == before
+
+
+def test_benchmark_montecarlo_reports_the_floor_and_exits_one_on_a_miss(tmp_path, monkeypatch, capsys):
+    """benchmarks/montecarlo.py: the floor is runs x steps x median step per controller over the workers, and a
+    stage over 45 s per 1000 runs (wall or CPU / workers) is a miss (exit 1); the stage itself is stubbed."""
+    from types import SimpleNamespace
+
+    from benchmarks import montecarlo as bench
+
+    def run(step_us, events=()):
+        return SimpleNamespace(step_us=np.full(400, step_us), episodes=1, run_s=0.1, diagnostics_s=0.01,
+                               events=[{"seconds": 0.02} for _ in events])
+
+    sim = SimpleNamespace(trajectories={"tube": [run(10.0) for _ in range(10)],
+                                        "deep": [run(30.0, range(7)) for _ in range(10)]})
+    fs = bench.floor_and_shares(sim, 2)
+    assert fs["floor_cpu_s"] == pytest.approx(10 * 400 * (10.0 + 30.0) * 1e-6)
+    assert fs["floor_wall_s"] == pytest.approx(fs["floor_cpu_s"] / 2)
+    assert fs["training_share"] == pytest.approx(10 * 7 * 0.02 / (20 * 0.11))
+    for wall, cpu, code in ((3.0, 6.0, 0), (3.0, 20.0, 1), (6.0, 6.0, 1)):  # 100 runs: 45 s per 1000 is 4.5 s
+        monkeypatch.setattr(bench, "stage_time", lambda runs, workers: (wall, sim, {"main_s": 1.0, "pool_s": cpu - 1.0}))
+        assert bench.main(["--quick", "--no-profile", "--out", str(tmp_path)]) == code
+        out = capsys.readouterr().out
+        assert "physical floor" in out and ("MISSED" in out) == bool(code)
+    saved = json.loads((tmp_path / "montecarlo.json").read_text())
+    assert saved["runs"] == 100 and saved["targets"]["all_met"] is False
