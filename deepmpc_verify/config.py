@@ -99,7 +99,7 @@ MAX_GOVERNOR_SIZE = 6000
 MAX_LAYER_WIDTH = 64
 MAX_HIDDEN_LAYERS = 8
 #: Hidden neurons of one network in total (LipSDP's matrix has d + this order).
-MAX_NEURONS = 100
+MAX_NEURONS = 256
 MAX_EPOCHS = 200_000
 MAX_BUFFER = 10_000
 MAX_STEPS = 100_000

@@ -286,8 +286,8 @@ def test_states_and_inputs_are_bounded(d, m, nonlinear, fragment):
 @pytest.mark.parametrize("changes,fragment", [
     ({"mpc.horizon": 128}, "mpc.horizon: N m + d = 128*2 + 2 = 258 exceeds 256"),
     ({"mpc.governor.horizon": 1501}, "mpc.governor.horizon: N_g (d + m) = 1501*4 = 6004 exceeds 6000"),
-    ({"network.layers": [2, 64, 37, 3]}, "network.layers: 104 hidden neurons in all exceed 100"),
-    ({"network.shallow_layers": [2, 64, 64]}, "network.shallow_layers: 128 hidden neurons in all exceed 100"),
+    ({"network.layers": [2, 64, 64, 64, 62, 3]}, "network.layers: 257 hidden neurons in all exceed 256"),
+    ({"network.shallow_layers": [2, 64, 64, 64, 64, 64]}, "network.shallow_layers: 320 hidden neurons in all exceed 256"),
     ({"network.layers": [2] + [3] * 9}, "network.layers: at most 8 hidden layers (after the input size), got 9"),
     ({"network.activations": ["relu"] * 9}, "network.activations: takes at most 8 entries, got 9"),
     ({"network.batch_size": 1, "network.buffer": {"p_max": 5000, "p0": 5000}},

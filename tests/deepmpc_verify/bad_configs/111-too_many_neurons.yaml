@@ -1,5 +1,5 @@
-# expect: network.layers: 131 hidden neurons in all exceed 100
-# measured: 225 s and 4.1 GB for the Lipschitz SDP (issue 12).
+# expect: network.layers: 259 hidden neurons in all exceed 256
+# 256 neurons in all is what the proven Lipschitz bound is measured to fit (1-2.5 s; 512 take minutes).
 # The paper's wing-rock experiment (Mishra et al., "Deep Model Predictive
 # Control", Sec. 4). Values the paper does not give (horizons, Q, R, theta,
 # W_bar, buffer, retraining period, noise deviation, run length) are ours:
@@ -38,8 +38,8 @@ adaptive:
   theta: 0.5
   W_bar: [0.25]
 network:
-  layers: [2, 64, 64, 3]
-  activations: [relu, relu, tanh]
+  layers: [2, 64, 64, 64, 64, 3]
+  activations: [relu, relu, relu, relu, tanh]
   shallow_layers: [2, 3]
   lr: 0.01
   momentum: 0.9
