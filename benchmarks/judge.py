@@ -26,11 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.run import PAPER, qp_baselines, step_latencies, table_header, table_row
+from benchmarks.run import PAPER, STEP_TARGET, qp_baselines, step_latencies, table_header, table_row
 
 CACHE = Path("/tmp/deepmpc-judge-bench")
 JUDGE_TARGET_S, JUDGE_TARGET_RUNS = 5.0, 1000
-STEP_TARGET = 4.0
 
 
 def _simulation(plan, runs: int, workers: int, fresh: bool):

@@ -7,7 +7,7 @@ machines are shared and noisy), or a wall time quoted as a median:
 
 (a) one closed-loop step (tracking QP, network, adaptive update, buffer
     bookkeeping) of tube, shallow and deep MPC, median and p99, against a
-    bare warm-started DAQP solve of the same QP (target: deep within 5x),
+    bare warm-started DAQP solve of the same QP (target: deep within 4x),
     cvxpy with Parameters, and cvxpy rebuilt every step (target: >= 300x);
 (b) the certificate alone, and ``certify`` with 20 runs on the paper's
     config (targets: under 10 s and under 30 s on 2 cores); the reference
@@ -21,8 +21,18 @@ machines are shared and noisy), or a wall time quoted as a median:
     (``--quick``: N in {10, 20, 30, 40}, d in {2, 3, 4, 6}), with the growth
     exponents fitted by least squares on log-log axes over all those sizes
     (at least four each) and a plot;
-(e) with ``--long`` only: the wall time of ``certify --runs 1000`` on the
-    paper's config with 2 workers (minutes; aim: a minute).
+(e) where users wait, on the paper's config with 2 workers: ``certify
+    --runs 1000`` (target: at most 60 s; ``--quick``: 200 runs against
+    12 s), the ``frontier`` study with its sensitivity (target: at most
+    20 s, median of 3 studies; ``--quick``: one), and the proven Lipschitz
+    bound of the 256-neuron networks of ``benchmarks.lipschitz`` (targets:
+    at most 10 s each, within 1.01 of the float LipSDP optimum);
+(f) the README's test command, timed as written (target: at most 5
+    minutes; skipped with ``--quick``), with the CPU time of its processes
+    over 2 beside it (what an idle machine would take).
+
+Each target's row gives its value and, in brackets, the value over the
+target (a ratio at most 1 is met).
 
 The table has a header (measure, value, target, status); a line without a
 target is a measurement shown for context. The command exits 1 when any
@@ -372,6 +382,68 @@ def growth_plot(g: dict, path: Path) -> Path:
     return path
 
 
+# --------------------------------------------------------------------------- (e) where users wait, (f) tests
+
+STEP_TARGET = 4.0
+FRONTIER_TARGET_S, FRONTIER_WIDTH = 20.0, 1e-3
+LIPSCHITZ_TARGET_S, LIPSCHITZ_TARGET_RATIO, LIPSCHITZ_NEURONS = 10.0, 1.01, 256
+TEST_TARGET_S = 300.0
+
+
+def _of(value: float, target: float, unit: str, spec: str) -> str:
+    """``value unit (value / target)``: a target's value with its ratio to the target."""
+    return f"{value:{spec}} {unit} ({value / target:.2f})"
+
+
+def frontier_study(runs: int) -> dict:
+    """``benchmarks.frontier``'s summary of ``runs`` studies of the paper's config with 2 workers."""
+    from benchmarks.frontier import study
+
+    return study(runs=runs, workers=2)
+
+
+def lipschitz_cases(quick: bool, out: Path) -> list[dict]:
+    """The rows of ``benchmarks.lipschitz`` for its networks of ``LIPSCHITZ_NEURONS`` hidden neurons, run as a
+    child process (each measurement in an interpreter of its own), with the network named."""
+    path = out / "lipschitz.json"
+    path.unlink(missing_ok=True)
+    cmd = [sys.executable, "-m", "benchmarks.lipschitz", "--only", str(LIPSCHITZ_NEURONS), "--json", str(path)]
+    subprocess.run(cmd + (["--quick"] if quick else []), cwd=ROOT, check=False, stdout=subprocess.DEVNULL)
+    rows = json.loads(path.read_text()) if path.exists() else []
+    if not rows:
+        raise RuntimeError(f"benchmarks.lipschitz wrote no rows to {path}")
+    return [{"network": "[" + ",".join(map(str, r["sizes"])) + "]", "pattern": r["pattern"],
+             "median_s": r["median_s"], "ratio": r["ratio"], "verified": bool(r["tool"].get("verified")),
+             "status": r["status"]} for r in rows]
+
+
+def readme_test_command() -> str:
+    """The README's test command: the ``.venv/bin/pytest ...`` part of its second command."""
+    for line in (ROOT / "README.md").read_text().splitlines():
+        if ".venv/bin/pytest" in line and line.lstrip().startswith("python3 -m venv"):
+            return line[line.index(".venv/bin/pytest"):].strip()
+    raise RuntimeError("README.md has no line with the test command (python3 -m venv ... && .venv/bin/pytest ...)")
+
+
+def time_test_command() -> dict:
+    """The wall time of the README's test command run as written (in a shell, from the checkout), the CPU time of
+    its processes and the machine's load before and after."""
+    import resource
+    import shlex
+
+    cmd = readme_test_command()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    proc = subprocess.run(shlex.split(cmd) + ["-q", "-p", "no:cacheprovider"], cwd=ROOT, check=False,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"command": cmd, "wall_s": wall, "cpu_s": cpu, "returncode": proc.returncode,
+            "load": [load0, os.getloadavg()[0]], "summary": proc.stdout.strip().splitlines()[-1:]}
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -379,12 +451,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller samples (a quick look, not for the record)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
-    ap.add_argument("--skip", default="", help="comma-separated sections to skip: a,b,c,d")
-    ap.add_argument("--long", action="store_true",
-                    help="also time certify --runs 1000 on the paper's config with 2 workers (minutes; not with --quick)")
+    ap.add_argument("--skip", default="", help="comma-separated sections to skip: a,b,c,d,e,f")
     args = ap.parse_args(argv)
-    if args.long and args.quick:
-        ap.error("--long is not for --quick")
     skip = set(filter(None, args.skip.split(",")))
     args.out.mkdir(parents=True, exist_ok=True)
     text = PAPER.read_text()
@@ -417,7 +485,7 @@ def main(argv=None) -> int:
                                f"{bare:.2f} / {base['cvxpy_parameter_us']['median']:.0f} / "
                                f"{base['cvxpy_rebuild_us']['median']:.0f}"))
         r = ratios[k]
-        row("deep step / bare DAQP solve (median of repetitions)", f"{r:.2f}x", "<= 5x", r <= 5)
+        row("deep step / bare DAQP solve (median of repetitions)", f"{r:.2f}x", f"<= {STEP_TARGET:g}x", r <= STEP_TARGET)
         r2 = base["cvxpy_rebuild_us"]["median"] / steps["deep"]["median_us"]
         row("cvxpy rebuilt per step / deep step", f"{r2:.0f}x", ">= 300x", r2 >= 300)
         row("fast path vs cvxpy formulation (max |du|)", f"{base['max_input_difference_daqp_vs_cvxpy']:.1e}", "<= 1e-6", base["max_input_difference_daqp_vs_cvxpy"] <= 1e-6)
@@ -445,10 +513,39 @@ def main(argv=None) -> int:
         for name, r in tp["run_over_steps"].items():
             row(f"{name}: one run / (steps x median step), 1 worker", f"{r['ratio']:.1f}x "
                 f"({1e3 * r['run_s_median']:.0f} ms)", "<= 5x", r["ratio"] <= 5)
-    if args.long:
-        cl = certify_wall(1000, 2, 1, args.out)
-        res["certify_1000_runs"] = cl
-        row("certify --runs 1000, paper config, 2 workers (s)", f"{cl['median_s']:.0f} s", "< 60 s", cl["median_s"] < 60)
+    if "e" not in skip:
+        runs, limit = (200, 12.0) if args.quick else (1000, 60.0)
+        cl = certify_wall(runs, 2, 1, args.out)
+        res["certify_many_runs"] = cl
+        row(f"certify --runs {runs}, paper config, 2 workers (s)", _of(cl["median_s"], limit, "s", ".0f"),
+            f"<= {limit:g} s", cl["median_s"] <= limit)
+        fs = frontier_study(1 if args.quick else 3)
+        res["frontier"] = fs
+        wall = fs["wall_s"]["median"]
+        row(f"frontier with sensitivity, paper config, 2 workers (median of {len(fs['wall_s']['runs'])}, s)",
+            _of(wall, FRONTIER_TARGET_S, "s", ".1f"), f"<= {FRONTIER_TARGET_S:g} s", wall <= FRONTIER_TARGET_S)
+        widths = [b["width"] for b in fs["brackets"].values() if b["width"] is not None]
+        if widths:
+            row("  frontier: widest bracket hi / lo - 1 (%)", _of(100 * max(widths), 100 * FRONTIER_WIDTH, "%", ".3g"),
+                f"<= {100 * FRONTIER_WIDTH:g} %", max(widths) <= FRONTIER_WIDTH * (1 + 1e-9))
+        lip = lipschitz_cases(args.quick, args.out)
+        res["lipschitz"] = lip
+        for case in lip:
+            name = f"Lipschitz bound {case['network']} {case['pattern']}"
+            t, ratio = case["median_s"], case["ratio"]
+            row(f"{name}: proven, median s", _of(t, LIPSCHITZ_TARGET_S, "s", ".2f")
+                + ("" if case["verified"] else ", not verified"),
+                f"<= {LIPSCHITZ_TARGET_S:g} s", bool(t <= LIPSCHITZ_TARGET_S and case["verified"]))
+            row(f"{name}: bound / float optimum", f"{ratio:.5f}", f"<= {LIPSCHITZ_TARGET_RATIO}",
+                bool(ratio <= LIPSCHITZ_TARGET_RATIO))
+    if "f" not in skip and not args.quick:
+        tc = time_test_command()
+        res["test_command"] = tc
+        row("the README's test command (s)", _of(tc["wall_s"], TEST_TARGET_S, "s", ".0f")
+            + ("" if tc["returncode"] == 0 else f", exit {tc['returncode']}"),
+            f"<= {TEST_TARGET_S:g} s", tc["wall_s"] <= TEST_TARGET_S and tc["returncode"] == 0)
+        lines.append(table_row("  its processes' CPU time / 2 (an idle machine's wall time, s)",
+                               f"{tc['cpu_s'] / 2:.0f} s"))
     if "d" not in skip:
         g = growth(QUICK_GROWTH_N if args.quick else GROWTH_N, QUICK_GROWTH_D if args.quick else GROWTH_D)
         res["growth"] = g

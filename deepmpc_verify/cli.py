@@ -42,7 +42,7 @@ from .build import DesignFailure
 from .config import MAX_RUNS as MAX_CONFIG_RUNS
 from .config import MAX_WORKERS
 from .config import CONTROLLERS, ConfigError
-from .pipeline import RESULT_FILES, WRITES, check_out_folder, check_writable, os_reason
+from .pipeline import RESULT_FILES, WRITES, check_out_folder, check_writable, figures_wanted, os_reason
 
 EXAMPLES = ("wing-rock", "wing-rock-small", "wing-rock-direct", "wing-rock-episodes", "pendulum", "wing-rock-nonlinear-g")
 
@@ -691,6 +691,8 @@ def _run(args_list: list[str], debug: bool) -> int:
         return 2
     try:
         args = build_parser().parse_args(args_list)
+        if args.command in ("certify", "simulate", "report"):
+            figures_wanted()  # a bad DEEPMPC_FIGURES is exit 2 before any work, not after it
         return int(args.func(args))
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

@@ -23,6 +23,22 @@ from certificates.jsonable import jsonable as _jsonable
 from .config import read_guarded  # noqa: F401 - every saved file of the tool is read through it
 
 
+#: ``DEEPMPC_FIGURES=0`` in the environment: ``certify``, ``simulate`` and ``report`` draw no figures (the report
+#: says so); ``1`` or unset: they are drawn. For pipelines that read the JSON files only (and the tool's own tests).
+FIGURES_ENV = "DEEPMPC_FIGURES"
+
+
+def figures_wanted() -> bool:
+    """Whether the figures are drawn (:data:`FIGURES_ENV`); ConfigError naming the variable for another value."""
+    from .config import ConfigError
+
+    text = (os.environ.get(FIGURES_ENV) or "").strip()
+    if text not in ("", "0", "1"):
+        shown = text if len(text) <= 40 else text[:40] + "..."
+        raise ConfigError(f"{FIGURES_ENV}: expected 0 (no figures) or 1, got {shown!r}")
+    return text != "0"
+
+
 def dumps(obj) -> str:
     """Deterministic JSON (sorted keys, non-finite floats as null)."""
     return json.dumps(_jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n"

@@ -61,9 +61,10 @@ from .output import (
     write_text,
 )
 
-# For the CLI, which talks to the stages only (tests/test_architecture.py): the output folder's checks and SIGTERM.
+# For the CLI, which talks to the stages only (tests/test_architecture.py): the output folder's checks, SIGTERM and
+# DEEPMPC_FIGURES.
 from .montecarlo import sigterm_as_interrupt  # noqa: E402,F401
-from .output import WRITES, check_writable, os_reason  # noqa: E402,F401
+from .output import WRITES, check_writable, figures_wanted, os_reason  # noqa: E402,F401
 
 __all__ = [
     "Certificate",

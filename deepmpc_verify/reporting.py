@@ -67,7 +67,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError
-from .output import DATA_FILES, MANIFEST, MAX_JSON_BYTES, manifest_problems, read_guarded, read_json, write_text
+from .output import DATA_FILES, MANIFEST, MAX_JSON_BYTES, figures_wanted, manifest_problems, read_guarded, read_json, write_text
 from .simulation import figures_from_saved, load_arrays
 
 VERDICT_COLORS = {"certified": "#1a7f37", "inconclusive": "#9a6700", "refuted": "#cf222e"}
@@ -461,8 +461,11 @@ def check_generation(directory: Path, res: dict) -> str | None:
 
 
 def make_report_figures(res: dict, into: Path | None = None) -> dict[str, Path]:
-    """The report's figures, drawn into ``into`` (default the results folder)."""
+    """The report's figures, drawn into ``into`` (default the results folder); none with ``DEEPMPC_FIGURES=0``."""
     from . import figures
+
+    if not figures_wanted():
+        return {}
 
     d: Path = res["dir"] if into is None else Path(into)
     figs: dict[str, Path] = {}
@@ -2138,8 +2141,8 @@ def _verdict_blocks(cert: dict) -> list[tuple]:
 
 
 def _appendix_blocks(cert: dict, sim: dict | None, run: dict | None, frontier: dict | None, ab: dict | None,
-                     figs: dict[str, Path], tracked_above: bool) -> list[tuple]:
-    """Everything else, one collapsible section each."""
+                     figs: dict[str, Path], tracked_above: bool, figures_off: bool = False) -> list[tuple]:
+    """Everything else, one collapsible section each (``figures_off``: a note that no figures were drawn)."""
     out: list[tuple] = []
     req = _require_lines(cert)
     out += _appendix(REQUIRE_TITLE, ("ul", req) if req else None)
@@ -2174,6 +2177,8 @@ def _appendix_blocks(cert: dict, sim: dict | None, run: dict | None, frontier: d
     for key, title in FIGURES:
         if key in figs:
             out += _appendix(title, ("img", title, figs[key]))
+    if figures_off:
+        out += _appendix("Figures", ("p", FIGURES_OFF))
     out += _appendix(LEGEND_TITLE, ("ul", LEGEND))
     choices = _choices(cert, sim, run)
     out += _appendix("Choices made where the paper is silent", ("ul", choices) if choices else None)
@@ -2181,6 +2186,10 @@ def _appendix_blocks(cert: dict, sim: dict | None, run: dict | None, frontier: d
     if entries:
         out += _appendix(LEDGER_TITLE, ("p", LEDGER_INTRO), *(("ledger", anchors, text) for anchors, text in entries))
     return [("part", APPENDIX_TITLE)] + out if out else []
+
+
+FIGURES_OFF = ("No figures were drawn: DEEPMPC_FIGURES=0 was set when this report was written. Unset it and run "
+               "`deepmpc-verify report` on this folder to draw them from the saved files.")
 
 
 LEDGER_INTRO = ("How each sound side is proven, its premises and the tests that guard it: the entries of the "
@@ -2221,7 +2230,8 @@ def report_blocks(res: dict, figs: dict[str, Path]) -> list[tuple]:
     out += _frontier_top(cert, frontier, _frontier_figure(res, figs) if _frontier_conditions(cert, frontier) else None)
     comparison = _comparison_blocks(ab, cert)
     out += comparison + _verdict_blocks(cert)
-    return out + _appendix_blocks(cert, sim, run, frontier, ab, figs, tracked_above=bool(comparison))
+    return out + _appendix_blocks(cert, sim, run, frontier, ab, figs, tracked_above=bool(comparison),
+                                  figures_off=bool(res.get("figures_off")))
 
 
 def _md_cell(s) -> str:
@@ -2379,7 +2389,7 @@ def render(directory: Path, *, res: dict | None = None, provenance: str | None =
     res = load_results(d) if res is None else res
     if res["cert"] is None:
         raise ConfigError(f"{directory}: no certificate.json (run certify first)")
-    res = {**res, "provenance": provenance}
+    res = {**res, "provenance": provenance, "figures_off": not figures_wanted()}
     with tempfile.TemporaryDirectory(prefix=".report-", dir=d) as tmp:
         figs = make_report_figures(res, Path(tmp))
         md_text, html_text = markdown(res, figs), html_report(res, figs)

@@ -16,7 +16,7 @@ from .ablation import ablation, episode_means, tracking_errors
 from .build import Plan, switch_instants
 from .config import Config, config_sha256
 from .montecarlo import Executor, Task, run_monte_carlo
-from .output import begin_generation, write_json, write_manifest, write_npz
+from .output import begin_generation, figures_wanted, write_json, write_manifest, write_npz
 
 TRAJECTORY_FIELDS = ("x", "u", "u_a", "u_m", "h", "h_det", "x_ref", "u_ref", "V", "K_norms", "predicted_next", "terminal", "mpc_inputs", "phi")
 
@@ -237,7 +237,7 @@ def write_simulation(result: SimulationResult, out: Path, figures: bool = True) 
     written = [write_json(out / "simulation.json", result.summary)]
     flat = {f"{name}/{k}": v for name, arrs in result.arrays.items() for k, v in arrs.items()}
     written.append(write_npz(out / "trajectories.npz", flat))
-    if figures:
+    if figures and figures_wanted():
         written += make_figures(result, out)
     written.append(write_json(out / "run.json", result.run_info))
     written.append(write_manifest(out, ("simulation.json", "trajectories.npz", "run.json"), command="simulate",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 from fractions import Fraction
 from pathlib import Path
 
@@ -9,6 +11,7 @@ import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "deepmpc_verify" / "examples"
+FIGURES_ENV = "DEEPMPC_FIGURES"
 
 
 def pytest_configure(config):
@@ -25,6 +28,38 @@ def pytest_configure(config):
 
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    # Figures are drawn in the report's own tests only (those use ``figures_drawn``): a job's figures cost
+    # seconds, and every other test reads the JSON files, the report's text and the exit code.
+    os.environ[FIGURES_ENV] = "0"
+
+
+@contextlib.contextmanager
+def figures_drawn():
+    """``DEEPMPC_FIGURES=1`` inside (this process and the CLI processes it starts), the session's ``0`` after."""
+    saved = os.environ.get(FIGURES_ENV)
+    os.environ[FIGURES_ENV] = "1"
+    try:
+        yield
+    finally:
+        os.environ[FIGURES_ENV] = saved if saved is not None else "0"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _figures_of_the_module(request):
+    """A module with ``DRAWS_FIGURES = True`` (the report's own tests) has its figures drawn, its module-scoped
+    jobs included (an autouse fixture of a scope is set up before that scope's other fixtures)."""
+    if getattr(request.module, "DRAWS_FIGURES", False):
+        with figures_drawn():
+            yield
+    else:
+        yield
+
+
+@pytest.fixture
+def figures_on():
+    """Figures drawn for one test."""
+    with figures_drawn():
+        yield
 
 
 @pytest.fixture(autouse=True)

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from deepmpc_verify.cli import main
-from tests.conftest import EXAMPLES
+from tests.conftest import EXAMPLES, figures_drawn
 
 
 def short_config(tmp_path: Path, example: str = "wing-rock", steps: int = 130) -> Path:
@@ -26,7 +26,8 @@ def short_config(tmp_path: Path, example: str = "wing-rock", steps: int = 130) -
 def paper_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("certify")
     out = tmp / "out"
-    code = main(["certify", str(short_config(tmp)), "--out", str(out), "--runs", "2", "--workers", "1", "--quiet"])
+    with figures_drawn():  # the report's figures are checked below
+        code = main(["certify", str(short_config(tmp)), "--out", str(out), "--runs", "2", "--workers", "1", "--quiet"])
     return code, out
 
 
@@ -58,7 +59,7 @@ def test_report_files_are_complete(paper_run):
     assert "src='fig_" not in html  # self-contained: no external files
 
 
-def test_report_re_renders_from_saved_results(paper_run, tmp_path):
+def test_report_re_renders_from_saved_results(paper_run, tmp_path, figures_on):
     _, out = paper_run
     copy = tmp_path / "copy"
     shutil.copytree(out, copy)

@@ -57,7 +57,7 @@ def test_bad_config_exits_2_and_writes_nothing(tmp_path, wing_rock_path):
     assert not out.exists()
 
 
-def test_simulate_writes_the_contract_files(tmp_path, wing_rock_path):
+def test_simulate_writes_the_contract_files(tmp_path, wing_rock_path, figures_on):
     cfg = yaml.safe_load(wing_rock_path.read_text())
     cfg["simulation"]["steps"] = 70
     path = tmp_path / "short.yaml"

@@ -24,6 +24,7 @@ import yaml
 import deepmpc_verify
 from deepmpc_verify import cli, pipeline
 from deepmpc_verify.cli import EXAMPLES, main
+from tests.conftest import figures_drawn
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ROOT / "deepmpc_verify" / "examples" / "wing-rock-small.yaml"
@@ -47,7 +48,8 @@ def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cli-output")
     path = noise_free_config(tmp)
     out = tmp / "api"
-    cert = deepmpc_verify.certify(path, runs=1, out=out, workers=1)
+    with figures_drawn():  # the figures are among the files whose permissions are checked
+        cert = deepmpc_verify.certify(path, runs=1, out=out, workers=1)
     return path, cert, out
 
 
@@ -481,7 +483,7 @@ def test_benchmarks_print_a_header_and_exit_1_on_a_missed_target(tmp_path, monke
     monkeypatch.setattr(bench, "governor_time", lambda text, n: {
         "compiled_first_s": 0.05, "compiled_median_s": 0.008, "rebuilt_median_s": 0.16,
         "max_relative_cost_difference": 1e-15, "starts": n, "horizon": 80})
-    assert bench.main(["--quick", "--skip", "a,c,d", "--out", str(tmp_path)]) == code
+    assert bench.main(["--quick", "--skip", "a,c,d,e", "--out", str(tmp_path)]) == code
     captured = capsys.readouterr()
     lines = captured.out.splitlines()
     assert lines[0].split() == ["measure", "value", "target", "status"] and set(lines[1]) == {"-"}

@@ -16,6 +16,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.image import imread
 
+#: The report's own figures are drawn here (the other tests run with DEEPMPC_FIGURES=0: tests/conftest.py).
+DRAWS_FIGURES = True
+
 # --------------------------------------------------------------------------- exact projections
 
 def _random_pd(d, rng):
@@ -514,3 +517,34 @@ def test_one_state_axis_frames_X_and_the_runs_and_names_an_interval_far_beyond()
         assert all(f"{F.LABELS[n]}: observed, all 3 runs" in text for n in arrays)
     finally:
         plt.close(fig)
+
+
+def test_DEEPMPC_FIGURES_0_draws_none_and_the_report_says_so_and_a_bad_value_is_exit_2_before_any_work(
+        tmp_path, monkeypatch, capsys):
+    """``DEEPMPC_FIGURES=0``: certify writes the data files and a report without figures that says why; ``report
+    DIR`` with ``1`` draws them from the saved files; any other value is one line naming the variable, exit 2,
+    and no output folder."""
+    from deepmpc_verify.cli import main
+    from deepmpc_verify.reporting import FIGURES_OFF
+    from tests.conftest import small_config
+
+    cfg = small_config(tmp_path, steps=30, runs=1)
+    out = tmp_path / "out"
+    monkeypatch.setenv("DEEPMPC_FIGURES", "0")
+    main(["certify", str(cfg), "--out", str(out), "--quiet"])
+    assert not list(out.glob("*.png")) and (out / "certificate.json").exists()
+    md = (out / "report.md").read_text()
+    assert FIGURES_OFF in md and "fig_" not in md
+    monkeypatch.setenv("DEEPMPC_FIGURES", "1")
+    assert main(["report", str(out)]) == 0
+    drawn = {p.name for p in out.glob("fig_*.png")}
+    assert {"fig_states.png", "fig_phase.png", "fig_value.png"} <= drawn
+    md = (out / "report.md").read_text()
+    assert FIGURES_OFF not in md and "fig_phase.png" in md
+    capsys.readouterr()
+    for bad in ("yes", "2", "off"):
+        monkeypatch.setenv("DEEPMPC_FIGURES", bad)
+        assert main(["certify", str(cfg), "--out", str(tmp_path / bad), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err == f"error: DEEPMPC_FIGURES: expected 0 (no figures) or 1, got {bad!r}\n"
+        assert not (tmp_path / bad).exists()

@@ -34,6 +34,9 @@ import matplotlib.pyplot as plt
 import matplotlib.text as mtext
 from matplotlib.backends.backend_agg import RendererAgg
 
+#: The report's own figures are drawn here (the other tests run with DEEPMPC_FIGURES=0: tests/conftest.py).
+DRAWS_FIGURES = True
+
 #: How far (pixels) a drawn extent may reach past the canvas: the extents are floats, the canvas whole pixels.
 SLACK_PX = 1.0
 REPORT_FIGURES = {"fig_states", "fig_inputs", "fig_learned", "fig_phase", "fig_value", "fig_training"}

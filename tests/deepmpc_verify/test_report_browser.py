@@ -38,6 +38,9 @@ import yaml
 from deepmpc_verify.cli import main
 from tests.conftest import EXAMPLES
 
+#: The report's own figures are drawn here (the other tests run with DEEPMPC_FIGURES=0: tests/conftest.py).
+DRAWS_FIGURES = True
+
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = next((p for p in map(shutil.which, ("chromium", "chromium-browser", "google-chrome")) if p), None)
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium on this machine (apt install chromium): "

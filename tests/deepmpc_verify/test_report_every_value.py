@@ -40,6 +40,9 @@ from deepmpc_verify.cli import main
 from deepmpc_verify.config import ConfigError
 from tests.conftest import EXAMPLES
 
+#: The report's own figures are drawn here (the other tests run with DEEPMPC_FIGURES=0: tests/conftest.py).
+DRAWS_FIGURES = True
+
 NAN, INF = float("nan"), float("inf")
 BIN = Path(sys.executable).with_name("deepmpc-verify")
 CLI = [str(BIN)] if BIN.exists() else [sys.executable, "-m", "deepmpc_verify.cli"]

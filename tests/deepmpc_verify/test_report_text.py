@@ -25,6 +25,9 @@ from deepmpc_verify.cli import main
 from deepmpc_verify.config import ConfigError
 from tests.conftest import EXAMPLES
 
+#: The report's own figures are drawn here (the other tests run with DEEPMPC_FIGURES=0: tests/conftest.py).
+DRAWS_FIGURES = True
+
 #: The paper's cross-reference labels, as the issue states them, and as the browser test does.
 LABEL = re.compile(r"\b(as|lem|prop|th|e):[a-z_]+")
 ANY_LABEL = re.compile(r"\b(?:as|lem|prop|th|thm|e|eq|sec|fig):[A-Za-z_]+")

@@ -99,18 +99,29 @@ def test_run_json_records_run_wall_time_and_ratio(tmp_path):
     assert old.run_s is None
 
 
-def test_benchmark_long_section_times_a_thousand_runs(tmp_path, monkeypatch, capsys):
+def test_benchmark_section_e_times_the_waits_and_f_the_test_command(tmp_path, monkeypatch, capsys):
+    """Sections (e) and (f) with their measurements replaced: each target's row has its value over the target
+    in brackets, and one miss (certify's 75 s against 60 s) is exit 1 naming it."""
     from benchmarks import run as bench
 
     calls = []
     monkeypatch.setattr(bench, "certify_wall", lambda runs, workers, repeat, tmp: calls.append((runs, workers)) or {
         "median_s": 75.0, "runs": runs, "workers": workers, "repeat": repeat})
-    assert bench.main(["--skip", "a,b,c,d", "--long", "--out", str(tmp_path)]) == 1  # 75 s misses the minute
-    out = capsys.readouterr().out
+    monkeypatch.setattr(bench, "frontier_study", lambda runs: {
+        "wall_s": {"median": 15.0, "runs": [15.0] * runs},
+        "brackets": {"proposition1": {"width": 8e-4}, "direct_invariance": {"width": None}}})
+    monkeypatch.setattr(bench, "lipschitz_cases", lambda quick, out: [
+        {"network": "[8,128,128]", "pattern": "relu", "median_s": 2.0, "ratio": 1.0006, "verified": True}])
+    monkeypatch.setattr(bench, "time_test_command", lambda: {"wall_s": 240.0, "cpu_s": 400.0, "returncode": 0})
+    assert bench.main(["--skip", "a,b,c,d", "--out", str(tmp_path)]) == 1
+    out, err = capsys.readouterr()
     assert calls == [(1000, 2)]
-    assert "certify --runs 1000, paper config, 2 workers (s)" in out and "75 s" in out and "MISSED" in out
-    with pytest.raises(SystemExit):
-        bench.main(["--quick", "--long", "--out", str(tmp_path)])
+    rows = {ln.split("  ")[0]: ln.split() for ln in out.splitlines()}
+    assert rows["certify --runs 1000, paper config, 2 workers (s)"][-7:] == ["75", "s", "(1.25)", "<=", "60", "s",
+                                                                           "MISSED"]
+    assert "15.0 s (0.75)" in out and "0.08 % (0.80)" in out and "2.00 s (0.20)" in out and "240 s (0.80)" in out
+    assert out.count("MET") == 5 and err == "targets missed (1): certify --runs 1000, paper config, 2 workers (s)\n"
+    assert bench.readme_test_command().startswith(".venv/bin/pytest ")
 
 
 def test_forkserver_starts_in_the_background():
