@@ -138,6 +138,10 @@ def baseline(cfg, tmp_path_factory):
 # --------------------------------------------------------------------------- Ctrl-C, a killed worker
 
 
+# The default selection has the same handler on the same path (SIGTERM is Ctrl-C) in
+# test_sigterm_of_a_certify_whose_output_is_captured_..., and a rerun resuming after a signal in
+# test_signals_every_stage; this one adds the byte-for-byte resume of a 2-worker Monte Carlo (30 s).
+@pytest.mark.slow
 def test_ctrl_c_with_two_workers_exits_130_with_one_line_and_a_rerun_resumes(cfg, baseline, tmp_path, reaper):
     code, ref = baseline
     out = tmp_path / "out"

@@ -185,7 +185,7 @@ def _events(runs: int) -> dict:
     return {"deep": [[ev, {**ev, "t_start": 100}] for _ in range(runs)], "shallow": [[ev] for _ in range(runs)]}
 
 
-@pytest.mark.parametrize("d,m", [(2, 1), (3, 2)])
+@pytest.mark.parametrize("d,m", [(2, 1), pytest.param(3, 2, marks=pytest.mark.slow)])
 def test_every_figure_of_synthetic_results_with_long_names_keeps_its_texts_on_the_canvas(tmp_path, checked, d, m):
     arrays, cert, meta = _results(d, switches=(20, 40))
     arrays["deep_frozen"] = {k: v * 1.1 for k, v in arrays["deep"].items()}

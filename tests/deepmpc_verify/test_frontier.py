@@ -392,19 +392,16 @@ def test_a_pool_of_workers_writes_the_same_frontier_json(tmp_path):
 REAL = ("proposition1", "direct_invariance")
 
 
-def test_a_real_frontier_is_proven_at_its_ends_and_the_same_with_1_and_2_workers(tmp_path):
-    """TINY at the default tolerance (0.1 %), one knob of the sensitivity study.
+def test_a_real_frontier_is_proven_at_its_ends(tmp_path):
+    """TINY at the default tolerance (0.1 %), without the sensitivity study: an independent check by certify's
+    design and proof (no memo, a fresh config with uncertainty.scale written) at ``largest_certified`` certifies
+    the condition, with the margin frontier.json recorded, and at the bracket's upper end does not (nor 10 %
+    above; 10 % below it does). The slow test below adds 2 workers, a knob and the old search."""
+    one = fr.frontier(TINY, out=tmp_path / "one", conditions=REAL, sensitivity=False)
+    _proven_at_its_ends(one)
 
-    - ``frontier.json`` is the same byte for byte with 1 and 2 workers;
-    - an independent check: certify's design and proof (no memo, a fresh config with uncertainty.scale written)
-      at ``largest_certified`` certify the condition, with the margin frontier.json recorded, and at the bracket's
-      upper end do not (nor 10 % above; 10 % below they do);
-    - the old search (steps by 2 from s = 1, then bisection on log s to 1 %) brackets the same frontier.
-    """
-    one = fr.frontier(TINY, out=tmp_path / "one", conditions=REAL, knobs=fr.KNOBS[:1])
-    two = fr.frontier(TINY, out=tmp_path / "two", conditions=REAL, knobs=fr.KNOBS[:1], workers=2)
-    assert (tmp_path / "one" / "frontier.json").read_bytes() == (tmp_path / "two" / "frontier.json").read_bytes()
-    assert one["timings"]["evaluations"] == two["timings"]["evaluations"]
+
+def _proven_at_its_ends(one: dict) -> None:
     cfg = load_config(TINY)
     for n in REAL:
         c = one["scale"]["conditions"][n]
@@ -422,6 +419,23 @@ def test_a_real_frontier_is_proven_at_its_ends_and_the_same_with_1_and_2_workers
         # Around it, as far as the verdict is monotone there: 10 % below certified, 10 % above not.
         assert fr.evaluate_scale(cfg, 0.9 * lo, [n]).certified(n)
         assert not fr.evaluate_scale(cfg, 1.1 * lo, [n]).certified(n)
+
+
+@pytest.mark.slow
+def test_a_real_frontier_is_the_same_with_1_and_2_workers_and_within_the_old_search(tmp_path):
+    """TINY with one knob of the sensitivity study:
+
+    - ``frontier.json`` is the same byte for byte with 1 and 2 workers (the fake evaluator's pool test above is
+      the fast representative), and proven at its ends as above;
+    - the knob's bracket is within 5 % and its ratio the one of the brackets' lower ends;
+    - the old search (steps by 2 from s = 1, then bisection on log s to 1 %) brackets the same frontier.
+    """
+    one = fr.frontier(TINY, out=tmp_path / "one", conditions=REAL, knobs=fr.KNOBS[:1])
+    two = fr.frontier(TINY, out=tmp_path / "two", conditions=REAL, knobs=fr.KNOBS[:1], workers=2)
+    assert (tmp_path / "one" / "frontier.json").read_bytes() == (tmp_path / "two" / "frontier.json").read_bytes()
+    assert one["timings"]["evaluations"] == two["timings"]["evaluations"]
+    _proven_at_its_ends(one)
+    cfg = load_config(TINY)
     knob = one["sensitivity"]["knobs"]["constraints.u_max"]
     for n in REAL:
         lo, hi = knob[n]["bracket"]

@@ -106,7 +106,12 @@ def test_continuous_time_models_are_discretised_by_euler():
         load_config_text(yaml.safe_dump(cfg))
 
 
-@pytest.mark.parametrize("name", NONLINEAR)
+#: Each of the two end-to-end studies takes one example in the default selection, the other under -m slow.
+END_TO_END = [pytest.param("pendulum", marks=pytest.mark.slow), "wing-rock-nonlinear-g"]
+BEATS_TUBE = ["pendulum", pytest.param("wing-rock-nonlinear-g", marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("name", END_TO_END)
 def test_certify_runs_end_to_end_on_nonlinear_designs(tmp_path, name):
     cfg = yaml.safe_load((EXAMPLES / f"{name}.yaml").read_text())
     cfg["simulation"]["steps"] = 110 if name == "pendulum" else 130
@@ -126,7 +131,7 @@ def test_certify_runs_end_to_end_on_nonlinear_designs(tmp_path, name):
     assert (out / "report.html").exists()
 
 
-@pytest.mark.parametrize("name", NONLINEAR)
+@pytest.mark.parametrize("name", BEATS_TUBE)
 def test_deep_mpc_beats_tube_mpc_on_nonlinear_examples(name):
     from deepmpc_verify.montecarlo import InProcess, run_monte_carlo
 
