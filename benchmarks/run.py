@@ -407,7 +407,9 @@ def lipschitz_cases(quick: bool, out: Path) -> list[dict]:
     child process (each measurement in an interpreter of its own), with the network named."""
     path = out / "lipschitz.json"
     path.unlink(missing_ok=True)
-    cmd = [sys.executable, "-m", "benchmarks.lipschitz", "--only", str(LIPSCHITZ_NEURONS), "--json", str(path)]
+    # The reference optima (an SCS solve of minutes each) are kept in out/ and reused: they depend on the network only.
+    cmd = [sys.executable, "-m", "benchmarks.lipschitz", "--only", str(LIPSCHITZ_NEURONS), "--json", str(path),
+           "--cache", str(out / "lipschitz-reference.json")]
     subprocess.run(cmd + (["--quick"] if quick else []), cwd=ROOT, check=False, stdout=subprocess.DEVNULL)
     rows = json.loads(path.read_text()) if path.exists() else []
     if not rows:

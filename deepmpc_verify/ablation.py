@@ -51,10 +51,11 @@ def mean_ci(v, level: float = 0.95) -> dict:
     mean = float(v.mean())
     if n < 2:
         return {"mean": mean, "std": 0.0, "ci": None}
-    from scipy import stats
+    # scipy.stats.t.ppf's own ufunc (the same float; scipy.stats takes 0.4 s to import in every process).
+    from scipy.special import stdtrit
 
     sd = float(v.std(ddof=1))
-    half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / math.sqrt(n)
+    half = float(stdtrit(n - 1, 0.5 + level / 2)) * sd / math.sqrt(n)
     return {"mean": mean, "std": sd, "ci": [mean - half, mean + half]}
 
 

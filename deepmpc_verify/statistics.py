@@ -114,6 +114,20 @@ def _above(p: float, ulps: int) -> float:
 
 
 @lru_cache(maxsize=4096)
+def beta_ppf(q: float, a: float, b: float) -> float:
+    """``scipy.stats.beta.ppf(q, a, b)`` for ``0 < q < 1``, ``a, b > 0``: the ufunc it calls (the same float),
+    without importing ``scipy.stats`` (0.4 s in every process); ``scipy.stats`` itself where that ufunc is not
+    there (another scipy). Only a candidate: :func:`clopper_pearson_upper` checks it rigorously."""
+    from scipy.special import _ufuncs
+
+    f = getattr(_ufuncs, "_beta_ppf", None)
+    if f is None:
+        from scipy.stats import beta
+
+        return float(beta.ppf(q, a, b))
+    return float(f(q, a, b))
+
+
 def clopper_pearson_upper(k: int, n: int, confidence: float) -> float:
     """The exact one-sided Clopper-Pearson upper bound on a probability, rounded up to a float.
 
@@ -138,8 +152,6 @@ def clopper_pearson_upper(k: int, n: int, confidence: float) -> float:
     >>> round(clopper_pearson_upper(0, 20, 0.99), 6)  # 1 - 0.01 ** (1 / 20)
     0.205672
     """
-    from scipy.stats import beta
-
     confidence = check_confidence(confidence)
     if isinstance(k, bool) or isinstance(n, bool) or int(k) != k or int(n) != n or n < 1 or not 0 <= k <= n:
         raise ValueError(f"clopper_pearson_upper: need integers 0 <= k <= n, n >= 1; got k = {k!r}, n = {n!r}")
@@ -147,7 +159,7 @@ def clopper_pearson_upper(k: int, n: int, confidence: float) -> float:
     if k == n:
         return 1.0
     delta = mpf_sub(_ONE, from_float(confidence))  # exact
-    p = float(beta.ppf(confidence, k + 1, n - k))
+    p = float(beta_ppf(confidence, k + 1, n - k))
     if not math.isfinite(p) or p <= 0.0:
         p = math.ulp(0.0)
     p = min(p, 1.0)

@@ -296,3 +296,35 @@ def test_the_report_lists_the_bounds_and_the_requirement(paper_cert, tmp_path):
     table = md.split("## Statistical bounds (not proven)", 1)[1].split("\n## ", 1)[0]
     assert "| x_in_X | deep | 3 |" in table and "90%" in table
     assert "Statistical bounds (not proven)" in (tmp_path / "report.html").read_text()
+
+
+def test_the_quantile_candidates_are_scipy_stats_own_floats_and_no_process_imports_scipy_stats():
+    """``beta_ppf`` and the Student-t quantile of ``ablation.mean_ci`` give scipy.stats' floats bit for bit (over
+    the k, n, confidences and sample sizes the tool meets), and a certify process never imports scipy.stats."""
+    import subprocess
+    import sys
+
+    from scipy import stats
+
+    from deepmpc_verify.ablation import mean_ci
+
+    for n in (1, 2, 3, 20, 99, 1000, 100_000):
+        for k in sorted({0, 1, n // 3, n - 1}):
+            if 0 <= k < n:
+                for c in (0.5, 0.9, 0.95, 0.99, 0.999999):
+                    assert statistics.beta_ppf(c, k + 1, n - k) == float(stats.beta.ppf(c, k + 1, n - k)), (k, n, c)
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 7, 50, 1000):
+        v = rng.standard_normal(n)
+        for level in (0.9, 0.95, 0.99):
+            sd = float(v.std(ddof=1))
+            half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / np.sqrt(n)
+            assert mean_ci(v, level)["ci"] == [float(v.mean()) - half, float(v.mean()) + half]
+    code = ("import sys; from tests.conftest import small_config; from pathlib import Path; import deepmpc_verify;"
+            f"deepmpc_verify.certify(small_config(Path(sys.argv[1]), steps=20, runs=2), out=sys.argv[1] + '/out', "
+            "workers=1); assert 'scipy.stats' not in sys.modules, 'scipy.stats imported'")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        proc = subprocess.run([sys.executable, "-c", code, tmp], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
