@@ -542,33 +542,35 @@ def _num(v) -> float:
     return v if math.isfinite(v) else float("nan")
 
 
-def _median(values) -> float | None:
-    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
-    return float(np.median(v)) if v.size else None
-
-
 def _event_list(runs) -> list[list[dict]]:
     """The runs of one controller's events, each a list of event dicts (None or damaged entries dropped)."""
     return [[e for e in (run or []) if isinstance(e, dict)] for run in (runs or []) if isinstance(run, (list, type(None)))]
 
 
-def _fraction(events: list[dict], prefix: str, num: tuple[str, str], den: tuple[str, str]) -> dict:
-    """Median over events of ``(num[0] - num[1]) / (den[0] - den[1])`` (losses with ``prefix``).
+def _fraction(cols: dict[str, np.ndarray], prefix: str, num: tuple[str, str], den: tuple[str, str]) -> dict:
+    """Median over events of ``(num[0] - num[1]) / (den[0] - den[1])`` (losses with ``prefix``), from the
+    events' columns (:func:`_columns`).
 
     Events missing one of the values are not counted; events whose denominator (the gap) is ``<= 0``
     (nothing left to learn, or a floor above the loss) are left out and counted in ``left_out``.
     """
-    vals, left = [], 0
-    for e in events:
-        a, b, c, d = (_num(e.get(prefix + k)) for k in (*num, *den))
-        if not all(math.isfinite(v) for v in (a, b, c, d)):
-            continue
-        gap = c - d
-        if gap <= 0:
-            left += 1
-            continue
-        vals.append((a - b) / gap)
-    return {"median": _median(vals), "events": len(vals), "left_out": left}
+    a, b, c, d = (cols[prefix + k] for k in (*num, *den))
+    known = np.isfinite(a) & np.isfinite(b) & np.isfinite(c) & np.isfinite(d)
+    gap = c - d
+    used = known & (gap > 0)
+    vals = (a[used] - b[used]) / gap[used]
+    return {"median": float(np.median(vals)) if vals.size else None, "events": int(vals.size),
+            "left_out": int(np.count_nonzero(known & ~(gap > 0)))}
+
+
+def _columns(flat: list[dict], keys) -> dict[str, np.ndarray]:
+    """Each key's values over the events as a float array (:func:`_num`: NaN where missing or not a number)."""
+    return {k: np.array([_num(e.get(k)) for e in flat], dtype=float) for k in keys}
+
+
+def _column_median(v: np.ndarray) -> float | None:
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else None
 
 
 def _pct(v: float | None) -> str:
@@ -618,16 +620,18 @@ def training_summary(events: dict) -> dict:
         for e in flat:
             st = str(e.get("status"))
             status[st] = status.get(st, 0) + 1
+        cols = _columns(flat, [p + q for p in ("", "held_") for q in TRAINING_LOSSES]
+                        + ["epochs", "seconds", "n_train", "n_held"])
         c: dict = {"runs": len(runs), "retrainings": len(flat), "status": status,
-                   "with_losses": sum(1 for e in flat if math.isfinite(_num(e.get("loss_before")))
-                                      and math.isfinite(_num(e.get("loss_after"))))}
+                   "with_losses": int(np.count_nonzero(np.isfinite(cols["loss_before"])
+                                                       & np.isfinite(cols["loss_after"])))}
         for key, prefix in (("training", ""), ("held_out", "held_")):
-            part = {q: _median(_num(e.get(prefix + q)) for e in flat) for q in TRAINING_LOSSES}
+            part = {q: _column_median(cols[prefix + q]) for q in TRAINING_LOSSES}
             for f, (num, den) in GAP_FRACTIONS.items():
-                part[f] = _fraction(flat, prefix, num, den)
+                part[f] = _fraction(cols, prefix, num, den)
             c[key] = part
         for q in ("epochs", "seconds", "n_train", "n_held"):
-            c[q] = _median(_num(e.get(q)) for e in flat)
+            c[q] = _column_median(cols[q])
         c["reading"] = _training_reading(c)
         out["controllers"][name] = c
     return out

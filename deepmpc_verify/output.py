@@ -96,8 +96,10 @@ def write_text(path: Path, text: str) -> Path:
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
+    """The arrays as an uncompressed ``.npz``: simulated floats compress by a fifth only, and compressing the
+    500 MB of 1000 runs of the paper's config took 16 s of a 146 s job (writing them now takes about one)."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez(buf, **arrays)
     return write_bytes(path, buf.getvalue())
 
 

@@ -150,3 +150,59 @@ def test_run_json_with_training_events_passes_the_structure_check():
     assert reporting.structure_problem(run, reporting.RUN_SPEC) is None
     assert reporting.structure_problem({"choices": []}, reporting.RUN_SPEC) is None
     assert "training_events.deep" in reporting.structure_problem({"training_events": {"deep": 3}}, reporting.RUN_SPEC)
+
+
+def test_the_summary_equals_a_per_event_count_on_random_and_damaged_events():
+    """Every median, count and left_out of the summary against a plain loop over the events written here (values
+    missing, None, strings, booleans, NaN, +-inf, zero and negative gaps, runs that are not lists)."""
+    import math
+    import random
+
+    rng = random.Random(7)
+    odd = [None, "x", "1.5", float("nan"), float("inf"), -float("inf"), 0.0, 1.0, -1.0, True, [1]]
+    losses = ["loss_before", "loss_after", "loss_floor", "loss_floor_reachable"]
+    keys = losses + ["held_" + k for k in losses] + ["epochs", "seconds", "n_train", "n_held"]
+
+    def num(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return math.nan
+        return float(v) if math.isfinite(v) else math.nan
+
+    def median(vals):
+        vals = sorted(v for v in vals if math.isfinite(v))
+        if not vals:
+            return None
+        h = len(vals) // 2
+        return vals[h] if len(vals) % 2 else (vals[h - 1] + vals[h]) / 2
+
+    for _ in range(200):
+        runs = [[{k: (rng.choice(odd) if rng.random() < 0.25 else rng.uniform(-0.5, 3.0))
+                  for k in keys if rng.random() < 0.9} for _ in range(rng.randint(0, 6))]
+                for _ in range(rng.randint(0, 4))]
+        flat = [e for run in runs for e in run]
+        c = F.training_summary({"deep": runs})["controllers"]["deep"]
+        assert c["retrainings"] == len(flat) and c["runs"] == len(runs)
+        assert c["with_losses"] == sum(math.isfinite(num(e.get("loss_before"))) and
+                                       math.isfinite(num(e.get("loss_after"))) for e in flat)
+        for q in ("epochs", "seconds", "n_train", "n_held"):
+            assert c[q] == pytest.approx(median(num(e.get(q)) for e in flat))
+        for part, p in (("training", ""), ("held_out", "held_")):
+            for q in losses:
+                assert c[part][q] == pytest.approx(median(num(e.get(p + q)) for e in flat))
+            for name, (a, b), (u, w) in (("gap_closed", ("loss_before", "loss_after"), ("loss_before", "loss_floor")),
+                                         ("reachable_gap_closed", ("loss_before", "loss_after"),
+                                          ("loss_before", "loss_floor_reachable")),
+                                         ("reachable_share", ("loss_before", "loss_floor_reachable"),
+                                          ("loss_before", "loss_floor"))):
+                vals, left = [], 0
+                for e in flat:
+                    va, vb, vu, vw = (num(e.get(p + k)) for k in (a, b, u, w))
+                    if not all(math.isfinite(v) for v in (va, vb, vu, vw)):
+                        continue
+                    if vu - vw <= 0:
+                        left += 1
+                    else:
+                        vals.append((va - vb) / (vu - vw))
+                got = c[part][name]
+                assert (got["events"], got["left_out"]) == (len(vals), left)
+                assert got["median"] == pytest.approx(median(vals))
