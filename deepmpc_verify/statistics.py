@@ -113,7 +113,6 @@ def _above(p: float, ulps: int) -> float:
     return min(1.0, math.nextafter(p + (ulps - 1) * math.ulp(p), math.inf))
 
 
-@lru_cache(maxsize=4096)
 def beta_ppf(q: float, a: float, b: float) -> float:
     """``scipy.stats.beta.ppf(q, a, b)`` for ``0 < q < 1``, ``a, b > 0``: the ufunc it calls (the same float),
     without importing ``scipy.stats`` (0.4 s in every process); ``scipy.stats`` itself where that ufunc is not
@@ -128,6 +127,7 @@ def beta_ppf(q: float, a: float, b: float) -> float:
     return float(f(q, a, b))
 
 
+@lru_cache(maxsize=4096)
 def clopper_pearson_upper(k: int, n: int, confidence: float) -> float:
     """The exact one-sided Clopper-Pearson upper bound on a probability, rounded up to a float.
 

@@ -134,18 +134,17 @@ def test_many_runs_with_many_violations(k, confidence):
 
 
 def test_a_low_float_candidate_is_stepped_up_until_it_is_sound(monkeypatch):
-    """scipy's quantile made too small on purpose: the directed-rounding check moves it up to a sound value."""
-    import scipy.stats
-
+    """scipy's quantile (the candidate, ``statistics.beta_ppf``) made too small on purpose: the directed-rounding
+    check moves it up to a sound value."""
     k, n, confidence = 3, 50, 0.99
     true = clopper_pearson_upper.__wrapped__(k, n, confidence)
-    real_ppf = scipy.stats.beta.ppf
-    monkeypatch.setattr(scipy.stats.beta, "ppf", lambda *a: real_ppf(*a) * (1 - 1e-9))
+    real_ppf = statistics.beta_ppf
+    monkeypatch.setattr(statistics, "beta_ppf", lambda *a: real_ppf(*a) * (1 - 1e-9))
     got = clopper_pearson_upper.__wrapped__(k, n, confidence)
     with mp.workdps(DIGITS):
         assert _cdf(k, n, got) <= _delta(confidence)
     assert true <= got <= true * (1 + 1e-8)
-    monkeypatch.setattr(scipy.stats.beta, "ppf", lambda *a: 0.0)
+    monkeypatch.setattr(statistics, "beta_ppf", lambda *a: 0.0)
     assert clopper_pearson_upper.__wrapped__(k, n, confidence) >= true
 
 
