@@ -531,7 +531,8 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     Raises
     ------
     ConfigError
-        Bad input (the config, ``runs``, ``confidence``, ``require``), before any work.
+        Bad input (the config, ``runs``, ``confidence``, ``require``, with ``out`` a ``DEEPMPC_FIGURES`` other
+        than 0 or 1), before any work.
 
     Examples
     --------
@@ -544,7 +545,8 @@ def certify(config: str | Path | dict | Config, runs: int | None = None, out: st
     check_workers(workers)
     cfg, canonical = load_config_source(config)
     check_runs(cfg, runs)
-    if out is not None:  # refused before any work, as the CLI's --out
+    if out is not None:  # refused before any work, as the CLI's --out (and a bad DEEPMPC_FIGURES)
+        figures_wanted()
         check_out_folder(Path(out), "out", RESULT_FILES)
     text = text if (text is not None and isinstance(config, Config)) else canonical
     t_load = time.perf_counter()

@@ -548,3 +548,11 @@ def test_DEEPMPC_FIGURES_0_draws_none_and_the_report_says_so_and_a_bad_value_is_
         err = capsys.readouterr().err
         assert err == f"error: DEEPMPC_FIGURES: expected 0 (no figures) or 1, got {bad!r}\n"
         assert not (tmp_path / bad).exists()
+    # The API refuses it before any work too (a folder it would write into).
+    import deepmpc_verify
+    from deepmpc_verify.config import ConfigError
+
+    monkeypatch.setattr("deepmpc_verify.pipeline.design", lambda *a, **k: pytest.fail("work began"))
+    with pytest.raises(ConfigError, match="^DEEPMPC_FIGURES: expected 0"):
+        deepmpc_verify.certify(cfg, out=tmp_path / "api")
+    assert not (tmp_path / "api").exists()
