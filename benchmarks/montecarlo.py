@@ -196,17 +196,6 @@ def profile(runs: int) -> dict:
             "top_tottime": [{"s": s, "function": f} for s, f in top]}
 
 
-def target_row(runs: int = TARGET_RUNS, workers: int = 2) -> tuple[str, str, str, bool]:
-    """The stage's target as a row of ``benchmarks/run.py``'s table: ``(measure, value, target, met)``, the
-    wall time of ``runs`` runs (extrapolated to :data:`TARGET_RUNS` when fewer) with the idle-machine estimate
-    beside it."""
-    wall, _, cpu = stage_time(runs, workers)
-    scale = TARGET_RUNS / runs
-    idle = (cpu["main_s"] + cpu["pool_s"]) / workers * scale
-    return (f"Monte Carlo stage, paper config, {TARGET_RUNS} runs, {workers} workers (s; CPU / workers)",
-            f"{wall * scale:.0f} s; {idle:.0f} s", f"<= {TARGET_S:g} s", wall * scale <= TARGET_S)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=TARGET_RUNS, help=f"runs per controller (default {TARGET_RUNS})")
