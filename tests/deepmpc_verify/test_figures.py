@@ -496,16 +496,23 @@ def test_phase_legend_says_what_is_sound_and_what_is_observed():
         plt.close(fig)
 
 
-def test_one_state_axis_frames_X_and_the_runs_and_names_an_interval_far_beyond():
+def _one_state_results(state: str = "x1"):
+    """``_results(2)`` cut to its first state: X = [-1, 1], X_r = [-0.8, 0.8], Z = [-0.01, 0.01], Q_f = 2 and the
+    ellipsoids of X_c and X_c_bar the interval of ``2 x^2 <= level`` (X_c_bar: +-12.2, six times X's half width)."""
     arrays, cert, meta = _results(2)
     for a in arrays.values():
         a["x"], a["x_ref"] = a["x"][:, :, :1], a["x_ref"][:, :, :1]
-    meta.update(x_min=meta["x_min"][:1], x_max=meta["x_max"][:1], states=["x1"])
+    meta.update(x_min=meta["x_min"][:1], x_max=meta["x_max"][:1], states=[state])
     s = cert["sets"]
     s.update(X_r={"A": [[1.0], [-1.0]], "b": [0.8, 0.8]}, Z={"A": [[1.0], [-1.0]], "b": [0.01, 0.01]}, direct={})
     s["X_f"]["Q_f"] = [[2.0]]
     for k in ("X_c", "X_c_bar"):
-        s[k] = {"level": s[k]["level"], "outer_ellipsoid": [[2.0]]}  # X_c_bar: +-12.2, six times X's half width
+        s[k] = {"level": s[k]["level"], "outer_ellipsoid": [[2.0]]}
+    return arrays, cert, meta
+
+
+def test_one_state_axis_frames_X_and_the_runs_and_names_an_interval_far_beyond():
+    arrays, cert, meta = _one_state_results()
     fig = F._phase(F._plt(), arrays, list(arrays), cert, meta)
     try:
         (ax,) = fig.axes

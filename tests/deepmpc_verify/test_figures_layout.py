@@ -26,7 +26,7 @@ import yaml
 from deepmpc_verify import figures as F
 from deepmpc_verify import reporting
 from tests.conftest import EXAMPLES
-from tests.deepmpc_verify.test_figures import _results
+from tests.deepmpc_verify.test_figures import _one_state_results, _results
 
 matplotlib = pytest.importorskip("matplotlib")
 matplotlib.use("Agg")
@@ -219,15 +219,7 @@ def test_the_learned_uncertainty_of_four_controllers_keeps_its_labels_on_the_can
 
 
 def test_the_one_state_phase_figure_keeps_its_texts_on_the_canvas(tmp_path, checked):
-    arrays, cert, meta = _results(2)
-    for a in arrays.values():
-        a["x"], a["x_ref"] = a["x"][:, :, :1], a["x_ref"][:, :, :1]
-    meta.update(x_min=meta["x_min"][:1], x_max=meta["x_max"][:1], states=["the only state, with a long name"])
-    s = cert["sets"]
-    s.update(X_r={"A": [[1.0], [-1.0]], "b": [0.8, 0.8]}, Z={"A": [[1.0], [-1.0]], "b": [0.01, 0.01]}, direct={})
-    s["X_f"]["Q_f"] = [[2.0]]
-    for k in ("X_c", "X_c_bar"):
-        s[k] = {"level": s[k]["level"], "outer_ellipsoid": [[2.0]]}
+    arrays, cert, meta = _one_state_results("the only state, with a long name")
     F.phase_figure(arrays, list(arrays), cert, meta, tmp_path / "p1.png")
     _assert_nothing_clipped(checked, 1)
 
